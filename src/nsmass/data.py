@@ -1,0 +1,93 @@
+"""A validated image: sky-subtracted counts, variance, mask, pixel scale.
+
+This is the boundary between files/users and the jitted code: every check that can fail
+on real data happens here, once, with a message that names the problem.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import InputError
+from .model.grid import PixelGrid
+
+__all__ = ["ImageData"]
+
+
+@dataclass(frozen=True, eq=False)
+class ImageData:
+    """``image`` and ``variance`` are ``(ny, nx)`` arrays (counts, counts^2); ``mask``
+    is boolean with True = bad pixel (excluded); ``pixscale`` in arcsec."""
+
+    image: np.ndarray
+    variance: np.ndarray
+    pixscale: float
+    mask: np.ndarray = None
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        img = np.asarray(self.image, dtype=float)
+        var = np.asarray(self.variance, dtype=float)
+        if img.ndim != 2:
+            raise InputError(f"IMAGE must be a 2-D array, got shape {img.shape}")
+        if var.shape != img.shape:
+            raise InputError(f"VARIANCE shape {var.shape} does not match IMAGE shape {img.shape}")
+        if self.mask is None:
+            mask = np.zeros(img.shape, bool)
+        else:
+            mask = np.asarray(self.mask)
+            if mask.shape != img.shape:
+                raise InputError(f"MASK shape {mask.shape} does not match IMAGE shape {img.shape}")
+            mask = mask.astype(bool)
+        ps = self.pixscale
+        if ps is None or not np.isfinite(ps) or ps <= 0:
+            raise InputError(f"PIXSCALE must be a positive number of arcsec, got {ps!r}")
+        good = ~mask
+        bad_img = good & ~np.isfinite(img)
+        if bad_img.any():
+            j, i = np.argwhere(bad_img)[0]
+            raise InputError(
+                f"IMAGE has {int(bad_img.sum())} non-finite unmasked pixel(s), first at row {j}, column {i} "
+                "(0-based): mask them (MASK extension, non-zero = bad) or fix the data"
+            )
+        bad_var = good & ~(np.isfinite(var) & (var > 0))
+        if bad_var.any():
+            j, i = np.argwhere(bad_var)[0]
+            raise InputError(
+                f"VARIANCE must be finite and > 0 on unmasked pixels; {int(bad_var.sum())} pixel(s) are not, "
+                f"first at row {j}, column {i} (value {var[j, i]!r}): mask them or fix the variance map"
+            )
+        if good.sum() == 0:
+            raise InputError("every pixel is masked: nothing to fit")
+        object.__setattr__(self, "image", img)
+        object.__setattr__(self, "variance", var)
+        object.__setattr__(self, "mask", mask)
+        object.__setattr__(self, "pixscale", float(ps))
+
+    @property
+    def grid(self):
+        ny, nx = self.image.shape
+        return PixelGrid(nx, ny, self.pixscale)
+
+    @property
+    def weights(self):
+        """1/sigma^2, 0 on masked pixels (masked image values are replaced by 0)."""
+        w = np.zeros_like(self.variance)
+        good = ~self.mask
+        w[good] = 1.0 / self.variance[good]
+        return w
+
+    @property
+    def clean_image(self):
+        """The image with masked pixels set to 0 (they carry zero weight)."""
+        return np.where(self.mask, 0.0, self.image)
+
+    @property
+    def n_good(self):
+        return int((~self.mask).sum())
+
+    @classmethod
+    def from_observation(cls, obs):
+        """From :func:`nsmass.model.simulate.simulate` output."""
+        cfg = obs["config"]
+        return cls(np.asarray(obs["image"]), np.asarray(obs["variance"]), cfg.grid.pixscale)

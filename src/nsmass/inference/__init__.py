@@ -1,0 +1,1 @@
+"""Inference on top of :mod:`nsmass.model`: analytic marginal likelihood, fits, campaigns."""

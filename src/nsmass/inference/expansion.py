@@ -1,0 +1,157 @@
+r"""Fast marginal likelihood: exact near field + separable Taylor expansion far away.
+
+Why it works
+------------
+Away from the lens the point-mass deflection is small,
+``phi = theta - s v(theta)`` with ``s = theta_E^2`` and ``v = (theta - z)/|theta - z|^2``
+fixed per pixel, so each lensed basis row is an entire function of ``s``::
+
+    B_k(theta - s v) = sum_m (-s)^m / m!  (v . grad)^m B_k(theta)
+                     = sum_{a,b} (-s)^(a+b) / (a! b!)  vx^a vy^b  d^a_x d^b_y B_k(theta).
+
+Cartesian shapelets factorise, ``d^a_x d^b_y B_(n1 n2) = fx[a, n1](x) fy[b, n2](y)``,
+and on a regular pixel grid every far-field contribution to ``L^T W L`` with weight map
+``W vx^p vy^q`` factorises too.  Collecting powers of ``s``::
+
+    (L^T W L)_far(s) = sum_m s^m H_m,
+    H_m[(n1 n2),(m1 m2)] = (-1)^m sum_{p+q=m} sum_ij W_ij vx^p vy^q Ex_p[n1 m1](x_i) Ey_q[n2 m2](y_j),
+    Ex_p[n m](x) = sum_{a+a'=p} fx[a, n](x) fx[a', m](x) / (a! a'!)
+
+and likewise ``P_far(s) = sum_m s^m P_m``.  Each ``H_m`` costs one
+``(n+1)^2 x nx x (n+1)^2`` product instead of ``N_pix x K^2``, and they are computed
+once per weight map and lens position.  The pixels within ``r_near`` of the lens, where
+the series would converge slowly, are kept exact (their rows are recomputed at every
+``theta_E``).  The truncation order and ``r_near`` are chosen so that the expansion
+parameter ``eps = theta_E,max^2 / r_near * sqrt(2 n_max + 1) / beta`` stays below
+``eps_max``; the README and ``benchmarks/`` report |Delta(-2 ln L)| against the direct path.
+"""
+
+from functools import partial
+from math import factorial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..model.core.lens import deflect
+from ..model.core.shapelets import shapelet_basis, shapelet_factors
+from .marginal import solve_normal
+
+__all__ = ["ExpansionTerms", "near_radius", "near_pixels", "expansion_terms", "expansion_marginal"]
+
+
+class ExpansionTerms(NamedTuple):
+    """Precomputed pieces for one (data, weights, lens position); a pytree."""
+
+    H: jax.Array  # (M+1, K, K) far-field normal-matrix series
+    P: jax.Array  # (M+1, K) far-field projection series
+    dWd: jax.Array  # scalar, all pixels
+    near_x: jax.Array  # (Nn,) arcsec, exact pixels
+    near_y: jax.Array
+    near_w: jax.Array  # (Nn,) weights of the exact pixels
+    near_d: jax.Array  # (Nn,) data of the exact pixels
+
+
+def near_radius(theta_e_max, beta, n_max, eps_max=1.0, min_pix=1.5, pixscale=None):
+    """Radius (arcsec) inside which rows are exact so the expansion parameter
+    ``theta_E,max^2 / r * sqrt(2 n_max + 1)/beta <= eps_max``; at least ``min_pix`` pixels."""
+    r = theta_e_max**2 * np.sqrt(2 * n_max + 1) / (beta * eps_max)
+    if pixscale is not None:
+        r = max(r, min_pix * pixscale)
+    return float(r)
+
+
+def near_pixels(grid, zx, zy, r_near):
+    """Flat indices of pixels within ``r_near`` arcsec of the lens (numpy, static)."""
+    xx, yy = grid.coordinates()
+    r = np.hypot(xx - zx, yy - zy).ravel()
+    return np.flatnonzero(r < r_near)
+
+
+def _pair_factors(f, order):
+    """E_p[n, m, i] = sum_{a+a'=p} f[a, n, i] f[a', m, i] / (a! a'!), p = 0..order."""
+    out = []
+    for p in range(order + 1):
+        acc = 0.0
+        for a in range(p + 1):
+            c = 1.0 / (factorial(a) * factorial(p - a))
+            acc = acc + c * f[a][:, None, :] * f[p - a][None, :, :]
+        out.append(acc)
+    return jnp.stack(out)
+
+
+@partial(jax.jit, static_argnames=("grid", "basis", "order", "near_idx"))
+def _terms(d, w, zx, zy, *, grid, basis, order, near_idx):
+    near_idx = np.asarray(near_idx, dtype=int)
+    xs, ys = grid.axes()
+    xs = jnp.asarray(xs)
+    ys = jnp.asarray(ys)
+    nm = basis.n_max
+    fx, fy = shapelet_factors(xs - basis.cx, ys - basis.cy, basis.beta, nm, order)
+    Ex = _pair_factors(fx, order)  # (M+1, n+1, n+1, nx)
+    Ey = _pair_factors(fy, order)  # (M+1, n+1, n+1, ny)
+    X, Y = jnp.meshgrid(xs, ys)
+    dx, dy = X - zx, Y - zy
+    r2 = dx * dx + dy * dy
+    far = np.ones(grid.npix, bool)
+    far[near_idx] = False
+    far = jnp.asarray(far.reshape(grid.shape))
+    safe_r2 = jnp.where(far, r2, 1.0)
+    vx, vy = dx / safe_r2, dy / safe_r2
+    wf = jnp.where(far, w, 0.0)
+    n1, n2 = basis.indices
+    r1, r2 = n1[:, None], n2[:, None]
+    c1, c2 = n1[None, :], n2[None, :]
+    Hs, Ps = [], []
+    for m in range(order + 1):
+        Hm = jnp.zeros((nm + 1, nm + 1, nm + 1, nm + 1), d.dtype)
+        Pm = jnp.zeros((nm + 1, nm + 1), d.dtype)
+        for p in range(m + 1):
+            q = m - p
+            Wpq = wf * vx**p * vy**q  # (ny, nx)
+            # sum_j Wpq[j, i] Ey_q[b, c, j] -> (i, b, c); then sum_i Ex_p[a, e, i] (.)
+            Q = jnp.einsum("ji,bcj->ibc", Wpq, Ey[q])
+            Hm = Hm + jnp.einsum("aei,ibc->abec", Ex[p], Q)
+            cpq = 1.0 / (factorial(p) * factorial(q))
+            Pm = Pm + cpq * jnp.einsum("ai,ji,bj->ab", fx[p], Wpq * d, fy[q])
+        sign = (-1.0) ** m
+        Hs.append(sign * Hm[r1, r2, c1, c2])
+        Ps.append(sign * Pm[n1, n2])
+    H = jnp.stack(Hs)
+    P = jnp.stack(Ps)
+    dflat, wflat = d.ravel(), w.ravel()
+    return ExpansionTerms(
+        H=H,
+        P=P,
+        dWd=jnp.sum(wflat * dflat * dflat),
+        near_x=X.ravel()[near_idx],
+        near_y=Y.ravel()[near_idx],
+        near_w=wflat[near_idx],
+        near_d=dflat[near_idx],
+    )
+
+
+def expansion_terms(d, w, zx, zy, *, grid, basis, order, near_idx):
+    """Precompute the far-field series for data ``d`` and weights ``w`` (both (ny, nx)).
+
+    ``near_idx``: flat pixel indices kept exact (a tuple, so it is hashable/static).
+    """
+    return _terms(jnp.asarray(d), jnp.asarray(w), zx, zy, grid=grid, basis=basis, order=order, near_idx=tuple(int(i) for i in near_idx))
+
+
+def expansion_marginal(terms, theta_e, zx, zy, basis, prior_precision=None):
+    """Marginal likelihood at ``theta_e`` from precomputed terms (jittable, differentiable)."""
+    s = theta_e * theta_e
+    M = terms.H.shape[0] - 1
+    powers = s ** jnp.arange(M + 1, dtype=terms.H.dtype)
+    A = jnp.tensordot(powers, terms.H, axes=1)
+    P = jnp.tensordot(powers, terms.P, axes=1)
+    px, py, at_lens = deflect(terms.near_x, terms.near_y, zx, zy, s)
+    n1, n2 = basis.indices
+    Ln = shapelet_basis(px - basis.cx, py - basis.cy, basis.beta, n1, n2, basis.n_max)
+    Ln = jnp.where(at_lens[:, None], 0.0, Ln)
+    Lw = Ln * terms.near_w[:, None]
+    A = A + Ln.T @ Lw
+    P = P + Lw.T @ terms.near_d
+    return solve_normal(A, P, terms.dWd, prior_precision)

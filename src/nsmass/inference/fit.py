@@ -1,0 +1,233 @@
+"""Fitting theta_E for one image at a fixed lens position.
+
+:class:`LensLikelihood` wraps the marginal likelihood (fast expansion or dense direct
+path) behind one jitted function of theta_E, validates the geometry, estimates memory
+before building anything, and turns conditioning flags into clear errors.
+"""
+
+import os
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy.optimize import brentq
+
+from ..errors import InputError, MemoryBudgetError
+from ..model.design import design_bytes, lensed_design
+from ..model.shapelets import ShapeletBasis
+from .expansion import expansion_marginal, expansion_terms, near_pixels, near_radius
+from .marginal import check_conditioning, marginal_likelihood
+from .optimize import minimise_scalar
+
+__all__ = ["LensLikelihood", "FitResult", "memory_budget", "validate_lens", "prior_precision"]
+
+METHODS = ("fast", "direct")
+DEFAULT_ORDER = 8
+DEFAULT_EPS = 0.7
+
+
+def memory_budget():
+    """Bytes nsmass may use for one design matrix: ``NSMASS_MEMORY_BUDGET`` (bytes) or
+    half the machine's physical memory."""
+    env = os.environ.get("NSMASS_MEMORY_BUDGET")
+    if env:
+        return int(float(env))
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 2)
+    except (ValueError, OSError, AttributeError):  # pragma: no cover - non-POSIX
+        return 8 * 2**30
+
+
+def validate_lens(grid, lens_pix, tol_pix=1e-6):
+    """Lens offset (pixels from the central pixel) must be inside the field and not on
+    a pixel centre (where the point-mass deflection is singular)."""
+    px, py = (float(v) for v in lens_pix)
+    if not (np.isfinite(px) and np.isfinite(py)):
+        raise InputError(f"lens position must be finite, got ({px}, {py}) pixels")
+    if not grid.contains(px, py):
+        cx, cy = grid.centre
+        raise InputError(
+            f"lens at ({px:g}, {py:g}) pixels is outside the {grid.nx}x{grid.ny} field "
+            f"(x in [{-cx - 0.5:g}, {cx + 0.5:g}], y in [{-cy - 0.5:g}, {cy + 0.5:g}] pixels from the central pixel)"
+        )
+    if grid.distance_to_nearest_centre(px, py) < tol_pix:
+        raise InputError(
+            f"lens at ({px:g}, {py:g}) pixels lies on a pixel centre, where the point-mass deflection is "
+            "singular: give its position to sub-pixel precision (the paper uses half-integer offsets such as 2.5)"
+        )
+    return px, py
+
+
+def prior_precision(prior_sigma, basis):
+    """Diagonal prior precision ``1/sigma_a^2`` (None = flat prior)."""
+    if prior_sigma is None:
+        return None
+    s = np.broadcast_to(np.asarray(prior_sigma, float), (basis.size,))
+    if not np.all(np.isfinite(s) & (s > 0)):
+        raise InputError(f"coefficient prior sigma must be finite and > 0, got {prior_sigma!r}")
+    return jnp.asarray(1.0 / s**2)
+
+
+@dataclass
+class FitResult:
+    theta_e: float
+    err_minus: float
+    err_plus: float
+    sigma_laplace: float
+    neg2lnl: float
+    chi2: float
+    dof: int
+
+    @property
+    def reduced_chi2(self):
+        return self.chi2 / self.dof
+
+    def to_dict(self):
+        return {
+            "theta_e": self.theta_e,
+            "err_minus": self.err_minus,
+            "err_plus": self.err_plus,
+            "sigma_laplace": self.sigma_laplace,
+            "neg2lnl": self.neg2lnl,
+            "chi2": self.chi2,
+            "dof": self.dof,
+            "reduced_chi2": self.reduced_chi2,
+        }
+
+
+class LensLikelihood:
+    """-2 ln L(theta_E) of an :class:`~nsmass.data.ImageData` for a point lens at
+    ``lens_pix`` (pixels from the central pixel), shapelet coefficients marginalised.
+
+    ``method="fast"`` (default): exact rows near the lens + far-field series, valid for
+    ``theta_E <= theta_e_max`` (rebuilt automatically if asked beyond);
+    ``"direct"``: the dense ``N_pix x K`` design matrix at every theta_E.
+    """
+
+    def __init__(self, data, basis, lens_pix, *, prior_sigma=None, method="fast", theta_e_max=0.02,
+                 order=DEFAULT_ORDER, eps_max=DEFAULT_EPS, budget=None):
+        if method not in METHODS:
+            raise InputError(f"method must be one of {METHODS}, got {method!r}")
+        if not isinstance(basis, ShapeletBasis):
+            raise InputError("basis must be a nsmass.model.ShapeletBasis")
+        self.data = data
+        self.basis = basis
+        self.grid = data.grid
+        self.lens_pix = validate_lens(self.grid, lens_pix)
+        self.zx, self.zy = self.grid.pix_to_arcsec(*self.lens_pix)
+        self.prior = prior_precision(prior_sigma, basis)
+        self.method = method
+        self.order = int(order)
+        self.eps_max = float(eps_max)
+        self.dof = data.n_good - (basis.size + 1)
+        budget = memory_budget() if budget is None else budget
+        need = design_bytes(self.grid.npix, basis.size)
+        if method == "fast":
+            need = max(design_bytes(self.grid.npix // 4 + 1, basis.size), (self.order + 2) * basis.size**2 * 8 * 2)
+        if need > budget:
+            raise MemoryBudgetError(
+                f"a {basis.kind} basis of {basis.size} shapelets (n_max={basis.n_max}) on {self.grid.npix} pixels "
+                f"needs ~{need / 2**30:.2f} GiB, over the budget of {budget / 2**30:.2f} GiB "
+                "(NSMASS_MEMORY_BUDGET): lower n_max or fit a smaller field"
+            )
+        if self.dof <= 0:
+            raise InputError(
+                f"{data.n_good} unmasked pixels cannot constrain {basis.size} coefficients + theta_E: lower n_max"
+            )
+        self._d = jnp.asarray(data.clean_image)
+        self._w = jnp.asarray(data.weights)
+        self._build(theta_e_max)
+
+    # ------------------------------------------------------------------ build
+    def _build(self, theta_e_max):
+        self.theta_e_max = float(theta_e_max)
+        basis, zx, zy, prior = self.basis, self.zx, self.zy, self.prior
+        if self.method == "direct":
+            x, y = self.grid.coordinates()
+            x, y = jnp.asarray(x.ravel()), jnp.asarray(y.ravel())
+            d, w = self._d.ravel(), self._w.ravel()
+
+            def fn(theta_e):
+                L = lensed_design(x, y, basis, zx, zy, theta_e)
+                return marginal_likelihood(L, d, w, prior)
+        else:
+            r = near_radius(self.theta_e_max, basis.beta, basis.n_max, self.eps_max, pixscale=self.grid.pixscale)
+            self.near_idx = near_pixels(self.grid, zx, zy, r)
+            terms = expansion_terms(self._d, self._w, zx, zy, grid=self.grid, basis=basis, order=self.order,
+                                    near_idx=self.near_idx)
+
+            def fn(theta_e):
+                return expansion_marginal(terms, theta_e, zx, zy, basis, prior)
+        self._fn = jax.jit(fn)
+        self._f = jax.jit(lambda t: fn(t).neg2lnl)
+
+    def _ensure_range(self, theta_max):
+        if self.method == "fast" and theta_max > self.theta_e_max * (1 + 1e-12):
+            self._build(theta_max)
+
+    def _check(self, rcond):
+        check_conditioning(rcond, beta=self.basis.beta, n_max=self.basis.n_max, pixscale=self.grid.pixscale,
+                           field=max(self.grid.field))
+
+    @staticmethod
+    def _check_theta(theta):
+        t = np.atleast_1d(np.asarray(theta, float))
+        if not np.all(np.isfinite(t) & (t > 0)):
+            raise InputError(f"theta_E must be > 0 arcsec, got {theta!r}")
+        return t
+
+    # ------------------------------------------------------------------ public
+    @property
+    def neg2lnl_fn(self):
+        """Jitted ``theta_E -> -2 ln L`` (differentiable) for the current build."""
+        return self._f
+
+    def evaluate(self, theta_e):
+        """:class:`~nsmass.inference.marginal.MarginalResult` at one theta_E (checked)."""
+        t = float(self._check_theta(theta_e)[0])
+        self._ensure_range(t)
+        r = self._fn(jnp.asarray(t))
+        self._check(r.rcond)
+        return r
+
+    def scan(self, thetas):
+        """``(neg2lnl, chi2)`` arrays over a theta_E grid."""
+        t = self._check_theta(thetas)
+        self._ensure_range(float(t.max()))
+        res = jax.lax.map(self._fn, jnp.asarray(t))
+        self._check(res.rcond)
+        return np.asarray(res.neg2lnl), np.asarray(res.chi2)
+
+    def best_fit(self, lo, hi, n_grid=24, n_newton=6):
+        """Best theta_E in ``[lo, hi]`` by grid + autodiff Newton; errors from the
+        Delta(-2 ln L) = 1 crossings (``err_minus``/``err_plus``) and the curvature."""
+        lo, hi = (float(v) for v in self._check_theta([lo, hi]))
+        if not hi > lo:
+            raise InputError(f"theta_E range must have hi > lo, got [{lo}, {hi}]")
+        self._ensure_range(hi)
+        t, fmin, h = jax.jit(lambda: minimise_scalar(self._f, lo, hi, n_grid, n_newton))()
+        t, fmin, h = float(t), float(fmin), float(h)
+        res = self.evaluate(t)
+        sigma = float(np.sqrt(2.0 / h)) if h > 0 else float("nan")
+
+        def g(x):
+            return float(self._f(jnp.asarray(x))) - fmin - 1.0
+
+        def crossing(direction):
+            step = sigma if np.isfinite(sigma) else 0.1 * (hi - lo)
+            a = t
+            for k in range(1, 41):
+                b = t + direction * k * step
+                if direction < 0 and b <= 0:
+                    b = 1e-6 * t
+                    # Delta(-2 ln L) < 1 all the way to theta_E ~ 0: the lower error reaches zero
+                    return t - brentq(g, b, a) if g(b) > 0 else t
+                if direction > 0:
+                    self._ensure_range(b)
+                if g(b) > 0:
+                    return abs(brentq(g, min(a, b), max(a, b), xtol=1e-12 * t) - t)
+                a = b
+            return float("nan")
+
+        return FitResult(t, crossing(-1), crossing(+1), sigma, float(res.neg2lnl), float(res.chi2), self.dof)

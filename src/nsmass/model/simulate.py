@@ -1,0 +1,143 @@
+"""Simulated observations in the set-up of Tian & Mao (2012), Sect. 3.
+
+Noise model (the paper's): each pixel's raw count ``n_ij ~ Poisson(mu_gal,ij + sky)``;
+the analysed image is sky-subtracted, ``d_ij = n_ij - sky``, and its variance is
+taken as the raw count ``sigma_ij^2 = n_ij`` ("the noise is sqrt(d_ij)" with d the raw
+counts, sky included).  ``variance="model"`` instead returns the exact Poisson
+variance ``mu_gal + sky`` (useful for tests and for the readings compared in the README).
+
+Photon normalisation: ``photons`` is the number of galaxy photons inside the field of
+the *unlensed* galaxy; the lensed image uses the same scale (lensing conserves surface
+brightness, so the lensed field holds slightly more or fewer photons).  The sky is flat
+with ``sky_ratio * photons`` photons in the field.
+"""
+
+from dataclasses import asdict, dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..errors import InputError
+
+from .core.lens import deflect
+from .core.profiles import de_vaucouleurs_core, sersic
+from .grid import PixelGrid
+
+__all__ = ["SourceProfile", "SimulationConfig", "lensed_brightness", "mean_counts", "simulate", "Observation"]
+
+
+@dataclass(frozen=True)
+class SourceProfile:
+    """Analytic unlensed source.  ``kind``: ``"devauc_core"`` (paper eq. 10) or
+    ``"sersic"``.  Sizes in arcsec; centre (cx, cy) in arcsec from the central pixel."""
+
+    kind: str = "devauc_core"
+    r_e: float = 1.0
+    r_c: float = 0.008
+    n: float = 4.0
+    q: float = 1.0
+    pa: float = 0.0
+    cx: float = 0.0
+    cy: float = 0.0
+
+    def __post_init__(self):
+        if self.kind not in ("devauc_core", "sersic"):
+            raise InputError(f"unknown source profile {self.kind!r}: use 'devauc_core' or 'sersic'")
+        if not self.r_e > 0:
+            raise InputError(f"effective radius R_e must be > 0 arcsec, got {self.r_e}")
+        if self.r_c < 0:
+            raise InputError(f"core radius R_c must be >= 0 arcsec, got {self.r_c}")
+        if self.kind == "sersic" and not (self.n > 0 and 0 < self.q <= 1):
+            raise InputError(f"Sersic needs n > 0 and 0 < q <= 1, got n={self.n}, q={self.q}")
+
+    def __call__(self, px, py):
+        x, y = px - self.cx, py - self.cy
+        if self.kind == "devauc_core":
+            return de_vaucouleurs_core(x, y, self.r_e, self.r_c)
+        return sersic(x, y, self.r_e, self.n, self.r_c, self.q, self.pa)
+
+
+@dataclass(frozen=True)
+class SimulationConfig:
+    """Everything that defines a simulated observation (paper defaults)."""
+
+    theta_e: float = 0.005  # arcsec
+    lens_pix: tuple = (2.5, -2.5)  # pixels from the central pixel (x, y)
+    grid: PixelGrid = field(default_factory=PixelGrid)
+    source: SourceProfile = field(default_factory=SourceProfile)
+    photons: float = 3.5e6  # galaxy photons in the field (unlensed)
+    sky_ratio: float = 12.5  # sky photons / galaxy photons in the field
+    supersample: int = 1
+
+    def __post_init__(self):
+        if not (np.isfinite(self.theta_e) and self.theta_e > 0):
+            raise InputError(f"theta_E must be > 0 arcsec, got {self.theta_e}")
+        if not self.photons > 0:
+            raise InputError(f"photons must be > 0, got {self.photons}")
+        if not self.sky_ratio >= 0:
+            raise InputError(f"sky ratio must be >= 0, got {self.sky_ratio}")
+        px, py = self.lens_pix
+        if not self.grid.contains(px, py):
+            raise InputError(f"lens at ({px}, {py}) pixels is outside the {self.grid.nx}x{self.grid.ny} field")
+
+    @property
+    def lens_arcsec(self):
+        return self.grid.pix_to_arcsec(*self.lens_pix)
+
+    @property
+    def sky_per_pixel(self):
+        return self.sky_ratio * self.photons / self.grid.npix
+
+    def to_dict(self):
+        d = asdict(self)
+        d["lens_pix"] = list(self.lens_pix)
+        return d
+
+
+def lensed_brightness(x, y, source, zx, zy, theta_e):
+    """Lensed surface brightness (source units) at image-plane points; 0 on the lens."""
+    px, py, at_lens = deflect(x, y, zx, zy, theta_e * theta_e)
+    return jnp.where(at_lens, 0.0, source(px, py))
+
+
+def mean_counts(config, theta_e=None):
+    """Noise-free expected galaxy counts per pixel ``(ny, nx)`` (sky not included)."""
+    theta_e = config.theta_e if theta_e is None else theta_e
+    g = config.grid
+    x, y = g.coordinates(config.supersample)
+    zx, zy = config.lens_arcsec
+    lensed = lensed_brightness(jnp.asarray(x), jnp.asarray(y), config.source, zx, zy, theta_e)
+    unlensed = config.source(jnp.asarray(x), jnp.asarray(y))
+    if config.supersample > 1:
+        lensed = lensed.mean(-1)
+        unlensed = unlensed.mean(-1)
+    return lensed * (config.photons / jnp.sum(unlensed))
+
+
+class Observation(dict):
+    """``image`` (sky-subtracted counts), ``variance`` (counts^2), ``raw``, ``model``
+    (noise-free galaxy counts), ``sky`` (per pixel) and ``config``."""
+
+    __getattr__ = dict.__getitem__
+
+
+def simulate(config, key, variance="data", mu=None):
+    """One noisy observation.  ``key``: a ``jax.random`` key or an int seed.
+
+    ``variance="data"``: sigma^2 = raw counts (the paper); ``"model"``: mu + sky.
+    ``mu``: precomputed :func:`mean_counts` (saves recomputing it in campaigns).
+    """
+    if isinstance(key, (int, np.integer)):
+        key = jax.random.PRNGKey(int(key))
+    mu = mean_counts(config) if mu is None else mu
+    sky = config.sky_per_pixel
+    raw = jax.random.poisson(key, mu + sky, dtype=jnp.int64 if jax.config.jax_enable_x64 else jnp.int32)
+    raw = raw.astype(mu.dtype)
+    if variance == "data":
+        var = raw
+    elif variance == "model":
+        var = mu + sky
+    else:
+        raise InputError(f"variance must be 'data' or 'model', got {variance!r}")
+    return Observation(image=raw - sky, variance=var, raw=raw, model=mu, sky=sky, config=config)
