@@ -38,7 +38,16 @@ from ..model.core.lens import deflect
 from ..model.core.shapelets import shapelet_basis, shapelet_factors
 from .marginal import solve_normal
 
-__all__ = ["ExpansionTerms", "near_radius", "near_pixels", "expansion_terms", "expansion_marginal"]
+__all__ = [
+    "ExpansionTerms",
+    "near_radius",
+    "near_pixels",
+    "normal_series",
+    "projection_series",
+    "assemble_terms",
+    "expansion_terms",
+    "expansion_marginal",
+]
 
 
 class ExpansionTerms(NamedTuple):
@@ -81,63 +90,88 @@ def _pair_factors(f, order):
     return jnp.stack(out)
 
 
-@partial(jax.jit, static_argnames=("grid", "basis", "order", "near_idx"))
-def _terms(d, w, zx, zy, *, grid, basis, order, near_idx):
-    near_idx = np.asarray(near_idx, dtype=int)
+def _geometry(zx, zy, grid, basis, order, near_idx):
     xs, ys = grid.axes()
-    xs = jnp.asarray(xs)
-    ys = jnp.asarray(ys)
-    nm = basis.n_max
-    fx, fy = shapelet_factors(xs - basis.cx, ys - basis.cy, basis.beta, nm, order)
-    Ex = _pair_factors(fx, order)  # (M+1, n+1, n+1, nx)
-    Ey = _pair_factors(fy, order)  # (M+1, n+1, n+1, ny)
+    xs, ys = jnp.asarray(xs), jnp.asarray(ys)
+    fx, fy = shapelet_factors(xs - basis.cx, ys - basis.cy, basis.beta, basis.n_max, order)
     X, Y = jnp.meshgrid(xs, ys)
     dx, dy = X - zx, Y - zy
-    r2 = dx * dx + dy * dy
     far = np.ones(grid.npix, bool)
-    far[near_idx] = False
+    far[np.asarray(near_idx, dtype=int)] = False
     far = jnp.asarray(far.reshape(grid.shape))
-    safe_r2 = jnp.where(far, r2, 1.0)
-    vx, vy = dx / safe_r2, dy / safe_r2
+    safe_r2 = jnp.where(far, dx * dx + dy * dy, 1.0)
+    return fx, fy, dx / safe_r2, dy / safe_r2, far, X, Y
+
+
+def normal_series(w, zx, zy, *, grid, basis, order, near_idx):
+    """``H`` (M+1, K, K): far-field ``L^T W L`` as a power series in theta_E^2.
+    Depends on the weights only, so a fixed variance map needs it once."""
+    fx, fy, vx, vy, far, _, _ = _geometry(zx, zy, grid, basis, order, near_idx)
+    Ex = _pair_factors(fx, order)  # (M+1, n+1, n+1, nx)
+    Ey = _pair_factors(fy, order)  # (M+1, n+1, n+1, ny)
     wf = jnp.where(far, w, 0.0)
     n1, n2 = basis.indices
-    r1, r2 = n1[:, None], n2[:, None]
-    c1, c2 = n1[None, :], n2[None, :]
-    Hs, Ps = [], []
+    r1, r2, c1, c2 = n1[:, None], n2[:, None], n1[None, :], n2[None, :]
+    Hs = []
     for m in range(order + 1):
-        Hm = jnp.zeros((nm + 1, nm + 1, nm + 1, nm + 1), d.dtype)
-        Pm = jnp.zeros((nm + 1, nm + 1), d.dtype)
+        Hm = 0.0
         for p in range(m + 1):
             q = m - p
             Wpq = wf * vx**p * vy**q  # (ny, nx)
             # sum_j Wpq[j, i] Ey_q[b, c, j] -> (i, b, c); then sum_i Ex_p[a, e, i] (.)
             Q = jnp.einsum("ji,bcj->ibc", Wpq, Ey[q])
             Hm = Hm + jnp.einsum("aei,ibc->abec", Ex[p], Q)
+        Hs.append((-1.0) ** m * Hm[r1, r2, c1, c2])
+    return jnp.stack(Hs)
+
+
+def projection_series(d, w, zx, zy, *, grid, basis, order, near_idx):
+    """``P`` (M+1, K): far-field ``L^T W d`` as a power series in theta_E^2."""
+    fx, fy, vx, vy, far, _, _ = _geometry(zx, zy, grid, basis, order, near_idx)
+    wd = jnp.where(far, w * d, 0.0)
+    n1, n2 = basis.indices
+    Ps = []
+    for m in range(order + 1):
+        Pm = 0.0
+        for p in range(m + 1):
+            q = m - p
             cpq = 1.0 / (factorial(p) * factorial(q))
-            Pm = Pm + cpq * jnp.einsum("ai,ji,bj->ab", fx[p], Wpq * d, fy[q])
-        sign = (-1.0) ** m
-        Hs.append(sign * Hm[r1, r2, c1, c2])
-        Ps.append(sign * Pm[n1, n2])
-    H = jnp.stack(Hs)
-    P = jnp.stack(Ps)
+            Pm = Pm + cpq * jnp.einsum("ai,ji,bj->ab", fx[p], wd * vx**p * vy**q, fy[q])
+        Ps.append((-1.0) ** m * Pm[n1, n2])
+    return jnp.stack(Ps)
+
+
+def assemble_terms(H, d, w, zx, zy, *, grid, basis, order, near_idx):
+    """:class:`ExpansionTerms` from a precomputed ``H`` and this image's data."""
+    P = projection_series(d, w, zx, zy, grid=grid, basis=basis, order=order, near_idx=near_idx)
+    idx = np.asarray(near_idx, dtype=int)
+    xs, ys = grid.axes()
+    X, Y = np.meshgrid(xs, ys)
     dflat, wflat = d.ravel(), w.ravel()
     return ExpansionTerms(
         H=H,
         P=P,
         dWd=jnp.sum(wflat * dflat * dflat),
-        near_x=X.ravel()[near_idx],
-        near_y=Y.ravel()[near_idx],
-        near_w=wflat[near_idx],
-        near_d=dflat[near_idx],
+        near_x=jnp.asarray(X.ravel()[idx]),
+        near_y=jnp.asarray(Y.ravel()[idx]),
+        near_w=wflat[idx],
+        near_d=dflat[idx],
     )
+
+
+@partial(jax.jit, static_argnames=("grid", "basis", "order", "near_idx"))
+def _terms(d, w, zx, zy, *, grid, basis, order, near_idx):
+    kw = dict(grid=grid, basis=basis, order=order, near_idx=near_idx)
+    return assemble_terms(normal_series(w, zx, zy, **kw), d, w, zx, zy, **kw)
 
 
 def expansion_terms(d, w, zx, zy, *, grid, basis, order, near_idx):
     """Precompute the far-field series for data ``d`` and weights ``w`` (both (ny, nx)).
 
-    ``near_idx``: flat pixel indices kept exact (a tuple, so it is hashable/static).
+    ``near_idx``: flat pixel indices kept exact (any int sequence).
     """
-    return _terms(jnp.asarray(d), jnp.asarray(w), zx, zy, grid=grid, basis=basis, order=order, near_idx=tuple(int(i) for i in near_idx))
+    return _terms(jnp.asarray(d), jnp.asarray(w), zx, zy, grid=grid, basis=basis, order=order,
+                  near_idx=tuple(int(i) for i in near_idx))
 
 
 def expansion_marginal(terms, theta_e, zx, zy, basis, prior_precision=None):

@@ -1,0 +1,189 @@
+"""Monte-Carlo error campaigns: N noise realisations of one configuration -> best-fit
+theta_E for each -> median and 16/84-percentile errors.
+
+* Seeded per realisation: realisation ``i`` uses ``fold_in(PRNGKey(seed), i)``, so the
+  numbers do not depend on the batch size or on where a run was interrupted.
+* Batched: a batch of realisations is simulated and fitted inside one compiled call.
+* Checkpointed: after every batch the finished realisations go to an ``.npz`` written
+  atomically; a rerun with the same checkpoint resumes without losing or repeating a
+  realisation (a checkpoint of a different configuration is refused).
+* Fixed variance maps (``variance="model"``) reuse the far-field normal-matrix series for
+  every realisation; the paper's data-dependent variance (``"data"``) rebuilds it.
+"""
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm.auto import tqdm
+
+from ..errors import InputError
+from ..model.design import lensed_design
+from ..model.shapelets import ShapeletBasis
+from ..model.simulate import SimulationConfig, mean_counts
+from .expansion import assemble_terms, expansion_marginal, near_pixels, near_radius, normal_series
+from .fit import DEFAULT_EPS, DEFAULT_ORDER, validate_lens
+from .marginal import check_conditioning, marginal_likelihood
+from .optimize import minimise_scalar
+
+__all__ = ["CampaignSpec", "CampaignResult", "run_campaign", "summarise"]
+
+
+@dataclass(frozen=True)
+class CampaignSpec:
+    """One Monte-Carlo configuration.  ``bracket``: theta_E search range (arcsec)."""
+
+    sim: SimulationConfig = field(default_factory=SimulationConfig)
+    basis: ShapeletBasis = field(default_factory=lambda: ShapeletBasis(0.03, 21))
+    bracket: tuple = (0.0005, 0.02)
+    variance: str = "data"  # "data": sigma^2 = raw counts (paper); "model": mu + sky
+    method: str = "fast"
+    order: int = DEFAULT_ORDER
+    eps_max: float = DEFAULT_EPS
+    n_grid: int = 12
+    n_newton: int = 5
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.variance not in ("data", "model"):
+            raise InputError(f"variance must be 'data' or 'model', got {self.variance!r}")
+        if self.method not in ("fast", "direct"):
+            raise InputError(f"method must be 'fast' or 'direct', got {self.method!r}")
+        lo, hi = self.bracket
+        if not (0 < lo < hi):
+            raise InputError(f"theta_E bracket must satisfy 0 < lo < hi, got {self.bracket}")
+        validate_lens(self.sim.grid, self.sim.lens_pix)
+
+    def to_dict(self):
+        d = asdict(self)
+        d["bracket"] = list(self.bracket)
+        d["sim"]["lens_pix"] = list(self.sim.lens_pix)
+        return d
+
+    def digest(self):
+        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()[:16]
+
+
+@dataclass
+class CampaignResult:
+    spec: CampaignSpec
+    best: np.ndarray  # (n,) best-fit theta_E per realisation, in realisation order
+    neg2lnl: np.ndarray
+    curvature: np.ndarray  # d^2(-2lnL)/dtheta^2 at the best fit
+
+    def summary(self):
+        return summarise(self.best)
+
+
+def summarise(best):
+    """``median``, ``err_minus`` (median - 16th pct), ``err_plus`` (84th - median),
+    ``std`` and ``n`` of best-fit values."""
+    b = np.asarray(best, float)
+    p16, p50, p84 = np.percentile(b, [16, 50, 84])
+    return {
+        "median": float(p50),
+        "err_minus": float(p50 - p16),
+        "err_plus": float(p84 - p50),
+        "std": float(np.std(b, ddof=1)) if b.size > 1 else float("nan"),
+        "n": int(b.size),
+    }
+
+
+def _make_batch_fn(spec):
+    """A jitted function ``keys (B, 2) -> (best, fmin, curvature, rcond)`` for a batch."""
+    sim, basis = spec.sim, spec.basis
+    grid = sim.grid
+    zx, zy = sim.lens_arcsec
+    mu = mean_counts(sim)
+    sky = sim.sky_per_pixel
+    lo, hi = spec.bracket
+    fixed_w = 1.0 / (mu + sky)
+
+    if spec.method == "fast":
+        r = near_radius(hi, basis.beta, basis.n_max, spec.eps_max, pixscale=grid.pixscale)
+        near_idx = tuple(int(i) for i in near_pixels(grid, zx, zy, r))
+        kw = dict(grid=grid, basis=basis, order=spec.order, near_idx=near_idx)
+        H_fixed = jax.jit(lambda w: normal_series(w, zx, zy, **kw))(fixed_w) if spec.variance == "model" else None
+
+        def likelihood(d, w):
+            H = H_fixed if H_fixed is not None else normal_series(w, zx, zy, **kw)
+            terms = assemble_terms(H, d, w, zx, zy, **kw)
+            return lambda t: expansion_marginal(terms, t, zx, zy, basis)
+    else:
+        x, y = grid.coordinates()
+        x, y = jnp.asarray(x.ravel()), jnp.asarray(y.ravel())
+
+        def likelihood(d, w):
+            return lambda t: marginal_likelihood(lensed_design(x, y, basis, zx, zy, t), d.ravel(), w.ravel())
+
+    def one(key):
+        raw = jax.random.poisson(key, mu + sky).astype(mu.dtype)
+        d = raw - sky
+        w = 1.0 / raw if spec.variance == "data" else fixed_w
+        fn = likelihood(d, w)
+        t, fmin, h = minimise_scalar(lambda t: fn(t).neg2lnl, lo, hi, spec.n_grid, spec.n_newton)
+        return t, fmin, h, fn(t).rcond
+
+    # lax.map, not vmap: a vmapped Newton loop (while + batched Cholesky) deadlocked
+    # XLA:CPU in jax 0.10.2; one compiled sequential loop per batch costs nothing on CPU.
+    return jax.jit(lambda keys: jax.lax.map(one, keys))
+
+
+def _load_checkpoint(path, spec, n):
+    path = Path(path)
+    if not path.exists():
+        return {}
+    with np.load(path, allow_pickle=False) as z:
+        if str(z["digest"]) != spec.digest():
+            raise InputError(
+                f"checkpoint {path} belongs to a different campaign configuration; "
+                "use another --checkpoint path or delete it"
+            )
+        return {int(i): (float(b), float(f), float(h)) for i, b, f, h in zip(z["index"], z["best"], z["neg2lnl"], z["curvature"]) if i < n}
+
+
+def _save_checkpoint(path, spec, done):
+    import io as _io
+
+    from ..io import atomic_write_bytes
+
+    idx = np.array(sorted(done), dtype=np.int64)
+    vals = np.array([done[i] for i in idx], dtype=float).reshape(-1, 3)
+    buf = _io.BytesIO()
+    np.savez(buf, index=idx, best=vals[:, 0], neg2lnl=vals[:, 1], curvature=vals[:, 2],
+             digest=np.array(spec.digest()), spec=np.array(json.dumps(spec.to_dict())))
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def run_campaign(spec, n, *, checkpoint=None, batch=8, progress=True, desc=None):
+    """Run (or resume) ``n`` realisations of ``spec``; returns a :class:`CampaignResult`."""
+    n = int(n)
+    if n < 1:
+        raise InputError(f"number of realisations must be >= 1, got {n}")
+    batch = max(1, int(batch))
+    done = _load_checkpoint(checkpoint, spec, n) if checkpoint else {}
+    todo = [i for i in range(n) if i not in done]
+    base = jax.random.PRNGKey(spec.seed)
+    fn = _make_batch_fn(spec) if todo else None
+    bar = tqdm(total=n, initial=n - len(todo), disable=not progress, desc=desc or "realisations", unit="fit")
+    try:
+        for start in range(0, len(todo), batch):
+            idx = todo[start:start + batch]
+            pad = idx + [idx[-1]] * (batch - len(idx))  # constant batch shape: one compilation
+            keys = jnp.stack([jax.random.fold_in(base, i) for i in pad])
+            t, f, h, rc = (np.asarray(a)[: len(idx)] for a in fn(keys))
+            check_conditioning(rc, beta=spec.basis.beta, n_max=spec.basis.n_max, pixscale=spec.sim.grid.pixscale,
+                               field=max(spec.sim.grid.field))
+            for i, ti, fi, hi_ in zip(idx, t, f, h):
+                done[i] = (float(ti), float(fi), float(hi_))
+            if checkpoint:
+                _save_checkpoint(checkpoint, spec, done)
+            bar.update(len(idx))
+    finally:
+        bar.close()
+    vals = np.array([done[i] for i in range(n)], dtype=float).reshape(n, 3)
+    return CampaignResult(spec, vals[:, 0], vals[:, 1], vals[:, 2])

@@ -1,0 +1,123 @@
+"""FITS and JSON input/output (astropy at the boundary), written atomically.
+
+FITS layout read and written by nsmass (any file in this layout works):
+
+* extension ``IMAGE``: sky-subtracted counts, ``(NAXIS2, NAXIS1) = (ny, nx)``;
+* extension ``VARIANCE``: counts^2, same shape;
+* optional extension ``MASK``: non-zero = bad pixel;
+* header keyword ``PIXSCALE`` (arcsec per pixel) in the ``IMAGE`` header or the primary
+  header;
+* files nsmass writes also carry the simulation truth (``TRUE_TE``, ``LENS_X``, ...).
+"""
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from astropy.io import fits
+
+from .data import ImageData
+from .errors import InputError
+
+__all__ = ["write_fits", "read_fits", "atomic_write_bytes", "atomic_write_text", "write_json", "TRUTH_KEYS"]
+
+# header keyword -> (meaning, unit) of the simulation truth
+TRUTH_KEYS = {
+    "TRUE_TE": ("true Einstein radius", "arcsec"),
+    "LENS_X": ("lens x offset from the central pixel", "pixel"),
+    "LENS_Y": ("lens y offset from the central pixel", "pixel"),
+    "PHOTONS": ("galaxy photons in the field (unlensed)", "count"),
+    "SKYRATIO": ("sky / galaxy photons in the field", ""),
+    "SKYPIX": ("sky level subtracted per pixel", "count"),
+    "R_E": ("effective radius", "arcsec"),
+    "R_C": ("core radius", "arcsec"),
+    "SOURCE": ("source profile", ""),
+    "SUPERSMP": ("pixel supersampling factor", ""),
+    "VARMODEL": ("variance: data = raw counts, model = expected counts", ""),
+    "SEED": ("random seed", ""),
+}
+
+
+def atomic_write_bytes(path, data):
+    """Write ``data`` to ``path`` through a temporary file in the same folder and
+    ``os.replace``, so a crash never leaves a half-written file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_text(path, text):
+    atomic_write_bytes(path, text.encode())
+
+
+def write_json(path, obj):
+    atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=False) + "\n")
+
+
+def write_fits(path, image, variance, pixscale, mask=None, truth=None, overwrite=True):
+    """Write the nsmass FITS layout atomically.  ``truth``: dict of header keywords."""
+    path = Path(path)
+    if path.exists() and not overwrite:
+        raise InputError(f"{path} exists (pass overwrite=True to replace it)")
+    primary = fits.PrimaryHDU()
+    primary.header["PIXSCALE"] = (float(pixscale), "arcsec per pixel")
+    primary.header["ORIGIN"] = "nsmass"
+    for k, v in (truth or {}).items():
+        comment = TRUTH_KEYS.get(k, ("", ""))
+        primary.header[k] = (v, f"{comment[0]} [{comment[1]}]" if comment[1] else comment[0])
+    img = fits.ImageHDU(np.asarray(image, dtype=np.float64), name="IMAGE")
+    img.header["PIXSCALE"] = (float(pixscale), "arcsec per pixel")
+    img.header["BUNIT"] = "count"
+    img.header["COMMENT"] = "sky-subtracted counts; x = axis 1 (columns), y = axis 2 (rows)"
+    var = fits.ImageHDU(np.asarray(variance, dtype=np.float64), name="VARIANCE")
+    var.header["BUNIT"] = "count2"
+    hdus = [primary, img, var]
+    if mask is not None:
+        hdus.append(fits.ImageHDU(np.asarray(mask, dtype=np.uint8), name="MASK"))
+    import io as _io
+
+    buf = _io.BytesIO()
+    fits.HDUList(hdus).writeto(buf)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def read_fits(path):
+    """Read an image in the nsmass layout into a validated :class:`ImageData`."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"no such file: {path}")
+    try:
+        hdul = fits.open(path, memmap=False)
+    except OSError as exc:
+        raise InputError(f"{path} is not a readable FITS file: {exc}") from exc
+    with hdul:
+        names = [h.name.upper() for h in hdul]
+        for need in ("IMAGE", "VARIANCE"):
+            if need not in names:
+                raise InputError(f"{path} has no {need} extension (found: {', '.join(names)})")
+        image = np.asarray(hdul["IMAGE"].data, dtype=float)
+        variance = np.asarray(hdul["VARIANCE"].data, dtype=float)
+        mask = np.asarray(hdul["MASK"].data) != 0 if "MASK" in names else None
+        pixscale = hdul["IMAGE"].header.get("PIXSCALE", hdul[0].header.get("PIXSCALE"))
+        if pixscale is None:
+            raise InputError(f"{path} has no PIXSCALE keyword (arcsec per pixel) in the IMAGE or primary header")
+        try:
+            pixscale = float(pixscale)
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"PIXSCALE in {path} is not a number: {pixscale!r}") from exc
+        meta = {k: hdul[0].header[k] for k in TRUTH_KEYS if k in hdul[0].header}
+    if image.ndim != 2:
+        raise InputError(f"IMAGE in {path} must be 2-D, got shape {image.shape}")
+    return ImageData(image, variance, pixscale, mask=mask, meta=meta)
