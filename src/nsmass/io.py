@@ -75,8 +75,9 @@ def write_fits(path, image, variance, pixscale, mask=None, truth=None, overwrite
     primary.header["PIXSCALE"] = (float(pixscale), "arcsec per pixel")
     primary.header["ORIGIN"] = "nsmass"
     for k, v in (truth or {}).items():
-        comment = TRUTH_KEYS.get(k, ("", ""))
-        primary.header[k] = (v, f"{comment[0]} [{comment[1]}]" if comment[1] else comment[0])
+        text, unit = TRUTH_KEYS.get(k, ("", ""))
+        comment = f"{text} [{unit}]" if unit else text
+        primary.header[k] = (v, comment[: max(0, 47 - len(str(v)))])
     img = fits.ImageHDU(np.asarray(image, dtype=np.float64), name="IMAGE")
     img.header["PIXSCALE"] = (float(pixscale), "arcsec per pixel")
     img.header["BUNIT"] = "count"

@@ -1,0 +1,76 @@
+"""Figures (matplotlib, Agg backend; written atomically as PNG)."""
+
+import io
+
+import numpy as np
+
+from .io import atomic_write_bytes
+
+__all__ = ["plot_lensed_image", "plot_chi2_curve", "plot_mc_histogram"]
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path):
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=120, bbox_inches="tight")
+    _plt().close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def plot_lensed_image(image, grid, lens_pix, theta_e, path, title=None):
+    """Paper Fig. 1: the sky-subtracted lensed image, circle of radius 2 theta_E at the lens.
+    Axes in pixels from the central pixel (x = FITS axis 1, y = axis 2)."""
+    plt = _plt()
+    cx, cy = grid.centre
+    ext = (-cx - 0.5, cx + 0.5, -cy - 0.5, cy + 0.5)
+    fig, ax = plt.subplots(figsize=(5.2, 4.4))
+    im = ax.imshow(np.asarray(image), origin="lower", extent=ext, cmap="magma", interpolation="nearest")
+    fig.colorbar(im, ax=ax, label="counts per pixel (sky subtracted)")
+    r = 2 * theta_e / grid.pixscale
+    ax.add_patch(plt.Circle(lens_pix, r, fill=False, color="cyan", lw=1.2))
+    ax.plot(*lens_pix, "+", color="cyan", ms=6)
+    ax.set_xlabel("x [pixel from centre]")
+    ax.set_ylabel("y [pixel from centre]")
+    ax.set_title(title or rf"$\theta_E$ = {theta_e:g}\", circle: 2$\theta_E$")
+    _save(fig, path)
+
+
+def plot_chi2_curve(thetas, neg2lnl, chi2, dof, path, theta_true=None, best=None):
+    """Paper Fig. 2: reduced effective chi^2 (-2 ln L / dof) and the residual chi^2/dof
+    against theta_E, with the true value marked."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5.2, 3.8))
+    t = np.asarray(thetas)
+    ax.plot(t, np.asarray(neg2lnl) / dof, "-", label=r"$-2\ln L$ / dof (effective $\chi^2$)")
+    ax.plot(t, np.asarray(chi2) / dof, "--", label=r"residual $\chi^2$ / dof")
+    if theta_true is not None:
+        ax.axvline(theta_true, color="k", ls=":", label=rf"true $\theta_E$ = {theta_true:g}\"")
+    if best is not None:
+        ax.axvline(best, color="C3", lw=0.8, label=rf"best fit {best:.5f}\"")
+    ax.set_xlabel(r"$\theta_E$ [arcsec]")
+    ax.set_ylabel(f"value / dof (dof = {dof})")
+    ax.legend(fontsize=8)
+    _save(fig, path)
+
+
+def plot_mc_histogram(best, theta_true, path, title=None):
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5.0, 3.6))
+    b = np.asarray(best)
+    ax.hist(b, bins=max(10, int(np.sqrt(b.size))), color="C0", alpha=0.8)
+    ax.axvline(theta_true, color="k", ls=":", label="true")
+    for q in np.percentile(b, [16, 50, 84]):
+        ax.axvline(q, color="C3", lw=0.8)
+    ax.set_xlabel(r"best-fit $\theta_E$ [arcsec]")
+    ax.set_ylabel("realisations")
+    ax.set_title(title or f"{b.size} realisations")
+    ax.legend(fontsize=8)
+    _save(fig, path)
