@@ -4,6 +4,8 @@ Angles in arcsec.  The simulator normalises the photon count, so only shapes mat
 """
 
 import jax.numpy as jnp
+import numpy as np
+from scipy.special import gammaincinv
 
 __all__ = ["de_vaucouleurs_core", "sersic", "sersic_bn"]
 
@@ -21,8 +23,13 @@ def de_vaucouleurs_core(px, py, r_e, r_c):
 
 
 def sersic_bn(n):
-    """b_n with Gamma(2n) = 2 gamma(2n, b_n) (half light inside R_e), Ciotti & Bertin
-    (1999) asymptotic series; accurate to < 1e-6 relative for n >= 0.36."""
+    """b_n with Gamma(2n) = 2 gamma(2n, b_n) (half the light inside R_e).
+
+    Exact (scipy's ``gammaincinv``) for a concrete ``n``; for a traced ``n`` the Ciotti &
+    Bertin (1999) asymptotic series (better than 1e-5 relative for n >= 2).
+    """
+    if isinstance(n, (int, float, np.integer, np.floating)):
+        return float(gammaincinv(2.0 * n, 0.5))
     return (
         2.0 * n
         - 1.0 / 3.0

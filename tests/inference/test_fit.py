@@ -1,0 +1,89 @@
+"""Best fit, errors, beta rules, Monte-Carlo campaigns (seeding, checkpoint/resume)."""
+
+import numpy as np
+import pytest
+
+from nsmass.data import ImageData
+from nsmass.errors import InputError, MemoryBudgetError
+from nsmass.inference.beta import evidence_beta, refregier_beta
+from nsmass.inference.fit import LensLikelihood
+from nsmass.inference.montecarlo import CampaignSpec, run_campaign, summarise
+from nsmass.model.grid import PixelGrid
+from nsmass.model.shapelets import ShapeletBasis
+from nsmass.model.simulate import SimulationConfig, mean_counts
+
+SMALL = dict(grid=PixelGrid(31, 31, 0.004), photons=3e6, lens_pix=(2.5, -2.5))
+SMALL_BASIS = ShapeletBasis(0.02, 8)
+
+
+def noise_free(theta_e=0.005, **kw):
+    cfg = SimulationConfig(theta_e=theta_e, **{**SMALL, **kw})
+    mu = np.asarray(mean_counts(cfg))
+    return ImageData(mu, mu + cfg.sky_per_pixel, cfg.grid.pixscale), cfg
+
+
+def test_noise_free_best_fit_recovers_truth():
+    data, cfg = noise_free(0.006)
+    lk = LensLikelihood(data, SMALL_BASIS, cfg.lens_pix)
+    r = lk.best_fit(0.001, 0.012)
+    # only the shapelet truncation biases a noise-free fit: < 1 % here
+    assert r.theta_e == pytest.approx(0.006, rel=0.01)
+    # near-quadratic minimum: curvature error ~ Delta(-2lnL)=1 half-widths
+    assert r.sigma_laplace == pytest.approx(0.5 * (r.err_minus + r.err_plus), rel=0.1)
+    assert r.dof == 31 * 31 - (81 + 1)
+
+
+def test_refregier_rule_paper_value():
+    assert refregier_beta(0.004, 0.284) == pytest.approx(np.sqrt(0.004 * 0.284))  # 0.0337"
+    assert refregier_beta(0.004, 0.284, sig=1) == 0.03  # the paper's "beta = 0.03''"
+
+
+def test_evidence_beta_is_the_scan_maximum():
+    data, cfg = noise_free(0.005)
+    best, tried = evidence_beta(data, cfg.lens_pix, 0.005, n_max=8, bounds=(0.01, 0.05), xatol=1e-3)
+    grid = np.geomspace(0.01, 0.05, 15)
+    vals = [float(LensLikelihood(data, ShapeletBasis(b, 8), cfg.lens_pix, theta_e_max=0.0051).evaluate(0.005).neg2lnl)
+            for b in grid]
+    best_val = float(LensLikelihood(data, ShapeletBasis(best, 8), cfg.lens_pix, theta_e_max=0.0051)
+                     .evaluate(0.005).neg2lnl)
+    assert best_val <= min(vals) + 1e-6 * abs(min(vals)) + 0.5
+
+
+def test_mc_matches_curvature_and_is_seeded(tmp_path):
+    spec = CampaignSpec(sim=SimulationConfig(theta_e=0.006, **SMALL), basis=SMALL_BASIS, bracket=(0.003, 0.009),
+                        variance="model", seed=11)
+    full = run_campaign(spec, 24, batch=8, progress=False)
+    # independent check: the scatter of best fits vs the curvature error of one fit
+    sig = np.median(np.sqrt(2 / full.curvature))
+    s = full.summary()
+    assert s["std"] == pytest.approx(sig, rel=0.45)  # 24 draws: std known to ~15 %, 3 sigma
+    assert s["median"] == pytest.approx(0.006, abs=3 * sig)
+    # resume: 10 done and checkpointed, then 24 -> identical to the uninterrupted run
+    ck = tmp_path / "mc.npz"
+    run_campaign(spec, 10, checkpoint=ck, batch=4, progress=False)
+    resumed = run_campaign(spec, 24, checkpoint=ck, batch=8, progress=False)
+    np.testing.assert_allclose(resumed.best, full.best, rtol=1e-10)
+    other = CampaignSpec(sim=spec.sim, basis=SMALL_BASIS, bracket=(0.003, 0.009), variance="model", seed=12)
+    with pytest.raises(InputError, match="different campaign"):
+        run_campaign(other, 24, checkpoint=ck, progress=False)
+
+
+def test_summary_percentiles():
+    s = summarise(np.arange(101, dtype=float))
+    assert (s["median"], s["err_minus"], s["err_plus"], s["n"]) == (50.0, 34.0, 34.0, 101)
+
+
+def test_lens_and_budget_errors(monkeypatch):
+    data, cfg = noise_free()
+    with pytest.raises(InputError, match="outside"):
+        LensLikelihood(data, SMALL_BASIS, (20.0, 0.5))
+    with pytest.raises(InputError, match="pixel centre"):
+        LensLikelihood(data, SMALL_BASIS, (2.0, -3.0))
+    lk = LensLikelihood(data, SMALL_BASIS, cfg.lens_pix)
+    with pytest.raises(InputError, match="theta_E must be > 0"):
+        lk.evaluate(0.0)
+    with pytest.raises(InputError, match="theta_E must be > 0"):
+        lk.scan([0.001, -0.002])
+    monkeypatch.setenv("NSMASS_MEMORY_BUDGET", "1e6")
+    with pytest.raises(MemoryBudgetError, match="n_max=21"):
+        LensLikelihood(data, ShapeletBasis(0.03, 21), cfg.lens_pix, method="direct")

@@ -1,0 +1,76 @@
+"""Simulator: the paper's set-up numbers, eq. 10 evaluated independently, Poisson
+statistics, surface-brightness conservation, Sersic b_n vs scipy."""
+
+import numpy as np
+import pytest
+from scipy.special import gammaincinv
+
+from nsmass.errors import InputError
+from nsmass.model.core.profiles import sersic, sersic_bn
+from nsmass.model.grid import PixelGrid
+from nsmass.model.simulate import SimulationConfig, SourceProfile, mean_counts, simulate
+
+
+def devauc_numpy(r, re=1.0, rc=0.008):
+    return np.exp(-7.67 * np.sqrt((r / re) ** 2 + (rc / re) ** 2) ** 0.25)
+
+
+def test_paper_setup_numbers():
+    cfg = SimulationConfig()
+    assert cfg.grid.field == pytest.approx((0.284, 0.284))  # paper: 0.284" x 0.284"
+    assert cfg.sky_per_pixel == pytest.approx(12.5 * 3.5e6 / 71**2)
+    lx, ly = cfg.lens_arcsec
+    assert np.hypot(lx, ly) == pytest.approx(0.014, abs=2e-4)  # paper: "a distance of 0.014''"
+    unlensed = SimulationConfig(theta_e=1e-12)
+    assert float(np.sum(mean_counts(unlensed))) == pytest.approx(3.5e6, rel=1e-9)
+
+
+def test_surface_brightness_conservation():
+    """Lensed counts at each pixel = eq. 10 at the ray-traced point (numpy, by hand)."""
+    cfg = SimulationConfig(theta_e=0.01, lens_pix=(2.5, -2.5))
+    mu = np.asarray(mean_counts(cfg))
+    x, y = cfg.grid.coordinates()
+    zx, zy = cfg.lens_arcsec
+    dx, dy = x - zx, y - zy
+    r2 = dx * dx + dy * dy
+    phx, phy = x - 1e-4 * dx / r2, y - 1e-4 * dy / r2
+    norm = 3.5e6 / devauc_numpy(np.hypot(x, y)).sum()
+    np.testing.assert_allclose(mu, norm * devauc_numpy(np.hypot(phx, phy)), rtol=1e-12)
+
+
+def test_poisson_statistics():
+    cfg = SimulationConfig()
+    obs = simulate(cfg, 3)
+    resid = (np.asarray(obs["raw"]) - np.asarray(obs["model"]) - cfg.sky_per_pixel) / np.sqrt(
+        np.asarray(obs["model"]) + cfg.sky_per_pixel)
+    n = resid.size
+    assert abs(resid.mean()) < 4 / np.sqrt(n)  # 4 sigma
+    assert abs(resid.var() - 1) < 4 * np.sqrt(2 / n)
+    np.testing.assert_array_equal(np.asarray(obs["variance"]), np.asarray(obs["raw"]))  # sigma^2 = raw counts
+    np.testing.assert_allclose(np.asarray(obs["image"]), np.asarray(obs["raw"]) - cfg.sky_per_pixel)
+    again = simulate(cfg, 3)
+    np.testing.assert_array_equal(np.asarray(again["raw"]), np.asarray(obs["raw"]))
+
+
+def test_supersampling_converges():
+    base = dict(theta_e=0.005, grid=PixelGrid(21, 21, 0.004))
+    m1 = np.asarray(mean_counts(SimulationConfig(**base, supersample=1)))
+    m5 = np.asarray(mean_counts(SimulationConfig(**base, supersample=5)))
+    m9 = np.asarray(mean_counts(SimulationConfig(**base, supersample=9)))
+    # the pixel average converges as 1/s^2: 5 -> 9 changes far less than 1 -> 5
+    assert np.abs(m9 - m5).max() < 0.5 * np.abs(m5 - m1).max()
+
+
+@pytest.mark.parametrize("n", [0.5, 1.0, 2.5, 4.0, 8.0])
+def test_sersic_bn_vs_scipy(n):
+    assert float(sersic_bn(n)) == pytest.approx(gammaincinv(2 * n, 0.5), rel=1e-5)
+    assert float(sersic(1.0, 0.0, 1.0, n)) == pytest.approx(1.0)  # I(R_e) = 1 by construction
+
+
+def test_bad_config():
+    with pytest.raises(InputError, match="theta_E"):
+        SimulationConfig(theta_e=0.0)
+    with pytest.raises(InputError, match="outside"):
+        SimulationConfig(lens_pix=(40.0, 0.5))
+    with pytest.raises(InputError, match="R_e"):
+        SourceProfile(r_e=-1)
