@@ -47,6 +47,9 @@ __all__ = [
     "assemble_terms",
     "expansion_terms",
     "expansion_marginal",
+    "FixedWeightTables",
+    "fixed_weight_tables",
+    "fixed_weight_neg2lnl",
 ]
 
 
@@ -105,23 +108,31 @@ def _geometry(zx, zy, grid, basis, order, near_idx):
 
 def normal_series(w, zx, zy, *, grid, basis, order, near_idx):
     """``H`` (M+1, K, K): far-field ``L^T W L`` as a power series in theta_E^2.
-    Depends on the weights only, so a fixed variance map needs it once."""
+    Depends on the weights only, so a fixed variance map needs it once.
+
+    ``Ex_p[n, m]`` is symmetric in (n, m), so only the ``n <= m`` pairs are contracted
+    (a quarter of the products), then scattered back to the full (K, K) matrices.
+    """
     fx, fy, vx, vy, far, _, _ = _geometry(zx, zy, grid, basis, order, near_idx)
-    Ex = _pair_factors(fx, order)  # (M+1, n+1, n+1, nx)
-    Ey = _pair_factors(fy, order)  # (M+1, n+1, n+1, ny)
+    nm = basis.n_max
+    iu, ju = np.triu_indices(nm + 1)
+    pos = np.zeros((nm + 1, nm + 1), dtype=int)
+    pos[iu, ju] = np.arange(iu.size)
+    pos[ju, iu] = np.arange(iu.size)
+    Ex = _pair_factors(fx, order)[:, iu, ju, :]  # (M+1, T, nx)
+    Ey = _pair_factors(fy, order)[:, iu, ju, :]  # (M+1, T, ny)
     wf = jnp.where(far, w, 0.0)
     n1, n2 = basis.indices
-    r1, r2, c1, c2 = n1[:, None], n2[:, None], n1[None, :], n2[None, :]
+    g1 = pos[n1[:, None], n1[None, :]]
+    g2 = pos[n2[:, None], n2[None, :]]
     Hs = []
     for m in range(order + 1):
-        Hm = 0.0
+        G = 0.0
         for p in range(m + 1):
             q = m - p
             Wpq = wf * vx**p * vy**q  # (ny, nx)
-            # sum_j Wpq[j, i] Ey_q[b, c, j] -> (i, b, c); then sum_i Ex_p[a, e, i] (.)
-            Q = jnp.einsum("ji,bcj->ibc", Wpq, Ey[q])
-            Hm = Hm + jnp.einsum("aei,ibc->abec", Ex[p], Q)
-        Hs.append((-1.0) ** m * Hm[r1, r2, c1, c2])
+            G = G + Ex[p] @ (Wpq.T @ Ey[q].T)  # (T, nx) @ (nx, T)
+        Hs.append((-1.0) ** m * G[g1, g2])
     return jnp.stack(Hs)
 
 
@@ -189,3 +200,58 @@ def expansion_marginal(terms, theta_e, zx, zy, basis, prior_precision=None):
     A = A + Ln.T @ Lw
     P = P + Lw.T @ terms.near_d
     return solve_normal(A, P, terms.dWd, prior_precision)
+
+
+class FixedWeightTables(NamedTuple):
+    """Factorisations of ``C^-1(theta_E)`` on a theta_E grid for a fixed weight map.
+
+    With the weights fixed, ``C^-1 = L^T W L (+ Lambda)`` does not depend on the data, so
+    one Cholesky factor per grid point serves every noise realisation; a realisation then
+    costs two triangular solves per grid point.
+    """
+
+    thetas: jax.Array  # (J,)
+    chol: jax.Array  # (J, K, K) Cholesky factors of the Jacobi-scaled C^-1
+    scale: jax.Array  # (J, K) Jacobi scaling
+    logdet: jax.Array  # (J,) ln det C^-1 (- ln det Lambda)
+    near_proj: jax.Array  # (J, K, Nn) L_near^T W_near
+    rcond: jax.Array  # (J,)
+
+
+def fixed_weight_tables(H, near_x, near_y, near_w, thetas, zx, zy, basis, prior_precision=None):
+    """Build :class:`FixedWeightTables` (jittable) from the far-field series ``H``."""
+    n1, n2 = basis.indices
+
+    def one(theta_e):
+        s = theta_e * theta_e
+        powers = s ** jnp.arange(H.shape[0], dtype=H.dtype)
+        A = jnp.tensordot(powers, H, axes=1)
+        px, py, at_lens = deflect(near_x, near_y, zx, zy, s)
+        Ln = shapelet_basis(px - basis.cx, py - basis.cy, basis.beta, n1, n2, basis.n_max)
+        Ln = jnp.where(at_lens[:, None], 0.0, Ln)
+        Lw = Ln * near_w[:, None]
+        A = A + Ln.T @ Lw
+        prior_logdet = 0.0
+        if prior_precision is not None:
+            A = A + jnp.diag(prior_precision)
+            prior_logdet = jnp.sum(jnp.log(prior_precision))
+        diag = jnp.diagonal(A)
+        sc = 1.0 / jnp.sqrt(jnp.where(diag > 0, diag, 1.0))
+        chol = jnp.linalg.cholesky(A * sc[:, None] * sc[None, :])
+        cd = jnp.diagonal(chol)
+        rcond = jnp.where(jnp.all(diag > 0) & jnp.all(jnp.isfinite(cd)), (jnp.min(cd) / jnp.max(cd)) ** 2, jnp.nan)
+        logdet = 2 * jnp.sum(jnp.log(cd)) - 2 * jnp.sum(jnp.log(sc)) - prior_logdet
+        return chol, sc, logdet, Lw.T, rcond
+
+    chol, sc, logdet, proj, rcond = jax.lax.map(one, thetas)
+    return FixedWeightTables(thetas, chol, sc, logdet, proj, rcond)
+
+
+def fixed_weight_neg2lnl(tables, P_series, dWd, near_d):
+    """``-2 ln L`` on the table's theta_E grid for one image (flat prior or the table's)."""
+    s = tables.thetas**2
+    powers = s[:, None] ** jnp.arange(P_series.shape[0], dtype=P_series.dtype)[None, :]
+    P = powers @ P_series + tables.near_proj @ near_d  # (J, K)
+    Ps = P * tables.scale
+    u = jax.scipy.linalg.solve_triangular(tables.chol, Ps[..., None], lower=True)[..., 0]
+    return dWd - jnp.sum(u * u, axis=1) + tables.logdet

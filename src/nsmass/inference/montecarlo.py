@@ -13,6 +13,7 @@ theta_E for each -> median and 16/84-percentile errors.
 
 import hashlib
 import json
+from functools import lru_cache
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -25,10 +26,19 @@ from ..errors import InputError
 from ..model.design import lensed_design
 from ..model.shapelets import ShapeletBasis
 from ..model.simulate import SimulationConfig, mean_counts
-from .expansion import assemble_terms, expansion_marginal, near_pixels, near_radius, normal_series
+from .expansion import (
+    assemble_terms,
+    expansion_marginal,
+    fixed_weight_neg2lnl,
+    fixed_weight_tables,
+    near_pixels,
+    near_radius,
+    normal_series,
+    projection_series,
+)
 from .fit import DEFAULT_EPS, DEFAULT_ORDER, validate_lens
 from .marginal import check_conditioning, marginal_likelihood
-from .optimize import minimise_scalar
+from .optimize import minimise_parabolic
 
 __all__ = ["CampaignSpec", "CampaignResult", "run_campaign", "summarise"]
 
@@ -44,8 +54,9 @@ class CampaignSpec:
     method: str = "fast"
     order: int = DEFAULT_ORDER
     eps_max: float = DEFAULT_EPS
-    n_grid: int = 12
-    n_newton: int = 5
+    n_grid: int = 7  # coarse grid of the parabolic minimiser
+    n_iter: int = 4  # successive parabolic steps
+    grid_points: int = 96  # theta_E grid of the fixed-variance tables
     seed: int = 0
 
     def __post_init__(self):
@@ -93,8 +104,30 @@ def summarise(best):
     }
 
 
+def _vertex_on_grid(ts, f):
+    """Minimum of tabulated ``f`` by the parabola through the best point and its
+    neighbours; returns ``(t, f(t), f''(t))``."""
+    i = jnp.clip(jnp.argmin(jnp.where(jnp.isfinite(f), f, jnp.inf)), 1, ts.shape[0] - 2)
+    a, b, c = ts[i - 1], ts[i], ts[i + 1]
+    fa, fb, fc = f[i - 1], f[i], f[i + 1]
+    h = b - a  # uniform grid
+    curv = (fa - 2 * fb + fc) / h**2
+    step = jnp.where(curv > 0, -0.5 * (fc - fa) / (h * jnp.where(curv > 0, curv, 1.0)), 0.0)
+    step = jnp.clip(step, -h, h)
+    return b + step, fb + 0.5 * (fc - fa) / h * step + 0.5 * curv * step**2, curv
+
+
+@lru_cache(maxsize=8)
 def _make_batch_fn(spec):
-    """A jitted function ``keys (B, 2) -> (best, fmin, curvature, rcond)`` for a batch."""
+    """A jitted function ``keys (B, 2) -> (best, fmin, curvature, rcond)`` for a batch.
+
+    Three routes, one optimiser family:
+    * ``method="direct"``: dense design matrix, grid + successive parabolic steps;
+    * ``"fast"`` with ``variance="data"``: far-field series rebuilt per realisation;
+    * ``"fast"`` with ``variance="model"``: C^-1 factorised once on a fine theta_E grid
+      (``grid_points``) and shared by all realisations; the minimum is the parabola
+      through the best grid point and its neighbours.
+    """
     sim, basis = spec.sim, spec.basis
     grid = sim.grid
     zx, zy = sim.lens_arcsec
@@ -102,16 +135,22 @@ def _make_batch_fn(spec):
     sky = sim.sky_per_pixel
     lo, hi = spec.bracket
     fixed_w = 1.0 / (mu + sky)
+    tables = None
 
     if spec.method == "fast":
         r = near_radius(hi, basis.beta, basis.n_max, spec.eps_max, pixscale=grid.pixscale)
         near_idx = tuple(int(i) for i in near_pixels(grid, zx, zy, r))
         kw = dict(grid=grid, basis=basis, order=spec.order, near_idx=near_idx)
-        H_fixed = jax.jit(lambda w: normal_series(w, zx, zy, **kw))(fixed_w) if spec.variance == "model" else None
+        if spec.variance == "model":
+            H = jax.jit(lambda w: normal_series(w, zx, zy, **kw))(fixed_w)
+            t0 = assemble_terms(H, mu, fixed_w, zx, zy, **kw)
+            ts = jnp.linspace(lo, hi, spec.grid_points)
+            tables = jax.jit(lambda: fixed_weight_tables(H, t0.near_x, t0.near_y, t0.near_w, ts, zx, zy, basis))()
+            check_conditioning(tables.rcond, beta=basis.beta, n_max=basis.n_max, pixscale=grid.pixscale,
+                               field=max(grid.field))
 
         def likelihood(d, w):
-            H = H_fixed if H_fixed is not None else normal_series(w, zx, zy, **kw)
-            terms = assemble_terms(H, d, w, zx, zy, **kw)
+            terms = assemble_terms(normal_series(w, zx, zy, **kw), d, w, zx, zy, **kw)
             return lambda t: expansion_marginal(terms, t, zx, zy, basis)
     else:
         x, y = grid.coordinates()
@@ -123,9 +162,15 @@ def _make_batch_fn(spec):
     def one(key):
         raw = jax.random.poisson(key, mu + sky).astype(mu.dtype)
         d = raw - sky
+        if tables is not None:
+            P = projection_series(d, fixed_w, zx, zy, **kw)
+            dn = d.ravel()[np.asarray(near_idx, dtype=int)]
+            f = fixed_weight_neg2lnl(tables, P, jnp.sum(fixed_w * d * d), dn)
+            t, fmin, h = _vertex_on_grid(tables.thetas, f)
+            return t, fmin, h, jnp.min(tables.rcond)
         w = 1.0 / raw if spec.variance == "data" else fixed_w
         fn = likelihood(d, w)
-        t, fmin, h = minimise_scalar(lambda t: fn(t).neg2lnl, lo, hi, spec.n_grid, spec.n_newton)
+        t, fmin, h = minimise_parabolic(lambda t: fn(t).neg2lnl, lo, hi, spec.n_grid, spec.n_iter)
         return t, fmin, h, fn(t).rcond
 
     # lax.map, not vmap: a vmapped Newton loop (while + batched Cholesky) deadlocked

@@ -5,7 +5,7 @@ so speed comparisons between them compare likelihoods, not optimisers."""
 import jax
 import jax.numpy as jnp
 
-__all__ = ["minimise_scalar"]
+__all__ = ["minimise_scalar", "minimise_parabolic"]
 
 
 def minimise_scalar(f, lo, hi, n_grid=12, n_newton=4):
@@ -43,3 +43,55 @@ def minimise_scalar(f, lo, hi, n_grid=12, n_newton=4):
     t, _, _ = jax.lax.fori_loop(0, n_newton, body, (ts[i], a, b))
     _, ht = gh(t)
     return t, f(t), ht
+
+
+def _vertex(a, b, c, fa, fb, fc):
+    """Abscissa of the parabola's vertex through (a,fa), (b,fb), (c,fc)."""
+    num = (b - a) ** 2 * (fb - fc) - (b - c) ** 2 * (fb - fa)
+    den = (b - a) * (fb - fc) - (b - c) * (fb - fa)
+    return b - 0.5 * num / jnp.where(den == 0, 1.0, den), den
+
+
+def minimise_parabolic(f, lo, hi, n_grid=7, n_iter=4, curvature_step=0.25):
+    """Derivative-free bounded minimiser for campaigns (fewer likelihood calls than
+    Newton with autodiff second derivatives, which cost ~12 evaluations each here).
+
+    Grid scan, then ``n_iter`` steps of successive parabolic interpolation inside the
+    bracket around the best grid point; the curvature is a central second difference at
+    ``t +- h`` with ``h = curvature_step x`` the curvature error estimated from the grid.
+    Returns ``(t_best, f(t_best), f''(t_best))``.
+    """
+    ts = jnp.linspace(lo, hi, n_grid)
+    vals = jax.lax.map(f, ts)
+    vals = jnp.where(jnp.isfinite(vals), vals, jnp.inf)
+    i = jnp.clip(jnp.argmin(vals), 1, n_grid - 2)
+    a, b, c = ts[i - 1], ts[i], ts[i + 1]
+    fa, fb, fc = vals[i - 1], vals[i], vals[i + 1]
+
+    def body(_, st):
+        a, b, c, fa, fb, fc = st
+        x, den = _vertex(a, b, c, fa, fb, fc)
+        width = c - a
+        x = jnp.where((den == 0) | ~jnp.isfinite(x), 0.5 * (a + c), x)
+        x = jnp.clip(x, a + 1e-3 * width, c - 1e-3 * width)
+        x = jnp.where(jnp.abs(x - b) < 1e-4 * width, b + 1e-3 * width * jnp.sign(0.5 * (a + c) - b + 1e-30), x)
+        fx = f(x)
+        left = x < b
+        better = fx < fb
+        na = jnp.where(left, jnp.where(better, a, x), jnp.where(better, b, a))
+        nb = jnp.where(better, x, b)
+        nc = jnp.where(left, jnp.where(better, b, c), jnp.where(better, c, x))
+        nfa = jnp.where(left, jnp.where(better, fa, fx), jnp.where(better, fb, fa))
+        nfb = jnp.where(better, fx, fb)
+        nfc = jnp.where(left, jnp.where(better, fb, fc), jnp.where(better, fc, fx))
+        return na, nb, nc, nfa, nfb, nfc
+
+    a, b, c, fa, fb, fc = jax.lax.fori_loop(0, n_iter, body, (a, b, c, fa, fb, fc))
+    # curvature: grid second difference gives a scale, then a central difference at t
+    j = jnp.clip(jnp.argmin(vals), 1, n_grid - 2)
+    dt = ts[1] - ts[0]
+    h_grid = (vals[j + 1] - 2 * vals[j] + vals[j - 1]) / dt**2
+    sig = jnp.sqrt(2.0 / jnp.where(h_grid > 0, h_grid, 2.0 / dt**2))
+    h = jnp.minimum(curvature_step * sig, 0.5 * dt)
+    fp, fm = f(b + h), f(b - h)
+    return b, fb, (fp - 2 * fb + fm) / h**2

@@ -1,0 +1,86 @@
+"""The CLI on tiny settings: contracts (flags, JSON keys, FITS layout) and error exits."""
+
+import json
+
+import numpy as np
+import pytest
+from astropy.io import fits
+
+from nsmass.cli import main
+
+TINY = ["--npix", "21", "--photons", "2e6"]
+
+
+def run_json(capsys, argv):
+    assert main(argv) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_simulate_then_scan(tmp_path, capsys):
+    out = tmp_path / "sim.fits"
+    assert main(["simulate", "--theta-e", "0.005", "--lens-pix", "2.5", "-2.5", "--seed", "1", "--out", str(out)] + TINY) == 0
+    with fits.open(out) as h:
+        assert h["IMAGE"].data.shape == (21, 21) and h["IMAGE"].header["PIXSCALE"] == 0.004
+        assert h[0].header["TRUE_TE"] == 0.005 and "VARIANCE" in h
+        # the paper's noise model: VARIANCE = raw counts = image + sky
+        np.testing.assert_allclose(h["VARIANCE"].data, h["IMAGE"].data + h[0].header["SKYPIX"])
+    capsys.readouterr()
+    res = run_json(capsys, ["scan", str(out), "--lens-pix", "2.5", "-2.5", "--grid", "0.002", "0.01", "5",
+                            "--nmax", "6", "--beta", "0.02", "--json"])
+    assert set(res) >= {"theta_e", "neg2lnl", "chi2", "best"}
+    assert set(res["best"]) >= {"theta_e", "err_minus", "err_plus", "neg2lnl", "chi2", "dof"}
+    assert len(res["theta_e"]) == len(res["neg2lnl"]) == len(res["chi2"]) == 5
+    assert res["best"]["dof"] == 21 * 21 - (49 + 1)
+    # the best fit is the minimum of the curve, not above any scanned point
+    assert res["best"]["neg2lnl"] <= min(res["neg2lnl"]) + 1e-9
+    assert 0.002 <= res["best"]["theta_e"] <= 0.01
+
+
+def test_mc_json_keys(capsys):
+    res = run_json(capsys, ["mc", "--theta-e", "0.006", "--lens-pix", "2.5", "-2.5", "--realizations", "3",
+                            "--seed", "0", "--nmax", "5", "--beta", "0.02", "--json", "--no-progress"] + TINY)
+    assert set(res) >= {"median", "err_minus", "err_plus", "std", "n", "best"}
+    assert res["n"] == 3 and len(res["best"]) == 3
+    assert res["median"] == pytest.approx(float(np.median(res["best"])))
+
+
+@pytest.mark.parametrize(
+    "argv,match",
+    [
+        (["--theta-e", "0.005", "--lens-pix", "40", "0.5"], "outside"),
+        (["--theta-e", "-0.005"], "theta_E must be > 0"),
+        (["--theta-e", "0.005", "--pixscale", "0"], "pixel scale"),
+    ],
+)
+def test_simulate_errors(tmp_path, capsys, argv, match):
+    assert main(["simulate", "--out", str(tmp_path / "x.fits")] + argv + ["--npix", "21"]) == 2
+    assert match in capsys.readouterr().err
+
+
+def test_scan_errors(tmp_path, capsys):
+    out = tmp_path / "sim.fits"
+    main(["simulate", "--theta-e", "0.005", "--out", str(out)] + TINY)
+    base = ["scan", str(out), "--grid", "0.002", "0.01", "5", "--nmax", "5"]
+    cases = [
+        (["--lens-pix", "2.0", "-3.0"], "pixel centre"),
+        (["--lens-pix", "30.5", "0.5"], "outside"),
+        (["--lens-pix", "2.5", "-2.5", "--beta", "0"], "beta must be > 0"),
+        (["--lens-pix", "2.5", "-2.5", "--nmax", "-1"], "n_max"),
+    ]
+    for extra, match in cases:
+        capsys.readouterr()
+        assert main(base + extra) == 2, extra
+        assert match in capsys.readouterr().err
+    capsys.readouterr()
+    assert main(["scan", str(out), "--lens-pix", "2.5", "-2.5", "--grid", "0", "0.01", "5"]) == 2
+    assert "--grid" in capsys.readouterr().err
+
+
+def test_reproduce_table1_tiny(tmp_path, capsys):
+    assert main(["reproduce", "table1", "--out", str(tmp_path), "--realizations", "2", "--no-progress"]) == 0
+    md = (tmp_path / "table1.md").read_text()
+    assert md.count("\n| 0.0") == 4  # four Table 1 rows
+    for f in ("fig1_lensed_image.png", "fig2_chi2.png", "table1.json"):
+        assert (tmp_path / f).stat().st_size > 1000
+    rows = json.loads((tmp_path / "table1.json").read_text())["cases"]
+    assert [r["paper_err"] for r in rows] == [[0.0003, 0.0004], [0.0002, 0.0003], [0.0002, 0.0002], [0.00015, 0.00015]]
