@@ -150,8 +150,12 @@ def cmd_mc(a):
 
 
 def cmd_reproduce(a):
-    from .reproduce import run_table1
+    from .reproduce import run_readings, run_table1
 
+    if a.what == "readings":
+        run_readings(a.out, n=a.realizations, seed=a.seed, progress=not a.no_progress)
+        print((Path(a.out) / "readings.md").read_text())
+        return
     rows, fit = run_table1(a.out, n=a.realizations, seed=a.seed, method=a.method, batch=a.batch,
                            progress=not a.no_progress)
     print((Path(a.out) / "table1.md").read_text())
@@ -212,7 +216,9 @@ def build_parser():
     s.set_defaults(func=cmd_mc)
 
     s = sub.add_parser("reproduce", help="reproduce the paper's results")
-    s.add_argument("what", choices=("table1",), help="table1: Table 1 + Fig. 1 + Fig. 2")
+    s.add_argument("what", choices=("table1", "readings"),
+                   help="table1: Table 1 + Fig. 1 + Fig. 2; readings: the Fig. 1 case's MC error and chi^2 under "
+                        "the plausible readings of the paper's text")
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--realizations", type=int, default=300, help="per case (default: %(default)s)")
     s.add_argument("--seed", type=int, default=0)

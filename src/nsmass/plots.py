@@ -39,7 +39,7 @@ def plot_lensed_image(image, grid, lens_pix, theta_e, path, title=None):
     ax.plot(*lens_pix, "+", color="cyan", ms=6)
     ax.set_xlabel("x [pixel from centre]")
     ax.set_ylabel("y [pixel from centre]")
-    ax.set_title(title or rf"$\theta_E$ = {theta_e:g}\", circle: 2$\theta_E$")
+    ax.set_title(title or rf"$\theta_E$ = {theta_e:g}″, circle radius 2$\theta_E$")
     _save(fig, path)
 
 
@@ -52,9 +52,9 @@ def plot_chi2_curve(thetas, neg2lnl, chi2, dof, path, theta_true=None, best=None
     ax.plot(t, np.asarray(neg2lnl) / dof, "-", label=r"$-2\ln L$ / dof (effective $\chi^2$)")
     ax.plot(t, np.asarray(chi2) / dof, "--", label=r"residual $\chi^2$ / dof")
     if theta_true is not None:
-        ax.axvline(theta_true, color="k", ls=":", label=rf"true $\theta_E$ = {theta_true:g}\"")
+        ax.axvline(theta_true, color="k", ls=":", label=rf"true $\theta_E$ = {theta_true:g}″")
     if best is not None:
-        ax.axvline(best, color="C3", lw=0.8, label=rf"best fit {best:.5f}\"")
+        ax.axvline(best, color="C3", lw=0.8, label=rf"best fit {best:.5f}″")
     ax.set_xlabel(r"$\theta_E$ [arcsec]")
     ax.set_ylabel(f"value / dof (dof = {dof})")
     ax.legend(fontsize=8)

@@ -103,3 +103,97 @@ def run_table1(out, n=300, seed=0, method="fast", batch=8, progress=True, varian
     atomic_write_text(out / "table1.md", md)
     write_json(out / "table1.json", {"cases": rows, "fig1_fit": fit.to_dict(), "n": n, "seed": seed})
     return rows, fit
+
+
+def box_fraction(cfg, n_sub=4, r_max=60.0, n_r=20000):
+    """Fraction of the source's total light (integrated to ``r_max`` R_e) inside the
+    analysis box: needed for the reading 'photons = the whole galaxy's photons'."""
+    from scipy.integrate import quad
+
+    src = cfg.source
+    total = quad(lambda r: 2 * np.pi * r * float(src(np.asarray(r), np.asarray(0.0))), 0, r_max * src.r_e,
+                 limit=400, points=[src.r_c, 0.1, 1.0])[0]
+    g = cfg.grid
+    x, y = g.coordinates(n_sub)
+    box = float(np.asarray(src(x, y)).mean(-1).sum()) * g.pixscale**2
+    return box / total
+
+
+def run_readings(out, n=100, seed=0, progress=True):
+    """MC errors of the Fig. 1 case (theta_E = 0.005", lens (2.5, -2.5)) under the
+    plausible readings of the paper's text, and the chi^2 of one realisation under the
+    readings of 'minimum chi^2 = 6873, reduced 1.5'."""
+    from .inference.montecarlo import CampaignSpec
+    from .model.simulate import SourceProfile
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    case = TABLE1[1]
+    base_sim = SimulationConfig(theta_e=case["theta_e"], lens_pix=case["lens_pix"])
+    f_box = box_fraction(base_sim)
+    bracket = (0.5 * case["theta_e"], 1.5 * case["theta_e"])
+    readings = [
+        ("baseline: realisations ~ Poisson(model + sky), sigma^2 = raw counts, 3.5e6 photons in the box", {}, {}),
+        ("sigma^2 = expected counts (model + sky) instead of raw counts", {}, {"variance": "model"}),
+        (f"3.5e6 = the whole galaxy's photons (box holds {f_box:.3f} of them), sky 12.5x the box's galaxy light",
+         {"photons": 3.5e6 * f_box}, {}),
+        ("simulated with 5x5 pixel supersampling, fitted point-sampled", {"supersample": 5}, {}),
+        ("core radius 1 pixel (R_c = 0.004\") instead of 2", {"source": SourceProfile(r_c=0.004)}, {}),
+        ("minimise the residual chi^2 only (no ln det C^-1 term)", {}, {"objective": "profile"}),
+        ("minimise chi^2 - ln det C^-1 (the printed sign of eq. 6)", {}, {"objective": "printed_sign"}),
+        ("realisations resampled around one observed image: Poisson(its raw counts)", {}, {"around": "observed"}),
+    ]
+    rows = []
+    for k, (label, sim_kw, spec_kw) in enumerate(readings):
+        sim = SimulationConfig(theta_e=case["theta_e"], lens_pix=case["lens_pix"], **sim_kw)
+        spec = CampaignSpec(sim=sim, basis=PAPER_BASIS, bracket=bracket, seed=seed, **spec_kw)
+        res = run_campaign(spec, n, checkpoint=out / "checkpoints" / f"reading{k}.npz", progress=progress,
+                           desc=f"reading {k + 1}/{len(readings)}")
+        s = res.summary()
+        lo, hi = bracket
+        edge = int(np.sum((res.best <= lo * 1.0001) | (res.best >= hi * 0.9999)))
+        rows.append({"reading": label, **s, "at_bracket_edge": edge})
+    chi2_rows = _chi2_readings()
+    md = ["# Readings of Tian & Mao (2012) Sect. 3 (Fig. 1 case: θ_E = 0.005″, lens (2.5, −2.5))\n",
+          f"{n} realisations each, seed {seed}; paper: +0.0003 / −0.0002″.\n",
+          "| reading | median (″) | −/+ (″) | std (″) | fits at bracket edge |", "|---|---|---|---|---|"]
+    for r in rows:
+        md.append(f"| {r['reading']} | {r['median']:.5f} | −{r['err_minus']:.5f} / +{r['err_plus']:.5f} | "
+                  f"{r['std']:.5f} | {r['at_bracket_edge']} |")
+    md += ["", "## χ² of one realisation (seed 1) at its best fit; paper: minimum χ² = 6873, reduced 1.5 (dof 4556)\n",
+           "| reading | residual χ² | χ²/dof | −2lnL (β, arcsec units) |", "|---|---|---|---|"]
+    for r in chi2_rows:
+        md.append(f"| {r['reading']} | {r['chi2']:.0f} | {r['chi2'] / r['dof']:.3f} | {r['neg2lnl']:.0f} |")
+    atomic_write_text(out / "readings.md", "\n".join(md) + "\n")
+    write_json(out / "readings.json", {"mc": rows, "chi2": chi2_rows, "box_fraction": f_box, "n": n, "seed": seed})
+    return rows, chi2_rows
+
+
+def _chi2_readings():
+    from .inference.fit import LensLikelihood as LL
+    from .model.simulate import mean_counts
+
+    case = TABLE1[1]
+    cfg = SimulationConfig(theta_e=case["theta_e"], lens_pix=case["lens_pix"])
+    obs = simulate(cfg, 1)
+    raw = np.asarray(obs["raw"])
+    sky = cfg.sky_per_pixel
+    mu = np.asarray(mean_counts(cfg))
+    ps = cfg.grid.pixscale
+    variants = [
+        ("σ² = raw counts (the paper's text)", raw - sky, raw),
+        ("σ² = expected counts", raw - sky, mu + sky),
+        ("σ² = sky-subtracted counts |d| (galaxy light only)", raw - sky, np.maximum(np.abs(raw - sky), 1.0)),
+        ("σ² = raw counts, sky not subtracted before the fit", raw, raw),
+        ("σ² = raw counts / 1.5 (variance underestimated by 1.5)", raw - sky, raw / 1.5),
+    ]
+    rows = []
+    for label, img, var in variants:
+        lk = LL(ImageData(img, var, ps), PAPER_BASIS, cfg.lens_pix, theta_e_max=0.0075)
+        try:
+            r = lk.best_fit(0.0025, 0.0075, n_grid=8, n_newton=4)
+            rows.append({"reading": label, "chi2": r.chi2, "dof": r.dof, "neg2lnl": r.neg2lnl, "theta_e": r.theta_e})
+        except ArithmeticError as exc:  # pragma: no cover - reported, not hidden
+            rows.append({"reading": label + f" (failed: {exc})", "chi2": float("nan"), "dof": lk.dof,
+                         "neg2lnl": float("nan"), "theta_e": float("nan")})
+    return rows

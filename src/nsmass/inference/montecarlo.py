@@ -43,6 +43,14 @@ from .optimize import minimise_parabolic
 __all__ = ["CampaignSpec", "CampaignResult", "run_campaign", "summarise"]
 
 
+# objective(chi2_part, logdet) where chi2_part = d'Wd - P'CP
+OBJECTIVES = {
+    "marginal": lambda c, ld: c + ld,
+    "profile": lambda c, ld: c,
+    "printed_sign": lambda c, ld: c - ld,
+}
+
+
 @dataclass(frozen=True)
 class CampaignSpec:
     """One Monte-Carlo configuration.  ``bracket``: theta_E search range (arcsec)."""
@@ -57,11 +65,25 @@ class CampaignSpec:
     n_grid: int = 7  # coarse grid of the parabolic minimiser
     n_iter: int = 4  # successive parabolic steps
     grid_points: int = 96  # theta_E grid of the fixed-variance tables
+    # what is minimised: "marginal" = -2 ln L (chi2 + ln det C^-1, the consistent
+    # marginal likelihood); "profile" = residual chi2 only (coefficients maximised, no
+    # Occam term); "printed_sign" = chi2 - ln det C^-1 (the sign of the paper's printed
+    # eq. 6).  The last two exist to test readings of the paper, not for science.
+    objective: str = "marginal"
+    # where realisations are drawn: "model" = Poisson(noise-free model + sky); "observed" =
+    # Poisson(raw counts of one observed image, drawn with ``observed_seed``), i.e. a
+    # parametric bootstrap of a single observation
+    around: str = "model"
+    observed_seed: int = 1
     seed: int = 0
 
     def __post_init__(self):
         if self.variance not in ("data", "model"):
             raise InputError(f"variance must be 'data' or 'model', got {self.variance!r}")
+        if self.objective not in OBJECTIVES:
+            raise InputError(f"objective must be one of {tuple(OBJECTIVES)}, got {self.objective!r}")
+        if self.around not in ("model", "observed"):
+            raise InputError(f"around must be 'model' or 'observed', got {self.around!r}")
         if self.method not in ("fast", "direct"):
             raise InputError(f"method must be 'fast' or 'direct', got {self.method!r}")
         lo, hi = self.bracket
@@ -136,6 +158,11 @@ def _make_batch_fn(spec):
     lo, hi = spec.bracket
     fixed_w = 1.0 / (mu + sky)
     tables = None
+    objective = OBJECTIVES[spec.objective]
+    if spec.around == "observed":
+        lam = jax.random.poisson(jax.random.PRNGKey(spec.observed_seed), mu + sky).astype(mu.dtype)
+    else:
+        lam = mu + sky
 
     if spec.method == "fast":
         r = near_radius(hi, basis.beta, basis.n_max, spec.eps_max, pixscale=grid.pixscale)
@@ -160,17 +187,22 @@ def _make_batch_fn(spec):
             return lambda t: marginal_likelihood(lensed_design(x, y, basis, zx, zy, t), d.ravel(), w.ravel())
 
     def one(key):
-        raw = jax.random.poisson(key, mu + sky).astype(mu.dtype)
+        raw = jax.random.poisson(key, lam).astype(mu.dtype)
         d = raw - sky
         if tables is not None:
             P = projection_series(d, fixed_w, zx, zy, **kw)
             dn = d.ravel()[np.asarray(near_idx, dtype=int)]
             f = fixed_weight_neg2lnl(tables, P, jnp.sum(fixed_w * d * d), dn)
+            f = objective(f - tables.logdet, tables.logdet)
             t, fmin, h = _vertex_on_grid(tables.thetas, f)
             return t, fmin, h, jnp.min(tables.rcond)
         w = 1.0 / raw if spec.variance == "data" else fixed_w
         fn = likelihood(d, w)
-        t, fmin, h = minimise_parabolic(lambda t: fn(t).neg2lnl, lo, hi, spec.n_grid, spec.n_iter)
+        def obj(t):
+            r = fn(t)
+            return objective(r.neg2lnl - r.logdet, r.logdet)
+
+        t, fmin, h = minimise_parabolic(obj, lo, hi, spec.n_grid, spec.n_iter)
         return t, fmin, h, fn(t).rcond
 
     # lax.map, not vmap: a vmapped Newton loop (while + batched Cholesky) deadlocked
