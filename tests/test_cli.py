@@ -84,3 +84,12 @@ def test_reproduce_table1_tiny(tmp_path, capsys):
         assert (tmp_path / f).stat().st_size > 1000
     rows = json.loads((tmp_path / "table1.json").read_text())["cases"]
     assert [r["paper_err"] for r in rows] == [[0.0003, 0.0004], [0.0002, 0.0003], [0.0002, 0.0002], [0.00015, 0.00015]]
+
+
+def test_beta_command(tmp_path, capsys):
+    out = tmp_path / "sim.fits"
+    main(["simulate", "--theta-e", "0.005", "--out", str(out)] + TINY)
+    capsys.readouterr()
+    res = run_json(capsys, ["beta", str(out), "--json"])
+    assert res["refregier"] == pytest.approx(np.sqrt(0.004 * 21 * 0.004))  # sqrt(pixel x field)
+    assert res["refregier_1sig"] == 0.02

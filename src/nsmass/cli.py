@@ -149,6 +149,27 @@ def cmd_mc(a):
               f"(std {s['std']:.6f}, n = {s['n']}, true {cfg.theta_e}); {at_edge} fits at the bracket edge")
 
 
+def cmd_beta(a):
+    from .inference.beta import evidence_beta, refregier_beta
+    from .io import read_fits
+
+    data = read_fits(a.image)
+    g = data.grid
+    rule = refregier_beta(g.pixscale, max(g.field))
+    out = {"refregier": rule, "refregier_1sig": refregier_beta(g.pixscale, max(g.field), sig=1)}
+    if a.theta_e is not None:
+        best, tried = evidence_beta(data, tuple(a.lens_pix), a.theta_e, n_max=a.nmax, kind=a.basis,
+                                    prior_sigma=a.prior_sigma)
+        out.update({"evidence": best, "tried": [[b, v] for b, v in tried]})
+    if a.json:
+        _print_json(out)
+    else:
+        print(f"Refregier rule sqrt(pixel x field) = {rule:.5f} arcsec (1 significant figure: "
+              f"{out['refregier_1sig']:g})")
+        if "evidence" in out:
+            print(f"evidence-maximising beta at theta_E = {a.theta_e} arcsec: {out['evidence']:.5f} arcsec")
+
+
 def cmd_reproduce(a):
     from .reproduce import run_readings, run_table1
 
@@ -214,6 +235,18 @@ def build_parser():
     s.add_argument("--json", action="store_true", help="JSON on stdout")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_mc)
+
+    s = sub.add_parser("beta", help="shapelet scale: Refregier rule and the evidence-maximising beta")
+    s.add_argument("image", help="FITS image in the nsmass layout")
+    s.add_argument("--lens-pix", type=float, nargs=2, default=(2.5, -2.5), metavar=("X", "Y"),
+                   help="lens offset from the central pixel [pixels]")
+    s.add_argument("--theta-e", type=float, default=None,
+                   help="theta_E [arcsec] at which to maximise the evidence (omit: rule only)")
+    s.add_argument("--nmax", type=int, default=21)
+    s.add_argument("--basis", choices=("square", "triangular"), default="square")
+    s.add_argument("--prior-sigma", type=float, default=None)
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=cmd_beta)
 
     s = sub.add_parser("reproduce", help="reproduce the paper's results")
     s.add_argument("what", choices=("table1", "readings"),

@@ -87,3 +87,25 @@ def test_lens_and_budget_errors(monkeypatch):
     monkeypatch.setenv("NSMASS_MEMORY_BUDGET", "1e6")
     with pytest.raises(MemoryBudgetError, match="n_max=21"):
         LensLikelihood(data, ShapeletBasis(0.03, 21), cfg.lens_pix, method="direct")
+
+
+@pytest.mark.parametrize("kw,match", [({"objective": "chi3"}, "objective"), ({"around": "data"}, "around"),
+                                      ({"variance": "raw"}, "variance"), ({"bracket": (0.01, 0.002)}, "bracket")])
+def test_campaign_spec_rejects_bad_options(kw, match):
+    with pytest.raises(InputError, match=match):
+        CampaignSpec(**kw)
+
+
+def test_profile_and_marginal_objectives_agree_on_noise_free_data():
+    """Without noise, every objective's minimum is the model's own best fit; the ln det
+    term only shifts it slightly (a scale set by how ln det C^-1 varies with theta_E)."""
+    from nsmass.inference.montecarlo import _make_batch_fn
+    import jax
+
+    base = dict(sim=SimulationConfig(theta_e=0.006, **SMALL), basis=SMALL_BASIS, bracket=(0.003, 0.009),
+                variance="model")
+    keys = jax.numpy.stack([jax.random.PRNGKey(0)])
+    t_m = float(_make_batch_fn(CampaignSpec(**base))(keys)[0][0])
+    t_p = float(_make_batch_fn(CampaignSpec(**base, objective="profile"))(keys)[0][0])
+    sig = float(np.sqrt(2 / _make_batch_fn(CampaignSpec(**base))(keys)[2][0]))
+    assert abs(t_m - t_p) < 0.5 * sig
