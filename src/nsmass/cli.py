@@ -170,6 +170,135 @@ def cmd_beta(a):
             print(f"evidence-maximising beta at theta_E = {a.theta_e} arcsec: {out['evidence']:.5f} arcsec")
 
 
+def _print_table(t, fmt=None):
+    from astropy.io import ascii
+
+    ascii.write(t, sys.stdout, format="fixed_width_two_line", formats=fmt or {})
+
+
+def cmd_pairs(a):
+    from astropy import units as u
+    from astropy.time import Time
+
+    from .io import atomic_write_text
+    from .survey.crossmatch import find_pairs
+    from .survey.galaxies import read_galaxies
+    from .survey.pulsars import load_pulsars
+
+    radius = u.Quantity(a.radius)
+    horizon = u.Quantity(a.horizon)
+    if radius.unit.physical_type != "angle" or horizon.unit.physical_type != "time":
+        raise NsmassError(f"--radius needs an angle (e.g. 3arcsec) and --horizon a time (e.g. 100yr), "
+                          f"got {a.radius!r}, {a.horizon!r}")
+    gal = read_galaxies(a.galaxies, ra=a.ra_col, dec=a.dec_col, mag=a.mag_col, size=a.size_col, name=a.name_col,
+                        format=a.galaxy_format)
+    psr = load_pulsars(a.psrcat)
+    res = find_pairs(psr, gal, radius=radius, horizon=horizon, epoch=Time(a.epoch))
+    import io as _io
+
+    buf = _io.StringIO()
+    res.write(buf, format="ascii.ecsv")
+    atomic_write_text(a.out, buf.getvalue())
+    fmt = {"sep_now": "%.3f", "sep_min": "%.3f", "t_closest": "%.1f", "epoch_closest": "%.1f"}
+    _print_table(res, fmt)
+    n_ex = int((res["status"] == "existing").sum()) if len(res) else 0
+    print(f"{n_ex} existing and {len(res) - n_ex} promising pair(s) within {radius} over {horizon} "
+          f"({int(res['in_gc'].sum()) if len(res) else 0} with a globular-cluster pulsar); {len(psr)} pulsars, "
+          f"{int(psr['has_pm'].sum())} with proper motions; written to {a.out}", file=sys.stderr)
+
+
+def cmd_swept_area(a):
+    import numpy as np
+
+    from .survey.probability import expected_galaxies, galaxy_density, swept_area
+
+    if a.paper:
+        area = a.area if a.area is not None else 26.51
+        density = 115.0
+        out = {"area_arcsec2": area, "density_per_arcmin2": density,
+               "expected_galaxies": expected_galaxies(area, density), "inputs": "paper"}
+    else:
+        from .survey.pulsars import load_pulsars
+
+        psr = load_pulsars(a.psrcat)
+        pm = np.hypot(np.asarray(psr["pmra"], float), np.asarray(psr["pmdec"], float))
+        te = None if a.per_pulsar else a.theta_e
+        area, skipped = swept_area(pm, a.years, theta_e=te, dist_kpc=np.asarray(psr["dist"], float),
+                                   mass_msun=a.mass)
+        density = galaxy_density(a.mag_limit, band=a.band)
+        out = {"area_arcsec2": area, "density_per_arcmin2": density,
+               "expected_galaxies": expected_galaxies(area, density), "n_pulsars": len(psr),
+               "n_with_pm": int(psr["has_pm"].sum()), "skipped_no_distance": skipped, "years": a.years,
+               "theta_e": te, "mag_limit": a.mag_limit, "band": a.band}
+    if a.json:
+        _print_json(out)
+    else:
+        for k, v in out.items():
+            print(f"{k:>22}: {v}")
+
+
+def _exptime_args(p):
+    p.add_argument("--mag-j", type=float, required=True, help="galaxy J magnitude")
+    p.add_argument("--telescope", default="tmt", help="preset: tmt, elt, gmt, keck, jwst (default: %(default)s)")
+    p.add_argument("--diameter", type=float, default=None, help="override the diameter [m]")
+    p.add_argument("--obscuration", type=float, default=None, help="override the linear central obscuration")
+    p.add_argument("--throughput", type=float, default=None, help="override the throughput (paper: 0.3)")
+    p.add_argument("--box", type=float, default=0.284, help="analysis box side [arcsec] (default: %(default)s)")
+    p.add_argument("--sky-mag", type=float, default=16.75,
+                   help="sky surface brightness [J mag/arcsec^2] (paper, Mauna Kea: %(default)s)")
+
+
+def _exptime(a):
+    from .survey.exptime import box_fraction, get_telescope, sky_ratio
+
+    tel = get_telescope(a.telescope, diameter_m=a.diameter, obscuration=a.obscuration, throughput=a.throughput)
+    return tel, box_fraction(a.box), sky_ratio(a.mag_j, a.sky_mag, a.box)
+
+
+def cmd_exptime(a):
+    from .survey.exptime import exposure_time
+
+    tel, f, ratio = _exptime(a)
+    t = exposure_time(a.mag_j, a.photons, tel, box_arcsec=a.box)
+    out = {"telescope": tel.name, "area_m2": tel.area_m2, "throughput": tel.throughput, "mag_j": a.mag_j,
+           "photons": a.photons, "box_arcsec": a.box, "box_fraction": f, "sky_ratio": ratio,
+           "seconds": t, "hours": t / 3600}
+    if a.json:
+        _print_json(out)
+    else:
+        print(f"{tel.name}: {a.photons:.3g} galaxy photons in the {a.box}\" box at J = {a.mag_j} take "
+              f"{t / 3600:.2f} h ({f:.3f} of the light in the box; sky/galaxy = {ratio:.2f})")
+
+
+def cmd_forecast(a):
+    from .inference.montecarlo import CampaignSpec, run_campaign
+    from .model.grid import PixelGrid
+    from .model.shapelets import ShapeletBasis
+    from .model.simulate import SimulationConfig
+    from .survey.exptime import photons_in_time
+
+    if not a.hours > 0:
+        raise NsmassError(f"--hours must be > 0, got {a.hours}")
+    tel, f, ratio = _exptime(a)
+    npix = int(round(a.box / a.pixscale))
+    npix += 1 - npix % 2
+    photons = photons_in_time(a.mag_j, a.hours * 3600, tel, box_arcsec=a.box)
+    cfg = SimulationConfig(theta_e=a.theta_e, lens_pix=tuple(a.lens_pix), grid=PixelGrid(npix, npix, a.pixscale),
+                           photons=photons, sky_ratio=ratio)
+    spec = CampaignSpec(sim=cfg, basis=ShapeletBasis(a.beta, a.nmax), bracket=(0.5 * a.theta_e, 1.5 * a.theta_e),
+                        variance="data", seed=a.seed)
+    res = run_campaign(spec, a.realizations, progress=not a.no_progress, desc="forecast")
+    s = res.summary()
+    out = {**s, "photons": photons, "sky_ratio": ratio, "hours": a.hours, "telescope": tel.name,
+           "theta_e_true": a.theta_e, "frac_error": 0.5 * (s["err_minus"] + s["err_plus"]) / a.theta_e}
+    if a.json:
+        _print_json(out)
+    else:
+        print(f"{a.hours} h on {tel.name} at J = {a.mag_j}: {photons:.3g} galaxy photons in the box, sky {ratio:.2f}x; "
+              f"theta_E = {s['median']:.5f} -{s['err_minus']:.5f} +{s['err_plus']:.5f} arcsec "
+              f"({100 * out['frac_error']:.1f} %, mass {200 * out['frac_error']:.1f} %), {s['n']} realisations")
+
+
 def cmd_reproduce(a):
     from .reproduce import run_readings, run_table1
 
@@ -247,6 +376,54 @@ def build_parser():
     s.add_argument("--prior-sigma", type=float, default=None)
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_beta)
+
+    s = sub.add_parser("pairs", help="pulsar x galaxy cross-match: existing and promising pairs (ECSV)")
+    s.add_argument("--galaxies", required=True, help="galaxy catalogue (FITS, VOTable, ECSV, CSV)")
+    s.add_argument("--psrcat", default=None, help="local psrcat.db (default: psrqpy's online download)")
+    s.add_argument("--radius", default="3arcsec", help="pair radius (default: %(default)s)")
+    s.add_argument("--horizon", default="100yr", help="look-ahead for promising pairs (default: %(default)s)")
+    s.add_argument("--epoch", default="J2000", help="galaxy catalogue epoch (default: %(default)s)")
+    s.add_argument("--ra-col", default="ra", help="RA column [deg] (default: %(default)s)")
+    s.add_argument("--dec-col", default="dec", help="Dec column [deg] (default: %(default)s)")
+    s.add_argument("--mag-col", default=None)
+    s.add_argument("--size-col", default=None)
+    s.add_argument("--name-col", default=None)
+    s.add_argument("--galaxy-format", default=None, help="astropy table format if not guessed")
+    s.add_argument("--out", default="pairs.ecsv")
+    s.set_defaults(func=cmd_pairs)
+
+    s = sub.add_parser("swept-area", help="sky area swept by the pulsars and the expected number of galaxies")
+    s.add_argument("--psrcat", default=None, help="local psrcat.db (default: online)")
+    s.add_argument("--years", type=float, default=15.0, help="time span [yr] (paper: %(default)s)")
+    s.add_argument("--theta-e", type=float, default=0.01, help="fixed theta_E [arcsec] (paper: %(default)s)")
+    s.add_argument("--per-pulsar", action="store_true", help="theta_E per pulsar from DIST and --mass instead")
+    s.add_argument("--mass", type=float, default=1.4, help="assumed mass [Msun] with --per-pulsar")
+    s.add_argument("--mag-limit", type=float, default=24.48, help="survey limit (paper: J = %(default)s)")
+    s.add_argument("--band", choices=("J", "K"), default="J")
+    s.add_argument("--paper", action="store_true", help="use the paper's inputs (26.51 arcsec^2, 115 arcmin^-2)")
+    s.add_argument("--area", type=float, default=None, help="with --paper: area [arcsec^2]")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=cmd_swept_area)
+
+    s = sub.add_parser("exptime", help="time to collect a galaxy photon count in the analysis box")
+    _exptime_args(s)
+    s.add_argument("--photons", type=float, default=1.4e8, help="target galaxy photons in the box (paper: %(default)s)")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=cmd_exptime)
+
+    s = sub.add_parser("forecast", help="MC theta_E error for a galaxy magnitude and an exposure time")
+    _exptime_args(s)
+    s.add_argument("--hours", type=float, required=True, help="exposure [h]")
+    s.add_argument("--theta-e", type=float, default=0.005, help="true theta_E [arcsec] (default: %(default)s)")
+    s.add_argument("--lens-pix", type=float, nargs=2, default=(2.5, -2.5), metavar=("X", "Y"))
+    s.add_argument("--pixscale", type=float, default=0.004)
+    s.add_argument("--beta", type=float, default=0.03)
+    s.add_argument("--nmax", type=int, default=21)
+    s.add_argument("--realizations", type=int, default=100)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--json", action="store_true")
+    s.add_argument("--no-progress", action="store_true")
+    s.set_defaults(func=cmd_forecast)
 
     s = sub.add_parser("reproduce", help="reproduce the paper's results")
     s.add_argument("what", choices=("table1", "readings"),

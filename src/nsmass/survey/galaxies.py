@@ -1,0 +1,82 @@
+"""Galaxy catalogues: any table astropy reads (FITS, VOTable, ECSV, CSV) with
+configurable column names, and a thin online path through astroquery (2MASS XSC from
+VizieR ``VII/233``)."""
+
+from pathlib import Path
+
+import numpy as np
+from astropy import units as u
+from astropy.table import Table
+
+from ..errors import InputError
+
+__all__ = ["read_galaxies", "vizier_2mass_xsc_query", "query_2mass_xsc"]
+
+TWO_MASS_XSC = "VII/233/xsc"
+
+
+def read_galaxies(path, ra="ra", dec="dec", mag=None, size=None, name=None, format=None):
+    """Read a galaxy catalogue; returns a Table with ``name``, ``ra``, ``dec`` (deg) and
+    ``mag``/``size`` (arcsec) where those columns are named."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"no galaxy catalogue at {path}")
+    try:
+        t = Table.read(path, format=format) if format else Table.read(path)
+    except Exception as exc:
+        raise InputError(f"{path} could not be read as a table ({exc}); pass --galaxy-format") from exc
+    want = {"ra": ra, "dec": dec, "mag": mag, "size": size, "name": name}
+    missing = [f"{k}={v!r}" for k, v in want.items() if v is not None and v not in t.colnames]
+    if missing:
+        raise InputError(f"galaxy catalogue {path.name} has no column(s) {', '.join(missing)}; "
+                         f"it has: {', '.join(t.colnames)} (set --ra-col/--dec-col/--mag-col/--size-col)")
+    out = Table()
+    out["name"] = [str(v) for v in t[name]] if name else [f"gal{i}" for i in range(len(t))]
+    r = np.asarray(t[ra], float)
+    d = np.asarray(t[dec], float)
+    if not (np.all(np.isfinite(r)) and np.all(np.isfinite(d))):
+        raise InputError("galaxy coordinates contain non-finite values")
+    if np.any((r < 0) | (r >= 360)) or np.any(np.abs(d) > 90):
+        raise InputError("galaxy coordinates out of range: need 0 <= RA < 360 deg and |Dec| <= 90 deg")
+    out["ra"] = r * u.deg
+    out["dec"] = d * u.deg
+    if mag:
+        out["mag"] = np.asarray(t[mag], float)
+    if size:
+        out["size"] = np.asarray(t[size], float) * u.arcsec
+    return out
+
+
+def vizier_2mass_xsc_query(ra_deg, dec_deg, radius_arcsec, row_limit=-1):
+    """Arguments for ``astroquery.vizier.Vizier`` to fetch 2MASS XSC sources (VII/233)
+    around a position: built separately so they are testable without the network."""
+    if not (0 <= ra_deg < 360 and -90 <= dec_deg <= 90):
+        raise InputError(f"position out of range: RA {ra_deg}, Dec {dec_deg} deg")
+    if not radius_arcsec > 0:
+        raise InputError(f"radius must be > 0 arcsec, got {radius_arcsec}")
+    return {
+        "catalog": TWO_MASS_XSC,
+        "columns": ["2MASX", "RAJ2000", "DEJ2000", "Jmag", "Kmag", "r.ext"],
+        "row_limit": int(row_limit),
+        "center": (float(ra_deg), float(dec_deg)),
+        "radius_arcsec": float(radius_arcsec),
+    }
+
+
+def query_2mass_xsc(ra_deg, dec_deg, radius_arcsec):  # pragma: no cover - needs the network
+    """2MASS XSC around a position from VizieR, as a :func:`read_galaxies`-style table."""
+    from astropy.coordinates import SkyCoord
+    from astroquery.vizier import Vizier
+
+    q = vizier_2mass_xsc_query(ra_deg, dec_deg, radius_arcsec)
+    v = Vizier(columns=q["columns"], row_limit=q["row_limit"])
+    res = v.query_region(SkyCoord(*q["center"], unit="deg"), radius=q["radius_arcsec"] * u.arcsec,
+                         catalog=q["catalog"])
+    t = res[0] if len(res) else Table(names=q["columns"])
+    out = Table()
+    out["name"] = [str(v) for v in t["2MASX"]]
+    out["ra"] = np.asarray(t["RAJ2000"], float) * u.deg
+    out["dec"] = np.asarray(t["DEJ2000"], float) * u.deg
+    out["mag"] = np.asarray(t["Jmag"], float)
+    out["size"] = np.asarray(t["r.ext"], float) * u.arcsec
+    return out

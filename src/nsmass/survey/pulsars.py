@@ -1,0 +1,83 @@
+"""Pulsars from the ATNF catalogue (Manchester et al. 2005) through psrqpy.
+
+Online by default (psrqpy downloads and caches the catalogue), or offline from a local
+``psrcat.db`` (``loadfromdb``).  Returns an astropy Table with uniform columns:
+``name``, ``ra``, ``dec`` (deg, ICRS), ``pmra`` (mu_alpha cos delta) and ``pmdec``
+(mas/yr, NaN where unknown), ``has_pm``, ``posepoch`` (MJD), ``dist`` (kpc), ``assoc``,
+``in_gc`` (globular-cluster association).
+"""
+
+from pathlib import Path
+
+import numpy as np
+from astropy.coordinates import SkyCoord
+from astropy.table import Table
+from astropy import units as u
+
+from ..errors import InputError
+
+__all__ = ["load_pulsars", "pulsar_table", "PARAMS"]
+
+PARAMS = ["PSRJ", "RAJ", "DECJ", "PMRA", "PMDEC", "POSEPOCH", "DIST", "ASSOC"]
+
+
+def _col(t, name, fill=np.nan):
+    if name not in t.colnames:
+        return np.full(len(t), fill)
+    c = t[name]
+    if hasattr(c, "filled"):
+        c = c.filled(fill)
+    try:
+        return np.asarray(c, dtype=float)
+    except (TypeError, ValueError):
+        return np.array([fill if (v is None or str(v) in ("", "--", "nan")) else v for v in c], dtype=float)
+
+
+def pulsar_table(raw):
+    """Normalise a psrqpy/psrcat table (columns PSRJ, RAJ, DECJ, ...) to nsmass columns."""
+    for need in ("PSRJ", "RAJ", "DECJ"):
+        if need not in raw.colnames:
+            raise InputError(f"pulsar table lacks column {need} (has: {', '.join(raw.colnames)})")
+    ra = [str(v) for v in raw["RAJ"]]
+    dec = [str(v) for v in raw["DECJ"]]
+    try:
+        c = SkyCoord(ra, dec, unit=(u.hourangle, u.deg), frame="icrs")
+    except ValueError as exc:
+        raise InputError(f"unparseable pulsar coordinates: {exc}") from exc
+    out = Table()
+    out["name"] = [str(v) for v in raw["PSRJ"]]
+    out["ra"] = c.ra.deg
+    out["dec"] = c.dec.deg
+    out["pmra"] = _col(raw, "PMRA")
+    out["pmdec"] = _col(raw, "PMDEC")
+    out["has_pm"] = np.isfinite(out["pmra"]) & np.isfinite(out["pmdec"])
+    out["posepoch"] = _col(raw, "POSEPOCH")
+    out["dist"] = _col(raw, "DIST")
+    assoc = [str(v) if "ASSOC" in raw.colnames else "" for v in (raw["ASSOC"] if "ASSOC" in raw.colnames else out["name"])]
+    assoc = [a if a not in ("--", "nan", "None") else "" for a in assoc]
+    out["assoc"] = assoc
+    out["in_gc"] = np.array(["GC" in a for a in assoc], bool)
+    out["ra"].unit = out["dec"].unit = u.deg
+    out["pmra"].unit = out["pmdec"].unit = u.mas / u.yr
+    out["dist"].unit = u.kpc
+    return out
+
+
+def load_pulsars(psrcat=None):
+    """The ATNF catalogue: from ``psrcat`` (a local psrcat.db path) or online via psrqpy."""
+    from psrqpy import QueryATNF
+
+    if psrcat is not None:
+        path = Path(psrcat)
+        if not path.exists():
+            raise InputError(f"no psrcat database at {path}")
+        try:
+            q = QueryATNF(params=PARAMS, loadfromdb=str(path))
+            raw = q.table
+        except Exception as exc:  # psrqpy raises bare Exceptions on bad files
+            raise InputError(f"{path} could not be read as a psrcat database: {exc}") from exc
+        if len(raw) == 0 or "PSRJ" not in raw.colnames:
+            raise InputError(f"{path} could not be read as a psrcat database: no pulsars found")
+    else:  # pragma: no cover - needs the network
+        raw = QueryATNF(params=PARAMS).table
+    return pulsar_table(raw)

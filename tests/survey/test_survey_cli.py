@@ -1,0 +1,56 @@
+"""The survey commands on a small psrcat fixture of our own (tests/survey/data)."""
+
+import json
+from pathlib import Path
+
+import pytest
+from astropy.table import Table
+
+from nsmass.cli import main
+
+DATA = Path(__file__).parent / "data"
+
+
+def test_pairs_command(tmp_path, capsys):
+    gal = tmp_path / "gal.csv"
+    Table({"RA": [200.0, 202.5, 10.0], "DEC": [10.0, 10.0, -5.0], "ID": ["g1", "g2", "g3"],
+           "J": [19.5, 20.0, 18.0]}).write(gal)
+    out = tmp_path / "pairs.ecsv"
+    assert main(["pairs", "--galaxies", str(gal), "--psrcat", str(DATA / "mini_psrcat.db"), "--ra-col", "RA",
+                 "--dec-col", "DEC", "--name-col", "ID", "--mag-col", "J", "--out", str(out)]) == 0
+    t = Table.read(out, format="ascii.ecsv")
+    rows = {r["galaxy"]: r for r in t}
+    assert set(rows) == {"g1", "g2"}
+    assert rows["g2"]["status"] == "existing" and rows["g2"]["in_gc"] and rows["g2"]["sep_now"] == pytest.approx(1.0, abs=0.01)
+    # 20" east, moving west at 0.5"/yr: closest approach after 40 yr
+    assert rows["g1"]["status"] == "promising" and rows["g1"]["t_closest"] == pytest.approx(40.0, rel=1e-3)
+    assert "existing" in capsys.readouterr().out
+    assert main(["pairs", "--galaxies", str(gal), "--psrcat", str(DATA / "mini_psrcat.db"), "--out",
+                 str(out)]) == 2
+    assert "no column" in capsys.readouterr().err
+    assert main(["pairs", "--galaxies", str(gal), "--psrcat", str(tmp_path / "none.db"), "--ra-col", "RA",
+                 "--dec-col", "DEC", "--out", str(out)]) == 2
+
+
+def test_exptime_and_swept_area(capsys):
+    assert main(["exptime", "--mag-j", "19.496", "--photons", "1.4e8", "--box", "0.28", "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["hours"] == pytest.approx(20.8, rel=0.05)  # paper Table 4
+    assert main(["exptime", "--mag-j", "20", "--telescope", "hubble2"]) == 2
+    assert "unknown telescope" in capsys.readouterr().err
+    assert main(["exptime", "--mag-j", "20", "--photons", "-5"]) == 2
+    capsys.readouterr()
+    assert main(["swept-area", "--paper", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["expected_galaxies"] == pytest.approx(0.85, abs=0.005)
+    assert main(["swept-area", "--psrcat", str(DATA / "mini_psrcat.db"), "--years", "10", "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    # (500 + 10 default) mas/yr x 10 yr x 10 x 0.01"
+    assert r["area_arcsec2"] == pytest.approx(0.510 * 10 * 0.1)
+
+
+def test_forecast_tiny(capsys):
+    assert main(["forecast", "--mag-j", "18", "--hours", "2", "--box", "0.084", "--nmax", "6", "--beta", "0.02",
+                 "--theta-e", "0.006", "--realizations", "3", "--json", "--no-progress"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["n"] == 3 and r["photons"] > 0 and r["sky_ratio"] > 0
+    assert main(["forecast", "--mag-j", "18", "--hours", "-1"]) == 2
