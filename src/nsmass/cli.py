@@ -262,12 +262,14 @@ def cmd_exptime(a):
     t = exposure_time(a.mag_j, a.photons, tel, box_arcsec=a.box)
     out = {"telescope": tel.name, "area_m2": tel.area_m2, "throughput": tel.throughput, "mag_j": a.mag_j,
            "photons": a.photons, "box_arcsec": a.box, "box_fraction": f, "sky_ratio": ratio,
-           "seconds": t, "hours": t / 3600}
+           "seconds": t, "hours": t / 3600,
+           "simulate_args": f"--photons {a.photons:.4g} --sky-ratio {ratio:.4g}"}
     if a.json:
         _print_json(out)
     else:
         print(f"{tel.name}: {a.photons:.3g} galaxy photons in the {a.box}\" box at J = {a.mag_j} take "
               f"{t / 3600:.2f} h ({f:.3f} of the light in the box; sky/galaxy = {ratio:.2f})")
+        print(f"simulate it: nsmass simulate {out['simulate_args']} --theta-e 0.005 --out sim.fits")
 
 
 def cmd_forecast(a):

@@ -10,7 +10,7 @@ from astropy.time import Time
 
 from nsmass.errors import InputError
 from nsmass.survey.crossmatch import closest_approach, find_pairs, propagate
-from nsmass.survey.galaxies import read_galaxies, vizier_2mass_xsc_query
+from nsmass.survey.galaxies import read_galaxies, sdss_galaxy_sql, vizier_2mass_xsc_query
 from nsmass.survey.paper import check_paper_pairs
 from nsmass.survey.pulsars import load_pulsars
 
@@ -95,6 +95,8 @@ def test_galaxy_catalogue_errors(tmp_path):
     assert q["catalog"] == "VII/233/xsc" and q["radius_arcsec"] == 30.0 and "Jmag" in q["columns"]
     with pytest.raises(InputError):
         vizier_2mass_xsc_query(400.0, 2.0, 30.0)
+    sql = sdss_galaxy_sql(189.5966, 21.8698, 3.0)
+    assert "fGetNearbyObjEq(189.5966000, 21.8698000, 0.050000)" in sql and "p.type = 3" in sql
 
 
 def test_psrcat_159(shared_dir):

@@ -10,7 +10,7 @@ from astropy.table import Table
 
 from ..errors import InputError
 
-__all__ = ["read_galaxies", "vizier_2mass_xsc_query", "query_2mass_xsc"]
+__all__ = ["read_galaxies", "vizier_2mass_xsc_query", "query_2mass_xsc", "sdss_galaxy_sql", "query_sdss_galaxies"]
 
 TWO_MASS_XSC = "VII/233/xsc"
 
@@ -79,4 +79,36 @@ def query_2mass_xsc(ra_deg, dec_deg, radius_arcsec):  # pragma: no cover - needs
     out["dec"] = np.asarray(t["DEJ2000"], float) * u.deg
     out["mag"] = np.asarray(t["Jmag"], float)
     out["size"] = np.asarray(t["r.ext"], float) * u.arcsec
+    return out
+
+
+def sdss_galaxy_sql(ra_deg, dec_deg, radius_arcsec, r_max=23.5):
+    """SQL for ``astroquery.sdss.SDSS.query_sql``: SDSS photometric galaxies (type 3)
+    within ``radius_arcsec`` of a position, brighter than ``r_max`` -- built separately so
+    it is testable without the network."""
+    if not (0 <= ra_deg < 360 and -90 <= dec_deg <= 90):
+        raise InputError(f"position out of range: RA {ra_deg}, Dec {dec_deg} deg")
+    if not radius_arcsec > 0:
+        raise InputError(f"radius must be > 0 arcsec, got {radius_arcsec}")
+    return (
+        "SELECT p.objID, p.ra, p.dec, p.r, p.petroR50_r "
+        f"FROM dbo.fGetNearbyObjEq({float(ra_deg):.7f}, {float(dec_deg):.7f}, {float(radius_arcsec) / 60.0:.6f}) AS n "
+        "JOIN PhotoObj AS p ON n.objID = p.objID "
+        f"WHERE p.type = 3 AND p.r < {float(r_max):.2f}"
+    )
+
+
+def query_sdss_galaxies(ra_deg, dec_deg, radius_arcsec, r_max=23.5):  # pragma: no cover - network
+    """SDSS galaxies around a position, as a :func:`read_galaxies`-style table."""
+    from astroquery.sdss import SDSS
+
+    t = SDSS.query_sql(sdss_galaxy_sql(ra_deg, dec_deg, radius_arcsec, r_max))
+    out = Table()
+    if t is None:
+        return Table(names=["name", "ra", "dec", "mag", "size"])
+    out["name"] = [str(v) for v in t["objID"]]
+    out["ra"] = np.asarray(t["ra"], float) * u.deg
+    out["dec"] = np.asarray(t["dec"], float) * u.deg
+    out["mag"] = np.asarray(t["r"], float)
+    out["size"] = np.asarray(t["petroR50_r"], float) * u.arcsec
     return out

@@ -7,6 +7,7 @@ Online by default (psrqpy downloads and caches the catalogue), or offline from a
 ``in_gc`` (globular-cluster association).
 """
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -72,8 +73,11 @@ def load_pulsars(psrcat=None):
         if not path.exists():
             raise InputError(f"no psrcat database at {path}")
         try:
-            q = QueryATNF(params=PARAMS, loadfromdb=str(path))
-            raw = q.table
+            with warnings.catch_warnings():
+                # psrqpy 1.3 calls a pandas API that pandas 3 deprecates; not ours to fix
+                warnings.filterwarnings("ignore", message=".*inplace keyword.*")
+                q = QueryATNF(params=PARAMS, loadfromdb=str(path))
+                raw = q.table
         except Exception as exc:  # psrqpy raises bare Exceptions on bad files
             raise InputError(f"{path} could not be read as a psrcat database: {exc}") from exc
         if len(raw) == 0 or "PSRJ" not in raw.colnames:
