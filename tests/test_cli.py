@@ -93,3 +93,20 @@ def test_beta_command(tmp_path, capsys):
     res = run_json(capsys, ["beta", str(out), "--json"])
     assert res["refregier"] == pytest.approx(np.sqrt(0.004 * 21 * 0.004))  # sqrt(pixel x field)
     assert res["refregier_1sig"] == 0.02
+
+
+def test_simulate_sersic_n1_is_exponential(tmp_path):
+    """--profile sersic --sersic-n 1 without a core: the noise-free counts fall off as
+    exp(-b_1 r/R_e), b_1 = 1.678 (scipy: gammaincinv(2, 0.5))."""
+    from scipy.special import gammaincinv
+
+    from nsmass.model.grid import PixelGrid
+    from nsmass.model.simulate import SimulationConfig, SourceProfile, mean_counts
+
+    cfg = SimulationConfig(theta_e=1e-9, lens_pix=(0.5, 0.5), grid=PixelGrid(21, 21, 0.004),
+                           source=SourceProfile("sersic", r_e=0.05, r_c=0.0, n=1.0))
+    mu = np.asarray(mean_counts(cfg))
+    ratio = mu[10, 15] / mu[10, 20]  # x = 0.02" and 0.04" on the centre row
+    assert ratio == pytest.approx(np.exp(gammaincinv(2, 0.5) * 0.02 / 0.05), rel=1e-9)
+    assert main(["simulate", "--theta-e", "0.005", "--profile", "sersic", "--sersic-n", "1.5", "--out",
+                 str(tmp_path / "s.fits")] + TINY) == 0

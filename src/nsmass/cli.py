@@ -30,6 +30,10 @@ def _add_sim_args(p, theta_required=True):
     p.add_argument("--r-c", type=float, default=None,
                    help="core radius [arcsec] (default: 2 pixels = 0.008 arcsec, the paper's)")
     p.add_argument("--supersample", type=int, default=1, help="sub-pixels per axis when simulating (default 1)")
+    p.add_argument("--profile", choices=("devauc_core", "sersic"), default="devauc_core",
+                   help="source: the paper's cored de Vaucouleurs (eq. 10) or a general Sersic (default: %(default)s)")
+    p.add_argument("--sersic-n", type=float, default=4.0, help="Sersic index with --profile sersic")
+    p.add_argument("--axis-ratio", type=float, default=1.0, help="Sersic axis ratio q (0 < q <= 1)")
 
 
 def _sim_config(a):
@@ -39,7 +43,8 @@ def _sim_config(a):
     grid = PixelGrid(a.npix, a.npix, a.pixscale)
     r_c = 2 * a.pixscale if a.r_c is None else a.r_c
     return SimulationConfig(theta_e=a.theta_e, lens_pix=tuple(a.lens_pix), grid=grid,
-                            source=SourceProfile("devauc_core", r_e=a.r_e, r_c=r_c), photons=a.photons,
+                            source=SourceProfile(a.profile, r_e=a.r_e, r_c=r_c, n=a.sersic_n, q=a.axis_ratio),
+                            photons=a.photons,
                             sky_ratio=a.sky_ratio, supersample=a.supersample)
 
 
