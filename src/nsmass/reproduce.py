@@ -18,6 +18,7 @@ from .io import atomic_write_text, write_json
 from .model.shapelets import ShapeletBasis
 from .model.simulate import SimulationConfig, simulate
 from .plots import plot_chi2_curve, plot_lensed_image, plot_mc_histogram
+from .survey.exptime import box_fraction
 
 __all__ = ["TABLE1", "run_table1", "figure_case", "table1_markdown"]
 
@@ -105,20 +106,6 @@ def run_table1(out, n=300, seed=0, method="fast", batch=8, progress=True, varian
     return rows, fit
 
 
-def box_fraction(cfg, n_sub=4, r_max=60.0, n_r=20000):
-    """Fraction of the source's total light (integrated to ``r_max`` R_e) inside the
-    analysis box: needed for the reading 'photons = the whole galaxy's photons'."""
-    from scipy.integrate import quad
-
-    src = cfg.source
-    total = quad(lambda r: 2 * np.pi * r * float(src(np.asarray(r), np.asarray(0.0))), 0, r_max * src.r_e,
-                 limit=400, points=[src.r_c, 0.1, 1.0])[0]
-    g = cfg.grid
-    x, y = g.coordinates(n_sub)
-    box = float(np.asarray(src(x, y)).mean(-1).sum()) * g.pixscale**2
-    return box / total
-
-
 def run_readings(out, n=100, seed=0, progress=True):
     """MC errors of the Fig. 1 case (theta_E = 0.005", lens (2.5, -2.5)) under the
     plausible readings of the paper's text, and the chi^2 of one realisation under the
@@ -130,7 +117,7 @@ def run_readings(out, n=100, seed=0, progress=True):
     out.mkdir(parents=True, exist_ok=True)
     case = TABLE1[1]
     base_sim = SimulationConfig(theta_e=case["theta_e"], lens_pix=case["lens_pix"])
-    f_box = box_fraction(base_sim)
+    f_box = box_fraction(base_sim.grid.field[0], base_sim.source)
     bracket = (0.5 * case["theta_e"], 1.5 * case["theta_e"])
     readings = [
         ("baseline: realisations ~ Poisson(model + sky), sigma^2 = raw counts, 3.5e6 photons in the box", {}, {}),

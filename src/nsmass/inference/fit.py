@@ -122,9 +122,10 @@ class LensLikelihood:
         self.eps_max = float(eps_max)
         self.dof = data.n_good - (basis.size + 1)
         budget = memory_budget() if budget is None else budget
-        need = design_bytes(self.grid.npix, basis.size)
-        if method == "fast":
-            need = max(design_bytes(self.grid.npix // 4 + 1, basis.size), (self.order + 2) * basis.size**2 * 8 * 2)
+        if method == "direct":
+            need = design_bytes(self.grid.npix, basis.size)
+        else:  # the far-field series (M+1) K^2 plus its accumulators; near rows are few
+            need = 2 * (self.order + 1) * basis.size**2 * 8 + design_bytes(self.grid.npix // 4 + 1, basis.size)
         if need > budget:
             raise MemoryBudgetError(
                 f"a {basis.kind} basis of {basis.size} shapelets (n_max={basis.n_max}) on {self.grid.npix} pixels "
