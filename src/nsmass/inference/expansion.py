@@ -103,7 +103,7 @@ def _geometry(zx, zy, grid, basis, order, near_idx):
     far[np.asarray(near_idx, dtype=int)] = False
     far = jnp.asarray(far.reshape(grid.shape))
     safe_r2 = jnp.where(far, dx * dx + dy * dy, 1.0)
-    return fx, fy, dx / safe_r2, dy / safe_r2, far, X, Y
+    return fx, fy, dx / safe_r2, dy / safe_r2, far
 
 
 def normal_series(w, zx, zy, *, grid, basis, order, near_idx):
@@ -113,7 +113,7 @@ def normal_series(w, zx, zy, *, grid, basis, order, near_idx):
     ``Ex_p[n, m]`` is symmetric in (n, m), so only the ``n <= m`` pairs are contracted
     (a quarter of the products), then scattered back to the full (K, K) matrices.
     """
-    fx, fy, vx, vy, far, _, _ = _geometry(zx, zy, grid, basis, order, near_idx)
+    fx, fy, vx, vy, far = _geometry(zx, zy, grid, basis, order, near_idx)
     nm = basis.n_max
     iu, ju = np.triu_indices(nm + 1)
     pos = np.zeros((nm + 1, nm + 1), dtype=int)
@@ -138,7 +138,7 @@ def normal_series(w, zx, zy, *, grid, basis, order, near_idx):
 
 def projection_series(d, w, zx, zy, *, grid, basis, order, near_idx):
     """``P`` (M+1, K): far-field ``L^T W d`` as a power series in theta_E^2."""
-    fx, fy, vx, vy, far, _, _ = _geometry(zx, zy, grid, basis, order, near_idx)
+    fx, fy, vx, vy, far = _geometry(zx, zy, grid, basis, order, near_idx)
     wd = jnp.where(far, w * d, 0.0)
     n1, n2 = basis.indices
     Ps = []

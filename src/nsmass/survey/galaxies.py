@@ -47,13 +47,17 @@ def read_galaxies(path, ra="ra", dec="dec", mag=None, size=None, name=None, form
     return out
 
 
-def vizier_2mass_xsc_query(ra_deg, dec_deg, radius_arcsec, row_limit=-1):
-    """Arguments for ``astroquery.vizier.Vizier`` to fetch 2MASS XSC sources (VII/233)
-    around a position: built separately so they are testable without the network."""
+def _check_cone(ra_deg, dec_deg, radius_arcsec):
     if not (0 <= ra_deg < 360 and -90 <= dec_deg <= 90):
         raise InputError(f"position out of range: RA {ra_deg}, Dec {dec_deg} deg")
     if not radius_arcsec > 0:
         raise InputError(f"radius must be > 0 arcsec, got {radius_arcsec}")
+
+
+def vizier_2mass_xsc_query(ra_deg, dec_deg, radius_arcsec, row_limit=-1):
+    """Arguments for ``astroquery.vizier.Vizier`` to fetch 2MASS XSC sources (VII/233)
+    around a position: built separately so they are testable without the network."""
+    _check_cone(ra_deg, dec_deg, radius_arcsec)
     return {
         "catalog": TWO_MASS_XSC,
         "columns": ["2MASX", "RAJ2000", "DEJ2000", "Jmag", "Kmag", "r.ext"],
@@ -86,10 +90,7 @@ def sdss_galaxy_sql(ra_deg, dec_deg, radius_arcsec, r_max=23.5):
     """SQL for ``astroquery.sdss.SDSS.query_sql``: SDSS photometric galaxies (type 3)
     within ``radius_arcsec`` of a position, brighter than ``r_max`` -- built separately so
     it is testable without the network."""
-    if not (0 <= ra_deg < 360 and -90 <= dec_deg <= 90):
-        raise InputError(f"position out of range: RA {ra_deg}, Dec {dec_deg} deg")
-    if not radius_arcsec > 0:
-        raise InputError(f"radius must be > 0 arcsec, got {radius_arcsec}")
+    _check_cone(ra_deg, dec_deg, radius_arcsec)
     return (
         "SELECT p.objID, p.ra, p.dec, p.r, p.petroR50_r "
         f"FROM dbo.fGetNearbyObjEq({float(ra_deg):.7f}, {float(dec_deg):.7f}, {float(radius_arcsec) / 60.0:.6f}) AS n "
