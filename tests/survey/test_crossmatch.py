@@ -116,3 +116,14 @@ def test_unparseable_psrcat(tmp_path):
     bad.write_text("this is not a psrcat database\n")
     with pytest.raises(InputError, match="psrcat"):
         load_pulsars(bad)
+
+
+def test_service_table_to_nsmass_columns():
+    """The mapping used by the 2MASS/SDSS helpers, on a table shaped like VizieR's answer."""
+    from nsmass.survey.galaxies import _standard_table
+
+    t = Table({"2MASX": ["J19033714-0632191"], "RAJ2000": [285.9048], "DEJ2000": [-6.5386], "Jmag": [13.161],
+               "r.ext": [7.5]})
+    out = _standard_table(t, "2MASX", "RAJ2000", "DEJ2000", "Jmag", "r.ext")
+    assert out["name"][0] == "J19033714-0632191" and out["mag"][0] == 13.161
+    assert out["ra"].unit == u.deg and out["size"].quantity[0] == 7.5 * u.arcsec

@@ -47,6 +47,17 @@ def read_galaxies(path, ra="ra", dec="dec", mag=None, size=None, name=None, form
     return out
 
 
+def _standard_table(t, name, ra, dec, mag, size):
+    """nsmass galaxy columns (name, ra/dec deg, mag, size arcsec) from a service's table."""
+    out = Table()
+    out["name"] = [str(v) for v in t[name]]
+    out["ra"] = np.asarray(t[ra], float) * u.deg
+    out["dec"] = np.asarray(t[dec], float) * u.deg
+    out["mag"] = np.asarray(t[mag], float)
+    out["size"] = np.asarray(t[size], float) * u.arcsec
+    return out
+
+
 def _check_cone(ra_deg, dec_deg, radius_arcsec):
     if not (0 <= ra_deg < 360 and -90 <= dec_deg <= 90):
         raise InputError(f"position out of range: RA {ra_deg}, Dec {dec_deg} deg")
@@ -77,13 +88,7 @@ def query_2mass_xsc(ra_deg, dec_deg, radius_arcsec):  # pragma: no cover - needs
     res = v.query_region(SkyCoord(*q["center"], unit="deg"), radius=q["radius_arcsec"] * u.arcsec,
                          catalog=q["catalog"])
     t = res[0] if len(res) else Table(names=q["columns"])
-    out = Table()
-    out["name"] = [str(v) for v in t["2MASX"]]
-    out["ra"] = np.asarray(t["RAJ2000"], float) * u.deg
-    out["dec"] = np.asarray(t["DEJ2000"], float) * u.deg
-    out["mag"] = np.asarray(t["Jmag"], float)
-    out["size"] = np.asarray(t["r.ext"], float) * u.arcsec
-    return out
+    return _standard_table(t, "2MASX", "RAJ2000", "DEJ2000", "Jmag", "r.ext")
 
 
 def sdss_galaxy_sql(ra_deg, dec_deg, radius_arcsec, r_max=23.5):
@@ -104,12 +109,6 @@ def query_sdss_galaxies(ra_deg, dec_deg, radius_arcsec, r_max=23.5):  # pragma: 
     from astroquery.sdss import SDSS
 
     t = SDSS.query_sql(sdss_galaxy_sql(ra_deg, dec_deg, radius_arcsec, r_max))
-    out = Table()
     if t is None:
         return Table(names=["name", "ra", "dec", "mag", "size"])
-    out["name"] = [str(v) for v in t["objID"]]
-    out["ra"] = np.asarray(t["ra"], float) * u.deg
-    out["dec"] = np.asarray(t["dec"], float) * u.deg
-    out["mag"] = np.asarray(t["r"], float)
-    out["size"] = np.asarray(t["petroR50_r"], float) * u.arcsec
-    return out
+    return _standard_table(t, "objID", "ra", "dec", "r", "petroR50_r")
