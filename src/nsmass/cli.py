@@ -444,6 +444,10 @@ def build_parser():
     s.add_argument("--no-progress", action="store_true")
     s.set_defaults(func=cmd_reproduce)
 
+    from .cli_bayes import add_parsers
+
+    add_parsers(sub)
+
     s = sub.add_parser("demo", help="simulate the paper's Fig. 1 case, fit it, print theta_E, write figures")
     s.add_argument("--out", default="nsmass-out", help="output folder (default: %(default)s)")
     s.add_argument("--seed", type=int, default=1)

@@ -15,6 +15,7 @@ from scipy.optimize import brentq
 
 from ..errors import InputError, MemoryBudgetError
 from ..model.design import design_bytes, lensed_design
+from ..model.grid import validate_lens
 from ..model.shapelets import ShapeletBasis
 from .expansion import expansion_marginal, expansion_terms, near_pixels, near_radius
 from .marginal import check_conditioning, marginal_likelihood
@@ -37,26 +38,6 @@ def memory_budget():
         return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 2)
     except (ValueError, OSError, AttributeError):  # pragma: no cover - non-POSIX
         return 8 * 2**30
-
-
-def validate_lens(grid, lens_pix, tol_pix=1e-6):
-    """Lens offset (pixels from the central pixel) must be inside the field and not on
-    a pixel centre (where the point-mass deflection is singular)."""
-    px, py = (float(v) for v in lens_pix)
-    if not (np.isfinite(px) and np.isfinite(py)):
-        raise InputError(f"lens position must be finite, got ({px}, {py}) pixels")
-    if not grid.contains(px, py):
-        cx, cy = grid.centre
-        raise InputError(
-            f"lens at ({px:g}, {py:g}) pixels is outside the {grid.nx}x{grid.ny} field "
-            f"(x in [{-cx - 0.5:g}, {cx + 0.5:g}], y in [{-cy - 0.5:g}, {cy + 0.5:g}] pixels from the central pixel)"
-        )
-    if grid.distance_to_nearest_centre(px, py) < tol_pix:
-        raise InputError(
-            f"lens at ({px:g}, {py:g}) pixels lies on a pixel centre, where the point-mass deflection is "
-            "singular: give its position to sub-pixel precision (the paper uses half-integer offsets such as 2.5)"
-        )
-    return px, py
 
 
 def prior_precision(prior_sigma, basis):

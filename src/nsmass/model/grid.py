@@ -14,7 +14,7 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["PixelGrid"]
+__all__ = ["PixelGrid", "validate_lens"]
 
 
 @dataclass(frozen=True)
@@ -88,3 +88,23 @@ class PixelGrid:
         i = np.clip(np.round(px + cx), 0, self.nx - 1) - cx
         j = np.clip(np.round(py + cy), 0, self.ny - 1) - cy
         return float(np.hypot(px - i, py - j))
+
+
+def validate_lens(grid, lens_pix, tol_pix=1e-6):
+    """Lens offset (pixels from the central pixel) must be inside the field and not on
+    a pixel centre (where the point-mass deflection is singular)."""
+    px, py = (float(v) for v in lens_pix)
+    if not (np.isfinite(px) and np.isfinite(py)):
+        raise InputError(f"lens position must be finite, got ({px}, {py}) pixels")
+    if not grid.contains(px, py):
+        cx, cy = grid.centre
+        raise InputError(
+            f"lens at ({px:g}, {py:g}) pixels is outside the {grid.nx}x{grid.ny} field "
+            f"(x in [{-cx - 0.5:g}, {cx + 0.5:g}], y in [{-cy - 0.5:g}, {cy + 0.5:g}] pixels from the central pixel)"
+        )
+    if grid.distance_to_nearest_centre(px, py) < tol_pix:
+        raise InputError(
+            f"lens at ({px:g}, {py:g}) pixels lies on a pixel centre, where the point-mass deflection is "
+            "singular: give its position to sub-pixel precision (the paper uses half-integer offsets such as 2.5)"
+        )
+    return px, py

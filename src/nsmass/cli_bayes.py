@@ -1,0 +1,195 @@
+"""``nsmass sample`` / ``nsmass summarize`` / ``nsmass compare``: the Bayesian commands.
+
+Kept apart from :mod:`nsmass.cli` (which registers them) so the NumPyro/ArviZ imports
+only happen when these commands run.
+"""
+
+import json
+import math
+import sys
+
+import numpy as np
+
+from .errors import InputError
+
+__all__ = ["add_parsers"]
+
+
+def _json_safe(obj):
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    if isinstance(obj, (float, np.floating)):
+        return None if not math.isfinite(float(obj)) else float(obj)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
+
+
+def _distance_prior(a):
+    from .model.priors import DistancePrior
+
+    if a.parallax_mas is not None:
+        if a.parallax_err_mas is None:
+            raise InputError("--parallax-mas needs --parallax-err-mas")
+        return DistancePrior.parallax(a.parallax_mas, a.parallax_err_mas)
+    if a.distance_err_pc is None:
+        raise InputError("--distance-pc needs --distance-err-pc")
+    if a.distance_kind == "lognormal":
+        if not (a.distance_pc > 0):
+            raise InputError(f"distance must be finite and > 0 pc, got {a.distance_pc!r}")
+        return DistancePrior.lognormal(a.distance_pc, a.distance_err_pc / a.distance_pc)
+    return DistancePrior.gaussian(a.distance_pc, a.distance_err_pc)
+
+
+def _spec_from_args(a, data):
+    from .cli import _basis
+    from .model.bayes import LensModelSpec, default_coef_sigma
+    from .model.priors import LensPrior, SkyPrior, StrengthPrior
+
+    grid = data.grid
+    basis = _basis(a, grid)
+    if a.sky is not None:
+        sky = float(a.sky)
+    elif "SKYPIX" in data.meta:
+        sky = float(data.meta["SKYPIX"])
+    elif a.model == "full" and a.likelihood == "poisson":
+        raise InputError(
+            "the Poisson likelihood needs the sky level that was subtracted from IMAGE: give --sky "
+            "(counts per pixel; nsmass simulate writes it as SKYPIX), or use --likelihood gaussian / --model collapsed")
+    else:
+        sky = 0.0
+    if a.sample_sky:
+        err = a.sky_err if a.sky_err is not None else max(0.01 * sky, 1.0)
+        sky = SkyPrior(sky, err)
+    if a.lens_err_arcsec is not None:
+        lens = LensPrior.from_arcsec(a.lens_pix[0], a.lens_pix[1], a.lens_err_arcsec, grid.pixscale)
+    else:
+        lens = LensPrior(a.lens_pix[0], a.lens_pix[1], a.lens_err_pix)
+    if a.param == "theta_e":
+        strength = StrengthPrior("theta_e", 0.0, a.theta_e_max)
+    else:
+        strength = StrengthPrior.mass(*a.mass_range)
+    coef_sigma = a.coef_sigma if a.coef_sigma is not None else default_coef_sigma(data.clean_image, grid.pixscale)
+    return LensModelSpec(grid, basis, coef_sigma, lens, strength, _distance_prior(a), a.source_distance_pc, sky,
+                         likelihood=a.likelihood, variance=data.variance, mask=data.mask if data.mask.any() else None)
+
+
+def cmd_sample(a):
+    from .inference.diagnostics import format_table, summarize
+    from .inference.nuts import SamplerConfig, sample_posterior
+    from .inference.posterior import save_netcdf, to_inference_data
+    from .io import read_fits
+
+    data = read_fits(a.image)
+    spec = _spec_from_args(a, data)
+    sky0 = float(spec.sky) if spec.sky_known else float(spec.sky.mean)
+    counts = np.where(data.mask, 0.0, data.image + sky0)
+    cfg = SamplerConfig(chains=a.chains, warmup=a.warmup, samples=a.samples, seed=a.seed,
+                        target_accept=a.target_accept, max_tree_depth=a.max_tree_depth, mass_matrix=a.mass_matrix,
+                        progress=not a.no_progress)
+    print(f"nsmass sample: {a.model} model, {spec.basis.size} {spec.basis.kind} shapelets (beta={spec.basis.beta:g}\", "
+          f"n_max={spec.basis.n_max}), {cfg.chains} chains x ({cfg.warmup} warmup + {cfg.samples} draws)",
+          file=sys.stderr)
+    res = sample_posterior(spec, counts, model=a.model, config=cfg,
+                           variance=data.variance if a.model == "collapsed" else None)
+    idata = to_inference_data(res, ppc_draws=a.ppc_draws, seed=a.seed + 1,
+                              extra_attrs={"nsmass_image": str(a.image)})
+    save_netcdf(idata, a.out)
+    rows, warns = summarize(idata)
+    print(format_table(rows))
+    for w in warns:
+        print(f"WARNING: {w}")
+    print(f"posterior: {a.out}")
+    if a.plots:
+        from .posterior_plots import posterior_figures
+
+        paths = posterior_figures(idata, a.plots)
+        print("plots: " + ", ".join(paths.values()))
+
+
+def cmd_summarize(a):
+    from .inference.diagnostics import format_table, summarize
+    from .inference.posterior import load_netcdf
+
+    idata = load_netcdf(a.posterior)
+    rows, warns = summarize(idata)
+    attrs = idata.posterior.attrs
+    if a.json:
+        out = {"variables": rows, "warnings": warns, "model": attrs.get("nsmass_model"),
+               "grad_evals_warmup": json.loads(attrs.get("nsmass_grad_evals_warmup", "null")),
+               "grad_evals_sampling": json.loads(attrs.get("nsmass_grad_evals_sampling", "null")),
+               "wall_s": json.loads(attrs.get("nsmass_wall_s", "null")),
+               "chains": int(idata.posterior.sizes["chain"]), "draws": int(idata.posterior.sizes["draw"])}
+        json.dump(_json_safe(out), sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        print(format_table(rows))
+        for w in warns:
+            print(f"WARNING: {w}")
+    if a.plots:
+        from .posterior_plots import posterior_figures
+
+        paths = posterior_figures(idata, a.plots)
+        print("plots: " + ", ".join(paths.values()), file=sys.stderr if a.json else sys.stdout)
+
+
+def add_parsers(sub):
+    s = sub.add_parser("sample", help="NUTS posterior of theta_E, mass, distance and lens position (NetCDF)")
+    s.add_argument("image", help="FITS with IMAGE, VARIANCE (optional MASK) and PIXSCALE")
+    s.add_argument("--lens-pix", type=float, nargs=2, required=True, metavar=("X", "Y"),
+                   help="lens prior centre, offset from the central pixel [pixels]")
+    s.add_argument("--lens-err-pix", type=float, default=0.0,
+                   help="astrometric 1-sigma of the lens position [pixels]; 0 = fixed (default: %(default)s)")
+    s.add_argument("--lens-err-arcsec", type=float, default=None, help="the same in arcsec (overrides --lens-err-pix)")
+    g = s.add_mutually_exclusive_group(required=True)
+    g.add_argument("--distance-pc", type=float, help="lens distance [pc] (with --distance-err-pc)")
+    g.add_argument("--parallax-mas", type=float, help="lens parallax [mas] (with --parallax-err-mas)")
+    s.add_argument("--distance-err-pc", type=float, default=None, help="1-sigma distance error [pc]")
+    s.add_argument("--distance-kind", choices=("gaussian", "lognormal"), default="gaussian",
+                   help="gaussian in D, or lognormal (a DM distance; fractional error = err/D) (default: %(default)s)")
+    s.add_argument("--parallax-err-mas", type=float, default=None, help="1-sigma parallax error [mas]")
+    s.add_argument("--source-distance-pc", type=float, default=None, help="finite source distance [pc] (default: infinity)")
+    s.add_argument("--model", choices=("full", "collapsed"), default="full",
+                   help="full: coefficients sampled (Poisson counts); collapsed: coefficients marginalised "
+                        "analytically (Gaussian, VARIANCE) (default: %(default)s)")
+    s.add_argument("--param", choices=("theta_e", "mass"), default="theta_e",
+                   help="sample theta_E (uniform prior) or mass (log-uniform prior) (default: %(default)s)")
+    s.add_argument("--theta-e-max", type=float, default=0.02, help="upper end of the uniform theta_E prior [arcsec]")
+    s.add_argument("--mass-range", type=float, nargs=2, default=(0.01, 10.0), metavar=("LO", "HI"),
+                   help="log-uniform mass prior with --param mass [Msun] (default: 0.01 10)")
+    s.add_argument("--likelihood", choices=("poisson", "gaussian"), default="poisson",
+                   help="full model's likelihood on the raw counts (default: %(default)s)")
+    s.add_argument("--sky", type=float, default=None,
+                   help="sky subtracted from IMAGE [counts/pixel] (default: the SKYPIX header keyword)")
+    s.add_argument("--sample-sky", action="store_true", help="sample the sky with a Gaussian prior around --sky")
+    s.add_argument("--sky-err", type=float, default=None, help="sky prior sd [counts/pixel] (default: 1%% of the sky)")
+    s.add_argument("--coef-sigma", type=float, default=None,
+                   help="coefficient prior sd [count arcsec] (default: the image's L2 norm x pixel scale)")
+    s.add_argument("--beta", type=float, default=None,
+                   help="shapelet scale [arcsec] (default: sqrt(pixel*field) to 1 significant figure, 0.03 for the paper)")
+    s.add_argument("--nmax", type=int, default=21, help="maximum shapelet order per axis (default: %(default)s)")
+    s.add_argument("--basis", choices=("square", "triangular"), default="square")
+    s.add_argument("--chains", type=int, default=4)
+    s.add_argument("--warmup", type=int, default=1000)
+    s.add_argument("--samples", type=int, default=1000)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--target-accept", type=float, default=0.8)
+    s.add_argument("--max-tree-depth", type=int, default=10)
+    s.add_argument("--mass-matrix", choices=("laplace", "diagonal", "dense"), default="laplace",
+                   help="laplace: fixed dense matrix from the Hessian at the MAP; diagonal/dense: adapted in warmup")
+    s.add_argument("--ppc-draws", type=int, default=200, help="posterior-predictive images to store (default: %(default)s)")
+    s.add_argument("--plots", default=None, help="also write the summary plots to this folder")
+    s.add_argument("--no-progress", action="store_true")
+    s.add_argument("--out", required=True, help="output NetCDF (ArviZ InferenceData)")
+    s.set_defaults(func=cmd_sample)
+
+    s = sub.add_parser("summarize", help="ArviZ summary table (and plots) of a posterior NetCDF")
+    s.add_argument("posterior", help="NetCDF written by nsmass sample")
+    s.add_argument("--plots", default=None, help="write trace, posterior, pair, energy and residual PNGs here")
+    s.add_argument("--json", action="store_true", help="JSON on stdout")
+    s.set_defaults(func=cmd_summarize)
+

@@ -1,0 +1,128 @@
+"""The collapsed model: shapelet coefficients marginalised analytically.
+
+The coefficients enter linearly, so for a Gaussian likelihood (variance map ``sigma^2``;
+the paper's choice ``sigma^2 = raw counts`` by default) and the Gaussian coefficient
+prior of the full model, ``N(0, coef_sigma^2)``, they integrate out exactly
+(:mod:`nsmass.inference.marginal`).  What is left is a density over the non-linear
+sites only (``theta_e`` or ``mass``, ``distance``, ``lens_x``/``lens_y``, ``sky``),
+added to the NumPyro model as one ``numpyro.factor``::
+
+    ln p(data | theta) = -1/2 [ -2 ln L(theta_E, z, sky) + N ln 2 pi + sum ln sigma^2 ]
+
+Two evaluation paths, chosen automatically:
+
+* lens position fixed: the fast far-field expansion of the foundation (a few ms), with
+  the sky, if sampled, entering through ``P(sky) = P[counts] - sky P[1]`` (the
+  projection series is linear in the data);
+* lens position sampled: the dense design matrix at every step (``N_pix x K`` per
+  gradient: slow for the paper's 484 shapelets; the full model is then the faster one).
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import numpyro
+
+from ..data import ImageData
+from ..errors import InputError, MemoryBudgetError
+from ..model.bayes import sample_lens_parameters
+from ..model.design import design_bytes, lensed_design
+from .expansion import expansion_marginal, expansion_terms, projection_series
+from .fit import LensLikelihood, memory_budget, prior_precision
+from .marginal import data_constant, marginal_likelihood
+
+__all__ = ["CollapsedLikelihood", "collapsed_lens_model", "strength_range"]
+
+
+def strength_range(spec, q=5.0):
+    """Largest theta_E [arcsec] the prior allows (for the mass parametrisation: the
+    largest mass at a distance ``q`` prior sd nearer than the median)."""
+    st = spec.strength
+    if st.param == "theta_e":
+        return float(st.hi)
+    from ..units import theta_e_from_mass
+
+    dp = spec.distance
+    if dp.kind == "parallax":
+        d_lo = 1000.0 / (dp.value + q * dp.error)
+    elif dp.kind == "gaussian":
+        d_lo = max(dp.value - q * dp.error, 0.05 * dp.value)
+    else:
+        d_lo = dp.value * np.exp(-q * dp.error)
+    return float(theta_e_from_mass(st.hi, d_lo, spec.source_distance_pc))
+
+
+class CollapsedLikelihood:
+    """``(theta_e, zx, zy, sky) -> MarginalResult`` for raw ``counts`` (image + sky).
+
+    ``variance``: the Gaussian noise variance map (default: the raw counts, floored at
+    1, as in the paper).  Masked pixels (``spec.mask``) carry zero weight.
+    """
+
+    def __init__(self, spec, counts, variance=None, *, budget=None):
+        counts = np.asarray(counts, float)
+        if counts.shape != spec.grid.shape:
+            raise InputError(f"counts shape {counts.shape} does not match the grid {spec.grid.shape}")
+        var = np.maximum(counts, 1.0) if variance is None else np.asarray(variance, float)
+        mask = None if spec.mask is None else np.asarray(spec.mask, bool)
+        sky0 = float(spec.sky) if spec.sky_known else float(spec.sky.mean)
+        data = ImageData(counts - sky0, var, spec.grid.pixscale, mask)  # validates finiteness / variance
+        self.spec = spec
+        self.variance = var
+        self.constant = data_constant(var, mask)
+        self.prior = prior_precision(spec.coef_sigma, spec.basis)
+        self.theta_max = strength_range(spec)
+        counts_c = jnp.asarray(np.where(data.mask, 0.0, counts))
+        w = jnp.asarray(data.weights)
+        self.fast = spec.lens.fixed
+        if self.fast:
+            self._lk = LensLikelihood(data, spec.basis, (spec.lens.x, spec.lens.y), prior_sigma=spec.coef_sigma,
+                                      theta_e_max=self.theta_max, budget=budget)
+            lk = self._lk
+            t_counts = expansion_terms(counts_c, w, lk.zx, lk.zy, grid=lk.grid, basis=spec.basis, order=lk.order,
+                                       near_idx=lk.near_idx)
+            p_one = projection_series(jnp.ones_like(w), w, lk.zx, lk.zy, grid=lk.grid, basis=spec.basis,
+                                      order=lk.order, near_idx=tuple(int(i) for i in lk.near_idx))
+            near = jnp.asarray(np.asarray(lk.near_idx, int))
+            n_near = counts_c.ravel()[near]
+            wsum, wn, wnn = jnp.sum(w), jnp.sum(w * counts_c), jnp.sum(w * counts_c * counts_c)
+            basis, prior = spec.basis, self.prior
+
+            def fn(theta_e, zx, zy, sky):
+                terms = t_counts._replace(P=t_counts.P - sky * p_one, near_d=n_near - sky,
+                                          dWd=wnn - 2.0 * sky * wn + sky * sky * wsum)
+                return expansion_marginal(terms, theta_e, lk.zx, lk.zy, basis, prior)
+        else:
+            good = np.flatnonzero(~data.mask.ravel())
+            need = design_bytes(good.size, spec.basis.size)
+            budget = memory_budget() if budget is None else budget
+            if need > budget:
+                raise MemoryBudgetError(
+                    f"the collapsed model with a free lens position builds a {good.size} x {spec.basis.size} design "
+                    f"matrix (~{need / 2**30:.2f} GiB, budget {budget / 2**30:.2f} GiB): lower n_max or use --model full")
+            xx, yy = spec.grid.coordinates()
+            x, y = jnp.asarray(xx.ravel()[good]), jnp.asarray(yy.ravel()[good])
+            n_g, w_g = counts_c.ravel()[good], w.ravel()[good]
+            basis, prior = spec.basis, self.prior
+
+            def fn(theta_e, zx, zy, sky):
+                L = lensed_design(x, y, basis, zx, zy, theta_e)
+                return marginal_likelihood(L, n_g - sky, w_g, prior)
+
+        self._fn = fn
+
+    def __call__(self, theta_e, zx, zy, sky):
+        return self._fn(theta_e, zx, zy, sky)
+
+    def log_likelihood(self, theta_e, zx, zy, sky):
+        """Normalised ``ln p(data | theta)``; ``-inf`` beyond the validated theta_E range."""
+        r = self._fn(theta_e, zx, zy, sky)
+        ll = -0.5 * (r.neg2lnl + self.constant)
+        ok = (theta_e <= self.theta_max * (1 + 1e-9)) & jnp.isfinite(r.rcond)
+        return jnp.where(ok, ll, -jnp.inf)
+
+
+def collapsed_lens_model(spec, likelihood):
+    """NumPyro model over the non-linear sites only (``likelihood`` holds the data)."""
+    theta_e, zx, zy, sky = sample_lens_parameters(spec)
+    numpyro.factor("marginal_likelihood", likelihood.log_likelihood(theta_e, zx, zy, sky))

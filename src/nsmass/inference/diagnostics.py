@@ -1,0 +1,136 @@
+"""The ArviZ summary of a lens posterior, with the warnings a user must not miss.
+
+:func:`summarize` returns one row per quantity (``theta_e``, ``mass``, ``distance``,
+``lens_x``, ``lens_y``, and ``sky``/``parallax`` where sampled) with mean, sd, the 68 %
+and 95 % highest-density intervals, MCSE of mean and sd, bulk and tail ESS and R-hat,
+plus a list of warnings:
+
+* divergent transitions (any);
+* R-hat > 1.01 or fewer than 2 chains (R-hat then cannot be computed);
+* bulk or tail ESS < 100 per chain (Vehtari et al. 2021's threshold for reliable R-hat
+  and MCSE);
+* transitions that hit the maximum tree depth (> 1 %);
+* E-BFMI < 0.3 in any chain (poorly explored energy: heavy tails, bad preconditioning).
+
+A quantity held fixed (a lens position without an astrometric error) is reported with
+its value and ``fixed = True`` and no diagnostics.
+"""
+
+import json
+
+import arviz as az
+import numpy as np
+
+__all__ = ["summarize", "SUMMARY_VARS", "convergence_warnings"]
+
+SUMMARY_VARS = ("theta_e", "mass", "distance", "lens_x", "lens_y", "parallax", "sky")
+COLUMNS = ("mean", "sd", "hdi_2.5%", "hdi_16%", "hdi_84%", "hdi_97.5%", "mcse_mean", "mcse_sd", "ess_bulk",
+           "ess_tail", "r_hat")
+RHAT_MAX = 1.01
+ESS_PER_CHAIN_MIN = 100
+BFMI_MIN = 0.3
+
+
+def _interval(x, prob):
+    lo, hi = np.asarray(az.hdi(np.ravel(x), hdi_prob=prob)).ravel()
+    return float(lo), float(hi)
+
+
+def _mcse_sd(x):
+    """MCSE of the sd by the delta method on ``(x - mean)^2`` with its own ESS (arviz
+    0.23's ``mcse(method="sd")`` fails under numpy >= 2.4)."""
+    d2 = (x - x.mean()) ** 2
+    ess = float(az.ess(d2, method="mean"))
+    sd = float(np.sqrt(d2.mean()))
+    return float(np.sqrt(d2.var(ddof=1) / ess) / (2 * sd))
+
+
+def summarize(idata, var_names=None):
+    """``(rows, warnings)``: rows is a dict name -> dict of :data:`COLUMNS` (+ ``fixed``)."""
+    post = idata.posterior
+    names = [v for v in (var_names or SUMMARY_VARS) if v in post.data_vars]
+    n_chains = post.sizes["chain"]
+    rows, warn = {}, []
+    for name in names:
+        x = np.asarray(post[name].values, float)
+        if x.ndim != 2:
+            continue
+        if np.ptp(x) == 0:
+            rows[name] = {c: float("nan") for c in COLUMNS} | {"mean": float(x.flat[0]), "sd": 0.0, "fixed": True}
+            continue
+        ds = post[[name]]
+        row = {"mean": float(x.mean()), "sd": float(x.std(ddof=1))}
+        row["hdi_2.5%"], row["hdi_97.5%"] = _interval(x, 0.95)
+        row["hdi_16%"], row["hdi_84%"] = _interval(x, 0.68)
+        row["mcse_mean"] = float(az.mcse(ds, method="mean")[name])
+        row["mcse_sd"] = _mcse_sd(x)
+        row["ess_bulk"] = float(az.ess(ds, method="bulk")[name])
+        row["ess_tail"] = float(az.ess(ds, method="tail")[name])
+        row["r_hat"] = float(az.rhat(ds)[name]) if n_chains > 1 else float("nan")
+        row["fixed"] = False
+        rows[name] = row
+    warn.extend(convergence_warnings(idata, rows))
+    return rows, warn
+
+
+def convergence_warnings(idata, rows):
+    warn = []
+    post = idata.posterior
+    n_chains, n_draws = post.sizes["chain"], post.sizes["draw"]
+    stats = getattr(idata, "sample_stats", None)
+    if stats is not None and "diverging" in stats:
+        n_div = int(np.asarray(stats["diverging"]).sum())
+        if n_div:
+            warn.append(f"{n_div} divergent transitions out of {n_chains * n_draws}: the posterior is not reliable "
+                        "(raise --target-accept, check the lens prior against the data)")
+    if n_chains < 2:
+        warn.append("only one chain: R-hat cannot be computed; run >= 4 chains before trusting the intervals")
+    for name, row in rows.items():
+        if row.get("fixed"):
+            continue
+        if np.isfinite(row["r_hat"]) and row["r_hat"] > RHAT_MAX:
+            warn.append(f"{name}: R-hat {row['r_hat']:.3f} > {RHAT_MAX}: chains disagree, not converged")
+        ess_min = ESS_PER_CHAIN_MIN * n_chains
+        for kind in ("bulk", "tail"):
+            if row[f"ess_{kind}"] < ess_min:
+                warn.append(f"{name}: {kind} ESS {row[f'ess_{kind}']:.0f} < {ess_min} (100 per chain): "
+                            "intervals and MCSE unreliable, draw more samples")
+    if stats is not None and "tree_depth" in stats:
+        max_depth = _max_tree_depth(idata)
+        if max_depth is not None:
+            frac = float(np.mean(np.asarray(stats["tree_depth"]) > max_depth))
+            if frac > 0.01:
+                warn.append(f"{frac:.1%} of transitions hit the maximum tree depth {max_depth}: poor preconditioning")
+    if stats is not None and "energy" in stats:
+        try:
+            bfmi = np.atleast_1d(az.bfmi(idata))
+        except (ValueError, TypeError):  # pragma: no cover - too few draws
+            bfmi = np.array([])
+        low = [i for i, b in enumerate(bfmi) if b < BFMI_MIN]
+        if low:
+            warn.append(f"E-BFMI < {BFMI_MIN} in chain(s) {low} ({', '.join(f'{bfmi[i]:.2f}' for i in low)}): "
+                        "energy poorly explored")
+    return warn
+
+
+def _max_tree_depth(idata):
+    raw = idata.posterior.attrs.get("nsmass_sampler")
+    if not raw:
+        return None
+    return int(json.loads(raw).get("max_tree_depth", 10))
+
+
+def format_table(rows):
+    """Fixed-width text table (one row per quantity)."""
+    head = f"{'':>9} " + " ".join(f"{c:>11}" for c in COLUMNS)
+    lines = [head]
+    for name, row in rows.items():
+        if row.get("fixed"):
+            lines.append(f"{name:>9} {row['mean']:>11.6g} {'(fixed)':>11}")
+            continue
+        vals = []
+        for c in COLUMNS:
+            v = row[c]
+            vals.append(f"{v:>11.0f}" if c.startswith("ess") else (f"{v:>11.3f}" if c == "r_hat" else f"{v:>11.5g}"))
+        lines.append(f"{name:>9} " + " ".join(vals))
+    return "\n".join(lines)

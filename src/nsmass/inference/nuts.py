@@ -1,0 +1,269 @@
+"""NUTS for the full and the collapsed lens model, preconditioned at the MAP.
+
+Preconditioning (``mass_matrix="laplace"``, the default): the posterior of the full
+model is, to a very good approximation, Gaussian in the unconstrained space -- the
+coefficients enter linearly and the Poisson counts are large -- but the 484 shapelet
+coefficients are strongly correlated with each other and with theta_E.  We find the MAP
+by damped Newton on the potential (started from the analytic solution: theta_E from the
+marginal likelihood, coefficients from the linear solve), take the exact Hessian there,
+and hand NUTS its inverse as a fixed dense inverse mass matrix.  That is the same as
+whitening every parameter with the Cholesky factor of the Laplace posterior; only the
+step size is adapted during warmup.  ``"diagonal"`` is numpyro's default (diagonal mass
+matrix adapted in warmup), kept for the benchmark; ``"dense"`` adapts a dense matrix.
+
+Chains start at the MAP (a lens on a pixel centre is refused by the priors and nudged
+off if the MAP lands within 1e-3 pixel of one).  Every chain's divergences, tree depth
+and gradient count are recorded; :func:`nsmass.inference.diagnostics.summarize` turns them
+into warnings.
+"""
+
+import time
+import warnings
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.flatten_util import ravel_pytree
+from numpyro.infer import MCMC, NUTS, init_to_value
+from numpyro.infer.util import initialize_model
+
+from ..data import ImageData
+from ..errors import InputError
+from ..model.bayes import lens_model
+from ..model.priors import theta_e_from_mass_jax
+from .collapsed import CollapsedLikelihood, collapsed_lens_model
+from .fit import LensLikelihood
+
+__all__ = ["SamplerConfig", "SampleResult", "sample_posterior", "find_map", "initial_values", "MODELS", "MASS_MATRICES"]
+
+MODELS = ("full", "collapsed")
+MASS_MATRICES = ("laplace", "diagonal", "dense")
+EXTRA_FIELDS = ("num_steps", "diverging", "energy", "accept_prob", "potential_energy", "adapt_state.step_size")
+
+
+@dataclass(frozen=True)
+class SamplerConfig:
+    chains: int = 4
+    warmup: int = 1000
+    samples: int = 1000
+    seed: int = 0
+    target_accept: float = 0.8
+    max_tree_depth: int = 10
+    mass_matrix: str = "laplace"
+    progress: bool = True
+
+    def __post_init__(self):
+        for name in ("chains", "warmup", "samples"):
+            v = getattr(self, name)
+            if int(v) != v or v < (1 if name != "warmup" else 0):
+                raise InputError(f"{name} must be a positive integer, got {v!r}")
+        if not 0 < self.target_accept < 1:
+            raise InputError(f"target acceptance must be in (0, 1), got {self.target_accept}")
+        if self.mass_matrix not in MASS_MATRICES:
+            raise InputError(f"mass matrix must be one of {MASS_MATRICES}, got {self.mass_matrix!r}")
+
+    def to_dict(self):
+        return dict(self.__dict__)
+
+
+@dataclass
+class SampleResult:
+    mcmc: MCMC
+    model: str
+    spec: object
+    counts: np.ndarray
+    config: SamplerConfig
+    map_values: dict
+    laplace_cov: np.ndarray  # unconstrained-space covariance at the MAP (None for "diagonal")
+    site_order: list
+    grad_evals_warmup: np.ndarray  # per chain
+    grad_evals_sampling: np.ndarray  # per chain
+    wall_s: dict = field(default_factory=dict)
+    likelihood: object = None  # CollapsedLikelihood for the collapsed model
+    notes: list = field(default_factory=list)
+
+    def samples(self, group_by_chain=True):
+        return {k: np.asarray(v) for k, v in self.mcmc.get_samples(group_by_chain=group_by_chain).items()}
+
+    def extra_fields(self):
+        return {k: np.asarray(v) for k, v in self.mcmc.get_extra_fields(group_by_chain=True).items()}
+
+
+def _model_and_kwargs(spec, counts, model, variance=None):
+    if model == "full":
+        return lens_model, {"spec": spec.replace(keep_image=False), "data": jnp.asarray(counts)}, None
+    lk = CollapsedLikelihood(spec, counts, variance)
+    return collapsed_lens_model, {"spec": spec, "likelihood": lk}, lk
+
+
+def initial_values(spec, counts, variance=None, model="full"):
+    """Analytic starting point: theta_E maximising the marginal likelihood at the prior
+    lens position and sky, and (full model) the coefficients' linear solution there."""
+    counts = np.asarray(counts, float)
+    sky = float(spec.sky) if spec.sky_known else float(spec.sky.mean)
+    var = np.maximum(counts, 1.0) if variance is None else variance
+    data = ImageData(counts - sky, var, spec.grid.pixscale, spec.mask)
+    st = spec.strength
+    t_hi = st.hi if st.param == "theta_e" else 0.05
+    lk = LensLikelihood(data, spec.basis, (spec.lens.x, spec.lens.y) if spec.lens.fixed else _off_centre(spec),
+                        prior_sigma=spec.coef_sigma, theta_e_max=t_hi)
+    lo = max(st.lo, 1e-3 * t_hi) if st.param == "theta_e" else 1e-3 * t_hi
+    fit = lk.best_fit(lo, t_hi * 0.999)
+    theta = float(np.clip(fit.theta_e, lo * 1.01 + 1e-12, t_hi * 0.99))
+    values = {}
+    if st.param == "theta_e":
+        values["theta_e"] = theta
+    if spec.distance is not None:
+        dp = spec.distance
+        if dp.kind == "parallax":
+            values["parallax"] = float(dp.value)
+        else:
+            values["distance"] = float(dp.value)
+        if st.param == "mass":
+            d = dp.median_pc
+            m = (theta / float(theta_e_from_mass_jax(1.0, d, spec.source_distance_pc))) ** 2
+            values["mass"] = float(np.clip(m, st.lo * 1.01 + 1e-12, st.hi * 0.99))
+    if not spec.lens.fixed:
+        values["lens_x"], values["lens_y"] = _off_centre(spec)
+    if not spec.sky_known:
+        values["sky"] = sky
+    if model == "full":
+        values["coef"] = np.asarray(lk.evaluate(theta).coef)
+    return values, fit
+
+
+def _off_centre(spec, tol=1e-3):
+    x, y = float(spec.lens.x), float(spec.lens.y)
+    if spec.grid.distance_to_nearest_centre(x, y) < tol:
+        x += 0.5  # half a pixel off: never start a chain on the singular point
+    return x, y
+
+
+def find_map(model_fn, model_kwargs, init, *, max_iter=30, rng_seed=0):
+    """Damped-Newton MAP in numpyro's unconstrained space.
+
+    Returns ``(z_map dict, hessian (D, D), site_order, potential_fn)``; raises
+    :class:`ArithmeticError` if the Hessian is not positive definite at the end.
+    """
+    info = initialize_model(jax.random.PRNGKey(rng_seed), model_fn, model_kwargs=model_kwargs,
+                            init_strategy=init_to_value(values=init))
+    z0 = info.param_info.z
+    q0, unravel = ravel_pytree(z0)
+    pot = info.potential_fn
+
+    def u(q):
+        return pot(unravel(q))
+
+    u_j = jax.jit(u)
+    vg = jax.jit(jax.value_and_grad(u))
+    hess = jax.jit(jax.hessian(u))
+    q = q0
+    f, g = vg(q)
+    if not np.isfinite(float(f)):
+        raise InputError("the starting point has zero posterior density: check the priors against the data")
+    for _ in range(max_iter):
+        H = hess(q)
+        try:
+            c = jnp.linalg.cholesky(H)
+            ok = bool(jnp.all(jnp.isfinite(c)))
+        except Exception:  # pragma: no cover
+            ok = False
+        if ok:
+            step = -jax.scipy.linalg.cho_solve((c, True), g)
+        else:  # not convex here: a scaled gradient step
+            step = -g / (jnp.linalg.norm(g) + 1e-30) * 1e-2
+        decrement = float(-jnp.dot(g, step))
+        t = 1.0
+        for _ in range(30):
+            f_new = float(u_j(q + t * step))
+            if np.isfinite(f_new) and f_new <= float(f) - 1e-4 * t * decrement:
+                break
+            t *= 0.5
+        else:
+            break
+        q = q + t * step
+        f, g = vg(q)
+        if ok and decrement < 1e-10:
+            break
+    H = np.asarray(hess(q))
+    H = 0.5 * (H + H.T)
+    evals = np.linalg.eigvalsh(H)
+    if not (np.all(np.isfinite(evals)) and evals.min() > 0):
+        raise ArithmeticError(
+            f"the posterior Hessian at the MAP is not positive definite (smallest eigenvalue {evals.min():.3g}): "
+            "a parameter is unconstrained by data and prior")
+    order = sorted(z0)
+    return unravel(q), H, order, pot
+
+
+def _constrained(model_fn, model_kwargs, z):
+    from numpyro.infer.util import constrain_fn
+
+    return constrain_fn(model_fn, (), model_kwargs, z)
+
+
+def sample_posterior(spec, counts, *, model="full", config=SamplerConfig(), variance=None):
+    """Run NUTS.  ``counts``: raw counts (image + sky), ``(ny, nx)``."""
+    if model not in MODELS:
+        raise InputError(f"model must be one of {MODELS}, got {model!r}")
+    counts = np.asarray(counts, float)
+    if counts.shape != spec.grid.shape:
+        raise InputError(f"counts shape {counts.shape} does not match the grid {spec.grid.shape}")
+    good = np.ones(counts.shape, bool) if spec.mask is None else ~np.asarray(spec.mask, bool)
+    if not np.all(np.isfinite(counts[good])):
+        raise InputError("the image has non-finite unmasked pixels: mask them")
+    if model == "full" and spec.likelihood == "poisson":
+        if np.any(counts[good] < 0) or np.max(np.abs(counts[good] - np.round(counts[good]))) > 1e-6:
+            raise InputError(
+                "the Poisson likelihood needs raw photon counts (image + sky >= 0, integer): give the sky that was "
+                "subtracted (--sky / SKYPIX), or use --likelihood gaussian / --model collapsed for calibrated images")
+        counts = np.where(good, np.round(counts), 0.0)
+    wall = {}
+    t0 = time.perf_counter()
+    init, fit = initial_values(spec, counts, variance, model)
+    model_fn, kwargs, lk = _model_and_kwargs(spec, counts, model, variance)
+    z_map, H, order, _ = find_map(model_fn, kwargs, init)
+    map_values = {k: np.asarray(v) for k, v in _constrained(model_fn, kwargs, z_map).items()}
+    notes = []
+    if "lens_x" in map_values and not spec.lens.fixed:
+        if spec.grid.distance_to_nearest_centre(float(map_values["lens_x"]), float(map_values["lens_y"])) < 1e-3:
+            notes.append("the MAP lens position is within 1e-3 pixel of a pixel centre")
+    wall["map_s"] = time.perf_counter() - t0
+    cov = None
+    if config.mass_matrix == "laplace":
+        cov = np.linalg.inv(H)
+        cov = 0.5 * (cov + cov.T)
+        kernel = NUTS(model_fn, dense_mass=True, inverse_mass_matrix=jnp.asarray(cov), adapt_mass_matrix=False,
+                      target_accept_prob=config.target_accept, max_tree_depth=config.max_tree_depth,
+                      init_strategy=init_to_value(values=_to_values(model_fn, kwargs, z_map)))
+    else:
+        kernel = NUTS(model_fn, dense_mass=config.mass_matrix == "dense", target_accept_prob=config.target_accept,
+                      max_tree_depth=config.max_tree_depth,
+                      init_strategy=init_to_value(values=_to_values(model_fn, kwargs, z_map)))
+    chain_method = "sequential"
+    mcmc = MCMC(kernel, num_warmup=config.warmup, num_samples=config.samples, num_chains=config.chains,
+                chain_method=chain_method, progress_bar=config.progress)
+    key = jax.random.PRNGKey(config.seed)
+    t1 = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="There are not enough devices")
+        if config.warmup > 0:
+            mcmc.warmup(key, extra_fields=("num_steps",), collect_warmup=True, **kwargs)
+            n_warm = np.asarray(mcmc.get_extra_fields(group_by_chain=True)["num_steps"]).reshape(config.chains, -1).sum(1)
+            t2 = time.perf_counter()
+            mcmc.run(mcmc.post_warmup_state.rng_key, extra_fields=EXTRA_FIELDS, **kwargs)
+        else:
+            n_warm = np.zeros(config.chains)
+            t2 = time.perf_counter()
+            mcmc.run(key, extra_fields=EXTRA_FIELDS, **kwargs)
+    t3 = time.perf_counter()
+    wall.update(warmup_s=t2 - t1, sampling_s=t3 - t2)
+    n_samp = np.asarray(mcmc.get_extra_fields(group_by_chain=True)["num_steps"]).reshape(config.chains, -1).sum(1)
+    return SampleResult(mcmc, model, spec, counts, config, map_values, cov, order, n_warm, n_samp, wall, lk, notes)
+
+
+def _to_values(model_fn, kwargs, z_map):
+    """Constrained values of the sampled sites at the MAP (for ``init_to_value``)."""
+    vals = _constrained(model_fn, kwargs, z_map)
+    return {k: vals[k] for k in z_map}

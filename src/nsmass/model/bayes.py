@@ -1,0 +1,177 @@
+"""The NumPyro generative model of one lensed-galaxy image.
+
+``lens_model(spec, data=None)`` both simulates (``data=None``: draws coefficients,
+lens strength, position, distance and sky from their priors and a Poisson image) and
+conditions (``data`` = the raw counts, image + sky, shape ``(ny, nx)``)::
+
+    coef     ~ Normal(0, coef_sigma)                 K shapelet coefficients [count arcsec]
+    theta_e  ~ StrengthPrior  (or mass ~ ..., theta_e derived)
+    distance ~ DistancePrior  (optional; mass = deterministic)
+    lens_x, lens_y ~ Normal(prior centre, sigma)     pixels from the central pixel
+    sky      = known, or ~ SkyPrior                  counts per pixel
+    model_image = lensed_image(coef; theta_e, lens)  deterministic, counts per pixel
+    counts   ~ Poisson(model_image + sky)            (or Normal with a variance map)
+
+The coefficient prior ``Normal(0, coef_sigma)`` is the Gaussian prior
+``Lambda = diag(1/coef_sigma^2)`` of :mod:`nsmass.inference.marginal`, so the collapsed
+model and the analytic marginal use exactly the same prior.  A Poisson rate can only be
+negative where the shapelet model dips below ``-sky``; it is floored at
+:data:`RATE_FLOOR` there (such a model is rejected by the data anyway).
+"""
+
+from dataclasses import dataclass, field
+
+import jax.numpy as jnp
+import numpy as np
+import numpyro
+import numpyro.distributions as dist
+
+from ..errors import InputError
+from .grid import PixelGrid
+from .image import lensed_image
+from .priors import DistancePrior, LensPrior, SkyPrior, StrengthPrior, mass_from_theta_e_jax, theta_e_from_mass_jax
+from .shapelets import ShapeletBasis
+
+__all__ = ["LensModelSpec", "lens_model", "sample_lens_parameters", "default_coef_sigma", "RATE_FLOOR"]
+
+RATE_FLOOR = 1e-6  # counts per pixel
+LIKELIHOODS = ("poisson", "gaussian")
+
+
+def default_coef_sigma(image, pixscale):
+    """A weakly informative coefficient prior width [count arcsec]: the L2 norm of the
+    image, ``sqrt(sum d^2) * pixscale``.  Shapelets are orthonormal, so no coefficient
+    of the true galaxy can exceed the norm of its (noise-free) image; the data's norm is
+    larger still (noise adds), so the prior never binds on a coefficient the data measure."""
+    d = np.asarray(image, float)
+    d = d[np.isfinite(d)]
+    s = float(np.sqrt(np.sum(d * d)) * pixscale)
+    if not s > 0:
+        raise InputError("cannot set a coefficient prior from an all-zero image: give coef_sigma explicitly")
+    return s
+
+
+@dataclass(frozen=True, eq=False)
+class LensModelSpec:
+    """Everything the model needs besides the data.  Validated on construction."""
+
+    grid: PixelGrid
+    basis: ShapeletBasis
+    coef_sigma: object  # scalar or (K,) array, count arcsec
+    lens: LensPrior
+    strength: StrengthPrior = field(default_factory=StrengthPrior)
+    distance: DistancePrior = None
+    source_distance_pc: float = None
+    sky: object = 0.0  # float (known) or SkyPrior
+    likelihood: str = "poisson"
+    variance: np.ndarray = None  # (ny, nx), for likelihood="gaussian"
+    mask: np.ndarray = None  # (ny, nx), True = bad pixel
+    keep_image: bool = True  # record the model image as a deterministic site
+
+    def __post_init__(self):
+        if not isinstance(self.basis, ShapeletBasis):
+            raise InputError("basis must be a nsmass.model.ShapeletBasis")
+        s = np.asarray(self.coef_sigma, float)
+        if s.shape not in ((), (self.basis.size,)) or not np.all(np.isfinite(s) & (s > 0)):
+            raise InputError(f"coefficient prior sigma must be finite and > 0 (scalar or {self.basis.size} values)")
+        self.lens.validate(self.grid)
+        if self.strength.param == "mass" and self.distance is None:
+            raise InputError("the mass parametrisation needs a distance prior (theta_E is derived from M and D_L)")
+        if self.source_distance_pc is not None:
+            d_s = float(self.source_distance_pc)
+            if self.distance is None:
+                raise InputError("a source distance only matters with a lens distance prior")
+            if not (np.isfinite(d_s) and d_s > 0):
+                raise InputError(f"source distance must be finite and > 0 pc, got {self.source_distance_pc!r}")
+            if d_s <= 2 * self.distance.median_pc:
+                raise InputError(
+                    f"source distance {d_s:g} pc is not well behind the lens (median D_L {self.distance.median_pc:g} pc): "
+                    "the prior would put the lens behind the source")
+        if isinstance(self.sky, SkyPrior):
+            pass
+        elif not (np.isfinite(float(self.sky)) and float(self.sky) >= 0):
+            raise InputError(f"known sky must be finite and >= 0 counts per pixel, got {self.sky!r}")
+        if self.likelihood not in LIKELIHOODS:
+            raise InputError(f"likelihood must be one of {LIKELIHOODS}, got {self.likelihood!r}")
+        if self.likelihood == "gaussian":
+            if self.variance is None:
+                raise InputError("a Gaussian likelihood needs a variance map")
+            v = np.asarray(self.variance, float)
+            good = np.ones(v.shape, bool) if self.mask is None else ~np.asarray(self.mask, bool)
+            if v.shape != self.grid.shape or not np.all(np.isfinite(v[good]) & (v[good] > 0)):
+                raise InputError("VARIANCE must match the grid and be finite and > 0 on unmasked pixels")
+        if self.mask is not None and np.asarray(self.mask).shape != self.grid.shape:
+            raise InputError(f"MASK shape {np.asarray(self.mask).shape} does not match the grid {self.grid.shape}")
+
+    @property
+    def sky_known(self):
+        return not isinstance(self.sky, SkyPrior)
+
+    def replace(self, **changes):
+        from dataclasses import replace
+
+        return replace(self, **changes)
+
+    def to_dict(self):
+        """JSON-able description (goes into the NetCDF attributes)."""
+        return {
+            "grid": {"nx": self.grid.nx, "ny": self.grid.ny, "pixscale": self.grid.pixscale},
+            "basis": {"beta": self.basis.beta, "n_max": self.basis.n_max, "kind": self.basis.kind,
+                      "cx": self.basis.cx, "cy": self.basis.cy},
+            "coef_sigma": np.asarray(self.coef_sigma, float).tolist(),
+            "lens": self.lens.to_dict(),
+            "strength": self.strength.to_dict(),
+            "distance": None if self.distance is None else self.distance.to_dict(),
+            "source_distance_pc": self.source_distance_pc,
+            "sky": float(self.sky) if self.sky_known else self.sky.to_dict(),
+            "likelihood": self.likelihood,
+            "masked_pixels": 0 if self.mask is None else int(np.asarray(self.mask, bool).sum()),
+        }
+
+
+def sample_lens_parameters(spec):
+    """The non-linear sites (shared by the full and the collapsed model).
+
+    Returns ``theta_e`` [arcsec], ``zx``, ``zy`` [arcsec] and ``sky`` [counts/pixel];
+    records ``mass``/``distance`` (with a distance prior) and ``lens_x``/``lens_y``.
+    """
+    d_s = spec.source_distance_pc
+    if spec.strength.param == "theta_e":
+        theta_e = numpyro.sample("theta_e", spec.strength.distribution())
+        if spec.distance is not None:
+            d_l = spec.distance.sample()
+            numpyro.deterministic("mass", mass_from_theta_e_jax(theta_e, d_l, d_s))
+    else:
+        mass = numpyro.sample("mass", spec.strength.distribution())
+        d_l = spec.distance.sample()
+        theta_e = numpyro.deterministic("theta_e", theta_e_from_mass_jax(mass, d_l, d_s))
+    lens_x, lens_y = spec.lens.sample()
+    sky = spec.sky.sample() if not spec.sky_known else float(spec.sky)
+    ps = spec.grid.pixscale
+    return theta_e, lens_x * ps, lens_y * ps, sky
+
+
+def _good(spec):
+    return None if spec.mask is None else jnp.asarray(~np.asarray(spec.mask, bool))
+
+
+def lens_model(spec, data=None):
+    """NumPyro model; ``data``: raw counts (image + sky) ``(ny, nx)`` or None to simulate."""
+    basis, grid = spec.basis, spec.grid
+    sigma = jnp.broadcast_to(jnp.asarray(spec.coef_sigma, float), (basis.size,))
+    coef = numpyro.sample("coef", dist.Normal(0.0, sigma).to_event(1))
+    theta_e, zx, zy, sky = sample_lens_parameters(spec)
+    x, y = (jnp.asarray(v) for v in grid.coordinates())
+    mu = lensed_image(x, y, basis, coef, zx, zy, theta_e)
+    if spec.keep_image:
+        numpyro.deterministic("model_image", mu)
+    if spec.likelihood == "poisson":
+        obs_dist = dist.Poisson(jnp.maximum(mu + sky, RATE_FLOOR))
+    else:
+        obs_dist = dist.Normal(mu + sky, jnp.sqrt(jnp.asarray(spec.variance, float)))
+    good = _good(spec)
+    if good is not None:
+        obs_dist = obs_dist.mask(good)
+        if data is not None:
+            data = jnp.where(good, jnp.asarray(data, float), 0.0)
+    return numpyro.sample("counts", obs_dist.to_event(2), obs=None if data is None else jnp.asarray(data, float))
