@@ -40,7 +40,7 @@ def _mcse_sd(x):
     """MCSE of the sd by the delta method on ``(x - mean)^2`` with its own ESS (arviz
     0.23's ``mcse(method="sd")`` fails under numpy >= 2.4)."""
     d2 = (x - x.mean()) ** 2
-    ess = float(az.ess(d2, method="mean"))
+    ess = float(np.ravel(az.ess(d2, method="mean"))[0])
     sd = float(np.sqrt(d2.mean()))
     return float(np.sqrt(d2.var(ddof=1) / ess) / (2 * sd))
 

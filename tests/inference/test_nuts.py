@@ -1,0 +1,115 @@
+"""NUTS (full and collapsed) recovers a posterior known by quadrature.
+
+Small problem: 9 shapelet coefficients, Gaussian noise, lens fixed, sky known.  With a
+Gaussian likelihood the coefficients integrate out exactly, so the theta_E posterior is
+``exp(-neg2lnl/2)`` on a grid (uniform prior) and each coefficient's posterior mean and
+variance follow from the law of total variance over that grid:
+``E[a] = sum p(t) a_hat(t)``, ``Var[a] = sum p(t) [C(t) + a_hat(t)^2] - E[a]^2``.
+Tolerances: 4 Monte-Carlo standard errors (ArviZ MCSE of the mean / of the sd).
+"""
+
+import arviz as az
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from nsmass.inference.diagnostics import summarize
+from nsmass.inference.nuts import SamplerConfig, sample_posterior
+from nsmass.inference.posterior import to_inference_data
+from nsmass.model import PixelGrid, ShapeletBasis
+from nsmass.model.bayes import LensModelSpec
+from nsmass.model.design import lensed_design
+from nsmass.model.priors import LensPrior, StrengthPrior
+
+GRID = PixelGrid(17, 17, 0.004)
+BASIS = ShapeletBasis(0.012, 2)
+SIGMA_A = 2000.0
+SKY = 400.0
+THETA = 0.006
+
+
+_XY = tuple(jnp.asarray(v.ravel()) for v in GRID.coordinates())
+_design_j = jax.jit(lambda t: lensed_design(*_XY, BASIS, 1.5 * 0.004, -1.5 * 0.004, t))
+
+
+def _design(theta):
+    return np.asarray(_design_j(theta))
+
+
+@pytest.fixture(scope="module")
+def problem():
+    rng = np.random.default_rng(7)
+    coef = np.array([300.0, 20.0, -40.0, 15.0, 30.0, -10.0, -60.0, 5.0, 25.0])
+    mu = _design(THETA) @ coef
+    var = np.maximum(mu + SKY, 1.0)
+    counts = (mu + SKY + rng.normal(0, np.sqrt(var))).reshape(GRID.shape)
+    spec = LensModelSpec(GRID, BASIS, SIGMA_A, LensPrior(1.5, -1.5), StrengthPrior("theta_e", 0.0, 0.02), sky=SKY,
+                         likelihood="gaussian", variance=var.reshape(GRID.shape))
+    # exact posterior by quadrature over theta_E
+    thetas = np.linspace(1e-5, 0.02, 2001)
+    d, w = counts.ravel() - SKY, 1.0 / var
+    lnp, means, cvars = [], [], []
+    for t in thetas:
+        L = _design(t)
+        A = L.T @ (L * w[:, None]) + np.eye(BASIS.size) / SIGMA_A**2
+        P = L.T @ (w * d)
+        C = np.linalg.inv(A)
+        a_hat = C @ P
+        _, logdet = np.linalg.slogdet(A)
+        lnp.append(-0.5 * (np.sum(w * d * d) - P @ a_hat + logdet))
+        means.append(a_hat)
+        cvars.append(np.diag(C))
+    lnp = np.array(lnp)
+    p = np.exp(lnp - lnp.max())
+    p /= p.sum()
+    means, cvars = np.array(means), np.array(cvars)
+    exact = {"theta_mean": p @ thetas, "theta_sd": np.sqrt(p @ thetas**2 - (p @ thetas) ** 2)}
+    exact["coef_mean"] = p @ means
+    exact["coef_sd"] = np.sqrt(p @ (cvars + means**2) - exact["coef_mean"] ** 2)
+    assert exact["theta_sd"] < 0.1 * exact["theta_mean"]  # well inside the prior
+    return spec, counts, var.reshape(GRID.shape), exact
+
+
+def _check(x, mean, sd, n_mcse=4.0):
+    mcse_mean = float(np.ravel(az.mcse(x, method="mean"))[0])
+    ess = float(np.ravel(az.ess((x - x.mean()) ** 2, method="mean"))[0])
+    mcse_sd = float(np.std((x - x.mean()) ** 2, ddof=1) / np.sqrt(ess) / (2 * x.std()))
+    assert abs(x.mean() - mean) < n_mcse * mcse_mean, (x.mean(), mean, mcse_mean)
+    assert abs(x.std(ddof=1) - sd) < n_mcse * mcse_sd, (x.std(ddof=1), sd, mcse_sd)
+
+
+CFG = SamplerConfig(chains=2, warmup=400, samples=1500, seed=11, progress=False)
+
+
+def test_full_nuts_recovers_theta_and_coefficients(problem):
+    spec, counts, var, exact = problem
+    res = sample_posterior(spec, counts, model="full", config=CFG)
+    s = res.samples()
+    _check(s["theta_e"], exact["theta_mean"], exact["theta_sd"])
+    for k in (0, 3, 8):
+        _check(s["coef"][..., k], exact["coef_mean"][k], exact["coef_sd"][k])
+    assert int(res.extra_fields()["diverging"].sum()) == 0
+    idata = to_inference_data(res, ppc_draws=20)
+    rows, warns = summarize(idata)
+    assert rows["theta_e"]["r_hat"] < 1.01 and not warns
+
+
+def test_collapsed_nuts_recovers_theta(problem):
+    spec, counts, var, exact = problem
+    res = sample_posterior(spec, counts, model="collapsed", config=CFG, variance=var)
+    _check(res.samples()["theta_e"], exact["theta_mean"], exact["theta_sd"])
+    # posterior predictive of the collapsed model draws coefficients from their conditional
+    idata = to_inference_data(res, ppc_draws=40)
+    mu = np.asarray(idata.posterior_predictive["model_image"]).reshape(-1, GRID.npix)
+    m = _design(exact["theta_mean"]) @ exact["coef_mean"]
+    resid = (mu.mean(0) - m) / np.sqrt(var.ravel())
+    assert np.sqrt(np.mean(resid**2)) < 0.2  # mean predictive image within a fraction of the noise
+
+
+def test_diagonal_mass_matrix_gives_the_same_answer(problem):
+    spec, counts, var, exact = problem
+    res = sample_posterior(spec, counts, model="full",
+                           config=SamplerConfig(chains=2, warmup=600, samples=1500, seed=3, mass_matrix="diagonal",
+                                                progress=False))
+    _check(res.samples()["theta_e"], exact["theta_mean"], exact["theta_sd"])
