@@ -137,6 +137,46 @@ def cmd_summarize(a):
         print("plots: " + ", ".join(paths.values()), file=sys.stderr if a.json else sys.stdout)
 
 
+def cmd_compare(a):
+    from pathlib import Path
+
+    from .inference.comparison import (DISTANCE_SCENARIOS, TABLE1_CASES, compare_case, comparison_markdown,
+                                       mass_budget, plot_comparison)
+    from .inference.nuts import SamplerConfig
+    from .io import atomic_write_text, write_json
+    from .model.grid import PixelGrid
+    from .model.shapelets import ShapeletBasis
+
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if a.theta_e is not None:
+        cases = [{"theta_e": a.theta_e, "lens_pix": tuple(a.lens_pix)}]
+    else:
+        cases = TABLE1_CASES
+    grid = PixelGrid(a.npix, a.npix, a.pixscale)
+    basis = ShapeletBasis(a.beta, a.nmax)
+    sampler = SamplerConfig(chains=a.chains, warmup=a.warmup, samples=a.samples, seed=a.seed,
+                            progress=not a.no_progress)
+    results, budgets = [], []
+    for c in cases:
+        print(f"case theta_E={c['theta_e']}\", lens {c['lens_pix']} ...", file=sys.stderr)
+        results.append(compare_case(c["theta_e"], c["lens_pix"], grid=grid, basis=basis, photons=a.photons,
+                                    seed=a.seed + 1, mc_realizations=a.mc, sampler=sampler, full=not a.no_full,
+                                    progress=not a.no_progress))
+        write_json(out / "comparison.json", _json_safe({"cases": results, "mass": budgets}))
+    if not a.no_mass:
+        for sc in DISTANCE_SCENARIOS:
+            print(f"mass budget {sc['name']} ...", file=sys.stderr)
+            budgets.append(mass_budget(sc, grid=grid, basis=basis, photons=a.photons, seed=a.seed + 1,
+                                       sampler=sampler, progress=not a.no_progress))
+            write_json(out / "comparison.json", _json_safe({"cases": results, "mass": budgets}))
+    md = comparison_markdown(results, budgets)
+    atomic_write_text(out / "comparison.md", md + "\n")
+    plot_comparison(results, out / "comparison.png")
+    print(md)
+    print(f"wrote {out / 'comparison.json'}, {out / 'comparison.md'}, {out / 'comparison.png'}")
+
+
 def add_parsers(sub):
     s = sub.add_parser("sample", help="NUTS posterior of theta_E, mass, distance and lens position (NetCDF)")
     s.add_argument("image", help="FITS with IMAGE, VARIANCE (optional MASK) and PIXSCALE")
@@ -186,6 +226,25 @@ def add_parsers(sub):
     s.add_argument("--no-progress", action="store_true")
     s.add_argument("--out", required=True, help="output NetCDF (ArviZ InferenceData)")
     s.set_defaults(func=cmd_sample)
+
+    s = sub.add_parser("compare", help="theta_E error: curvature vs MC vs collapsed NUTS vs full NUTS; mass budget")
+    s.add_argument("--out", required=True, help="output folder (comparison.json/.md/.png)")
+    s.add_argument("--theta-e", type=float, default=None, help="one case instead of the four Table 1 cases [arcsec]")
+    s.add_argument("--lens-pix", type=float, nargs=2, default=(2.5, -2.5), metavar=("X", "Y"))
+    s.add_argument("--npix", type=int, default=71)
+    s.add_argument("--pixscale", type=float, default=0.004)
+    s.add_argument("--beta", type=float, default=0.03)
+    s.add_argument("--nmax", type=int, default=21)
+    s.add_argument("--photons", type=float, default=3.5e6)
+    s.add_argument("--mc", type=int, default=100, help="MC realisations per case (0: skip) (default: %(default)s)")
+    s.add_argument("--chains", type=int, default=4)
+    s.add_argument("--warmup", type=int, default=1000)
+    s.add_argument("--samples", type=int, default=1000)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--no-full", action="store_true", help="skip full NUTS")
+    s.add_argument("--no-mass", action="store_true", help="skip the mass budget with distance priors")
+    s.add_argument("--no-progress", action="store_true")
+    s.set_defaults(func=cmd_compare)
 
     s = sub.add_parser("summarize", help="ArviZ summary table (and plots) of a posterior NetCDF")
     s.add_argument("posterior", help="NetCDF written by nsmass sample")

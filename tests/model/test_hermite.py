@@ -63,3 +63,24 @@ def test_derivatives_match_finite_differences_and_ladder():
 def test_negative_order_rejected():
     with pytest.raises(ValueError, match="n_max"):
         hermite_functions(np.zeros(3), -1)
+
+
+def test_autodiff_rule_matches_finite_differences_to_second_order():
+    """The custom JVP (phi_n' from phi_{n-1}, phi_{n+1}) against central differences
+    of the recurrence itself, first and second derivative, n up to 30."""
+    import jax
+    import jax.numpy as jnp
+
+    from nsmass.model.core.hermite import hermite_functions
+
+    x = jnp.linspace(-6.0, 6.0, 41)
+    h = 1e-4
+    f = lambda t: hermite_functions(t, 30)  # noqa: E731
+    d1 = jax.vmap(jax.jacfwd(f))(x)  # (41, 31)
+    d1_rev = jax.vmap(jax.jacrev(f))(x)
+    fd1 = (f(x + h) - f(x - h)).T / (2 * h)
+    np.testing.assert_allclose(d1, fd1, atol=1e-7)
+    np.testing.assert_allclose(d1_rev, d1, atol=1e-13)
+    d2 = jax.vmap(jax.jacfwd(jax.jacrev(f)))(x)
+    fd2 = (f(x + h) - 2 * f(x) + f(x - h)).T / h**2
+    np.testing.assert_allclose(d2, fd2, atol=2e-5)

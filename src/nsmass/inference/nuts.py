@@ -29,7 +29,7 @@ from numpyro.infer import MCMC, NUTS, init_to_value
 from numpyro.infer.util import initialize_model
 
 from ..data import ImageData
-from ..errors import InputError
+from ..errors import IllConditionedError, InputError
 from ..model.bayes import lens_model
 from ..model.priors import theta_e_from_mass_jax
 from .collapsed import CollapsedLikelihood, collapsed_lens_model
@@ -144,7 +144,7 @@ def find_map(model_fn, model_kwargs, init, *, max_iter=30, rng_seed=0):
     """Damped-Newton MAP in numpyro's unconstrained space.
 
     Returns ``(z_map dict, hessian (D, D), site_order, potential_fn)``; raises
-    :class:`ArithmeticError` if the Hessian is not positive definite at the end.
+    :class:`~nsmass.errors.IllConditionedError` if the Hessian is not positive definite at the end.
     """
     info = initialize_model(jax.random.PRNGKey(rng_seed), model_fn, model_kwargs=model_kwargs,
                             init_strategy=init_to_value(values=init))
@@ -162,35 +162,39 @@ def find_map(model_fn, model_kwargs, init, *, max_iter=30, rng_seed=0):
     f, g = vg(q)
     if not np.isfinite(float(f)):
         raise InputError("the starting point has zero posterior density: check the priors against the data")
-    for _ in range(max_iter):
-        H = hess(q)
-        try:
-            c = jnp.linalg.cholesky(H)
-            ok = bool(jnp.all(jnp.isfinite(c)))
-        except Exception:  # pragma: no cover
-            ok = False
-        if ok:
+
+    def factor(q):
+        c = jnp.linalg.cholesky(hess(q))
+        return c if bool(jnp.all(jnp.isfinite(c))) else None
+
+    # Chord Newton: the posterior is close to Gaussian, so one Hessian factor serves
+    # several steps; it is refreshed after a damped step and checked at the end.
+    c = factor(q)
+    for it in range(max_iter):
+        if c is not None:
             step = -jax.scipy.linalg.cho_solve((c, True), g)
-        else:  # not convex here: a scaled gradient step
+        else:  # not convex here: a short gradient step
             step = -g / (jnp.linalg.norm(g) + 1e-30) * 1e-2
         decrement = float(-jnp.dot(g, step))
+        if c is not None and decrement < 1e-6:  # within ~1e-3 sd of the optimum
+            break
         t = 1.0
         for _ in range(30):
             f_new = float(u_j(q + t * step))
-            if np.isfinite(f_new) and f_new <= float(f) - 1e-4 * t * decrement:
+            if np.isfinite(f_new) and f_new <= float(f) - 1e-4 * t * max(decrement, 0.0):
                 break
             t *= 0.5
         else:
             break
         q = q + t * step
         f, g = vg(q)
-        if ok and decrement < 1e-10:
-            break
+        if c is None or t < 0.5:
+            c = factor(q)
     H = np.asarray(hess(q))
     H = 0.5 * (H + H.T)
     evals = np.linalg.eigvalsh(H)
     if not (np.all(np.isfinite(evals)) and evals.min() > 0):
-        raise ArithmeticError(
+        raise IllConditionedError(
             f"the posterior Hessian at the MAP is not positive definite (smallest eigenvalue {evals.min():.3g}): "
             "a parameter is unconstrained by data and prior")
     order = sorted(z0)

@@ -15,6 +15,8 @@ beyond (tested against mpmath).  Beyond ``|x| ~ 38`` ``exp(-x^2/2)`` underflows 
 which is the correct value to double precision for every order this package uses.
 """
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -23,11 +25,34 @@ __all__ = ["hermite_functions", "derivative_matrix", "hermite_function_derivativ
 
 
 def hermite_functions(x, n_max):
-    """phi_0 .. phi_{n_max} at ``x``; returns shape ``(n_max + 1,) + x.shape``."""
-    x = jnp.asarray(x)
+    """phi_0 .. phi_{n_max} at ``x``; returns shape ``(n_max + 1,) + x.shape``.
+
+    Differentiable with an analytic rule (``phi_n' = sqrt(n/2) phi_{n-1} -
+    sqrt((n+1)/2) phi_{n+1}``) instead of autodiff through the recurrence loop: the
+    sampler's gradient then costs about as much as one more forward pass.
+    """
     n_max = int(n_max)
     if n_max < 0:
         raise ValueError(f"n_max must be >= 0, got {n_max}")
+    return _hermite(jnp.asarray(x), n_max)
+
+
+@partial(jax.custom_jvp, nondiff_argnums=(1,))
+def _hermite(x, n_max):
+    return _hermite_recurrence(x, n_max)
+
+
+@_hermite.defjvp
+def _hermite_jvp(n_max, primals, tangents):
+    (x,), (dx,) = primals, tangents
+    phis = _hermite(x, n_max + 1)
+    k = jnp.arange(n_max + 1, dtype=phis.dtype).reshape((-1,) + (1,) * x.ndim)
+    lower = jnp.concatenate([jnp.zeros_like(phis[:1]), phis[: n_max]], axis=0)
+    dphi = jnp.sqrt(k / 2.0) * lower - jnp.sqrt((k + 1.0) / 2.0) * phis[1 : n_max + 2]
+    return phis[: n_max + 1], dphi * dx
+
+
+def _hermite_recurrence(x, n_max):
     phi0 = jnp.pi ** (-0.25) * jnp.exp(-0.5 * x * x)
     if n_max == 0:
         return phi0[None]
