@@ -4,7 +4,7 @@ Groups written:
 
 * ``posterior``: every sampled and derived site -- ``theta_e`` [arcsec], ``mass``
   [Msun], ``distance`` [pc], ``parallax`` [mas], ``lens_x``/``lens_y`` [pixels from the
-  central pixel], ``sky`` [counts/pixel], ``coef`` (dim ``coef``, full model only);
+  central pixel], ``sky`` [counts/pixel], ``coef`` (dim ``shapelet``, with coordinates ``n1``, ``n2``; full model only);
 * ``sample_stats``: ``diverging``, ``energy``, ``lp``, ``n_steps``, ``tree_depth``,
   ``acceptance_rate``, ``step_size``;
 * ``observed_data``: ``counts`` (raw counts, dims ``y``, ``x``);
@@ -131,9 +131,9 @@ def to_inference_data(result, ppc_draws=200, seed=1, extra_attrs=None):
     else:  # Poisson: the data's own estimate, for residual maps
         variance = np.maximum(result.counts, 1.0)
     mask = np.zeros(spec.grid.shape, bool) if spec.mask is None else np.asarray(spec.mask, bool)
-    dims = {"coef": ["coef"], "counts": ["y", "x"], "model_image": ["y", "x"], "variance": ["y", "x"],
+    dims = {"coef": ["shapelet"], "counts": ["y", "x"], "model_image": ["y", "x"], "variance": ["y", "x"],
             "mask": ["y", "x"]}
-    coords = {"coef": np.arange(spec.basis.size), "y": np.arange(spec.grid.ny), "x": np.arange(spec.grid.nx)}
+    coords = {"shapelet": np.arange(spec.basis.size), "y": np.arange(spec.grid.ny), "x": np.arange(spec.grid.nx)}
     groups = dict(posterior=post, sample_stats=stats, observed_data={"counts": result.counts},
                   constant_data={"variance": variance, "mask": mask.astype(np.int8)})
     if ppc_draws:
@@ -142,6 +142,9 @@ def to_inference_data(result, ppc_draws=200, seed=1, extra_attrs=None):
     idata = az.from_dict(**groups, coords=coords, dims=dims)
     if ppc_draws:
         idata.posterior_predictive = idata.posterior_predictive.assign_coords(draw=idx)
+    if "coef" in idata.posterior:
+        n1, n2 = spec.basis.indices
+        idata.posterior = idata.posterior.assign_coords(n1=("shapelet", n1), n2=("shapelet", n2))
     attrs = {
         "nsmass_version": __version__,
         "nsmass_model": result.model,

@@ -1,0 +1,130 @@
+"""Sampling efficiency of the Bayesian model, paper set-up (71x71, square n_max=21 = 484
+shapelets, theta_E = 0.005", lens fixed at (2.5, -2.5) pixels, sky known).
+
+Run:  .venv/bin/python benchmarks/bench_sampling.py [--quick] [--out benchmarks/results/sampling.json]
+
+Reports, in one run on one machine:
+1. value-and-gradient of the full model's log density vs one forward lensed image
+   (target <= 3x);
+2. full NUTS with the Laplace (MAP-Hessian) dense mass matrix vs numpyro's adapted
+   diagonal mass matrix: ESS(theta_E) and ESS(worst coefficient) (bulk, ArviZ) per 1000
+   gradient evaluations, counted over the sampling phase and over warmup + sampling
+   (targets with the Laplace matrix: >= 30 and >= 10 per 1000 gradients);
+3. wall time of the full and the collapsed model for 4 chains x 1000 draws (500 warmup).
+The diagonal run uses 2 chains x 300 warmup x 300 draws and max tree depth 8 to bound its
+cost (it saturates the tree otherwise); its ESS rates are per gradient, so comparable.
+"""
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import arviz as az  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+from jax.flatten_util import ravel_pytree  # noqa: E402
+from numpyro.infer import init_to_value  # noqa: E402
+from numpyro.infer.util import initialize_model  # noqa: E402
+
+from nsmass.inference import nuts  # noqa: E402
+from nsmass.model import PixelGrid, ShapeletBasis  # noqa: E402
+from nsmass.model.bayes import LensModelSpec, default_coef_sigma  # noqa: E402
+from nsmass.model.image import lensed_image  # noqa: E402
+from nsmass.model.priors import LensPrior, StrengthPrior  # noqa: E402
+from nsmass.model.simulate import SimulationConfig, simulate  # noqa: E402
+
+
+def best_time(fn, repeat=30):
+    fn()
+    fn()
+    ts = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts))
+
+
+def ess_rates(res):
+    s = res.samples()
+    ess_t = float(np.ravel(az.ess(s["theta_e"], method="bulk"))[0])
+    coef = s["coef"]
+    ess_c = np.array([float(np.ravel(az.ess(coef[..., k], method="bulk"))[0]) for k in range(coef.shape[-1])])
+    n_s, n_w = float(np.sum(res.grad_evals_sampling)), float(np.sum(res.grad_evals_warmup))
+    ef = res.extra_fields()
+    return {"ess_theta_e": ess_t, "ess_worst_coef": float(ess_c.min()), "worst_coef_index": int(ess_c.argmin()),
+            "ess_theta_per_1000_grad_sampling": 1000 * ess_t / n_s,
+            "ess_worst_coef_per_1000_grad_sampling": 1000 * ess_c.min() / n_s,
+            "ess_theta_per_1000_grad_total": 1000 * ess_t / (n_s + n_w),
+            "ess_worst_coef_per_1000_grad_total": 1000 * ess_c.min() / (n_s + n_w),
+            "grad_evals_sampling": n_s, "grad_evals_warmup": n_w, "mean_steps_per_draw": float(ef["num_steps"].mean()),
+            "divergences": int(ef["diverging"].sum()), "theta_e_mean": float(s["theta_e"].mean()),
+            "theta_e_sd": float(s["theta_e"].std()), "wall_s": res.wall_s}
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true", help="tiny chains (smoke test of the script)")
+    ap.add_argument("--out", default="benchmarks/results/sampling.json")
+    a = ap.parse_args()
+    grid = PixelGrid()
+    cfg = SimulationConfig(theta_e=0.005, lens_pix=(2.5, -2.5), grid=grid)
+    obs = simulate(cfg, 1)
+    counts = np.asarray(obs.raw)
+    spec = LensModelSpec(grid, ShapeletBasis(0.03, 21), default_coef_sigma(obs.image, grid.pixscale),
+                         LensPrior(2.5, -2.5), StrengthPrior(), sky=float(obs.sky))
+    out = {"machine": {"platform": platform.platform(), "processor": platform.processor(),
+                       "jax": jax.__version__, "device": str(jax.devices()[0])}}
+
+    # 1. gradient cost vs one forward image
+    init, _ = nuts.initial_values(spec, counts)
+    fn, kw, _ = nuts._model_and_kwargs(spec, counts, "full")
+    info = initialize_model(jax.random.PRNGKey(0), fn, model_kwargs=kw, init_strategy=init_to_value(values=init))
+    q0, unravel = ravel_pytree(info.param_info.z)
+    vg = jax.jit(jax.value_and_grad(lambda q: info.potential_fn(unravel(q))))
+    x, y = (jnp.asarray(v) for v in grid.coordinates())
+    coef = jnp.asarray(init["coef"])
+    fwd = jax.jit(lambda a, t: lensed_image(x, y, spec.basis, a, 0.01, -0.01, t))
+    t_vg = best_time(lambda: vg(q0))
+    t_fwd = best_time(lambda: fwd(coef, 0.005))
+    out["gradient_cost"] = {"value_and_grad_ms": 1e3 * t_vg, "forward_image_ms": 1e3 * t_fwd, "ratio": t_vg / t_fwd}
+    print(json.dumps(out["gradient_cost"]))
+
+    big = nuts.SamplerConfig(chains=4, warmup=500, samples=1000, progress=False)
+    diag = nuts.SamplerConfig(chains=2, warmup=300, samples=300, mass_matrix="diagonal", max_tree_depth=8,
+                              progress=False)
+    if a.quick:
+        big = nuts.SamplerConfig(chains=2, warmup=50, samples=50, progress=False)
+        diag = nuts.SamplerConfig(chains=1, warmup=30, samples=30, mass_matrix="diagonal", max_tree_depth=5,
+                                  progress=False)
+    for name, model, c in (("full_laplace", "full", big), ("collapsed", "collapsed", big),
+                           ("full_diagonal", "full", diag)):
+        t0 = time.perf_counter()
+        res = nuts.sample_posterior(spec, counts, model=model, config=c,
+                                    variance=np.asarray(obs.variance) if model == "collapsed" else None)
+        wall = time.perf_counter() - t0
+        if model == "full":
+            out[name] = ess_rates(res)
+        else:
+            s = res.samples()
+            n = float(np.sum(res.grad_evals_sampling))
+            ess = float(np.ravel(az.ess(s["theta_e"], method="bulk"))[0])
+            out[name] = {"ess_theta_e": ess, "ess_theta_per_1000_grad_sampling": 1000 * ess / n,
+                         "theta_e_mean": float(s["theta_e"].mean()), "theta_e_sd": float(s["theta_e"].std()),
+                         "divergences": int(res.extra_fields()["diverging"].sum()), "wall_s": res.wall_s}
+        out[name]["config"] = c.to_dict()
+        out[name]["total_wall_s"] = wall
+        print(name, json.dumps(out[name]))
+    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(a.out).write_text(json.dumps(out, indent=2) + "\n")
+    print("wrote", a.out)
+
+
+if __name__ == "__main__":
+    main()

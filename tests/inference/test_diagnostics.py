@@ -1,0 +1,80 @@
+"""Summary numbers against direct numpy computations, and the warnings a bad run must raise."""
+
+import json
+
+import arviz as az
+import numpy as np
+import pytest
+
+from nsmass.inference.diagnostics import format_table, summarize
+
+
+def _idata(post, diverging=None, tree_depth=None, energy=None, max_tree_depth=10):
+    stats = {}
+    shape = next(iter(post.values())).shape
+    stats["diverging"] = np.zeros(shape, bool) if diverging is None else diverging
+    if tree_depth is not None:
+        stats["tree_depth"] = tree_depth
+    if energy is not None:
+        stats["energy"] = energy
+    idata = az.from_dict(posterior=post, sample_stats=stats)
+    idata.posterior.attrs["nsmass_sampler"] = json.dumps({"max_tree_depth": max_tree_depth})
+    return idata
+
+
+def test_good_chains_give_iid_numbers_and_no_warning():
+    rng = np.random.default_rng(0)
+    t = rng.normal(0.005, 0.0002, (4, 1000))
+    d = rng.normal(160.0, 16.0, (4, 1000))
+    energy = rng.normal(0, 1, (4, 1000))  # independent energies: E-BFMI ~ 2
+    idata = _idata({"theta_e": t, "distance": d, "lens_x": np.full((4, 1000), 2.5)}, energy=energy)
+    rows, warns = summarize(idata)
+    assert warns == []
+    r = rows["theta_e"]
+    assert r["mean"] == pytest.approx(t.mean(), rel=1e-12)
+    assert r["sd"] == pytest.approx(t.std(ddof=1), rel=1e-12)
+    # iid draws: ESS ~ N, MCSE of the mean ~ sd/sqrt(N), MCSE of the sd ~ sd/sqrt(2N)
+    assert 3000 < r["ess_bulk"] < 5000
+    assert r["mcse_mean"] == pytest.approx(t.std() / np.sqrt(4000), rel=0.15)
+    assert r["mcse_sd"] == pytest.approx(t.std() / np.sqrt(2 * 4000), rel=0.15)
+    assert r["hdi_16%"] == pytest.approx(np.percentile(t, 16), abs=0.05 * t.std())
+    assert r["hdi_97.5%"] == pytest.approx(np.percentile(t, 97.5), abs=0.1 * t.std())
+    assert r["r_hat"] < 1.01
+    assert rows["lens_x"]["fixed"] and rows["lens_x"]["mean"] == 2.5
+    assert "(fixed)" in format_table(rows)
+
+
+def test_chains_that_disagree_divergences_and_saturated_trees_are_reported():
+    rng = np.random.default_rng(1)
+    t = rng.normal(0.005, 0.0002, (4, 500))
+    t[2] += 0.001  # one chain stuck elsewhere
+    div = np.zeros((4, 500), bool)
+    div[1, :7] = True
+    depth = np.full((4, 500), 4)
+    depth[0, :100] = 11  # beyond max_tree_depth = 10
+    rows, warns = summarize(_idata({"theta_e": t}, diverging=div, tree_depth=depth))
+    text = "\n".join(warns)
+    assert rows["theta_e"]["r_hat"] > 1.1
+    assert "R-hat" in text and "not converged" in text
+    assert "7 divergent transitions" in text
+    assert "maximum tree depth" in text
+
+
+def test_sticky_chain_low_ess_and_single_chain_warn():
+    rng = np.random.default_rng(2)
+    ar = np.zeros((1, 400))
+    for i in range(1, 400):
+        ar[0, i] = 0.995 * ar[0, i - 1] + rng.normal()
+    rows, warns = summarize(_idata({"theta_e": 0.005 + 1e-5 * ar}))
+    text = "\n".join(warns)
+    assert "only one chain" in text
+    assert "bulk ESS" in text
+    assert np.isnan(rows["theta_e"]["r_hat"])
+
+
+def test_low_bfmi_is_reported():
+    rng = np.random.default_rng(3)
+    # energy as a slow random walk: E-BFMI = E[dE^2]/Var(E) << 0.3
+    energy = np.cumsum(rng.normal(0, 1, (2, 1000)), axis=1)
+    _, warns = summarize(_idata({"theta_e": rng.normal(0.005, 1e-4, (2, 1000))}, energy=energy))
+    assert any("E-BFMI" in w for w in warns)

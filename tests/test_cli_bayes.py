@@ -1,0 +1,110 @@
+"""``nsmass sample`` / ``summarize`` on tiny settings: the NetCDF contract (variable
+names, units, groups), the summary JSON, consistency with the analytic fit, and errors."""
+
+import json
+
+import arviz as az
+import numpy as np
+import pytest
+
+from nsmass.cli import main
+from nsmass.units import mass_from_theta_e
+
+SIM = ["simulate", "--theta-e", "0.006", "--lens-pix", "2.5", "-2.5", "--seed", "2", "--npix", "21",
+       "--photons", "1e6"]
+TINY = ["--nmax", "4", "--beta", "0.015", "--chains", "2", "--warmup", "150", "--samples", "200", "--no-progress",
+        "--ppc-draws", "10"]
+
+
+@pytest.fixture(scope="module")
+def image(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cli") / "sim.fits"
+    assert main(SIM + ["--out", str(out)]) == 0
+    return out
+
+
+def test_sample_writes_the_contract_and_summarize_reads_it(image, tmp_path, capsys):
+    post = tmp_path / "post.nc"
+    assert main(["sample", str(image), "--lens-pix", "2.5", "-2.5", "--lens-err-pix", "0.2",
+                 "--parallax-mas", "6.25", "--parallax-err-mas", "0.3", "--out", str(post)] + TINY) == 0
+    capsys.readouterr()
+    idata = az.from_netcdf(post)
+    for group in ("posterior", "sample_stats", "observed_data", "posterior_predictive", "constant_data"):
+        assert group in idata.groups()
+    p = idata.posterior
+    for name in ("theta_e", "mass", "distance", "lens_x", "lens_y", "parallax", "coef"):
+        assert name in p.data_vars
+    assert p.sizes["chain"] == 2 and p.sizes["draw"] == 200 and p.sizes["shapelet"] == 25 and int(p["n1"][7]) == 1 and int(p["n2"][7]) == 2
+    np.testing.assert_allclose(p["distance"], 1000.0 / p["parallax"], rtol=1e-12)
+    np.testing.assert_allclose(p["mass"], mass_from_theta_e(p["theta_e"].values, p["distance"].values), rtol=1e-10)
+    assert idata.observed_data["counts"].shape == (21, 21)
+    assert idata.posterior_predictive["counts"].shape[-2:] == (21, 21)
+    assert json.loads(p.attrs["nsmass_spec"])["lens"]["sigma_pix"] == 0.2
+    assert "pixels from the central pixel" in p.attrs["units"]
+    # the posterior theta_E agrees with the analytic best fit of the same image at the prior lens
+    # position; freeing the lens (0.2 pix) can only widen it (up to the MC error of 2 x 200 draws)
+    assert main(["scan", str(image), "--lens-pix", "2.5", "-2.5", "--grid", "0.003", "0.009", "7", "--nmax", "4",
+                 "--beta", "0.015", "--json"]) == 0
+    best = json.loads(capsys.readouterr().out)["best"]
+    t = p["theta_e"].values
+    assert abs(t.mean() - best["theta_e"]) < 1.5 * t.std()
+    assert t.std() > 0.8 * best["sigma_laplace"]
+
+    plots = tmp_path / "plots"
+    assert main(["summarize", str(post), "--json", "--plots", str(plots)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert set(out["variables"]) >= {"theta_e", "mass", "distance", "lens_x", "lens_y"}
+    row = out["variables"]["theta_e"]
+    for key in ("mean", "sd", "hdi_2.5%", "hdi_16%", "hdi_84%", "hdi_97.5%", "ess_bulk", "ess_tail", "r_hat",
+                "mcse_mean", "mcse_sd"):
+        assert key in row
+    assert row["mean"] == pytest.approx(float(t.mean()), rel=1e-12)
+    assert out["chains"] == 2 and out["draws"] == 200
+    assert all(w for w in out["warnings"])  # 200 draws x 2 chains may warn on ESS: warnings are strings
+    for name in ("trace", "posterior", "pair", "energy", "residuals"):
+        assert (plots / f"{name}.png").stat().st_size > 1000
+
+
+def test_collapsed_model_from_the_cli(image, tmp_path, capsys):
+    post = tmp_path / "c.nc"
+    assert main(["sample", str(image), "--lens-pix", "2.5", "-2.5", "--distance-pc", "1700", "--distance-err-pc",
+                 "340", "--distance-kind", "lognormal", "--model", "collapsed", "--out", str(post)] + TINY) == 0
+    capsys.readouterr()
+    p = az.from_netcdf(post).posterior
+    assert "coef" not in p.data_vars and float(np.ptp(p["lens_x"].values)) == 0.0
+    assert json.loads(p.attrs["nsmass_spec"])["distance"] == {"kind": "lognormal", "value": 1700.0, "error": 0.2}
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--parallax-mas", "-1", "--parallax-err-mas", "0.5"], "non-positive parallax"),
+    (["--distance-pc", "160", "--distance-err-pc", "0"], "distance error"),
+    (["--distance-pc", "-160", "--distance-err-pc", "10"], "distance must be finite and > 0"),
+    (["--distance-pc", "160"], "needs --distance-err-pc"),
+])
+def test_bad_priors_exit_2_with_a_message(image, tmp_path, capsys, extra, message):
+    assert main(["sample", str(image), "--lens-pix", "2.5", "-2.5", "--out", str(tmp_path / "x.nc")] + extra + TINY) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "x.nc").exists()
+
+
+def test_lens_prior_outside_the_field_is_refused(image, tmp_path, capsys):
+    assert main(["sample", str(image), "--lens-pix", "30", "0.5", "--lens-err-pix", "1", "--distance-pc", "160",
+                 "--distance-err-pc", "16", "--out", str(tmp_path / "x.nc")] + TINY) == 2
+    assert "outside the 21x21 field" in capsys.readouterr().err
+
+
+def test_poisson_needs_the_sky(tmp_path, capsys):
+    from nsmass.io import write_fits
+
+    rng = np.random.default_rng(0)
+    img = rng.normal(0, 10, (21, 21))
+    path = tmp_path / "nosky.fits"
+    write_fits(path, img, np.full((21, 21), 100.0), 0.004)
+    assert main(["sample", str(path), "--lens-pix", "2.5", "-2.5", "--distance-pc", "160", "--distance-err-pc", "16",
+                 "--out", str(tmp_path / "x.nc")] + TINY) == 2
+    assert "--sky" in capsys.readouterr().err
+
+
+def test_summarize_missing_file(tmp_path, capsys):
+    assert main(["summarize", str(tmp_path / "none.nc")]) == 2
+    assert "no such posterior file" in capsys.readouterr().err
