@@ -57,9 +57,14 @@ class CollapsedLikelihood:
 
     ``variance``: the Gaussian noise variance map (default: the raw counts, floored at
     1, as in the paper).  Masked pixels (``spec.mask``) carry zero weight.
+
+    ``theta_max``: the largest theta_E the fast path is built for (default: the prior's).
+    The cost of the fast path grows as ``theta_max^4`` (its exact near-field disc), so
+    :func:`~nsmass.inference.nuts.sample_posterior` passes ``best fit + 12 sigma``; beyond
+    it the density is zero, a truncation at a likelihood ratio below ``e^-70``.
     """
 
-    def __init__(self, spec, counts, variance=None, *, budget=None):
+    def __init__(self, spec, counts, variance=None, *, theta_max=None, budget=None):
         counts = np.asarray(counts, float)
         if counts.shape != spec.grid.shape:
             raise InputError(f"counts shape {counts.shape} does not match the grid {spec.grid.shape}")
@@ -71,7 +76,7 @@ class CollapsedLikelihood:
         self.variance = var
         self.constant = data_constant(var, mask)
         self.prior = prior_precision(spec.coef_sigma, spec.basis)
-        self.theta_max = strength_range(spec)
+        self.theta_max = strength_range(spec) if theta_max is None else min(float(theta_max), strength_range(spec))
         counts_c = jnp.asarray(np.where(data.mask, 0.0, counts))
         w = jnp.asarray(data.weights)
         self.fast = spec.lens.fixed

@@ -74,8 +74,8 @@ def summarize(idata, var_names=None):
 
 
 def convergence_warnings(idata, rows):
-    warn = []
     post = idata.posterior
+    warn = list(json.loads(post.attrs.get("nsmass_notes", "[]")))
     n_chains, n_draws = post.sizes["chain"], post.sizes["draw"]
     stats = getattr(idata, "sample_stats", None)
     if stats is not None and "diverging" in stats:

@@ -32,13 +32,14 @@ from ..data import ImageData
 from ..errors import IllConditionedError, InputError
 from ..model.bayes import lens_model
 from ..model.priors import theta_e_from_mass_jax
-from .collapsed import CollapsedLikelihood, collapsed_lens_model
+from .collapsed import CollapsedLikelihood, collapsed_lens_model, strength_range
 from .fit import LensLikelihood
 
 __all__ = ["SamplerConfig", "SampleResult", "sample_posterior", "find_map", "initial_values", "MODELS", "MASS_MATRICES"]
 
 MODELS = ("full", "collapsed")
 MASS_MATRICES = ("laplace", "diagonal", "dense")
+THETA_CAP_SIGMAS = 12.0  # collapsed fast path: built up to best fit + 12 sigma
 EXTRA_FIELDS = ("num_steps", "diverging", "energy", "accept_prob", "potential_energy", "adapt_state.step_size")
 
 
@@ -90,10 +91,13 @@ class SampleResult:
         return {k: np.asarray(v) for k, v in self.mcmc.get_extra_fields(group_by_chain=True).items()}
 
 
-def _model_and_kwargs(spec, counts, model, variance=None):
+def _model_and_kwargs(spec, counts, model, variance=None, fit=None):
     if model == "full":
         return lens_model, {"spec": spec.replace(keep_image=False), "data": jnp.asarray(counts)}, None
-    lk = CollapsedLikelihood(spec, counts, variance)
+    theta_max = None
+    if fit is not None and np.isfinite(fit.sigma_laplace):
+        theta_max = fit.theta_e + THETA_CAP_SIGMAS * max(fit.sigma_laplace, fit.err_plus)
+    lk = CollapsedLikelihood(spec, counts, variance, theta_max=theta_max)
     return collapsed_lens_model, {"spec": spec, "likelihood": lk}, lk
 
 
@@ -226,7 +230,7 @@ def sample_posterior(spec, counts, *, model="full", config=SamplerConfig(), vari
     wall = {}
     t0 = time.perf_counter()
     init, fit = initial_values(spec, counts, variance, model)
-    model_fn, kwargs, lk = _model_and_kwargs(spec, counts, model, variance)
+    model_fn, kwargs, lk = _model_and_kwargs(spec, counts, model, variance, fit)
     z_map, H, order, _ = find_map(model_fn, kwargs, init)
     map_values = {k: np.asarray(v) for k, v in _constrained(model_fn, kwargs, z_map).items()}
     notes = []
@@ -235,15 +239,18 @@ def sample_posterior(spec, counts, *, model="full", config=SamplerConfig(), vari
             notes.append("the MAP lens position is within 1e-3 pixel of a pixel centre")
     wall["map_s"] = time.perf_counter() - t0
     cov = None
+    # few non-linear parameters and a Cholesky inside: forward mode is ~1.5x cheaper
+    fwd = model == "collapsed"
     if config.mass_matrix == "laplace":
         cov = np.linalg.inv(H)
         cov = 0.5 * (cov + cov.T)
         kernel = NUTS(model_fn, dense_mass=True, inverse_mass_matrix=jnp.asarray(cov), adapt_mass_matrix=False,
                       target_accept_prob=config.target_accept, max_tree_depth=config.max_tree_depth,
+                      forward_mode_differentiation=fwd,
                       init_strategy=init_to_value(values=_to_values(model_fn, kwargs, z_map)))
     else:
         kernel = NUTS(model_fn, dense_mass=config.mass_matrix == "dense", target_accept_prob=config.target_accept,
-                      max_tree_depth=config.max_tree_depth,
+                      max_tree_depth=config.max_tree_depth, forward_mode_differentiation=fwd,
                       init_strategy=init_to_value(values=_to_values(model_fn, kwargs, z_map)))
     chain_method = "sequential"
     mcmc = MCMC(kernel, num_warmup=config.warmup, num_samples=config.samples, num_chains=config.chains,
@@ -263,6 +270,11 @@ def sample_posterior(spec, counts, *, model="full", config=SamplerConfig(), vari
             mcmc.run(key, extra_fields=EXTRA_FIELDS, **kwargs)
     t3 = time.perf_counter()
     wall.update(warmup_s=t2 - t1, sampling_s=t3 - t2)
+    if lk is not None and lk.theta_max < strength_range(spec):
+        th = np.asarray(mcmc.get_samples()["theta_e"])
+        if np.mean(th > lk.theta_max - 0.25 * (lk.theta_max - fit.theta_e)) > 0.001:
+            notes.append(f"collapsed model: draws reach the theta_E cap {lk.theta_max:.5g}\" of its fast path "
+                         "(best fit + 12 sigma): the analytic fit and the posterior disagree; rerun with --model full")
     n_samp = np.asarray(mcmc.get_extra_fields(group_by_chain=True)["num_steps"]).reshape(config.chains, -1).sum(1)
     return SampleResult(mcmc, model, spec, counts, config, map_values, cov, order, n_warm, n_samp, wall, lk, notes)
 
