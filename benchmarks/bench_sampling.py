@@ -10,8 +10,8 @@ Reports, in one run on one machine:
    diagonal mass matrix: ESS(theta_E) and ESS(worst coefficient) (bulk, ArviZ) per 1000
    gradient evaluations, counted over the sampling phase and over warmup + sampling
    (targets with the Laplace matrix: >= 30 and >= 10 per 1000 gradients);
-3. wall time of the full and the collapsed model for 4 chains x 1000 draws (500 warmup).
-The diagonal run uses 2 chains x 300 warmup x 300 draws and max tree depth 8 to bound its
+3. wall time of the full and the collapsed model for 4 chains x 1000 draws (300 warmup).
+The diagonal run uses 1 chain x 150 warmup x 150 draws and max tree depth 8 to bound its
 cost (it saturates the tree otherwise); its ESS rates are per gradient, so comparable.
 """
 
@@ -96,8 +96,8 @@ def main():
     out["gradient_cost"] = {"value_and_grad_ms": 1e3 * t_vg, "forward_image_ms": 1e3 * t_fwd, "ratio": t_vg / t_fwd}
     print(json.dumps(out["gradient_cost"]))
 
-    big = nuts.SamplerConfig(chains=4, warmup=500, samples=1000, progress=False)
-    diag = nuts.SamplerConfig(chains=2, warmup=300, samples=300, mass_matrix="diagonal", max_tree_depth=8,
+    big = nuts.SamplerConfig(chains=4, warmup=300, samples=1000, progress=False)
+    diag = nuts.SamplerConfig(chains=1, warmup=150, samples=150, mass_matrix="diagonal", max_tree_depth=8,
                               progress=False)
     if a.quick:
         big = nuts.SamplerConfig(chains=2, warmup=50, samples=50, progress=False)

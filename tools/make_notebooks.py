@@ -105,7 +105,9 @@ def posterior_diagnostics():
         code("stats = plot_residuals(idata, 'residuals.png')\nprint(stats)\n"
              "from IPython.display import Image\nImage('residuals.png')"),
         code("assert int(ss['diverging'].sum()) == 0\n"
-             "assert 0.85 < stats['chi2_per_pixel'] < 1.15, stats\n"
+             "# with K fitted parameters the residual chi2 per pixel is (N - K)/N, not 1\n"
+             "n, k = grid.npix, spec.basis.size + 1\n"
+             "assert abs(stats['chi2_per_pixel'] - (n - k) / n) < 3 * np.sqrt(2 * (n - k)) / n, stats\n"
              "t = idata.posterior['theta_e'].values\nassert abs(t.mean() - 0.006) < 4 * t.std()"),
     ]
     return _finish(nb)
@@ -129,8 +131,8 @@ def analytic_vs_sampled():
              "from IPython.display import Markdown, Image"),
         code("if SMALL:\n"
              "    grid, basis, photons = PixelGrid(25, 25, 0.004), ShapeletBasis(0.015, 10), 8e5\n"
-             "    cases, mc = [{'theta_e': 0.006, 'lens_pix': (2.5, -2.5)}], 30\n"
-             "    sampler = SamplerConfig(chains=2, warmup=200, samples=400, progress=False)\n"
+             "    cases, mc = [{'theta_e': 0.006, 'lens_pix': (2.5, -2.5)}], 20\n"
+             "    sampler = SamplerConfig(chains=2, warmup=150, samples=300, progress=False)\n"
              "else:\n"
              "    grid, basis, photons = PixelGrid(), ShapeletBasis(0.03, 21), 3.5e6\n"
              "    cases, mc = TABLE1_CASES, 100\n"

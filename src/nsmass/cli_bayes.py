@@ -149,7 +149,9 @@ def cmd_compare(a):
 
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    if a.theta_e is not None:
+    if a.only_mass:
+        cases = []
+    elif a.theta_e is not None:
         cases = [{"theta_e": a.theta_e, "lens_pix": tuple(a.lens_pix)}]
     else:
         cases = TABLE1_CASES
@@ -172,7 +174,8 @@ def cmd_compare(a):
             write_json(out / "comparison.json", _json_safe({"cases": results, "mass": budgets}))
     md = comparison_markdown(results, budgets)
     atomic_write_text(out / "comparison.md", md + "\n")
-    plot_comparison(results, out / "comparison.png")
+    if results:
+        plot_comparison(results, out / "comparison.png")
     print(md)
     print(f"wrote {out / 'comparison.json'}, {out / 'comparison.md'}, {out / 'comparison.png'}")
 
@@ -243,6 +246,7 @@ def add_parsers(sub):
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--no-full", action="store_true", help="skip full NUTS")
     s.add_argument("--no-mass", action="store_true", help="skip the mass budget with distance priors")
+    s.add_argument("--only-mass", action="store_true", help="only the mass budget (no theta_E cases)")
     s.add_argument("--no-progress", action="store_true")
     s.set_defaults(func=cmd_compare)
 
