@@ -1,6 +1,6 @@
 """Speed and accuracy of the marginal likelihood and of the Table 1 campaign.
 
-Run (after `pip install --require-hashes --no-deps -r benchmarks/bench.lock` for lenstronomy):
+Run (lenstronomy is in environment.lock):
 
     .venv/bin/python benchmarks/bench_likelihood.py [--quick] [--out benchmarks/results/likelihood.json]
 

@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
-# Regenerate environment.lock (and the benchmark-only benchmarks/bench.lock) with uv.
+# Regenerate environment.lock with uv (hashes, Python 3.11, manylinux x86_64).
+# The current pins are passed as constraints, so adding a dependency never silently
+# moves the others; delete a line from environment.lock first to let that package move.
+# lenstronomy (the cross-code check) is part of the test extra, so benchmarks and tests
+# install from the same lock.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-uv pip compile pyproject.toml tools/requirements-build.in --extra test --generate-hashes \
-  --python-version 3.11 --python-platform x86_64-manylinux_2_28 -o environment.lock
 grep -E '^[a-z0-9]' environment.lock | sed 's/ \\$//' > /tmp/nsmass-constraints.txt
-uv pip compile benchmarks/requirements-bench.in -c /tmp/nsmass-constraints.txt --generate-hashes \
-  --python-version 3.11 --python-platform x86_64-manylinux_2_28 -o benchmarks/bench.lock
+uv pip compile pyproject.toml tools/requirements-build.in --extra test --generate-hashes \
+  -c /tmp/nsmass-constraints.txt --python-version 3.11 --python-platform x86_64-manylinux_2_28 -o environment.lock

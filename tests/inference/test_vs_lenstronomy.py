@@ -1,4 +1,4 @@
-"""Cross-code check against lenstronomy 1.14 (benchmark-only extra; skipped without it).
+"""Cross-code check against lenstronomy 1.14 (part of the test environment: it runs in CI).
 
 lenstronomy's source-marginalised log-likelihood is -1/2 of nsmass's -2 ln L up to a
 theta_E-independent constant (its shapelet normalisation), so differences between theta_E
@@ -8,10 +8,9 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import pytest
 
-pytest.importorskip("lenstronomy", reason="lenstronomy is a benchmark-only extra: "
-                    "pip install --require-hashes --no-deps -r benchmarks/bench.lock")
+import lenstronomy  # noqa: E402,F401  (in environment.lock: a missing install must fail, not skip)
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
 
 from _lenstronomy_ref import lenstronomy_loglike_factory  # noqa: E402
