@@ -56,9 +56,15 @@ class ImageData:
             raise InputError(
                 f"VARIANCE must be finite and > 0 on unmasked pixels; {int(bad_var.sum())} pixel(s) are not, "
                 f"first at row {j}, column {i} (value {var[j, i]!r}): mask them or fix the variance map"
+                + (" (a zero variance is what sigma^2 = raw counts gives on a zero-count pixel: use a model "
+                   "variance, e.g. nsmass simulate --variance model, or mask those pixels)"
+                   if np.any(good & (var == 0)) else "")
             )
         if good.sum() == 0:
             raise InputError("every pixel is masked: nothing to fit")
+        if not np.any(img[good] != 0):
+            raise InputError("IMAGE is exactly zero on every unmasked pixel: nothing to fit "
+                             "(an empty exposure, or the wrong extension?)")
         object.__setattr__(self, "image", img)
         object.__setattr__(self, "variance", var)
         object.__setattr__(self, "mask", mask)

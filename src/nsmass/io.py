@@ -11,6 +11,7 @@ FITS layout read and written by nsmass (any file in this layout works):
 """
 
 import json
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -21,7 +22,12 @@ from astropy.io import fits
 from .data import ImageData
 from .errors import InputError
 
-__all__ = ["write_fits", "read_fits", "atomic_write_bytes", "atomic_write_text", "write_json", "TRUTH_KEYS"]
+__all__ = ["write_fits", "read_fits", "atomic_write_bytes", "atomic_write_text", "write_json", "json_safe",
+           "TRUTH_KEYS", "PIXSCALE_RANGE"]
+
+# plausible pixel scales [arcsec]: below 10 micro-arcsec is a unit error (degrees?), above
+# 10 arcsec no Einstein radius of a stellar-mass lens can be resolved
+PIXSCALE_RANGE = (1e-5, 10.0)
 
 # header keyword -> (meaning, unit) of the simulation truth
 TRUTH_KEYS = {
@@ -62,8 +68,26 @@ def atomic_write_text(path, text):
     atomic_write_bytes(path, text.encode())
 
 
+def json_safe(obj):
+    """``obj`` with numpy scalars/arrays as Python values and NaN/inf as ``None``, so that
+    the JSON nsmass writes is strict JSON (no bare ``NaN``)."""
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_safe(obj.tolist())
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(float(obj)) else None
+    return obj
+
+
 def write_json(path, obj):
-    atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=False) + "\n")
+    atomic_write_text(path, json.dumps(json_safe(obj), indent=2, sort_keys=False, allow_nan=False) + "\n")
 
 
 def write_fits(path, image, variance, pixscale, mask=None, truth=None, overwrite=True):
@@ -94,30 +118,56 @@ def write_fits(path, image, variance, pixscale, mask=None, truth=None, overwrite
     atomic_write_bytes(path, buf.getvalue())
 
 
+def _pixscale(value, path):
+    if isinstance(value, (bool, np.bool_)):
+        raise InputError(f"PIXSCALE in {path} is a boolean ({value!r}), not a pixel size in arcsec")
+    try:
+        ps = float(value)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"PIXSCALE in {path} is not a number: {value!r}") from exc
+    lo, hi = PIXSCALE_RANGE
+    if not (math.isfinite(ps) and lo <= ps <= hi):
+        raise InputError(f"PIXSCALE = {value!r} in {path} is not a plausible pixel size: nsmass expects arcsec per "
+                         f"pixel in [{lo:g}, {hi:g}] (a value in degrees or radians is a unit error)")
+    return ps
+
+
+def _data(hdul, name, path):
+    try:
+        data = hdul[name].data
+    except (OSError, ValueError, TypeError, IndexError) as exc:
+        raise InputError(f"{path}: the {name} data cannot be read (truncated or corrupt file?): {exc}") from exc
+    if data is None:
+        raise InputError(f"{path}: the {name} extension holds no data")
+    return np.asarray(data, dtype=float)
+
+
 def read_fits(path):
     """Read an image in the nsmass layout into a validated :class:`ImageData`."""
     path = Path(path)
     if not path.exists():
         raise InputError(f"no such file: {path}")
+    if path.is_dir():
+        raise InputError(f"{path} is a directory, not a FITS file")
     try:
         hdul = fits.open(path, memmap=False)
-    except OSError as exc:
+    except (OSError, ValueError, TypeError) as exc:
         raise InputError(f"{path} is not a readable FITS file: {exc}") from exc
     with hdul:
-        names = [h.name.upper() for h in hdul]
+        try:
+            names = [h.name.upper() for h in hdul]
+        except (OSError, ValueError, TypeError) as exc:
+            raise InputError(f"{path} is truncated or corrupt: {exc}") from exc
         for need in ("IMAGE", "VARIANCE"):
             if need not in names:
                 raise InputError(f"{path} has no {need} extension (found: {', '.join(names)})")
-        image = np.asarray(hdul["IMAGE"].data, dtype=float)
-        variance = np.asarray(hdul["VARIANCE"].data, dtype=float)
-        mask = np.asarray(hdul["MASK"].data) != 0 if "MASK" in names else None
+        image = _data(hdul, "IMAGE", path)
+        variance = _data(hdul, "VARIANCE", path)
+        mask = _data(hdul, "MASK", path) != 0 if "MASK" in names else None
         pixscale = hdul["IMAGE"].header.get("PIXSCALE", hdul[0].header.get("PIXSCALE"))
         if pixscale is None:
             raise InputError(f"{path} has no PIXSCALE keyword (arcsec per pixel) in the IMAGE or primary header")
-        try:
-            pixscale = float(pixscale)
-        except (TypeError, ValueError) as exc:
-            raise InputError(f"PIXSCALE in {path} is not a number: {pixscale!r}") from exc
+        pixscale = _pixscale(pixscale, path)
         meta = {k: hdul[0].header[k] for k in TRUTH_KEYS if k in hdul[0].header}
     if image.ndim != 2:
         raise InputError(f"IMAGE in {path} must be 2-D, got shape {image.shape}")

@@ -15,6 +15,7 @@ from .data import ImageData
 from .inference.fit import LensLikelihood
 from .inference.montecarlo import CampaignSpec, run_campaign
 from .io import atomic_write_text, write_json
+from .model.grid import PixelGrid
 from .model.shapelets import ShapeletBasis
 from .model.simulate import SimulationConfig, simulate
 from .plots import plot_chi2_curve, plot_lensed_image, plot_mc_histogram
@@ -31,21 +32,25 @@ TABLE1 = [
 ]
 
 PAPER_BASIS = ShapeletBasis(0.03, 21, "square")
+# ``--quick``: the same pipeline on a 31x31 field with 81 shapelets, to check an installation
+# in seconds; its numbers are not the paper's
+QUICK = {"grid": PixelGrid(31, 31, 0.004), "basis": ShapeletBasis(0.02, 8, "square")}
 
 
-def case_spec(case, seed=0, variance="data", method="fast", sim_kwargs=None, bracket_factor=(0.5, 1.5)):
+def case_spec(case, seed=0, variance="data", method="fast", sim_kwargs=None, bracket_factor=(0.5, 1.5),
+              basis=PAPER_BASIS):
     sim = SimulationConfig(theta_e=case["theta_e"], lens_pix=tuple(case["lens_pix"]), **(sim_kwargs or {}))
     lo, hi = (f * case["theta_e"] for f in bracket_factor)
-    return CampaignSpec(sim=sim, basis=PAPER_BASIS, bracket=(lo, hi), variance=variance, method=method, seed=seed)
+    return CampaignSpec(sim=sim, basis=basis, bracket=(lo, hi), variance=variance, method=method, seed=seed)
 
 
-def figure_case(out, seed=1, theta_e=0.005, lens_pix=(2.5, -2.5), n_scan=61):
+def figure_case(out, seed=1, theta_e=0.005, lens_pix=(2.5, -2.5), n_scan=61, grid=None, basis=PAPER_BASIS):
     """Fig. 1 and Fig. 2 for one simulated image; returns the fit summary."""
     out = Path(out)
-    cfg = SimulationConfig(theta_e=theta_e, lens_pix=lens_pix)
+    cfg = SimulationConfig(theta_e=theta_e, lens_pix=lens_pix, **({"grid": grid} if grid is not None else {}))
     obs = simulate(cfg, seed)
     data = ImageData.from_observation(obs)
-    lk = LensLikelihood(data, PAPER_BASIS, lens_pix, theta_e_max=2 * theta_e)
+    lk = LensLikelihood(data, basis, lens_pix, theta_e_max=2 * theta_e)
     thetas = np.linspace(0.2 * theta_e, 2 * theta_e, n_scan)
     neg2lnl, chi2 = lk.scan(thetas)
     best = lk.best_fit(0.2 * theta_e, 2 * theta_e)
@@ -73,14 +78,16 @@ def table1_markdown(rows):
     return head + "\n".join(lines) + "\n"
 
 
-def run_table1(out, n=300, seed=0, method="fast", batch=8, progress=True, variance="data"):
+def run_table1(out, n=300, seed=0, method="fast", batch=8, progress=True, variance="data", quick=False):
     """All four Table 1 cases (checkpointed under ``out/checkpoints``), Fig. 1-2,
-    ``table1.md`` and ``table1.json``."""
+    ``table1.md`` and ``table1.json``.  ``quick``: the :data:`QUICK` set-up."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    basis = QUICK["basis"] if quick else PAPER_BASIS
+    sim_kwargs = {"grid": QUICK["grid"]} if quick else None
     rows = []
     for k, case in enumerate(TABLE1):
-        spec = case_spec(case, seed=seed, variance=variance, method=method)
+        spec = case_spec(case, seed=seed, variance=variance, method=method, sim_kwargs=sim_kwargs, basis=basis)
         res = run_campaign(spec, n, checkpoint=out / "checkpoints" / f"case{k + 1}.npz", batch=batch,
                            progress=progress, desc=f"Table 1 case {k + 1}/4")
         s = res.summary()
@@ -93,16 +100,20 @@ def run_table1(out, n=300, seed=0, method="fast", batch=8, progress=True, varian
                      "best": res.best.tolist()})
         plot_mc_histogram(res.best, case["theta_e"], out / f"mc_case{k + 1}.png",
                           title=f"case {k + 1}: θ_E={case['theta_e']}\", lens {case['lens_pix']}")
-    fit = figure_case(out)
-    md = "# Tian & Mao (2012) Table 1: paper vs nsmass\n\n" + table1_markdown(rows)
+    fit = figure_case(out, grid=sim_kwargs and sim_kwargs["grid"], basis=basis)
+    md = "# Tian & Mao (2012) Table 1: paper vs nsmass\n\n"
+    if quick:
+        md += ("**QUICK set-up (31×31 pixels, n_max = 8, β = 0.02″): a check of the pipeline, not the paper's "
+               "numbers.**\n\n")
+    md += table1_markdown(rows)
     md += (
-        f"\n{n} Poisson realisations per case (seed {seed}), σ² = raw counts, square shapelets n_max=21, "
-        f"β=0.03″, method={method}. Fig. 1 case (seed 1): best θ_E = {fit.theta_e:.5f}″ "
+        f"\n{n} Poisson realisations per case (seed {seed}), σ² = raw counts, square shapelets "
+        f"n_max={basis.n_max}, β={basis.beta}″, method={method}. Fig. 1 case (seed 1): best θ_E = {fit.theta_e:.5f}″ "
         f"(−{fit.err_minus:.5f} / +{fit.err_plus:.5f}), residual χ² = {fit.chi2:.0f}, "
         f"−2lnL = {fit.neg2lnl:.0f}, dof = {fit.dof}, reduced residual χ² = {fit.reduced_chi2:.3f}.\n"
     )
     atomic_write_text(out / "table1.md", md)
-    write_json(out / "table1.json", {"cases": rows, "fig1_fit": fit.to_dict(), "n": n, "seed": seed})
+    write_json(out / "table1.json", {"cases": rows, "fig1_fit": fit.to_dict(), "n": n, "seed": seed, "quick": quick})
     return rows, fit
 
 

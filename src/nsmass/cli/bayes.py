@@ -1,36 +1,20 @@
-"""``nsmass sample`` / ``nsmass summarize`` / ``nsmass compare``: the Bayesian commands.
-
-Kept apart from :mod:`nsmass.cli` (which registers them) so the NumPyro/ArviZ imports
-only happen when these commands run.
-"""
+"""``nsmass sample`` / ``nsmass summarize`` / ``nsmass compare``: the Bayesian commands
+(NumPyro/ArviZ are imported only when these run)."""
 
 import json
-import math
 import sys
 
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
+from .options import (add_sampler_args, basis, check_output_dir, check_output_file, finite_float, nonneg_float,
+                      nonneg_int, positive_float, positive_int, print_json)
 
 __all__ = ["add_parsers"]
 
 
-def _json_safe(obj):
-    if isinstance(obj, dict):
-        return {k: _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_safe(v) for v in obj]
-    if isinstance(obj, (float, np.floating)):
-        return None if not math.isfinite(float(obj)) else float(obj)
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    return obj
-
-
 def _distance_prior(a):
-    from .model.priors import DistancePrior
+    from ..model.priors import DistancePrior
 
     if a.parallax_mas is not None:
         if a.parallax_err_mas is None:
@@ -46,12 +30,11 @@ def _distance_prior(a):
 
 
 def _spec_from_args(a, data):
-    from .cli import _basis
-    from .model.bayes import LensModelSpec, default_coef_sigma
-    from .model.priors import LensPrior, SkyPrior, StrengthPrior
+    from ..model.bayes import LensModelSpec, default_coef_sigma
+    from ..model.priors import LensPrior, SkyPrior, StrengthPrior
 
     grid = data.grid
-    basis = _basis(a, grid)
+    shapelets = basis(a, grid)
     if a.sky is not None:
         sky = float(a.sky)
     elif "SKYPIX" in data.meta:
@@ -74,16 +57,18 @@ def _spec_from_args(a, data):
     else:
         strength = StrengthPrior.mass(*a.mass_range)
     coef_sigma = a.coef_sigma if a.coef_sigma is not None else default_coef_sigma(data.clean_image, grid.pixscale)
-    return LensModelSpec(grid, basis, coef_sigma, lens, strength, _distance_prior(a), a.source_distance_pc, sky,
+    return LensModelSpec(grid, shapelets, coef_sigma, lens, strength, _distance_prior(a), a.source_distance_pc, sky,
                          likelihood=a.likelihood, variance=data.variance, mask=data.mask if data.mask.any() else None)
 
 
 def cmd_sample(a):
-    from .inference.diagnostics import format_table, summarize
-    from .inference.nuts import SamplerConfig, sample_posterior
-    from .inference.posterior import save_netcdf, to_inference_data
-    from .io import read_fits
+    from ..inference.diagnostics import format_table, summarize
+    from ..inference.nuts import SamplerConfig, sample_posterior
+    from ..inference.posterior import save_netcdf, to_inference_data
+    from ..io import read_fits
 
+    check_output_file(a.out)
+    check_output_dir(a.plots, "--plots")
     data = read_fits(a.image)
     spec = _spec_from_args(a, data)
     sky0 = float(spec.sky) if spec.sky_known else float(spec.sky.mean)
@@ -105,16 +90,17 @@ def cmd_sample(a):
         print(f"WARNING: {w}")
     print(f"posterior: {a.out}")
     if a.plots:
-        from .posterior_plots import posterior_figures
+        from ..posterior_plots import posterior_figures
 
         paths = posterior_figures(idata, a.plots)
         print("plots: " + ", ".join(paths.values()))
 
 
 def cmd_summarize(a):
-    from .inference.diagnostics import format_table, summarize
-    from .inference.posterior import load_netcdf
+    from ..inference.diagnostics import format_table, summarize
+    from ..inference.posterior import load_netcdf
 
+    check_output_dir(a.plots, "--plots")
     idata = load_netcdf(a.posterior)
     rows, warns = summarize(idata)
     attrs = idata.posterior.attrs
@@ -124,14 +110,13 @@ def cmd_summarize(a):
                "grad_evals_sampling": json.loads(attrs.get("nsmass_grad_evals_sampling", "null")),
                "wall_s": json.loads(attrs.get("nsmass_wall_s", "null")),
                "chains": int(idata.posterior.sizes["chain"]), "draws": int(idata.posterior.sizes["draw"])}
-        json.dump(_json_safe(out), sys.stdout, indent=2)
-        sys.stdout.write("\n")
+        print_json(out)
     else:
         print(format_table(rows))
         for w in warns:
             print(f"WARNING: {w}")
     if a.plots:
-        from .posterior_plots import posterior_figures
+        from ..posterior_plots import posterior_figures
 
         paths = posterior_figures(idata, a.plots)
         print("plots: " + ", ".join(paths.values()), file=sys.stderr if a.json else sys.stdout)
@@ -140,14 +125,14 @@ def cmd_summarize(a):
 def cmd_compare(a):
     from pathlib import Path
 
-    from .inference.comparison import (DISTANCE_SCENARIOS, TABLE1_CASES, compare_case, comparison_markdown,
-                                       mass_budget, plot_comparison)
-    from .inference.nuts import SamplerConfig
-    from .io import atomic_write_text, write_json
-    from .model.grid import PixelGrid
-    from .model.shapelets import ShapeletBasis
+    from ..inference.comparison import (DISTANCE_SCENARIOS, TABLE1_CASES, compare_case, comparison_markdown,
+                                        mass_budget, plot_comparison)
+    from ..inference.nuts import SamplerConfig
+    from ..io import atomic_write_text, write_json
+    from ..model.grid import PixelGrid
+    from ..model.shapelets import ShapeletBasis
 
-    out = Path(a.out)
+    out = Path(check_output_dir(a.out))
     out.mkdir(parents=True, exist_ok=True)
     if a.only_mass:
         cases = []
@@ -165,13 +150,13 @@ def cmd_compare(a):
         results.append(compare_case(c["theta_e"], c["lens_pix"], grid=grid, basis=basis, photons=a.photons,
                                     seed=a.seed + 1, mc_realizations=a.mc, sampler=sampler, full=not a.no_full,
                                     progress=not a.no_progress))
-        write_json(out / "comparison.json", _json_safe({"cases": results, "mass": budgets}))
+        write_json(out / "comparison.json", ({"cases": results, "mass": budgets}))
     if not a.no_mass:
         for sc in DISTANCE_SCENARIOS:
             print(f"mass budget {sc['name']} ...", file=sys.stderr)
             budgets.append(mass_budget(sc, grid=grid, basis=basis, photons=a.photons, seed=a.seed + 1,
                                        sampler=sampler, progress=not a.no_progress))
-            write_json(out / "comparison.json", _json_safe({"cases": results, "mass": budgets}))
+            write_json(out / "comparison.json", ({"cases": results, "mass": budgets}))
     md = comparison_markdown(results, budgets)
     atomic_write_text(out / "comparison.md", md + "\n")
     if results:
@@ -180,79 +165,90 @@ def cmd_compare(a):
     print(f"wrote {out / 'comparison.json'}, {out / 'comparison.md'}, {out / 'comparison.png'}")
 
 
-def add_parsers(sub):
-    s = sub.add_parser("sample", help="NUTS posterior of theta_E, mass, distance and lens position (NetCDF)")
+def add_parsers(sub, fmt):
+    s = sub.add_parser("sample", help="NUTS posterior of theta_E, mass, distance and lens position (NetCDF)",
+                       formatter_class=fmt)
     s.add_argument("image", help="FITS with IMAGE, VARIANCE (optional MASK) and PIXSCALE")
-    s.add_argument("--lens-pix", type=float, nargs=2, required=True, metavar=("X", "Y"),
+    s.add_argument("--lens-pix", type=finite_float, nargs=2, required=True, metavar=("X", "Y"),
                    help="lens prior centre, offset from the central pixel [pixels]")
-    s.add_argument("--lens-err-pix", type=float, default=0.0,
+    s.add_argument("--lens-err-pix", type=nonneg_float, default=0.0,
                    help="astrometric 1-sigma of the lens position [pixels]; 0 = fixed (default: %(default)s)")
-    s.add_argument("--lens-err-arcsec", type=float, default=None, help="the same in arcsec (overrides --lens-err-pix)")
+    s.add_argument("--lens-err-arcsec", type=nonneg_float, default=None,
+                   help="the same in arcsec (overrides --lens-err-pix) (default: none)")
     g = s.add_mutually_exclusive_group(required=True)
-    g.add_argument("--distance-pc", type=float, help="lens distance [pc] (with --distance-err-pc)")
-    g.add_argument("--parallax-mas", type=float, help="lens parallax [mas] (with --parallax-err-mas)")
-    s.add_argument("--distance-err-pc", type=float, default=None, help="1-sigma distance error [pc]")
+    g.add_argument("--distance-pc", type=finite_float, help="lens distance [pc] (with --distance-err-pc)")
+    g.add_argument("--parallax-mas", type=finite_float, help="lens parallax [mas] (with --parallax-err-mas)")
+    s.add_argument("--distance-err-pc", type=finite_float, default=None,
+                   help="1-sigma distance error [pc] (required with --distance-pc)")
     s.add_argument("--distance-kind", choices=("gaussian", "lognormal"), default="gaussian",
                    help="gaussian in D, or lognormal (a DM distance; fractional error = err/D) (default: %(default)s)")
-    s.add_argument("--parallax-err-mas", type=float, default=None, help="1-sigma parallax error [mas]")
-    s.add_argument("--source-distance-pc", type=float, default=None, help="finite source distance [pc] (default: infinity)")
+    s.add_argument("--parallax-err-mas", type=finite_float, default=None,
+                   help="1-sigma parallax error [mas] (required with --parallax-mas)")
+    s.add_argument("--source-distance-pc", type=finite_float, default=None,
+                   help="finite source distance [pc] (default: infinity)")
     s.add_argument("--model", choices=("full", "collapsed"), default="full",
                    help="full: coefficients sampled (Poisson counts); collapsed: coefficients marginalised "
                         "analytically (Gaussian, VARIANCE) (default: %(default)s)")
     s.add_argument("--param", choices=("theta_e", "mass"), default="theta_e",
                    help="sample theta_E (uniform prior) or mass (log-uniform prior) (default: %(default)s)")
-    s.add_argument("--theta-e-max", type=float, default=0.02, help="upper end of the uniform theta_E prior [arcsec]")
-    s.add_argument("--mass-range", type=float, nargs=2, default=(0.01, 10.0), metavar=("LO", "HI"),
+    s.add_argument("--theta-e-max", type=positive_float, default=0.02,
+                   help="upper end of the uniform theta_E prior [arcsec] (default: %(default)s)")
+    s.add_argument("--mass-range", type=positive_float, nargs=2, default=(0.01, 10.0), metavar=("LO", "HI"),
                    help="log-uniform mass prior with --param mass [Msun] (default: 0.01 10)")
     s.add_argument("--likelihood", choices=("poisson", "gaussian"), default="poisson",
                    help="full model's likelihood on the raw counts (default: %(default)s)")
-    s.add_argument("--sky", type=float, default=None,
+    s.add_argument("--sky", type=nonneg_float, default=None,
                    help="sky subtracted from IMAGE [counts/pixel] (default: the SKYPIX header keyword)")
     s.add_argument("--sample-sky", action="store_true", help="sample the sky with a Gaussian prior around --sky")
-    s.add_argument("--sky-err", type=float, default=None, help="sky prior sd [counts/pixel] (default: 1%% of the sky)")
-    s.add_argument("--coef-sigma", type=float, default=None,
+    s.add_argument("--sky-err", type=positive_float, default=None,
+                   help="sky prior sd [counts/pixel] (default: 1%% of the sky)")
+    s.add_argument("--coef-sigma", type=positive_float, default=None,
                    help="coefficient prior sd [count arcsec] (default: the image's L2 norm x pixel scale)")
-    s.add_argument("--beta", type=float, default=None,
-                   help="shapelet scale [arcsec] (default: sqrt(pixel*field) to 1 significant figure, 0.03 for the paper)")
-    s.add_argument("--nmax", type=int, default=21, help="maximum shapelet order per axis (default: %(default)s)")
-    s.add_argument("--basis", choices=("square", "triangular"), default="square")
-    s.add_argument("--chains", type=int, default=4)
-    s.add_argument("--warmup", type=int, default=1000)
-    s.add_argument("--samples", type=int, default=1000)
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--target-accept", type=float, default=0.8)
-    s.add_argument("--max-tree-depth", type=int, default=10)
+    s.add_argument("--beta", type=positive_float, default=None,
+                   help="shapelet scale [arcsec] (default: sqrt(pixel*field) to 1 significant figure, 0.03 for the "
+                        "paper)")
+    s.add_argument("--nmax", type=nonneg_int, default=21, help="maximum shapelet order per axis (default: %(default)s)")
+    s.add_argument("--basis", choices=("square", "triangular"), default="square",
+                   help="shapelet index set (default: %(default)s)")
+    add_sampler_args(s)
+    s.add_argument("--target-accept", type=finite_float, default=0.8,
+                   help="NUTS target acceptance probability, in (0, 1) (default: %(default)s)")
+    s.add_argument("--max-tree-depth", type=positive_int, default=10,
+                   help="NUTS maximum tree depth (2^depth - 1 leapfrog steps) (default: %(default)s)")
     s.add_argument("--mass-matrix", choices=("laplace", "diagonal", "dense"), default="laplace",
-                   help="laplace: fixed dense matrix from the Hessian at the MAP; diagonal/dense: adapted in warmup")
-    s.add_argument("--ppc-draws", type=int, default=200, help="posterior-predictive images to store (default: %(default)s)")
-    s.add_argument("--plots", default=None, help="also write the summary plots to this folder")
-    s.add_argument("--no-progress", action="store_true")
+                   help="laplace: fixed dense matrix from the Hessian at the MAP; diagonal/dense: adapted in warmup "
+                        "(default: %(default)s)")
+    s.add_argument("--ppc-draws", type=nonneg_int, default=200,
+                   help="posterior-predictive images to store (default: %(default)s)")
+    s.add_argument("--plots", default=None, help="also write the summary plots to this folder (default: none)")
+    s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.add_argument("--out", required=True, help="output NetCDF (ArviZ InferenceData)")
     s.set_defaults(func=cmd_sample)
 
-    s = sub.add_parser("compare", help="theta_E error: curvature vs MC vs collapsed NUTS vs full NUTS; mass budget")
+    s = sub.add_parser("compare", help="theta_E error: curvature vs MC vs collapsed NUTS vs full NUTS; mass budget",
+                       formatter_class=fmt)
     s.add_argument("--out", required=True, help="output folder (comparison.json/.md/.png)")
-    s.add_argument("--theta-e", type=float, default=None, help="one case instead of the four Table 1 cases [arcsec]")
-    s.add_argument("--lens-pix", type=float, nargs=2, default=(2.5, -2.5), metavar=("X", "Y"))
-    s.add_argument("--npix", type=int, default=71)
-    s.add_argument("--pixscale", type=float, default=0.004)
-    s.add_argument("--beta", type=float, default=0.03)
-    s.add_argument("--nmax", type=int, default=21)
-    s.add_argument("--photons", type=float, default=3.5e6)
-    s.add_argument("--mc", type=int, default=100, help="MC realisations per case (0: skip) (default: %(default)s)")
-    s.add_argument("--chains", type=int, default=4)
-    s.add_argument("--warmup", type=int, default=1000)
-    s.add_argument("--samples", type=int, default=1000)
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--theta-e", type=positive_float, default=None,
+                   help="one case instead of the four Table 1 cases [arcsec] (default: the four cases)")
+    s.add_argument("--lens-pix", type=finite_float, nargs=2, default=(2.5, -2.5), metavar=("X", "Y"),
+                   help="lens offset with --theta-e [pixels] (default: 2.5 -2.5)")
+    s.add_argument("--npix", type=positive_int, default=71, help="grid side [pixels] (default: %(default)s)")
+    s.add_argument("--pixscale", type=positive_float, default=0.004, help="pixel size [arcsec] (default: %(default)s)")
+    s.add_argument("--beta", type=positive_float, default=0.03, help="shapelet scale [arcsec] (default: %(default)s)")
+    s.add_argument("--nmax", type=nonneg_int, default=21, help="maximum shapelet order per axis (default: %(default)s)")
+    s.add_argument("--photons", type=positive_float, default=3.5e6,
+                   help="galaxy photons in the field [count] (default: %(default)s)")
+    s.add_argument("--mc", type=nonneg_int, default=100, help="MC realisations per case (0: skip) (default: %(default)s)")
+    add_sampler_args(s, seed_help="random seed")
     s.add_argument("--no-full", action="store_true", help="skip full NUTS")
     s.add_argument("--no-mass", action="store_true", help="skip the mass budget with distance priors")
     s.add_argument("--only-mass", action="store_true", help="only the mass budget (no theta_E cases)")
-    s.add_argument("--no-progress", action="store_true")
+    s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_compare)
 
-    s = sub.add_parser("summarize", help="ArviZ summary table (and plots) of a posterior NetCDF")
+    s = sub.add_parser("summarize", help="ArviZ summary table (and plots) of a posterior NetCDF", formatter_class=fmt)
     s.add_argument("posterior", help="NetCDF written by nsmass sample")
-    s.add_argument("--plots", default=None, help="write trace, posterior, pair, energy and residual PNGs here")
+    s.add_argument("--plots", default=None,
+                   help="write trace, posterior, pair, energy and residual PNGs here (default: no plots)")
     s.add_argument("--json", action="store_true", help="JSON on stdout")
     s.set_defaults(func=cmd_summarize)
-

@@ -11,12 +11,22 @@
   (``prior_sigma``) makes the evidence absolute.
 """
 
+from functools import partial
+
+import jax
+import jax.numpy as jnp
 import numpy as np
 from scipy.optimize import minimize_scalar
 
-from ..errors import InputError
+from ..errors import IllConditionedError, InputError
+from ..memory import require_memory
+from ..model.core.lens import deflect
+from ..model.core.shapelets import shapelet_basis
+from ..model.design import design_bytes
+from ..model.grid import validate_lens
 from ..model.shapelets import ShapeletBasis
-from .fit import LensLikelihood
+from .fit import prior_precision
+from .marginal import check_conditioning, marginal_likelihood
 
 __all__ = ["refregier_beta", "evidence_beta"]
 
@@ -31,28 +41,63 @@ def refregier_beta(pixscale, field, sig=None):
     return b
 
 
-def evidence_beta(data, lens_pix, theta_e, n_max=21, kind="square", bounds=None, prior_sigma=None, xatol=1e-3):
+@partial(jax.jit, static_argnames=("n1", "n2", "n_max"))
+def _neg2lnl_at_beta(beta, x, y, d, w, zx, zy, theta_e, prior, *, n1, n2, n_max):
+    """Dense-path -2 ln L with beta a traced argument: one compilation serves every beta."""
+    px, py, at_lens = deflect(x, y, zx, zy, theta_e * theta_e)
+    L = shapelet_basis(px, py, beta, np.asarray(n1), np.asarray(n2), n_max)
+    L = jnp.where(at_lens[:, None], 0.0, L)
+    r = marginal_likelihood(L, d, w, prior)
+    return r.neg2lnl, r.rcond
+
+
+def evidence_beta(data, lens_pix, theta_e, n_max=21, kind="square", bounds=None, prior_sigma=None, xatol=1e-3,
+                  progress=False, return_bounds=False):
     """Maximise the evidence over ``ln beta`` at fixed ``theta_e``.
 
-    Returns ``(beta_best, table)`` with ``table`` a list of ``(beta, neg2lnl)`` tried.
-    ``bounds`` default: (pixel, field / 2) in arcsec.
+    Returns ``(beta_best, table)`` with ``table`` a list of ``(beta, neg2lnl)`` tried
+    (and the bounds used, with ``return_bounds``).  ``bounds`` default: (pixel,
+    field / 2) in arcsec.  A result at a bound is not a maximum: the caller must say so.
     """
+    from tqdm.auto import tqdm
+
     g = data.grid
     lo, hi = bounds if bounds is not None else (g.pixscale, 0.5 * max(g.field))
     if not (0 < lo < hi):
         raise InputError(f"beta bounds must satisfy 0 < lo < hi, got {bounds}")
+    if not (np.isfinite(theta_e) and theta_e > 0):
+        raise InputError(f"theta_E must be > 0 arcsec, got {theta_e!r}")
     tried = []
+    bar = tqdm(disable=not progress, desc="beta (evidence)", unit="beta")
+    # one evaluation per beta: the dense path (one design matrix) is cheaper than the fast
+    # path's series, which only pays off over many theta_E; beta is traced, so one
+    # compilation serves the whole search
+    probe = ShapeletBasis(lo, n_max, kind)
+    require_memory(design_bytes(g.npix, probe.size), f"the evidence search ({probe.size} shapelets on {g.npix} "
+                                                      "pixels)", "lower n_max")
+    px, py = validate_lens(g, lens_pix)
+    zx, zy = g.pix_to_arcsec(px, py)
+    xx, yy = g.coordinates()
+    n1, n2 = probe.indices
+    args = (jnp.asarray(xx.ravel()), jnp.asarray(yy.ravel()), jnp.asarray(data.clean_image.ravel()),
+            jnp.asarray(data.weights.ravel()), zx, zy, float(theta_e), prior_precision(prior_sigma, probe))
+    static = dict(n1=tuple(int(i) for i in n1), n2=tuple(int(i) for i in n2), n_max=int(n_max))
 
     def f(logb):
         b = float(np.exp(logb))
-        lk = LensLikelihood(data, ShapeletBasis(b, n_max, kind), lens_pix, prior_sigma=prior_sigma,
-                            theta_e_max=theta_e * 1.0001)
+        v, rc = _neg2lnl_at_beta(b, *args, **static)
         try:
-            v = float(lk.evaluate(theta_e).neg2lnl)
-        except ArithmeticError:
+            check_conditioning(rc)
+            v = float(v)
+        except IllConditionedError:
             v = np.inf  # ill-conditioned: this beta cannot be used
         tried.append((b, v))
+        bar.update(1)
         return v
 
-    res = minimize_scalar(f, bounds=(np.log(lo), np.log(hi)), method="bounded", options={"xatol": xatol})
-    return float(np.exp(res.x)), sorted(tried)
+    try:
+        res = minimize_scalar(f, bounds=(np.log(lo), np.log(hi)), method="bounded", options={"xatol": xatol})
+    finally:
+        bar.close()
+    out = (float(np.exp(res.x)), sorted(tried))
+    return out + ((float(lo), float(hi)),) if return_bounds else out

@@ -24,11 +24,12 @@ import numpy as np
 import numpyro
 
 from ..data import ImageData
-from ..errors import InputError, MemoryBudgetError
+from ..errors import InputError
+from ..memory import require_memory
 from ..model.bayes import sample_lens_parameters
 from ..model.design import design_bytes, lensed_design
 from .expansion import expansion_marginal, expansion_terms, projection_series
-from .fit import LensLikelihood, memory_budget, prior_precision
+from .fit import LensLikelihood, prior_precision
 from .marginal import data_constant, marginal_likelihood
 
 __all__ = ["CollapsedLikelihood", "collapsed_lens_model", "strength_range"]
@@ -85,7 +86,7 @@ class CollapsedLikelihood:
                                       theta_e_max=self.theta_max, budget=budget)
             lk = self._lk
             t_counts = expansion_terms(counts_c, w, lk.zx, lk.zy, grid=lk.grid, basis=spec.basis, order=lk.order,
-                                       near_idx=lk.near_idx)
+                                       near_idx=lk.near_idx, theta_max=lk.theta_e_max)
             p_one = projection_series(jnp.ones_like(w), w, lk.zx, lk.zy, grid=lk.grid, basis=spec.basis,
                                       order=lk.order, near_idx=tuple(int(i) for i in lk.near_idx))
             near = jnp.asarray(np.asarray(lk.near_idx, int))
@@ -99,12 +100,9 @@ class CollapsedLikelihood:
                 return expansion_marginal(terms, theta_e, lk.zx, lk.zy, basis, prior)
         else:
             good = np.flatnonzero(~data.mask.ravel())
-            need = design_bytes(good.size, spec.basis.size)
-            budget = memory_budget() if budget is None else budget
-            if need > budget:
-                raise MemoryBudgetError(
-                    f"the collapsed model with a free lens position builds a {good.size} x {spec.basis.size} design "
-                    f"matrix (~{need / 2**30:.2f} GiB, budget {budget / 2**30:.2f} GiB): lower n_max or use --model full")
+            require_memory(design_bytes(good.size, spec.basis.size),
+                           f"the collapsed model with a free lens position ({good.size} x {spec.basis.size} design)",
+                           "lower n_max or use --model full", budget)
             xx, yy = spec.grid.coordinates()
             x, y = jnp.asarray(xx.ravel()[good]), jnp.asarray(yy.ravel()[good])
             n_g, w_g = counts_c.ravel()[good], w.ravel()[good]
@@ -117,6 +115,15 @@ class CollapsedLikelihood:
         self._fn = fn
 
     def __call__(self, theta_e, zx, zy, sky):
+        """:class:`~nsmass.inference.marginal.MarginalResult` (unnormalised).  A concrete
+        ``theta_e`` beyond :attr:`theta_max` is refused; a traced one gives NaN there."""
+        try:
+            t = float(theta_e)
+        except (TypeError, jax.errors.ConcretizationTypeError):
+            t = None
+        if t is not None and t > self.theta_max * (1 + 1e-9):
+            raise InputError(f"theta_E = {t:g}\" is beyond the range this likelihood was built for "
+                             f"(theta_max = {self.theta_max:g}\"): build it with a larger theta_max")
         return self._fn(theta_e, zx, zy, sky)
 
     def log_likelihood(self, theta_e, zx, zy, sky):

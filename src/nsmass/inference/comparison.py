@@ -124,8 +124,9 @@ def mass_budget(scenario, *, grid=None, basis=None, photons=3.5e6, lens_pix=(2.5
     v_t, v_d = float(np.var(2 * np.log(t))), float(np.var(np.log(dist)))
     return {"scenario": scenario["name"], "mass_true": scenario["mass"], "theta_e_true": theta, "model": model,
             "mass_mean": float(np.mean(m)), "mass_median": float(np.median(m)),
-            "mass_hdi68": [float(v) for v in np.percentile(m, [16, 84])], "mass_rel_sd": rel_m,
+            "mass_p16_p84": [float(v) for v in np.percentile(m, [16, 84])], "mass_rel_sd": rel_m,
             "theta_rel_sd_x2": rel_t2, "distance_rel_sd": rel_d, "var_lnM": float(np.var(lnm)),
+            "var_2ln_theta": v_t, "var_ln_distance": v_d,
             "share_theta": v_t / (v_t + v_d), "share_distance": v_d / (v_t + v_d),
             "wall_s": float(sum(res.wall_s.values()))}
 
@@ -146,11 +147,11 @@ def comparison_markdown(cases, budgets=()):
                      f"{c['curvature']['sigma']:.6f} | {mc_s} | {co['mean']:.6f} +- {co['sd']:.6f} | {fu_s} | "
                      f"{ratio} | {rh} | {dv} |")
     if budgets:
-        lines += ["", "| scenario | model | M mean [Msun] | 68% interval | sigma_M/M | 2 sigma_theta/theta | "
+        lines += ["", "| scenario | model | M mean [Msun] | 16-84 percentile interval | sigma_M/M | 2 sigma_theta/theta | "
                   "sigma_D/D | share of Var(ln M) from theta_E / D_L |", "|---|---|---|---|---|---|---|---|"]
         for b in budgets:
             lines.append(f"| {b['scenario']} (true {b['mass_true']} Msun, theta_E {b['theta_e_true']:.4f}\") | "
-                         f"{b['model']} | {b['mass_mean']:.3f} | {b['mass_hdi68'][0]:.3f}-{b['mass_hdi68'][1]:.3f} | "
+                         f"{b['model']} | {b['mass_mean']:.3f} | {b['mass_p16_p84'][0]:.3f}-{b['mass_p16_p84'][1]:.3f} | "
                          f"{b['mass_rel_sd']:.3f} | {b['theta_rel_sd_x2']:.3f} | {b['distance_rel_sd']:.3f} | "
                          f"{b['share_theta']:.0%} / {b['share_distance']:.0%} |")
     return "\n".join(lines)

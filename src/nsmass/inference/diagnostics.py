@@ -10,10 +10,15 @@ plus a list of warnings:
 * bulk or tail ESS < 100 per chain (Vehtari et al. 2021's threshold for reliable R-hat
   and MCSE);
 * transitions that hit the maximum tree depth (> 1 %);
-* E-BFMI < 0.3 in any chain (poorly explored energy: heavy tails, bad preconditioning).
+* E-BFMI < 0.3 in any chain (poorly explored energy: heavy tails, bad preconditioning);
+* a sampled quantity with zero variance, or a chain whose mean acceptance is < 0.2: a
+  chain that did not move (too short a warmup, a bad step size).
 
-A quantity held fixed (a lens position without an astrometric error) is reported with
-its value and ``fixed = True`` and no diagnostics.
+A quantity the model holds fixed (a lens position without an astrometric error, a known
+sky) is reported with its value and ``fixed = True`` and no diagnostics; "fixed" comes
+from the model specification stored with the posterior, never from a zero spread.
+The intervals are highest-density intervals (``az.hdi``), named as ArviZ names them:
+``hdi_16%``/``hdi_84%`` are the ends of the 68 % HDI, ``hdi_2.5%``/``hdi_97.5%`` of the 95 %.
 """
 
 import json
@@ -29,6 +34,7 @@ COLUMNS = ("mean", "sd", "hdi_2.5%", "hdi_16%", "hdi_84%", "hdi_97.5%", "mcse_me
 RHAT_MAX = 1.01
 ESS_PER_CHAIN_MIN = 100
 BFMI_MIN = 0.3
+ACCEPT_MIN = 0.2
 
 
 def _interval(x, prob):
@@ -45,18 +51,37 @@ def _mcse_sd(x):
     return float(np.sqrt(d2.var(ddof=1) / ess) / (2 * sd))
 
 
+def fixed_by_model(idata):
+    """Names the model holds constant, from the stored specification (``nsmass_spec``)."""
+    raw = idata.posterior.attrs.get("nsmass_spec")
+    if not raw:
+        return set()
+    spec = json.loads(raw)
+    fixed = set()
+    if float(spec.get("lens", {}).get("sigma_pix", 1.0)) == 0.0:
+        fixed |= {"lens_x", "lens_y"}
+    if not isinstance(spec.get("sky"), dict):
+        fixed.add("sky")
+    return fixed
+
+
 def summarize(idata, var_names=None):
     """``(rows, warnings)``: rows is a dict name -> dict of :data:`COLUMNS` (+ ``fixed``)."""
     post = idata.posterior
     names = [v for v in (var_names or SUMMARY_VARS) if v in post.data_vars]
     n_chains = post.sizes["chain"]
+    declared = fixed_by_model(idata)
     rows, warn = {}, []
     for name in names:
         x = np.asarray(post[name].values, float)
         if x.ndim != 2:
             continue
-        if np.ptp(x) == 0:
-            rows[name] = {c: float("nan") for c in COLUMNS} | {"mean": float(x.flat[0]), "sd": 0.0, "fixed": True}
+        if name in declared or np.ptp(x) == 0:
+            rows[name] = {c: float("nan") for c in COLUMNS} | {"mean": float(x.flat[0]), "sd": float(np.std(x)),
+                                                             "fixed": name in declared}
+            if name not in declared:
+                warn.append(f"{name} is sampled but never changed in {x.size} draws: the chains are stuck "
+                            "(raise --warmup, check the step size and the priors); nothing here is a posterior")
             continue
         ds = post[[name]]
         row = {"mean": float(x.mean()), "sd": float(x.std(ddof=1))}
@@ -86,7 +111,7 @@ def convergence_warnings(idata, rows):
     if n_chains < 2:
         warn.append("only one chain: R-hat cannot be computed; run >= 4 chains before trusting the intervals")
     for name, row in rows.items():
-        if row.get("fixed"):
+        if row.get("fixed") or not np.isfinite(row["ess_bulk"]):
             continue
         if np.isfinite(row["r_hat"]) and row["r_hat"] > RHAT_MAX:
             warn.append(f"{name}: R-hat {row['r_hat']:.3f} > {RHAT_MAX}: chains disagree, not converged")
@@ -98,9 +123,16 @@ def convergence_warnings(idata, rows):
     if stats is not None and "tree_depth" in stats:
         max_depth = _max_tree_depth(idata)
         if max_depth is not None:
-            frac = float(np.mean(np.asarray(stats["tree_depth"]) > max_depth))
+            # tree_depth = d for a tree of 2^d - 1 steps: a saturated tree has depth == max_depth
+            frac = float(np.mean(np.asarray(stats["tree_depth"]) >= max_depth))
             if frac > 0.01:
                 warn.append(f"{frac:.1%} of transitions hit the maximum tree depth {max_depth}: poor preconditioning")
+    if stats is not None and "acceptance_rate" in stats:
+        acc = np.asarray(stats["acceptance_rate"], float).reshape(n_chains, -1).mean(axis=1)
+        low = [i for i, a in enumerate(acc) if a < ACCEPT_MIN]
+        if low:
+            warn.append(f"mean acceptance < {ACCEPT_MIN} in chain(s) {low} "
+                        f"({', '.join(f'{acc[i]:.2f}' for i in low)}): the chain barely moves (longer warmup)")
     if stats is not None and "energy" in stats:
         try:
             bfmi = np.atleast_1d(az.bfmi(idata))
@@ -125,8 +157,9 @@ def format_table(rows):
     head = f"{'':>9} " + " ".join(f"{c:>11}" for c in COLUMNS)
     lines = [head]
     for name, row in rows.items():
-        if row.get("fixed"):
-            lines.append(f"{name:>9} {row['mean']:>11.6g} {'(fixed)':>11}")
+        if row.get("fixed") or not np.isfinite(row["ess_bulk"]):
+            label = "(fixed)" if row.get("fixed") else "(STUCK)"
+            lines.append(f"{name:>9} {row['mean']:>11.6g} {label:>11}")
             continue
         vals = []
         for c in COLUMNS:

@@ -47,6 +47,7 @@ __all__ = [
     "assemble_terms",
     "expansion_terms",
     "expansion_marginal",
+    "in_range",
     "FixedWeightTables",
     "fixed_weight_tables",
     "fixed_weight_neg2lnl",
@@ -63,6 +64,11 @@ class ExpansionTerms(NamedTuple):
     near_y: jax.Array
     near_w: jax.Array  # (Nn,) weights of the exact pixels
     near_d: jax.Array  # (Nn,) data of the exact pixels
+    theta_max: jax.Array  # scalar arcsec: the largest theta_E the near disc was built for
+
+# beyond theta_max the series is not accurate (measured: +0.1 in -2lnL at 1.6x, NaN at
+# 2.4x); expansion_marginal returns NaN there rather than a silently wrong number
+RANGE_RTOL = 1e-9
 
 
 def near_radius(theta_e_max, beta, n_max, eps_max=1.0, min_pix=1.5, pixscale=None):
@@ -152,8 +158,9 @@ def projection_series(d, w, zx, zy, *, grid, basis, order, near_idx):
     return jnp.stack(Ps)
 
 
-def assemble_terms(H, d, w, zx, zy, *, grid, basis, order, near_idx):
-    """:class:`ExpansionTerms` from a precomputed ``H`` and this image's data."""
+def assemble_terms(H, d, w, zx, zy, *, grid, basis, order, near_idx, theta_max):
+    """:class:`ExpansionTerms` from a precomputed ``H`` and this image's data.
+    ``theta_max``: the theta_E the near disc ``near_idx`` was chosen for."""
     P = projection_series(d, w, zx, zy, grid=grid, basis=basis, order=order, near_idx=near_idx)
     idx = np.asarray(near_idx, dtype=int)
     xs, ys = grid.axes()
@@ -167,26 +174,36 @@ def assemble_terms(H, d, w, zx, zy, *, grid, basis, order, near_idx):
         near_y=jnp.asarray(Y.ravel()[idx]),
         near_w=wflat[idx],
         near_d=dflat[idx],
+        theta_max=jnp.asarray(theta_max, dtype=dflat.dtype),
     )
 
 
 @partial(jax.jit, static_argnames=("grid", "basis", "order", "near_idx"))
-def _terms(d, w, zx, zy, *, grid, basis, order, near_idx):
+def _terms(d, w, zx, zy, theta_max, *, grid, basis, order, near_idx):
     kw = dict(grid=grid, basis=basis, order=order, near_idx=near_idx)
-    return assemble_terms(normal_series(w, zx, zy, **kw), d, w, zx, zy, **kw)
+    return assemble_terms(normal_series(w, zx, zy, **kw), d, w, zx, zy, theta_max=theta_max, **kw)
 
 
-def expansion_terms(d, w, zx, zy, *, grid, basis, order, near_idx):
+def expansion_terms(d, w, zx, zy, *, grid, basis, order, near_idx, theta_max):
     """Precompute the far-field series for data ``d`` and weights ``w`` (both (ny, nx)).
 
-    ``near_idx``: flat pixel indices kept exact (any int sequence).
+    ``near_idx``: flat pixel indices kept exact (any int sequence), chosen with
+    :func:`near_radius` for ``theta_max`` [arcsec], which the terms record.
     """
-    return _terms(jnp.asarray(d), jnp.asarray(w), zx, zy, grid=grid, basis=basis, order=order,
+    return _terms(jnp.asarray(d), jnp.asarray(w), zx, zy, float(theta_max), grid=grid, basis=basis, order=order,
                   near_idx=tuple(int(i) for i in near_idx))
 
 
+def in_range(terms, theta_e):
+    """Whether ``theta_e`` is within the range the terms were built for (traceable)."""
+    return theta_e <= terms.theta_max * (1 + RANGE_RTOL)
+
+
 def expansion_marginal(terms, theta_e, zx, zy, basis, prior_precision=None):
-    """Marginal likelihood at ``theta_e`` from precomputed terms (jittable, differentiable)."""
+    """Marginal likelihood at ``theta_e`` from precomputed terms (jittable, differentiable).
+
+    Beyond ``terms.theta_max`` the series is not accurate: ``neg2lnl`` and ``chi2`` are
+    NaN there (never a silently wrong value); rebuild the terms for a larger range."""
     s = theta_e * theta_e
     M = terms.H.shape[0] - 1
     powers = s ** jnp.arange(M + 1, dtype=terms.H.dtype)
@@ -199,7 +216,9 @@ def expansion_marginal(terms, theta_e, zx, zy, basis, prior_precision=None):
     Lw = Ln * terms.near_w[:, None]
     A = A + Ln.T @ Lw
     P = P + Lw.T @ terms.near_d
-    return solve_normal(A, P, terms.dWd, prior_precision)
+    r = solve_normal(A, P, terms.dWd, prior_precision)
+    ok = in_range(terms, theta_e)
+    return r._replace(neg2lnl=jnp.where(ok, r.neg2lnl, jnp.nan), chi2=jnp.where(ok, r.chi2, jnp.nan))
 
 
 class FixedWeightTables(NamedTuple):

@@ -5,7 +5,7 @@ path) behind one jitted function of theta_E, validates the geometry, estimates m
 before building anything, and turns conditioning flags into clear errors.
 """
 
-import os
+import math
 from dataclasses import dataclass
 
 import jax
@@ -13,7 +13,8 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.optimize import brentq
 
-from ..errors import InputError, MemoryBudgetError
+from ..errors import InputError
+from ..memory import memory_budget, require_memory
 from ..model.design import design_bytes, lensed_design
 from ..model.grid import validate_lens
 from ..model.shapelets import ShapeletBasis
@@ -21,23 +22,31 @@ from .expansion import expansion_marginal, expansion_terms, near_pixels, near_ra
 from .marginal import check_conditioning, marginal_likelihood
 from .optimize import minimise_scalar
 
-__all__ = ["LensLikelihood", "FitResult", "memory_budget", "validate_lens", "prior_precision"]
+__all__ = ["LensLikelihood", "FitResult", "memory_budget", "validate_lens", "prior_precision", "likelihood_bytes",
+           "near_count"]
 
 METHODS = ("fast", "direct")
 DEFAULT_ORDER = 8
 DEFAULT_EPS = 0.7
 
 
-def memory_budget():
-    """Bytes nsmass may use for one design matrix: ``NSMASS_MEMORY_BUDGET`` (bytes) or
-    half the machine's physical memory."""
-    env = os.environ.get("NSMASS_MEMORY_BUDGET")
-    if env:
-        return int(float(env))
-    try:
-        return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 2)
-    except (ValueError, OSError, AttributeError):  # pragma: no cover - non-POSIX
-        return 8 * 2**30
+def near_count(grid, theta_e_max, basis, eps_max=DEFAULT_EPS):
+    """Upper bound on the exact near-field pixels of the fast path for ``theta_e_max``
+    (the disc of :func:`~nsmass.inference.expansion.near_radius`, clipped to the grid)."""
+    r = near_radius(theta_e_max, basis.beta, basis.n_max, eps_max, pixscale=grid.pixscale) / grid.pixscale
+    return int(min(grid.npix, math.pi * (r + 1) ** 2))
+
+
+def likelihood_bytes(grid, basis, method="fast", theta_e_max=0.02, order=DEFAULT_ORDER, eps_max=DEFAULT_EPS):
+    """Peak bytes of one likelihood build: the dense design (direct path), or the
+    far-field series ``(M+1) K^2`` with its accumulator, the pair factors
+    ``(M+1) (n+1)^2 (nx+ny)`` and the near-field rows (fast path)."""
+    K, n1 = basis.size, basis.n_max + 1
+    if method == "direct":
+        return design_bytes(grid.npix, K)
+    series = 2 * (order + 1) * K * K * 8
+    pairs = 2 * (order + 1) * n1 * n1 * (grid.nx + grid.ny) * 8
+    return series + pairs + design_bytes(near_count(grid, theta_e_max, basis, eps_max), K)
 
 
 def prior_precision(prior_sigma, basis):
@@ -59,10 +68,31 @@ class FitResult:
     neg2lnl: float
     chi2: float
     dof: int
+    lo: float = None  # the searched range [arcsec]
+    hi: float = None
 
     @property
     def reduced_chi2(self):
         return self.chi2 / self.dof
+
+    @property
+    def at_edge(self):
+        """The best fit sits on an end of the searched range: the minimum may lie outside."""
+        if self.lo is None or self.hi is None:
+            return False
+        tol = 1e-3 * (self.hi - self.lo)
+        return bool(self.theta_e <= self.lo + tol or self.theta_e >= self.hi - tol)
+
+    def problems(self):
+        """Plain-language reasons not to trust this fit (empty when there are none)."""
+        out = []
+        if self.at_edge:
+            out.append(f"the best fit theta_E = {self.theta_e:.6g}\" is at the edge of the searched range "
+                       f"[{self.lo:.6g}, {self.hi:.6g}]\": the minimum may lie outside; widen the range")
+        for name in ("err_minus", "err_plus", "sigma_laplace"):
+            if not math.isfinite(getattr(self, name)):
+                out.append(f"{name} could not be determined (the likelihood is flat or not convex there)")
+        return out
 
     def to_dict(self):
         return {
@@ -74,6 +104,7 @@ class FitResult:
             "chi2": self.chi2,
             "dof": self.dof,
             "reduced_chi2": self.reduced_chi2,
+            "at_grid_edge": self.at_edge,
         }
 
 
@@ -102,17 +133,8 @@ class LensLikelihood:
         self.order = int(order)
         self.eps_max = float(eps_max)
         self.dof = data.n_good - (basis.size + 1)
-        budget = memory_budget() if budget is None else budget
-        if method == "direct":
-            need = design_bytes(self.grid.npix, basis.size)
-        else:  # the far-field series (M+1) K^2 plus its accumulators; near rows are few
-            need = 2 * (self.order + 1) * basis.size**2 * 8 + design_bytes(self.grid.npix // 4 + 1, basis.size)
-        if need > budget:
-            raise MemoryBudgetError(
-                f"a {basis.kind} basis of {basis.size} shapelets (n_max={basis.n_max}) on {self.grid.npix} pixels "
-                f"needs ~{need / 2**30:.2f} GiB, over the budget of {budget / 2**30:.2f} GiB "
-                "(NSMASS_MEMORY_BUDGET): lower n_max or fit a smaller field"
-            )
+        self._budget = budget
+        self._require(theta_e_max)
         if self.dof <= 0:
             raise InputError(
                 f"{data.n_good} unmasked pixels cannot constrain {basis.size} coefficients + theta_E: lower n_max"
@@ -122,7 +144,16 @@ class LensLikelihood:
         self._build(theta_e_max)
 
     # ------------------------------------------------------------------ build
+    def _require(self, theta_e_max):
+        need = likelihood_bytes(self.grid, self.basis, self.method, theta_e_max, self.order, self.eps_max)
+        require_memory(need, f"a {self.basis.kind} basis of {self.basis.size} shapelets (n_max={self.basis.n_max}) "
+                             f"on {self.grid.npix} pixels ({self.method} path, theta_E <= {theta_e_max:g}\")",
+                       "lower n_max, fit a smaller field or a smaller theta_E range", self._budget)
+
     def _build(self, theta_e_max):
+        if not (math.isfinite(theta_e_max) and theta_e_max > 0):
+            raise InputError(f"theta_E range must be finite and > 0 arcsec, got {theta_e_max!r}")
+        self._require(theta_e_max)
         self.theta_e_max = float(theta_e_max)
         basis, zx, zy, prior = self.basis, self.zx, self.zy, self.prior
         if self.method == "direct":
@@ -137,16 +168,18 @@ class LensLikelihood:
             r = near_radius(self.theta_e_max, basis.beta, basis.n_max, self.eps_max, pixscale=self.grid.pixscale)
             self.near_idx = near_pixels(self.grid, zx, zy, r)
             terms = expansion_terms(self._d, self._w, zx, zy, grid=self.grid, basis=basis, order=self.order,
-                                    near_idx=self.near_idx)
+                                    near_idx=self.near_idx, theta_max=self.theta_e_max)
 
             def fn(theta_e):
                 return expansion_marginal(terms, theta_e, zx, zy, basis, prior)
         self._fn = jax.jit(fn)
         self._f = jax.jit(lambda t: fn(t).neg2lnl)
 
-    def _ensure_range(self, theta_max):
+    def _ensure_range(self, theta_max, grow=1.0):
+        """Rebuild the fast path if ``theta_max`` is beyond its range; ``grow`` > 1 builds
+        with headroom (``max(theta_max, grow x current)``) where more requests will follow."""
         if self.method == "fast" and theta_max > self.theta_e_max * (1 + 1e-12):
-            self._build(theta_max)
+            self._build(max(theta_max, grow * self.theta_e_max))
 
     def _check(self, rcond):
         check_conditioning(rcond, beta=self.basis.beta, n_max=self.basis.n_max, pixscale=self.grid.pixscale,
@@ -162,7 +195,11 @@ class LensLikelihood:
     # ------------------------------------------------------------------ public
     @property
     def neg2lnl_fn(self):
-        """Jitted ``theta_E -> -2 ln L`` (differentiable) for the current build."""
+        """Jitted ``theta_E -> -2 ln L`` (differentiable) for the current build.
+
+        Valid for ``theta_E <= theta_e_max`` (fast path): beyond it the function returns
+        NaN, never an inaccurate number -- call :meth:`evaluate`/:meth:`scan` (which
+        rebuild) or build with a larger ``theta_e_max``."""
         return self._f
 
     def evaluate(self, theta_e):
@@ -173,13 +210,27 @@ class LensLikelihood:
         self._check(r.rcond)
         return r
 
-    def scan(self, thetas):
-        """``(neg2lnl, chi2)`` arrays over a theta_E grid."""
+    def scan(self, thetas, progress=False, chunk=16):
+        """``(neg2lnl, chi2)`` arrays over a theta_E grid (in chunks of ``chunk`` points,
+        with a progress bar if ``progress``)."""
+        from tqdm.auto import tqdm
+
         t = self._check_theta(thetas)
         self._ensure_range(float(t.max()))
-        res = jax.lax.map(self._fn, jnp.asarray(t))
-        self._check(res.rcond)
-        return np.asarray(res.neg2lnl), np.asarray(res.chi2)
+        chunk = max(1, min(int(chunk), t.size))
+        run = jax.jit(lambda ts: jax.lax.map(self._fn, ts))
+        n2, c2, rc = [], [], []
+        with tqdm(total=t.size, disable=not progress, desc="scan", unit="theta_E") as bar:
+            for i in range(0, t.size, chunk):
+                part = t[i:i + chunk]
+                pad = np.concatenate([part, np.full(chunk - part.size, part[-1])])  # one compiled shape
+                res = run(jnp.asarray(pad))
+                n2.append(np.asarray(res.neg2lnl)[: part.size])
+                c2.append(np.asarray(res.chi2)[: part.size])
+                rc.append(np.asarray(res.rcond)[: part.size])
+                bar.update(part.size)
+        self._check(np.concatenate(rc))
+        return np.concatenate(n2), np.concatenate(c2)
 
     def best_fit(self, lo, hi, n_grid=24, n_newton=6):
         """Best theta_E in ``[lo, hi]`` by grid + autodiff Newton; errors from the
@@ -205,11 +256,11 @@ class LensLikelihood:
                     b = 1e-6 * t
                     # Delta(-2 ln L) < 1 all the way to theta_E ~ 0: the lower error reaches zero
                     return t - brentq(g, b, a) if g(b) > 0 else t
-                if direction > 0:
-                    self._ensure_range(b)
+                if direction > 0:  # headroom: one rebuild serves several steps
+                    self._ensure_range(b, grow=1.5)
                 if g(b) > 0:
                     return abs(brentq(g, min(a, b), max(a, b), xtol=1e-12 * t) - t)
                 a = b
             return float("nan")
 
-        return FitResult(t, crossing(-1), crossing(+1), sigma, float(res.neg2lnl), float(res.chi2), self.dof)
+        return FitResult(t, crossing(-1), crossing(+1), sigma, float(res.neg2lnl), float(res.chi2), self.dof, lo, hi)

@@ -13,6 +13,7 @@ theta_E for each -> median and 16/84-percentile errors.
 
 import hashlib
 import json
+import zipfile
 from functools import lru_cache
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -22,8 +23,10 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
+from .. import __version__
 from ..errors import InputError
-from ..model.design import lensed_design
+from ..memory import require_memory
+from ..model.design import design_bytes, lensed_design
 from ..model.shapelets import ShapeletBasis
 from ..model.simulate import SimulationConfig, mean_counts
 from .expansion import (
@@ -36,11 +39,16 @@ from .expansion import (
     normal_series,
     projection_series,
 )
-from .fit import DEFAULT_EPS, DEFAULT_ORDER, validate_lens
+from .fit import DEFAULT_EPS, DEFAULT_ORDER, likelihood_bytes, near_count, prior_precision, validate_lens
 from .marginal import check_conditioning, marginal_likelihood
-from .optimize import minimise_parabolic
+from .optimize import OPTIMISER_CONSTANTS, minimise_parabolic
 
-__all__ = ["CampaignSpec", "CampaignResult", "run_campaign", "summarise"]
+__all__ = ["CampaignSpec", "CampaignResult", "run_campaign", "summarise", "campaign_bytes", "ZeroCountError",
+           "checkpoint_count"]
+
+
+class ZeroCountError(InputError):
+    """sigma^2 = raw counts is zero on a zero-count pixel: an infinite weight."""
 
 
 # objective(chi2_part, logdet) where chi2_part = d'Wd - P'CP
@@ -76,6 +84,7 @@ class CampaignSpec:
     around: str = "model"
     observed_seed: int = 1
     seed: int = 0
+    prior_sigma: float = None  # Gaussian prior sd on every coefficient [count arcsec]; None = flat
 
     def __post_init__(self):
         if self.variance not in ("data", "model"):
@@ -90,6 +99,11 @@ class CampaignSpec:
         if not (0 < lo < hi):
             raise InputError(f"theta_E bracket must satisfy 0 < lo < hi, got {self.bracket}")
         validate_lens(self.sim.grid, self.sim.lens_pix)
+        if self.prior_sigma is not None:
+            prior_precision(self.prior_sigma, self.basis)  # validates
+        for name in ("n_grid", "grid_points"):
+            if int(getattr(self, name)) < 3:
+                raise InputError(f"{name} must be >= 3, got {getattr(self, name)}")
 
     def to_dict(self):
         d = asdict(self)
@@ -98,7 +112,24 @@ class CampaignSpec:
         return d
 
     def digest(self):
-        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()[:16]
+        """Identity of the campaign for checkpoints: the configuration, the optimiser's
+        constants and the nsmass version (a resume across versions is refused)."""
+        ident = {"spec": self.to_dict(), "optimiser": OPTIMISER_CONSTANTS, "nsmass": __version__}
+        return hashlib.sha256(json.dumps(ident, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def campaign_bytes(spec):
+    """Peak bytes of a campaign: the simulation, one likelihood build per realisation, and
+    (fixed variance) the Cholesky tables ``grid_points x K^2`` and near projections."""
+    grid, basis = spec.sim.grid, spec.basis
+    sim = spec.sim.memory_bytes()
+    if spec.method == "direct":
+        return sim + design_bytes(grid.npix, basis.size)
+    need = sim + likelihood_bytes(grid, basis, "fast", spec.bracket[1], spec.order, spec.eps_max)
+    if spec.variance == "model":
+        nn = near_count(grid, spec.bracket[1], basis, spec.eps_max)
+        need += spec.grid_points * basis.size * (basis.size + nn) * 8
+    return need
 
 
 @dataclass
@@ -158,6 +189,7 @@ def _make_batch_fn(spec):
     lo, hi = spec.bracket
     fixed_w = 1.0 / (mu + sky)
     tables = None
+    prior = None if spec.prior_sigma is None else prior_precision(spec.prior_sigma, basis)
     objective = OBJECTIVES[spec.objective]
     if spec.around == "observed":
         lam = jax.random.poisson(jax.random.PRNGKey(spec.observed_seed), mu + sky).astype(mu.dtype)
@@ -170,21 +202,22 @@ def _make_batch_fn(spec):
         kw = dict(grid=grid, basis=basis, order=spec.order, near_idx=near_idx)
         if spec.variance == "model":
             H = jax.jit(lambda w: normal_series(w, zx, zy, **kw))(fixed_w)
-            t0 = assemble_terms(H, mu, fixed_w, zx, zy, **kw)
+            t0 = assemble_terms(H, mu, fixed_w, zx, zy, theta_max=hi, **kw)
             ts = jnp.linspace(lo, hi, spec.grid_points)
-            tables = jax.jit(lambda: fixed_weight_tables(H, t0.near_x, t0.near_y, t0.near_w, ts, zx, zy, basis))()
+            tables = jax.jit(lambda: fixed_weight_tables(H, t0.near_x, t0.near_y, t0.near_w, ts, zx, zy, basis,
+                                                         prior))()
             check_conditioning(tables.rcond, beta=basis.beta, n_max=basis.n_max, pixscale=grid.pixscale,
                                field=max(grid.field))
 
         def likelihood(d, w):
-            terms = assemble_terms(normal_series(w, zx, zy, **kw), d, w, zx, zy, **kw)
-            return lambda t: expansion_marginal(terms, t, zx, zy, basis)
+            terms = assemble_terms(normal_series(w, zx, zy, **kw), d, w, zx, zy, theta_max=hi, **kw)
+            return lambda t: expansion_marginal(terms, t, zx, zy, basis, prior)
     else:
         x, y = grid.coordinates()
         x, y = jnp.asarray(x.ravel()), jnp.asarray(y.ravel())
 
         def likelihood(d, w):
-            return lambda t: marginal_likelihood(lensed_design(x, y, basis, zx, zy, t), d.ravel(), w.ravel())
+            return lambda t: marginal_likelihood(lensed_design(x, y, basis, zx, zy, t), d.ravel(), w.ravel(), prior)
 
     def one(key):
         raw = jax.random.poisson(key, lam).astype(mu.dtype)
@@ -195,15 +228,20 @@ def _make_batch_fn(spec):
             f = fixed_weight_neg2lnl(tables, P, jnp.sum(fixed_w * d * d), dn)
             f = objective(f - tables.logdet, tables.logdet)
             t, fmin, h = _vertex_on_grid(tables.thetas, f)
-            return t, fmin, h, jnp.min(tables.rcond)
-        w = 1.0 / raw if spec.variance == "data" else fixed_w
+            return t, fmin, h, jnp.min(tables.rcond), jnp.zeros((), jnp.int32)
+        if spec.variance == "data":  # sigma^2 = raw counts: a zero count is an infinite weight
+            n_zero = jnp.sum(raw <= 0).astype(jnp.int32)
+            w = 1.0 / jnp.where(raw > 0, raw, 1.0)
+        else:
+            n_zero = jnp.zeros((), jnp.int32)
+            w = fixed_w
         fn = likelihood(d, w)
         def obj(t):
             r = fn(t)
             return objective(r.neg2lnl - r.logdet, r.logdet)
 
         t, fmin, h = minimise_parabolic(obj, lo, hi, spec.n_grid, spec.n_iter)
-        return t, fmin, h, fn(t).rcond
+        return t, fmin, h, fn(t).rcond, n_zero
 
     # lax.map, not vmap: a vmapped Newton loop (while + batched Cholesky) deadlocked
     # XLA:CPU in jax 0.10.2; one compiled sequential loop per batch costs nothing on CPU.
@@ -211,16 +249,39 @@ def _make_batch_fn(spec):
 
 
 def _load_checkpoint(path, spec, n):
+    """Finished realisations from a checkpoint; anything that is not a checkpoint of this
+    campaign is refused with the reason (never silently restarted or mixed)."""
     path = Path(path)
     if not path.exists():
         return {}
-    with np.load(path, allow_pickle=False) as z:
-        if str(z["digest"]) != spec.digest():
-            raise InputError(
-                f"checkpoint {path} belongs to a different campaign configuration; "
-                "use another --checkpoint path or delete it"
-            )
-        return {int(i): (float(b), float(f), float(h)) for i, b, f, h in zip(z["index"], z["best"], z["neg2lnl"], z["curvature"]) if i < n}
+    if path.is_dir():
+        raise InputError(f"checkpoint {path} is a directory: give a file name such as mc.npz")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            missing = {"digest", "index", "best", "neg2lnl", "curvature"} - set(z.files)
+            if missing:
+                raise InputError(f"checkpoint {path} is not an nsmass campaign checkpoint (missing "
+                                 f"{', '.join(sorted(missing))}): use another --checkpoint path or delete it")
+            if str(z["digest"]) != spec.digest():
+                raise InputError(
+                    f"checkpoint {path} belongs to a different campaign configuration or nsmass version; "
+                    "use another --checkpoint path or delete it")
+            rows = zip(z["index"], z["best"], z["neg2lnl"], z["curvature"])
+            return {int(i): (float(b), float(f), float(h)) for i, b, f, h in rows if i < n}
+    except InputError:
+        raise
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as exc:
+        raise InputError(f"checkpoint {path} cannot be read (truncated, or not an .npz file): {exc}; "
+                         "delete it to start afresh") from exc
+
+
+def checkpoint_count(path):
+    """Realisations stored in a checkpoint file (0 if absent or unreadable)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return int(z["index"].size)
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile):
+        return 0
 
 
 def _save_checkpoint(path, spec, done):
@@ -241,9 +302,15 @@ def run_campaign(spec, n, *, checkpoint=None, batch=8, progress=True, desc=None)
     n = int(n)
     if n < 1:
         raise InputError(f"number of realisations must be >= 1, got {n}")
-    batch = max(1, int(batch))
+    if int(batch) != batch or batch < 1:
+        raise InputError(f"batch must be an integer >= 1, got {batch!r}")
+    batch = int(batch)
     done = _load_checkpoint(checkpoint, spec, n) if checkpoint else {}
     todo = [i for i in range(n) if i not in done]
+    if todo:
+        require_memory(campaign_bytes(spec), f"a campaign with {spec.basis.size} shapelets on "
+                                             f"{spec.sim.grid.npix} pixels ({spec.method} path, variance "
+                                             f"{spec.variance})", "lower n_max, the field or grid_points")
     base = jax.random.PRNGKey(spec.seed)
     fn = _make_batch_fn(spec) if todo else None
     bar = tqdm(total=n, initial=n - len(todo), disable=not progress, desc=desc or "realisations", unit="fit")
@@ -252,7 +319,13 @@ def run_campaign(spec, n, *, checkpoint=None, batch=8, progress=True, desc=None)
             idx = todo[start:start + batch]
             pad = idx + [idx[-1]] * (batch - len(idx))  # constant batch shape: one compilation
             keys = jnp.stack([jax.random.fold_in(base, i) for i in pad])
-            t, f, h, rc = (np.asarray(a)[: len(idx)] for a in fn(keys))
+            t, f, h, rc, nz = (np.asarray(a)[: len(idx)] for a in fn(keys))
+            if np.any(nz > 0):
+                k = int(np.argmax(nz > 0))
+                raise ZeroCountError(
+                    f"realisation {idx[k]} has {int(nz[k])} zero-count pixel(s): with sigma^2 = raw counts (the "
+                    "paper's variance) they get an infinite weight. Use --variance model (sigma^2 = expected "
+                    "counts), or more photons / sky")
             check_conditioning(rc, beta=spec.basis.beta, n_max=spec.basis.n_max, pixscale=spec.sim.grid.pixscale,
                                field=max(spec.sim.grid.field))
             for i, ti, fi, hi_ in zip(idx, t, f, h):

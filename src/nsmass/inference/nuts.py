@@ -30,12 +30,14 @@ from numpyro.infer.util import initialize_model
 
 from ..data import ImageData
 from ..errors import IllConditionedError, InputError
+from ..memory import require_memory
 from ..model.bayes import lens_model
 from ..model.priors import theta_e_from_mass_jax
 from .collapsed import CollapsedLikelihood, collapsed_lens_model, strength_range
-from .fit import LensLikelihood
+from .fit import LensLikelihood, likelihood_bytes
 
-__all__ = ["SamplerConfig", "SampleResult", "sample_posterior", "find_map", "initial_values", "MODELS", "MASS_MATRICES"]
+__all__ = ["SamplerConfig", "SampleResult", "sample_posterior", "find_map", "initial_values", "sampler_bytes", "MODELS",
+           "MASS_MATRICES"]
 
 MODELS = ("full", "collapsed")
 MASS_MATRICES = ("laplace", "diagonal", "dense")
@@ -91,11 +93,32 @@ class SampleResult:
         return {k: np.asarray(v) for k, v in self.mcmc.get_extra_fields(group_by_chain=True).items()}
 
 
+def sampler_bytes(spec, model):
+    """Peak bytes of :func:`sample_posterior`.
+
+    Full model (D = K + a few parameters): the MAP Hessian by forward-over-reverse
+    autodiff holds D tangents of the image's intermediates, ``2 D (n+1) N_pix``, plus ~6
+    dense ``D x D`` matrices (Hessian, its factor, the Laplace covariance, NUTS's mass
+    matrix and its factor).  Collapsed model: the likelihood build plus ~4 ``K x K``
+    matrices per forward-mode tangent (one per non-linear parameter and the value)."""
+    g, b = spec.grid, spec.basis
+    n_nonlin = 4 + (0 if spec.lens.fixed else 2)
+    t_hi = spec.strength.hi if spec.strength.param == "theta_e" else 0.05
+    lk = likelihood_bytes(g, b, "fast", min(t_hi, 0.05))
+    if model == "full":
+        D = b.size + n_nonlin
+        return lk + 8 * (6 * D * D + 2 * D * (b.n_max + 1) * g.npix)
+    dense = 0 if spec.lens.fixed else likelihood_bytes(g, b, "direct")
+    return lk + dense + 8 * 4 * b.size * b.size * (n_nonlin + 1)
+
+
 def _model_and_kwargs(spec, counts, model, variance=None, fit=None):
     if model == "full":
         return lens_model, {"spec": spec.replace(keep_image=False), "data": jnp.asarray(counts)}, None
     theta_max = None
-    if fit is not None and np.isfinite(fit.sigma_laplace):
+    # the cap (best fit + 12 sigma of the fixed-lens fit) only bounds the fast path's cost;
+    # with a free lens the posterior can be wider and the dense path has no range limit
+    if spec.lens.fixed and fit is not None and np.isfinite(fit.sigma_laplace):
         theta_max = fit.theta_e + THETA_CAP_SIGMAS * max(fit.sigma_laplace, fit.err_plus)
     lk = CollapsedLikelihood(spec, counts, variance, theta_max=theta_max)
     return collapsed_lens_model, {"spec": spec, "likelihood": lk}, lk
@@ -218,6 +241,8 @@ def sample_posterior(spec, counts, *, model="full", config=SamplerConfig(), vari
     counts = np.asarray(counts, float)
     if counts.shape != spec.grid.shape:
         raise InputError(f"counts shape {counts.shape} does not match the grid {spec.grid.shape}")
+    require_memory(sampler_bytes(spec, model), f"the {model} model with {spec.basis.size} shapelets on "
+                                              f"{spec.grid.npix} pixels", "lower n_max or fit a smaller field")
     good = np.ones(counts.shape, bool) if spec.mask is None else ~np.asarray(spec.mask, bool)
     if not np.all(np.isfinite(counts[good])):
         raise InputError("the image has non-finite unmasked pixels: mask them")

@@ -5,7 +5,10 @@ so speed comparisons between them compare likelihoods, not optimisers."""
 import jax
 import jax.numpy as jnp
 
-__all__ = ["minimise_scalar", "minimise_parabolic"]
+__all__ = ["minimise_scalar", "minimise_parabolic", "OPTIMISER_CONSTANTS"]
+
+# constants that change the numbers a campaign produces (they enter its checkpoint digest)
+OPTIMISER_CONSTANTS = {"curvature_step": 0.25, "min_step_frac": 1e-3, "tie_frac": 1e-4, "curvature_stencil": "inside"}
 
 
 def minimise_scalar(f, lo, hi, n_grid=12, n_newton=4):
@@ -93,5 +96,9 @@ def minimise_parabolic(f, lo, hi, n_grid=7, n_iter=4, curvature_step=0.25):
     h_grid = (vals[j + 1] - 2 * vals[j] + vals[j - 1]) / dt**2
     sig = jnp.sqrt(2.0 / jnp.where(h_grid > 0, h_grid, 2.0 / dt**2))
     h = jnp.minimum(curvature_step * sig, 0.5 * dt)
-    fp, fm = f(b + h), f(b - h)
-    return b, fb, (fp - 2 * fb + fm) / h**2
+    # the stencil stays inside [lo, hi] (a fast path is only valid up to hi): near an end it
+    # is centred at the nearest admissible point, where the curvature is nearly the same
+    c = jnp.clip(b, lo + h, hi - h)
+    fc0 = jax.lax.cond(c == b, lambda: fb, lambda: f(c))
+    fp, fm = f(c + h), f(c - h)
+    return b, fb, (fp - 2 * fc0 + fm) / h**2

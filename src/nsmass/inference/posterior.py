@@ -32,10 +32,17 @@ from ..errors import InputError
 from ..model.bayes import RATE_FLOOR, lens_model
 from ..model.design import lensed_design
 
-__all__ = ["to_inference_data", "save_netcdf", "load_netcdf", "posterior_predictive", "conditional_coefficients"]
+__all__ = ["tree_depth", "to_inference_data", "save_netcdf", "load_netcdf", "posterior_predictive", "conditional_coefficients"]
 
 _STATS = {"diverging": "diverging", "energy": "energy", "num_steps": "n_steps", "accept_prob": "acceptance_rate",
           "adapt_state.step_size": "step_size"}
+
+
+def tree_depth(num_steps):
+    """NUTS tree depth from numpyro's leapfrog count: a full tree of depth d takes
+    2^d - 1 steps (an early U-turn fewer), so depth = floor(log2(steps)) + 1 and a
+    saturated tree has depth == max_tree_depth."""
+    return np.floor(np.log2(np.maximum(np.asarray(num_steps), 1))).astype(int) + 1
 
 
 def _thin_index(n_draws, per_chain):
@@ -123,7 +130,7 @@ def to_inference_data(result, ppc_draws=200, seed=1, extra_attrs=None):
     if "potential_energy" in ef:
         stats["lp"] = -ef["potential_energy"]
     if "num_steps" in ef:
-        stats["tree_depth"] = np.floor(np.log2(np.maximum(ef["num_steps"], 1))).astype(int) + 1
+        stats["tree_depth"] = tree_depth(ef["num_steps"])
     if result.likelihood is not None:
         variance = result.likelihood.variance
     elif spec.variance is not None:
@@ -185,7 +192,16 @@ def save_netcdf(idata, path):
 def load_netcdf(path):
     if not os.path.exists(path):
         raise InputError(f"no such posterior file: {path}")
+    if os.path.isdir(path):
+        raise InputError(f"{path} is a directory, not a posterior file")
     try:
-        return az.from_netcdf(path, engine="h5netcdf")
-    except OSError as exc:
+        idata = az.from_netcdf(path, engine="h5netcdf")
+    except (OSError, ValueError, KeyError, TypeError) as exc:
         raise InputError(f"{path} is not a readable NetCDF/HDF5 posterior ({exc})") from exc
+    if "posterior" not in idata.groups() or "theta_e" not in idata.posterior.data_vars:
+        raise InputError(f"{path} is a NetCDF file but not an nsmass posterior (no posterior group with theta_e): "
+                         "give a file written by nsmass sample")
+    for dim in ("chain", "draw"):
+        if dim not in idata.posterior.sizes:
+            raise InputError(f"{path}: the posterior has no '{dim}' dimension")
+    return idata

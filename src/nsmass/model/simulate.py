@@ -19,10 +19,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..errors import InputError
+from ..memory import require_memory
 
 from .core.lens import deflect
 from .core.profiles import de_vaucouleurs_core, sersic
-from .grid import PixelGrid
+from .grid import PixelGrid, validate_lens
 
 __all__ = ["SourceProfile", "SimulationConfig", "lensed_brightness", "mean_counts", "simulate", "Observation"]
 
@@ -73,13 +74,18 @@ class SimulationConfig:
     def __post_init__(self):
         if not (np.isfinite(self.theta_e) and self.theta_e > 0):
             raise InputError(f"theta_E must be > 0 arcsec, got {self.theta_e}")
-        if not self.photons > 0:
-            raise InputError(f"photons must be > 0, got {self.photons}")
-        if not self.sky_ratio >= 0:
-            raise InputError(f"sky ratio must be >= 0, got {self.sky_ratio}")
-        px, py = self.lens_pix
-        if not self.grid.contains(px, py):
-            raise InputError(f"lens at ({px}, {py}) pixels is outside the {self.grid.nx}x{self.grid.ny} field")
+        if not (np.isfinite(self.photons) and self.photons > 0):
+            raise InputError(f"photons must be finite and > 0, got {self.photons}")
+        if not (np.isfinite(self.sky_ratio) and self.sky_ratio >= 0):
+            raise InputError(f"sky ratio must be finite and >= 0, got {self.sky_ratio}")
+        if int(self.supersample) != self.supersample or self.supersample < 1:
+            raise InputError(f"supersample must be an integer >= 1, got {self.supersample}")
+        # the fit refuses a lens on a pixel centre (singular deflection): never write such a file
+        validate_lens(self.grid, self.lens_pix)
+
+    def memory_bytes(self):
+        """Peak bytes of :func:`mean_counts`: ~12 float64 arrays over the sub-pixels."""
+        return 12 * 8 * self.grid.npix * int(self.supersample) ** 2
 
     @property
     def lens_arcsec(self):
@@ -105,6 +111,8 @@ def mean_counts(config, theta_e=None):
     """Noise-free expected galaxy counts per pixel ``(ny, nx)`` (sky not included)."""
     theta_e = config.theta_e if theta_e is None else theta_e
     g = config.grid
+    require_memory(config.memory_bytes(), f"a {g.nx}x{g.ny}-pixel simulation with {config.supersample}^2 sub-pixels",
+                   "lower --npix or --supersample")
     x, y = g.coordinates(config.supersample)
     zx, zy = config.lens_arcsec
     lensed = lensed_brightness(jnp.asarray(x), jnp.asarray(y), config.source, zx, zy, theta_e)

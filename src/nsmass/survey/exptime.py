@@ -70,8 +70,15 @@ def get_telescope(name_or_tel, **override):
     return tel
 
 
+def _magnitude(mag, what="magnitude"):
+    if not (np.isfinite(mag) and -10 < mag < 40):
+        raise InputError(f"{what} must be a finite magnitude (between -10 and 40), got {mag!r}")
+    return float(mag)
+
+
 def photon_rate(mag, telescope):
     """Photons per second collected from a source of magnitude ``mag`` (J band)."""
+    mag = _magnitude(mag, "galaxy J magnitude")
     tel = get_telescope(telescope)
     return ZP_RATE * 10 ** (-0.4 * (mag - ZP_MAG)) * (tel.throughput / ZP_THROUGHPUT) * tel.area_m2
 
@@ -81,7 +88,7 @@ def box_fraction(box_arcsec, source=None, r_max_re=60.0, n=801):
     ``box_arcsec``: a 2-D Simpson sum over the box over the radial integral to
     ``r_max_re`` effective radii."""
     source = source or SourceProfile()
-    if not box_arcsec > 0:
+    if not (np.isfinite(box_arcsec) and box_arcsec > 0):
         raise InputError(f"box size must be > 0 arcsec, got {box_arcsec}")
     prof = lambda r: float(source(np.asarray(r), np.asarray(0.0)))  # noqa: E731
     total = quad(lambda r: 2 * np.pi * r * prof(r), 0, r_max_re * source.r_e, limit=500,
@@ -98,19 +105,21 @@ def box_fraction(box_arcsec, source=None, r_max_re=60.0, n=801):
 
 def sky_ratio(mag, sky_mag_arcsec2, box_arcsec, source=None):
     """Sky photons / galaxy photons inside the box."""
+    mag = _magnitude(mag, "galaxy J magnitude")
+    sky_mag_arcsec2 = _magnitude(sky_mag_arcsec2, "sky surface brightness")
     f = box_fraction(box_arcsec, source)
     return float(box_arcsec**2 * 10 ** (-0.4 * (sky_mag_arcsec2 - mag)) / f)
 
 
 def exposure_time(mag, photons, telescope="tmt", box_arcsec=0.28, source=None):
     """Seconds to collect ``photons`` galaxy photons inside the box."""
-    if not photons > 0:
-        raise InputError(f"target photon count must be > 0, got {photons}")
+    if not (np.isfinite(photons) and photons > 0):
+        raise InputError(f"target photon count must be finite and > 0, got {photons}")
     return float(photons / (photon_rate(mag, telescope) * box_fraction(box_arcsec, source)))
 
 
 def photons_in_time(mag, seconds, telescope="tmt", box_arcsec=0.28, source=None):
     """Galaxy photons inside the box collected in ``seconds``."""
-    if not seconds > 0:
-        raise InputError(f"exposure must be > 0 s, got {seconds}")
+    if not (np.isfinite(seconds) and seconds > 0):
+        raise InputError(f"exposure must be finite and > 0 s, got {seconds}")
     return float(seconds * photon_rate(mag, telescope) * box_fraction(box_arcsec, source))

@@ -10,7 +10,7 @@ from astropy.table import Table
 
 from ..errors import InputError
 
-__all__ = ["read_galaxies", "vizier_2mass_xsc_query", "query_2mass_xsc", "sdss_galaxy_sql", "query_sdss_galaxies"]
+__all__ = ["read_galaxies", "numeric_column", "vizier_2mass_xsc_query", "query_2mass_xsc", "sdss_galaxy_sql", "query_sdss_galaxies"]
 
 TWO_MASS_XSC = "VII/233/xsc"
 
@@ -30,21 +30,39 @@ def read_galaxies(path, ra="ra", dec="dec", mag=None, size=None, name=None, form
     if missing:
         raise InputError(f"galaxy catalogue {path.name} has no column(s) {', '.join(missing)}; "
                          f"it has: {', '.join(t.colnames)} (set --ra-col/--dec-col/--mag-col/--size-col)")
+    if len(t) == 0:
+        raise InputError(f"galaxy catalogue {path.name} has no rows")
     out = Table()
     out["name"] = [str(v) for v in t[name]] if name else [f"gal{i}" for i in range(len(t))]
-    r = np.asarray(t[ra], float)
-    d = np.asarray(t[dec], float)
+    r = numeric_column(t, ra, "RA", path.name)
+    d = numeric_column(t, dec, "Dec", path.name)
     if not (np.all(np.isfinite(r)) and np.all(np.isfinite(d))):
-        raise InputError("galaxy coordinates contain non-finite values")
+        bad = int(np.argmax(~(np.isfinite(r) & np.isfinite(d))))
+        raise InputError(f"galaxy catalogue {path.name}: coordinates are empty or non-finite in row {bad} "
+                         f"({out['name'][bad]}): fix or drop those rows")
     if np.any((r < 0) | (r >= 360)) or np.any(np.abs(d) > 90):
         raise InputError("galaxy coordinates out of range: need 0 <= RA < 360 deg and |Dec| <= 90 deg")
     out["ra"] = r * u.deg
     out["dec"] = d * u.deg
     if mag:
-        out["mag"] = np.asarray(t[mag], float)
+        out["mag"] = numeric_column(t, mag, "magnitude", path.name)
     if size:
-        out["size"] = np.asarray(t[size], float) * u.arcsec
+        out["size"] = numeric_column(t, size, "size", path.name) * u.arcsec
     return out
+
+
+def numeric_column(t, col, what, source):
+    """Column ``col`` as floats; empty (masked) cells become NaN, never 0, and a
+    non-numeric column is refused with its name."""
+    c = t[col]
+    try:
+        values = np.array(np.ma.getdata(c), dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{source}: the {what} column {col!r} is not numeric (first value {c[0]!r}); "
+                         "nsmass expects degrees for RA/Dec") from exc
+    mask = np.ma.getmaskarray(c)
+    values[mask] = np.nan
+    return values
 
 
 def _standard_table(t, name, ra, dec, mag, size):

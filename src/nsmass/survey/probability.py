@@ -31,8 +31,8 @@ def swept_area(pm_mas_yr, years, theta_e=0.01, dist_kpc=None, mass_msun=1.4, wid
     ``pm_mas_yr`` (NaN = unknown -> ``default_pm``).  ``theta_e``: fixed arcsec, or None to
     use ``dist_kpc`` and ``mass_msun`` per pulsar (pulsars without a distance are skipped
     and counted in the second return value)."""
-    if not years > 0:
-        raise InputError(f"time span must be > 0 yr, got {years}")
+    if not (np.isfinite(years) and years > 0):
+        raise InputError(f"time span must be finite and > 0 yr, got {years}")
     pm = np.asarray(pm_mas_yr, float)
     pm = np.where(np.isfinite(pm), pm, default_pm)
     if theta_e is not None:
@@ -41,6 +41,8 @@ def swept_area(pm_mas_yr, years, theta_e=0.01, dist_kpc=None, mass_msun=1.4, wid
         te = np.full(pm.shape, float(theta_e))
         skipped = 0
     else:
+        if not (np.isfinite(mass_msun) and mass_msun > 0):
+            raise InputError(f"assumed mass must be finite and > 0 Msun, got {mass_msun}")
         d = np.asarray(dist_kpc, float)
         ok = np.isfinite(d) & (d > 0)
         te = np.zeros(pm.shape)

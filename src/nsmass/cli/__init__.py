@@ -1,0 +1,52 @@
+"""``nsmass`` command line.  Units: arcsec for angles, pixels for positions (offsets
+from the central pixel: x along FITS axis 1, y along axis 2), photon counts for images.
+
+Every command sets JAX to float64 before any computation.  Bad input stops with one
+line naming the problem and exit code 2; Ctrl-C stops with exit code 130 and says what
+was kept.
+
+Modules: :mod:`.options` (shared flags, argument types, output checks),
+:mod:`.fitting` (simulate, scan, mc, beta, reproduce, demo), :mod:`.survey` (pairs,
+swept-area, exptime, forecast), :mod:`.bayes` (sample, summarize, compare).
+"""
+
+import argparse
+import sys
+
+from .. import __version__, enable_compilation_cache, enable_x64
+from ..errors import NsmassError
+from . import bayes, fitting, survey
+from .options import HelpFormatter
+
+__all__ = ["main", "build_parser"]
+
+DESCRIPTION = __doc__.split("\n\nModules:")[0]
+
+
+def build_parser():
+    p = argparse.ArgumentParser(prog="nsmass", description=DESCRIPTION, formatter_class=HelpFormatter)
+    p.add_argument("--version", action="version", version=f"nsmass {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+    fitting.add_parsers(sub, HelpFormatter)
+    survey.add_parsers(sub, HelpFormatter)
+    bayes.add_parsers(sub, HelpFormatter)
+    return p
+
+
+def main(argv=None):
+    """Run one command; returns the exit code (0 ok, 2 bad input, 130 interrupted)."""
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exc:  # argparse: --help (0) or a bad flag (2, message already printed)
+        return exc.code if isinstance(exc.code, int) else 2
+    enable_x64()
+    enable_compilation_cache()
+    try:
+        args.func(args)
+    except NsmassError as exc:
+        print(f"nsmass {args.command}: error: {exc}", file=sys.stderr)
+        return getattr(exc, "exit_code", 2)
+    except KeyboardInterrupt:
+        print(f"nsmass {args.command}: interrupted", file=sys.stderr)
+        return 130
+    return 0

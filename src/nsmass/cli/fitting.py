@@ -1,0 +1,281 @@
+"""``simulate``, ``scan``, ``mc``, ``beta``, ``reproduce``, ``demo``: one image or one
+Monte-Carlo campaign at a fixed lens position."""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .. import __version__
+from ..errors import InputError, NsmassError
+from .options import (PAPER, add_basis_args, add_sim_args, basis, check_output_dir, check_output_file, finite_float,
+                      grid_spec, positive_float, positive_int, print_json, seed_int, sim_config, warn)
+
+
+class Interrupted(NsmassError):
+    """Ctrl-C during a long run; the message says what was kept."""
+
+    exit_code = 130
+
+
+# --------------------------------------------------------------------------- simulate
+def cmd_simulate(a):
+    from ..io import write_fits
+    from ..model.simulate import simulate
+
+    check_output_file(a.out)
+    cfg = sim_config(a)
+    obs = simulate(cfg, a.seed, variance=a.variance)
+    if a.variance == "data":
+        n_zero = int(np.sum(np.asarray(obs["raw"]) <= 0))
+        if n_zero:
+            raise InputError(f"{n_zero} pixel(s) received zero counts, so VARIANCE = raw counts would be 0 there "
+                             "(an infinite weight): use --variance model, or more --photons / --sky-ratio")
+    truth = {"TRUE_TE": cfg.theta_e, "LENS_X": cfg.lens_pix[0], "LENS_Y": cfg.lens_pix[1], "PHOTONS": cfg.photons,
+             "SKYRATIO": cfg.sky_ratio, "SKYPIX": float(cfg.sky_per_pixel), "R_E": cfg.source.r_e,
+             "R_C": cfg.source.r_c, "SOURCE": cfg.source.kind, "SUPERSMP": cfg.supersample,
+             "VARMODEL": a.variance, "SEED": a.seed}
+    write_fits(a.out, obs["image"], obs["variance"], cfg.grid.pixscale, truth=truth)
+    print(f"wrote {a.out}: {cfg.grid.nx}x{cfg.grid.ny} pixels of {cfg.grid.pixscale}\", theta_E={cfg.theta_e}\", "
+          f"lens at ({cfg.lens_pix[0]:g}, {cfg.lens_pix[1]:g}) pix, {cfg.photons:.3g} galaxy photons, "
+          f"sky {cfg.sky_per_pixel:.1f}/pixel", file=sys.stderr)
+
+
+# --------------------------------------------------------------------------- scan
+def cmd_scan(a):
+    from ..inference.fit import LensLikelihood
+    from ..io import read_fits
+
+    lo, hi, n = grid_spec(a.grid)
+    check_output_file(a.plot, "--plot")
+    data = read_fits(a.image)
+    b = basis(a, data.grid)
+    lk = LensLikelihood(data, b, tuple(a.lens_pix), prior_sigma=a.prior_sigma, method=a.method, theta_e_max=hi)
+    thetas = np.linspace(lo, hi, n)
+    neg2lnl, chi2 = lk.scan(thetas, progress=not a.no_progress)
+    best = lk.best_fit(lo, hi)
+    problems = best.problems()
+    i_min = int(np.argmin(neg2lnl))
+    if i_min in (0, n - 1) and not best.at_edge:
+        problems.append(f"the scanned curve is lowest at its end point theta_E = {thetas[i_min]:.6g}\": "
+                        "the grid may not contain the minimum")
+    out = {"theta_e": thetas.tolist(), "neg2lnl": neg2lnl.tolist(), "chi2": chi2.tolist(),
+           "best": {"theta_e": best.theta_e, "err_minus": best.err_minus, "err_plus": best.err_plus,
+                    "neg2lnl": best.neg2lnl, "chi2": best.chi2, "dof": best.dof,
+                    "sigma_laplace": best.sigma_laplace, "reduced_chi2": best.reduced_chi2,
+                    "at_grid_edge": best.at_edge},
+           "lens_pix": list(lk.lens_pix), "beta": b.beta, "nmax": b.n_max, "basis": b.kind,
+           "method": a.method, "warnings": problems}
+    for p in problems:
+        warn("scan", p)
+    if a.plot:
+        from ..plots import plot_chi2_curve
+
+        truth = data.meta.get("TRUE_TE")
+        plot_chi2_curve(thetas, neg2lnl, chi2, lk.dof, a.plot, theta_true=truth, best=best.theta_e)
+    if a.json:
+        print_json(out)
+    else:
+        print(f"{'theta_E[arcsec]':>16} {'-2lnL':>14} {'chi2':>14} {'chi2/dof':>9}")
+        for t, v, c in zip(thetas, neg2lnl, chi2):
+            print(f"{t:16.6f} {v:14.3f} {c:14.3f} {c / lk.dof:9.4f}")
+        print(f"best theta_E = {best.theta_e:.6f} -{best.err_minus:.6f} +{best.err_plus:.6f} arcsec "
+              f"(curvature sigma {best.sigma_laplace:.6f}); chi2 = {best.chi2:.1f}, dof = {best.dof}, "
+              f"chi2/dof = {best.reduced_chi2:.4f}" + ("  [AT THE GRID EDGE]" if best.at_edge else ""))
+
+
+# --------------------------------------------------------------------------- mc
+def campaign_checks(res, theta_true, lo, hi):
+    """Bracket-edge fits and bias of a campaign, as numbers and warnings."""
+    best = np.asarray(res.best, float)
+    tol = 1e-4 * (hi - lo)
+    at_edge = int(np.sum((best <= lo + tol) | (best >= hi - tol)))
+    n = best.size
+    se = float(np.std(best, ddof=1) / np.sqrt(n)) if n > 1 else float("nan")
+    bias = float(np.mean(best) - theta_true)
+    warns = []
+    if at_edge:
+        warns.append(f"{at_edge} of {n} fits sit at the edge of the bracket [{lo:.6g}, {hi:.6g}]\": the error is "
+                     "truncated by the bracket; widen --bracket or collect more photons")
+    if n > 1 and np.isfinite(se) and se > 0 and abs(bias) > 3 * se:
+        warns.append(f"the fits are biased: mean theta_E - true = {bias:+.3g}\" ({bias / theta_true:+.1%}, "
+                     f"{abs(bias) / se:.1f} standard errors): the quoted scatter is not the error on theta_E")
+    return {"at_bracket_edge": at_edge, "bias": bias, "bias_standard_errors": bias / se if se > 0 else None}, warns
+
+
+def _interrupt_message(done, n, checkpoint):
+    if checkpoint:
+        return (f"interrupted after {done} of {n} realisations; they are saved in {checkpoint}. "
+                "Run the same command again to resume")
+    return f"interrupted after {done} of {n} realisations (no --checkpoint, so nothing was saved)"
+
+
+def run_with_interrupt(fn, n, checkpoint):
+    from ..inference.montecarlo import checkpoint_count
+
+    try:
+        return fn()
+    except KeyboardInterrupt:
+        done = checkpoint_count(checkpoint) if checkpoint else 0
+        raise Interrupted(_interrupt_message(done, n, checkpoint)) from None
+
+
+def cmd_mc(a):
+    from ..inference.montecarlo import CampaignSpec, run_campaign
+    from ..model.shapelets import ShapeletBasis
+
+    check_output_file(a.checkpoint, "--checkpoint")
+    cfg = sim_config(a)
+    beta = a.beta if a.beta is not None else basis(a, cfg.grid).beta
+    lo, hi = a.bracket if a.bracket else (0.5 * cfg.theta_e, 1.5 * cfg.theta_e)
+    spec = CampaignSpec(sim=cfg, basis=ShapeletBasis(beta, a.nmax, a.basis), bracket=(lo, hi),
+                        variance=a.variance, method=a.method, seed=a.seed, prior_sigma=a.prior_sigma)
+    res = run_with_interrupt(lambda: run_campaign(spec, a.realizations, checkpoint=a.checkpoint, batch=a.batch,
+                                                  progress=not a.no_progress), a.realizations, a.checkpoint)
+    s = res.summary()
+    checks, warns = campaign_checks(res, cfg.theta_e, lo, hi)
+    for w in warns:
+        warn("mc", w)
+    out = {**s, "best": res.best.tolist(), "theta_e_true": cfg.theta_e, "bracket": [lo, hi], **checks,
+           "variance": a.variance, "seed": a.seed, "warnings": warns}
+    if a.json:
+        print_json(out)
+    else:
+        print(f"theta_E = {s['median']:.6f} -{s['err_minus']:.6f} +{s['err_plus']:.6f} arcsec "
+              f"(std {s['std']:.6f}, n = {s['n']}, true {cfg.theta_e}); {checks['at_bracket_edge']} fits at the "
+              f"bracket edge; bias {checks['bias']:+.2e}\"")
+
+
+# --------------------------------------------------------------------------- beta
+def cmd_beta(a):
+    from ..inference.beta import evidence_beta, refregier_beta
+    from ..io import read_fits
+
+    data = read_fits(a.image)
+    g = data.grid
+    rule = refregier_beta(g.pixscale, max(g.field))
+    out = {"refregier": rule, "refregier_1sig": refregier_beta(g.pixscale, max(g.field), sig=1), "warnings": []}
+    if a.theta_e is not None:
+        best, tried, bounds = evidence_beta(data, tuple(a.lens_pix), a.theta_e, n_max=a.nmax, kind=a.basis,
+                                            prior_sigma=a.prior_sigma, progress=not a.no_progress,
+                                            bounds=a.beta_range, return_bounds=True)
+        at_bound = bool(np.isclose(best, bounds[0], rtol=1e-2) or np.isclose(best, bounds[1], rtol=1e-2))
+        out.update({"evidence": best, "tried": [[b, v] for b, v in tried], "bounds": list(bounds),
+                    "at_bound": at_bound})
+        if at_bound:
+            out["warnings"].append(f"the evidence-maximising beta {best:.5g}\" is at the search bound "
+                                   f"[{bounds[0]:.5g}, {bounds[1]:.5g}]\": the evidence keeps rising beyond it, "
+                                   "so this is not a maximum (try another n_max, or check the image)")
+    for w in out["warnings"]:
+        warn("beta", w)
+    if a.json:
+        print_json(out)
+    else:
+        print(f"Refregier rule sqrt(pixel x field) = {rule:.5f} arcsec (1 significant figure: "
+              f"{out['refregier_1sig']:g})")
+        if "evidence" in out:
+            print(f"evidence-maximising beta at theta_E = {a.theta_e} arcsec: {out['evidence']:.5f} arcsec"
+                  + ("  [AT THE SEARCH BOUND]" if out["at_bound"] else ""))
+
+
+# --------------------------------------------------------------------------- reproduce, demo
+def cmd_reproduce(a):
+    from ..reproduce import run_readings, run_table1
+
+    check_output_dir(a.out)
+    if a.what == "readings":
+        run_readings(a.out, n=a.realizations, seed=a.seed, progress=not a.no_progress)
+        print((Path(a.out) / "readings.md").read_text())
+        return
+    run_table1(a.out, n=a.realizations, seed=a.seed, method=a.method, batch=a.batch, progress=not a.no_progress,
+               quick=a.quick)
+    print((Path(a.out) / "table1.md").read_text())
+
+
+def cmd_demo(a):
+    """Paper Fig. 1 case: simulate, fit, print theta_E with its error, write figures."""
+    from ..reproduce import figure_case
+
+    out = check_output_dir(a.out)
+    fit = figure_case(out, seed=a.seed)
+    print(f"nsmass {__version__}: paper Fig. 1 case (theta_E = 0.005\", lens at (2.5, -2.5) pixels, seed {a.seed})")
+    print(f"best-fit theta_E = {fit.theta_e:.5f} -{fit.err_minus:.5f} +{fit.err_plus:.5f} arcsec "
+          f"(curvature sigma {fit.sigma_laplace:.5f})")
+    print(f"residual chi2 = {fit.chi2:.1f}, -2lnL = {fit.neg2lnl:.1f}, dof = {fit.dof}, "
+          f"reduced chi2 = {fit.reduced_chi2:.3f}")
+    print(f"figures: {out / 'fig1_lensed_image.png'}, {out / 'fig2_chi2.png'}")
+
+
+# --------------------------------------------------------------------------- parsers
+def add_parsers(sub, fmt):
+    s = sub.add_parser("simulate", help="simulate a lensed, noisy image (FITS: IMAGE, VARIANCE, PIXSCALE)",
+                       formatter_class=fmt)
+    add_sim_args(s)
+    s.add_argument("--seed", type=seed_int, default=0, help="random seed, 0 to 2^32-1 (default: %(default)s)")
+    s.add_argument("--variance", choices=("data", "model"), default="data",
+                   help="VARIANCE = raw counts (data, the paper) or expected counts (model) (default: %(default)s)")
+    s.add_argument("--out", required=True, help="output FITS path")
+    s.set_defaults(func=cmd_simulate)
+
+    s = sub.add_parser("scan", help="-2 ln L(theta_E) on a grid + best fit for a FITS image", formatter_class=fmt)
+    s.add_argument("image", help="FITS with IMAGE, VARIANCE (and optional MASK) extensions and PIXSCALE")
+    s.add_argument("--lens-pix", type=finite_float, nargs=2, required=True, metavar=("X", "Y"),
+                   help="lens offset from the central pixel [pixels]")
+    s.add_argument("--grid", type=positive_float, nargs=3, required=True, metavar=("LO", "HI", "N"),
+                   help="theta_E grid: LO, HI [arcsec] and the number of points N (an integer >= 2)")
+    add_basis_args(s)
+    s.add_argument("--json", action="store_true", help="JSON on stdout (NaN written as null)")
+    s.add_argument("--plot", default=None, help="write the chi^2 curve to this PNG (default: no plot)")
+    s.add_argument("--no-progress", action="store_true", help="no progress bar")
+    s.set_defaults(func=cmd_scan)
+
+    s = sub.add_parser("mc", help="Monte-Carlo theta_E error of a configuration", formatter_class=fmt)
+    add_sim_args(s)
+    add_basis_args(s)
+    s.add_argument("--realizations", type=positive_int, default=300, help="noise realisations (default: %(default)s)")
+    s.add_argument("--seed", type=seed_int, default=0, help="random seed, 0 to 2^32-1 (default: %(default)s)")
+    s.add_argument("--variance", choices=("data", "model"), default="data",
+                   help="sigma^2 = raw counts (data, the paper) or expected counts (model) (default: %(default)s)")
+    s.add_argument("--bracket", type=positive_float, nargs=2, default=None, metavar=("LO", "HI"),
+                   help="theta_E search range [arcsec] (default: 0.5 and 1.5 x true)")
+    s.add_argument("--checkpoint", default=None,
+                   help="checkpoint .npz: resume a killed run without repeats (default: none)")
+    s.add_argument("--batch", type=positive_int, default=8, help="realisations per compiled batch (default: %(default)s)")
+    s.add_argument("--json", action="store_true", help="JSON on stdout")
+    s.add_argument("--no-progress", action="store_true", help="no progress bar")
+    s.set_defaults(func=cmd_mc)
+
+    s = sub.add_parser("beta", help="shapelet scale: Refregier rule and the evidence-maximising beta",
+                       formatter_class=fmt)
+    s.add_argument("image", help="FITS image in the nsmass layout")
+    s.add_argument("--lens-pix", type=finite_float, nargs=2, default=(2.5, -2.5), metavar=("X", "Y"),
+                   help="lens offset from the central pixel [pixels] " + PAPER)
+    s.add_argument("--theta-e", type=positive_float, default=None,
+                   help="theta_E [arcsec] at which to maximise the evidence (default: none, the rule only)")
+    add_basis_args(s, method=False)
+    s.add_argument("--beta-range", type=positive_float, nargs=2, default=None, metavar=("LO", "HI"),
+                   help="search range of the evidence maximum [arcsec] (default: one pixel to half the field)")
+    s.add_argument("--json", action="store_true", help="JSON on stdout")
+    s.add_argument("--no-progress", action="store_true", help="no progress bar")
+    s.set_defaults(func=cmd_beta)
+
+    s = sub.add_parser("reproduce", help="reproduce the paper's results", formatter_class=fmt)
+    s.add_argument("what", choices=("table1", "readings"),
+                   help="table1: Table 1 + Fig. 1 + Fig. 2; readings: the Fig. 1 case's MC error and chi^2 under "
+                        "the plausible readings of the paper's text")
+    s.add_argument("--out", required=True, help="output folder")
+    s.add_argument("--realizations", type=positive_int, default=300, help="per case (default: %(default)s)")
+    s.add_argument("--seed", type=seed_int, default=0, help="random seed (default: %(default)s)")
+    s.add_argument("--method", choices=("fast", "direct"), default="fast",
+                   help="likelihood path (default: %(default)s)")
+    s.add_argument("--batch", type=positive_int, default=8, help="realisations per compiled batch (default: %(default)s)")
+    s.add_argument("--quick", action="store_true",
+                   help="table1 on a 31x31 field with n_max = 8: checks the pipeline in seconds, not the paper's numbers")
+    s.add_argument("--no-progress", action="store_true", help="no progress bar")
+    s.set_defaults(func=cmd_reproduce)
+
+    s = sub.add_parser("demo", help="simulate the paper's Fig. 1 case, fit it, print theta_E, write figures",
+                       formatter_class=fmt)
+    s.add_argument("--out", default="nsmass-out", help="output folder (default: %(default)s)")
+    s.add_argument("--seed", type=seed_int, default=1, help="random seed (default: %(default)s)")
+    s.set_defaults(func=cmd_demo)

@@ -1,0 +1,200 @@
+"""What every command shares: argument types that refuse NaN, infinities and
+non-integers at parse time, the simulation/basis flag groups, output-path checks made
+before any computation, and null-safe JSON."""
+
+import argparse
+import math
+import os
+import sys
+from pathlib import Path
+
+from ..errors import InputError
+from ..io import json_safe
+
+PAPER = "(Tian & Mao 2012 default: %(default)s)"
+SEED_MAX = 2**32 - 1
+
+
+# --------------------------------------------------------------------------- help
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Appends ``(default: X)`` to every option whose help does not state it already."""
+
+    def _get_help_string(self, action):
+        h = action.help or ""
+        if "%(default)" in h or "default" in h.lower() or action.default in (None, argparse.SUPPRESS, False):
+            return h
+        if action.option_strings or action.nargs in ("?", "*"):
+            h += " (default: %(default)s)"
+        return h
+
+
+# --------------------------------------------------------------------------- types
+def finite_float(text):
+    """A finite float (NaN and +-inf are refused at parse time)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+    return v
+
+
+def _integer(text):
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if not (math.isfinite(v) and v == int(v)):
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}")
+    return int(v)
+
+
+def _bounded(convert, ok, rule, name):
+    """An argparse type: ``convert`` then require ``ok(value)``, else 'must be <rule>'."""
+    def parse(text):
+        v = convert(text)
+        if not ok(v):
+            raise argparse.ArgumentTypeError(f"must be {rule}, got {text!r}")
+        return v
+    parse.__name__ = name
+    return parse
+
+
+positive_float = _bounded(finite_float, lambda v: v > 0, "> 0", "positive_float")
+nonneg_float = _bounded(finite_float, lambda v: v >= 0, ">= 0", "nonneg_float")
+positive_int = _bounded(_integer, lambda v: v >= 1, "an integer >= 1", "positive_int")
+nonneg_int = _bounded(_integer, lambda v: v >= 0, "an integer >= 0", "nonneg_int")
+
+
+seed_int = _bounded(_integer, lambda v: 0 <= v <= SEED_MAX, "an integer in [0, 2^32 - 1] (a seed)", "seed_int")
+
+
+def grid_spec(values):
+    """``--grid LO HI N`` -> (lo, hi, n) with 0 < lo < hi and an integer N >= 2."""
+    lo, hi, n = values
+    if not (0 < lo < hi):
+        raise InputError(f"--grid needs 0 < LO < HI arcsec, got {lo:g} {hi:g}")
+    if n != int(n) or n < 2:
+        raise InputError(f"--grid N must be an integer >= 2, got {n:g}")
+    return lo, hi, int(n)
+
+
+# --------------------------------------------------------------------------- output paths
+def _first_existing(path):
+    p = path.absolute()
+    while not p.exists():
+        p = p.parent
+    return p
+
+
+def check_output_file(path, flag="--out"):
+    """Refuse an output file path that cannot be written, before anything is computed:
+    an existing directory, a path under a regular file, a folder without write access."""
+    if path is None:
+        return None
+    p = Path(path)
+    if p.is_dir():
+        raise InputError(f"{flag} {path} is a directory: give a file name")
+    anchor = _first_existing(p.parent)
+    if not anchor.is_dir():
+        raise InputError(f"{flag} {path}: {anchor} is a file, not a folder")
+    if not os.access(anchor, os.W_OK | os.X_OK):
+        raise InputError(f"{flag} {path}: no write permission in {anchor}")
+    return p
+
+
+def check_output_dir(path, flag="--out"):
+    """The same for an output folder (created later if missing)."""
+    if path is None:
+        return None
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise InputError(f"{flag} {path} is a file, not a folder")
+    anchor = _first_existing(p)
+    if not anchor.is_dir():
+        raise InputError(f"{flag} {path}: {anchor} is a file, not a folder")
+    if not os.access(anchor, os.W_OK | os.X_OK):
+        raise InputError(f"{flag} {path}: no write permission in {anchor}")
+    return p
+
+
+# --------------------------------------------------------------------------- output
+def print_json(obj):
+    """Strict JSON on stdout: NaN and infinities become ``null``."""
+    import json
+
+    json.dump(json_safe(obj), sys.stdout, indent=2, allow_nan=False)
+    sys.stdout.write("\n")
+
+
+def warn(command, message):
+    print(f"nsmass {command}: WARNING: {message}", file=sys.stderr)
+
+
+# --------------------------------------------------------------------------- flag groups
+def add_sim_args(p, theta_required=True):
+    p.add_argument("--theta-e", type=positive_float, required=theta_required,
+                   default=None if theta_required else 0.005, help="true Einstein radius [arcsec]")
+    p.add_argument("--lens-pix", type=finite_float, nargs=2, default=(2.5, -2.5), metavar=("X", "Y"),
+                   help="lens offset from the central pixel [pixels] " + PAPER)
+    p.add_argument("--photons", type=positive_float, default=3.5e6,
+                   help="galaxy photons in the field [count] " + PAPER)
+    p.add_argument("--sky-ratio", type=nonneg_float, default=12.5, help="sky / galaxy photons in the field " + PAPER)
+    p.add_argument("--npix", type=positive_int, default=71, help="grid side [pixels] " + PAPER)
+    p.add_argument("--pixscale", type=positive_float, default=0.004, help="pixel size [arcsec] " + PAPER)
+    p.add_argument("--r-e", type=positive_float, default=1.0, help="de Vaucouleurs effective radius [arcsec] " + PAPER)
+    p.add_argument("--r-c", type=nonneg_float, default=None,
+                   help="core radius [arcsec] (default: 2 pixels = 0.008 arcsec, the paper's)")
+    p.add_argument("--supersample", type=positive_int, default=1,
+                   help="sub-pixels per axis when simulating (default: %(default)s)")
+    p.add_argument("--profile", choices=("devauc_core", "sersic"), default="devauc_core",
+                   help="source: the paper's cored de Vaucouleurs (eq. 10) or a general Sersic (default: %(default)s)")
+    p.add_argument("--sersic-n", type=positive_float, default=4.0, help="Sersic index with --profile sersic")
+    p.add_argument("--axis-ratio", type=positive_float, default=1.0, help="Sersic axis ratio q (0 < q <= 1)")
+
+
+def sim_config(a):
+    from ..model.grid import PixelGrid
+    from ..model.simulate import SimulationConfig, SourceProfile
+
+    grid = PixelGrid(a.npix, a.npix, a.pixscale)
+    r_c = 2 * a.pixscale if a.r_c is None else a.r_c
+    return SimulationConfig(theta_e=a.theta_e, lens_pix=tuple(a.lens_pix), grid=grid,
+                            source=SourceProfile(a.profile, r_e=a.r_e, r_c=r_c, n=a.sersic_n, q=a.axis_ratio),
+                            photons=a.photons, sky_ratio=a.sky_ratio, supersample=a.supersample)
+
+
+def add_sampler_args(p, seed_help="random seed, 0 to 2^32-1"):
+    """Chains, warmup, draws and seed of a NUTS run (sample and compare)."""
+    p.add_argument("--chains", type=positive_int, default=4, help="NUTS chains (default: %(default)s)")
+    p.add_argument("--warmup", type=nonneg_int, default=1000, help="warmup steps per chain (default: %(default)s)")
+    p.add_argument("--samples", type=positive_int, default=1000, help="draws per chain (default: %(default)s)")
+    p.add_argument("--seed", type=seed_int, default=0, help=seed_help + " (default: %(default)s)")
+
+
+def add_basis_args(p, method=True, prior=True):
+    p.add_argument("--beta", type=positive_float, default=None,
+                   help="shapelet scale [arcsec] (default: Refregier rule sqrt(pixel*field) rounded to 1 "
+                        "significant figure, 0.03 for the paper set-up)")
+    p.add_argument("--nmax", type=nonneg_int, default=21, help="maximum shapelet order per axis " + PAPER)
+    p.add_argument("--basis", choices=("square", "triangular"), default="square",
+                   help="square: n1,n2 <= nmax (paper); triangular: n1+n2 <= nmax (default: %(default)s)")
+    if method:
+        p.add_argument("--method", choices=("fast", "direct"), default="fast",
+                       help="likelihood path: far-field expansion (fast) or dense design matrix (default: %(default)s)")
+    if prior:
+        p.add_argument("--prior-sigma", type=positive_float, default=None,
+                       help="Gaussian prior sigma on every shapelet coefficient [count arcsec] (default: flat prior)")
+
+
+def basis(a, grid):
+    from ..inference.beta import refregier_beta
+    from ..model.shapelets import ShapeletBasis
+
+    beta = a.beta if a.beta is not None else refregier_beta(grid.pixscale, max(grid.field), sig=1)
+    return ShapeletBasis(beta, a.nmax, a.basis)
