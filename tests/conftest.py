@@ -1,11 +1,19 @@
 import os
+import tempfile
 from pathlib import Path
 
 import jax
 import numpy as np
 import pytest
 
+import nsmass
+
 jax.config.update("jax_enable_x64", True)
+# one persistent compilation cache for this test session, shared with the notebook kernels
+# and CLI calls it starts (they inherit the variable): identical programs compile once.
+# Fresh per session, so no run depends on what an earlier one left behind.
+os.environ[nsmass.CACHE_ENV] = tempfile.mkdtemp(prefix="nsmass-jax-cache-")
+nsmass.enable_compilation_cache()
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 

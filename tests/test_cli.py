@@ -36,20 +36,50 @@ def test_simulate_then_scan(tmp_path, capsys):
     assert 0.002 <= res["best"]["theta_e"] <= 0.01
 
 
-def test_mc_json_keys(capsys):
+def test_mc_json_keys_and_realisations_are_the_documented_draws(capsys):
+    """Realisation i is Poisson(model + sky) drawn with fold_in(PRNGKey(seed), i): refit
+    realisation 2 independently (simulator + Newton best fit) and compare."""
+    import jax
+
+    from nsmass.data import ImageData
+    from nsmass.inference.fit import LensLikelihood
+    from nsmass.model.grid import PixelGrid
+    from nsmass.model.shapelets import ShapeletBasis
+    from nsmass.model.simulate import SimulationConfig, simulate
+
     res = run_json(capsys, ["mc", "--theta-e", "0.006", "--lens-pix", "2.5", "-2.5", "--realizations", "3",
-                            "--seed", "0", "--nmax", "5", "--beta", "0.02", "--json", "--no-progress"] + TINY)
-    assert set(res) >= {"median", "err_minus", "err_plus", "std", "n", "best"}
+                            "--seed", "7", "--nmax", "5", "--beta", "0.02", "--json", "--no-progress"] + TINY)
+    assert set(res) >= {"median", "err_minus", "err_plus", "std", "n", "best", "at_bracket_edge", "bias", "warnings"}
     assert res["n"] == 3 and len(res["best"]) == 3
-    assert res["median"] == pytest.approx(float(np.median(res["best"])))
+    cfg = SimulationConfig(theta_e=0.006, lens_pix=(2.5, -2.5), grid=PixelGrid(21, 21, 0.004), photons=2e6)
+    obs = simulate(cfg, jax.random.fold_in(jax.random.PRNGKey(7), 2))
+    fit = LensLikelihood(ImageData.from_observation(obs), ShapeletBasis(0.02, 5), (2.5, -2.5)).best_fit(0.003, 0.009)
+    assert res["best"][2] == pytest.approx(fit.theta_e, abs=0.02 * fit.sigma_laplace)
+
+
+def test_campaign_checks_flag_bias_and_bracket_edges():
+    from types import SimpleNamespace
+
+    from nsmass.cli.fitting import campaign_checks
+
+    rng = np.random.default_rng(0)
+    unbiased = SimpleNamespace(best=rng.normal(0.005, 2e-4, 200))
+    checks, warns = campaign_checks(unbiased, 0.005, 0.0025, 0.0075)
+    assert warns == [] and checks["at_bracket_edge"] == 0
+    biased = SimpleNamespace(best=np.clip(rng.normal(0.00615, 2e-5, 200), 0.0025, 0.0075))  # +23 %, tiny scatter
+    checks, warns = campaign_checks(biased, 0.005, 0.0025, 0.0075)
+    assert checks["bias"] == pytest.approx(0.00115, rel=0.02) and any("+23.0%" in w for w in warns)
+    edge = SimpleNamespace(best=np.r_[np.full(5, 0.0075), rng.normal(0.005, 2e-4, 95)])
+    checks, warns = campaign_checks(edge, 0.005, 0.0025, 0.0075)
+    assert checks["at_bracket_edge"] == 5 and any("edge of the bracket" in w for w in warns)
 
 
 @pytest.mark.parametrize(
     "argv,match",
     [
         (["--theta-e", "0.005", "--lens-pix", "40", "0.5"], "outside"),
-        (["--theta-e", "-0.005"], "theta_E must be > 0"),
-        (["--theta-e", "0.005", "--pixscale", "0"], "pixel scale"),
+        (["--theta-e", "-0.005"], "--theta-e: must be > 0"),
+        (["--theta-e", "0.005", "--pixscale", "0"], "--pixscale: must be > 0"),
     ],
 )
 def test_simulate_errors(tmp_path, capsys, argv, match):
@@ -64,8 +94,8 @@ def test_scan_errors(tmp_path, capsys):
     cases = [
         (["--lens-pix", "2.0", "-3.0"], "pixel centre"),
         (["--lens-pix", "30.5", "0.5"], "outside"),
-        (["--lens-pix", "2.5", "-2.5", "--beta", "0"], "beta must be > 0"),
-        (["--lens-pix", "2.5", "-2.5", "--nmax", "-1"], "n_max"),
+        (["--lens-pix", "2.5", "-2.5", "--beta", "0"], "--beta: must be > 0"),
+        (["--lens-pix", "2.5", "-2.5", "--nmax", "-1"], "--nmax: must be an integer >= 0"),
     ]
     for extra, match in cases:
         capsys.readouterr()
@@ -77,13 +107,36 @@ def test_scan_errors(tmp_path, capsys):
 
 
 def test_reproduce_table1_tiny(tmp_path, capsys):
-    assert main(["reproduce", "table1", "--out", str(tmp_path), "--realizations", "2", "--no-progress"]) == 0
+    assert main(["reproduce", "table1", "--out", str(tmp_path), "--realizations", "2", "--quick", "--no-progress"]) == 0
     md = (tmp_path / "table1.md").read_text()
     assert md.count("\n| 0.0") == 4  # four Table 1 rows
     for f in ("fig1_lensed_image.png", "fig2_chi2.png", "table1.json"):
         assert (tmp_path / f).stat().st_size > 1000
     rows = json.loads((tmp_path / "table1.json").read_text())["cases"]
-    assert [r["paper_err"] for r in rows] == [[0.0003, 0.0004], [0.0002, 0.0003], [0.0002, 0.0002], [0.00015, 0.00015]]
+    assert [r["theta_e"] for r in rows] == [0.005, 0.005, 0.01, 0.01]
+    for r in rows:  # two realisations, each a fit inside its bracket around the truth
+        assert 0.5 * r["theta_e"] < r["median"] < 1.5 * r["theta_e"]
+
+
+def test_table1_paper_errors_match_the_paper_source(shared_dir):
+    """The paper's Table 1 errors that nsmass compares with, read from the LaTeX source."""
+    import re
+
+    from nsmass.reproduce import TABLE1
+
+    tex = (shared_dir / "paper" / "tian_mao_2012.tex").read_text()
+    row = tex[tex.index("$1\\sigma$ error &"):]
+    row = row[: row.index("\\hline")]
+    errs = []
+    for cell in row.split("&")[1:]:
+        pm = re.search(r"\\pm\s*([0-9.]+)", cell)
+        if pm:
+            errs.append((float(pm.group(1)), float(pm.group(1))))
+        else:
+            plus = float(re.search(r"\^\{\+([0-9.]+)", cell).group(1))
+            minus = float(re.search(r"_\{-([0-9.]+)", cell).group(1))
+            errs.append((minus, plus))
+    assert errs == [tuple(c["paper_err"]) for c in TABLE1]
 
 
 def test_beta_command(tmp_path, capsys):

@@ -60,7 +60,10 @@ def test_sample_writes_the_contract_and_summarize_reads_it(image, tmp_path, caps
         assert key in row
     assert row["mean"] == pytest.approx(float(t.mean()), rel=1e-12)
     assert out["chains"] == 2 and out["draws"] == 200
-    assert all(w for w in out["warnings"])  # 200 draws x 2 chains may warn on ESS: warnings are strings
+    # the ESS warnings are exactly the rows below 100 per chain (2 chains: 200)
+    low = {name for name, r in out["variables"].items() if not r["fixed"] and r["ess_bulk"] < 200}
+    warned = {w.split(":")[0] for w in out["warnings"] if "bulk ESS" in w}
+    assert warned == low
     for name in ("trace", "posterior", "pair", "energy", "residuals"):
         assert (plots / f"{name}.png").stat().st_size > 1000
 

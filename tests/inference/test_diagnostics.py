@@ -7,9 +7,12 @@ import numpy as np
 import pytest
 
 from nsmass.inference.diagnostics import format_table, summarize
+from nsmass.inference.posterior import tree_depth
+
+FIXED_LENS = {"lens": {"x_pix": 2.5, "y_pix": -2.5, "sigma_pix": 0.0}, "sky": 100.0}
 
 
-def _idata(post, diverging=None, tree_depth=None, energy=None, max_tree_depth=10):
+def _idata(post, diverging=None, tree_depth=None, energy=None, max_tree_depth=10, spec=FIXED_LENS, accept=None):
     stats = {}
     shape = next(iter(post.values())).shape
     stats["diverging"] = np.zeros(shape, bool) if diverging is None else diverging
@@ -17,8 +20,11 @@ def _idata(post, diverging=None, tree_depth=None, energy=None, max_tree_depth=10
         stats["tree_depth"] = tree_depth
     if energy is not None:
         stats["energy"] = energy
+    if accept is not None:
+        stats["acceptance_rate"] = accept
     idata = az.from_dict(posterior=post, sample_stats=stats)
     idata.posterior.attrs["nsmass_sampler"] = json.dumps({"max_tree_depth": max_tree_depth})
+    idata.posterior.attrs["nsmass_spec"] = json.dumps(spec)
     return idata
 
 
@@ -50,8 +56,11 @@ def test_chains_that_disagree_divergences_and_saturated_trees_are_reported():
     t[2] += 0.001  # one chain stuck elsewhere
     div = np.zeros((4, 500), bool)
     div[1, :7] = True
-    depth = np.full((4, 500), 4)
-    depth[0, :100] = 11  # beyond max_tree_depth = 10
+    # what a saturated tree records: 2^10 - 1 leapfrog steps -> depth 10 = max_tree_depth
+    steps = np.full((4, 500), 2**4 - 1)
+    steps[0, :100] = 2**10 - 1
+    depth = tree_depth(steps)
+    assert depth.max() == 10
     rows, warns = summarize(_idata({"theta_e": t}, diverging=div, tree_depth=depth))
     text = "\n".join(warns)
     assert rows["theta_e"]["r_hat"] > 1.1
@@ -78,3 +87,29 @@ def test_low_bfmi_is_reported():
     energy = np.cumsum(rng.normal(0, 1, (2, 1000)), axis=1)
     _, warns = summarize(_idata({"theta_e": rng.normal(0.005, 1e-4, (2, 1000))}, energy=energy))
     assert any("E-BFMI" in w for w in warns)
+
+
+def test_tree_depth_of_numpyro_step_counts():
+    # a full tree of depth d takes 2^d - 1 leapfrog steps; an early U-turn fewer
+    for d in range(1, 12):
+        assert int(tree_depth(2**d - 1)) == d
+    assert int(tree_depth(2**5)) == 6 and int(tree_depth(1)) == 1
+
+
+def test_a_chain_that_never_moved_is_stuck_not_fixed():
+    rng = np.random.default_rng(4)
+    post = {"theta_e": np.full((2, 300), 0.005), "mass": np.full((2, 300), 1.4),
+            "lens_x": np.full((2, 300), 2.5), "distance": rng.normal(160, 10, (2, 300))}
+    rows, warns = summarize(_idata(post, accept=np.full((2, 300), 0.01)))
+    text = "\n".join(warns)
+    assert not rows["theta_e"]["fixed"] and not rows["mass"]["fixed"]
+    assert rows["lens_x"]["fixed"]  # the model holds it fixed (sigma_pix = 0)
+    assert "theta_e is sampled but never changed" in text and "mass is sampled" in text
+    assert "mean acceptance" in text
+    table = format_table(rows)
+    assert "(STUCK)" in table and "(fixed)" in table
+    # with a free lens in the specification, a constant lens_x is stuck too
+    free = {"lens": {"sigma_pix": 0.2}, "sky": 100.0}
+    _, warns = summarize(_idata({"theta_e": rng.normal(0.005, 1e-4, (2, 300)), "lens_x": np.full((2, 300), 2.5)},
+                                spec=free))
+    assert any("lens_x is sampled but never changed" in w for w in warns)

@@ -42,9 +42,9 @@ def test_evidence_beta_is_the_scan_maximum():
     data, cfg = noise_free(0.005)
     best, tried = evidence_beta(data, cfg.lens_pix, 0.005, n_max=8, bounds=(0.01, 0.05), xatol=1e-3)
     grid = np.geomspace(0.01, 0.05, 15)
-    vals = [float(LensLikelihood(data, ShapeletBasis(b, 8), cfg.lens_pix, theta_e_max=0.0051).evaluate(0.005).neg2lnl)
+    vals = [float(LensLikelihood(data, ShapeletBasis(b, 8), cfg.lens_pix, method="direct").evaluate(0.005).neg2lnl)
             for b in grid]
-    best_val = float(LensLikelihood(data, ShapeletBasis(best, 8), cfg.lens_pix, theta_e_max=0.0051)
+    best_val = float(LensLikelihood(data, ShapeletBasis(best, 8), cfg.lens_pix, method="direct")
                      .evaluate(0.005).neg2lnl)
     assert best_val <= min(vals) + 1e-6 * abs(min(vals)) + 0.5
 
@@ -96,9 +96,10 @@ def test_campaign_spec_rejects_bad_options(kw, match):
         CampaignSpec(**kw)
 
 
-def test_profile_and_marginal_objectives_agree_on_noise_free_data():
-    """Without noise, every objective's minimum is the model's own best fit; the ln det
-    term only shifts it slightly (a scale set by how ln det C^-1 varies with theta_E)."""
+def test_profile_and_marginal_objectives_agree_on_the_same_realisation():
+    """On one noisy realisation the profile (chi^2 only) and the marginal objective differ
+    by the ln det C^-1 term, which varies little with theta_E: their minima agree to
+    better than half the curvature error (the paper-reading study relies on this)."""
     from nsmass.inference.montecarlo import _make_batch_fn
     import jax
 

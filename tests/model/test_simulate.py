@@ -62,9 +62,22 @@ def test_supersampling_converges():
 
 
 @pytest.mark.parametrize("n", [0.5, 1.0, 2.5, 4.0, 8.0])
-def test_sersic_bn_vs_scipy(n):
-    assert float(sersic_bn(n)) == pytest.approx(gammaincinv(2 * n, 0.5), rel=1e-5)
+def test_sersic_bn_halves_the_light(n):
+    """b_n's definition, checked with the forward function: gamma(2n, b_n)/Gamma(2n) = 1/2."""
+    from scipy.special import gammainc
+
+    assert gammainc(2 * n, float(sersic_bn(n))) == pytest.approx(0.5, abs=1e-12)
     assert float(sersic(1.0, 0.0, 1.0, n)) == pytest.approx(1.0)  # I(R_e) = 1 by construction
+
+
+@pytest.mark.parametrize("n", [2.0, 3.0, 4.0, 6.0, 10.0])
+def test_sersic_bn_series_for_traced_n(n):
+    """Under jit (a traced n) b_n is the Ciotti & Bertin (1999) series: within 1e-5 of the
+    exact value for n >= 2, as its docstring states."""
+    import jax
+
+    traced = float(jax.jit(sersic_bn)(n))
+    assert traced == pytest.approx(gammaincinv(2 * n, 0.5), rel=1e-5)
 
 
 def test_bad_config():

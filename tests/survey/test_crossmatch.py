@@ -46,16 +46,18 @@ def _pulsars(rows):
     return t
 
 
-def test_propagation_matches_astropy():
+def test_propagation_is_proper_motion_times_time():
+    """Against the analytic small-displacement answer (not astropy against itself): after
+    T = 40 yr at (mu_a*, mu_d) = (120, -80) mas/yr the pulsar has moved mu T = 5.77" along
+    position angle atan2(mu_a*, mu_d) east of north, and dDec = mu_d T, dRA cos(Dec) = mu_a* T."""
     p = _pulsars([("A", 150.0, 30.0, 120.0, -80.0, 55000.0, 1.0, "")])
     epoch = Time(55000 + 365.25 * 40, format="mjd")
     got = propagate(p, epoch)[0]
-    ref = SkyCoord(150 * u.deg, 30 * u.deg, pm_ra_cosdec=120 * u.mas / u.yr, pm_dec=-80 * u.mas / u.yr,
-                   obstime=Time(55000, format="mjd")).apply_space_motion(new_obstime=epoch)
-    assert got.separation(SkyCoord(ref.ra, ref.dec)).to_value(u.mas) < 1e-3
-    # and the displacement is mu * T to first order (40 yr of 144 mas/yr)
-    assert SkyCoord(150 * u.deg, 30 * u.deg).separation(got).to_value(u.arcsec) == pytest.approx(
-        np.hypot(120, 80) * 40 / 1e3, rel=1e-4)
+    start = SkyCoord(150 * u.deg, 30 * u.deg)
+    assert start.separation(got).to_value(u.arcsec) == pytest.approx(np.hypot(120, 80) * 40 / 1e3, rel=1e-4)
+    assert start.position_angle(got).to_value(u.rad) == pytest.approx(np.arctan2(120, -80), abs=1e-4)
+    assert (got.dec.deg - 30.0) * 3600 == pytest.approx(-80 * 40 / 1e3, rel=1e-3)
+    assert (got.ra.deg - 150.0) * 3600 * np.cos(np.radians(30.0)) == pytest.approx(120 * 40 / 1e3, rel=1e-3)
 
 
 def test_closest_approach_synthetic_track():

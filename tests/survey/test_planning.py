@@ -14,7 +14,10 @@ def test_paper_expected_counts():
     # paper: 26.51 arcsec^2 (theta_E = 0.01") and 13.25 (0.005") in 15 yr; 115 per arcmin^2
     assert expected_galaxies(26.51, 115) == pytest.approx(0.85, abs=0.005)
     assert expected_galaxies(13.25, 115) == pytest.approx(0.42, abs=0.005)
-    assert galaxy_density(24.48, band="J") == pytest.approx(115.0)  # J - K = 1
+    # the density nsmass computes at the paper's limit (J = 24.48, J - K = 1) gives the paper's 0.85
+    assert expected_galaxies(26.51, galaxy_density(24.48, band="J")) == pytest.approx(0.85, abs=0.005)
+    # Gardner, Cowie & Wainscoat (1993): counts grow by 10^0.3 = 2.0x per K magnitude at the faint end
+    assert galaxy_density(23.48, band="K") / galaxy_density(22.48, band="K") == pytest.approx(1.995, rel=1e-3)
 
 
 def test_swept_area_arithmetic():

@@ -49,8 +49,23 @@ def test_exptime_and_swept_area(capsys):
 
 
 def test_forecast_tiny(capsys):
+    from nsmass.survey.exptime import photons_in_time
+
     assert main(["forecast", "--mag-j", "18", "--hours", "2", "--box", "0.084", "--nmax", "6", "--beta", "0.02",
-                 "--theta-e", "0.006", "--realizations", "3", "--json", "--no-progress"]) == 0
+                 "--theta-e", "0.006", "--realizations", "3", "--distance-frac-err", "0.2", "--json",
+                 "--no-progress"]) == 0
     r = json.loads(capsys.readouterr().out)
-    assert r["n"] == 3 and r["photons"] > 0 and r["sky_ratio"] > 0
+    assert r["n"] == 3 and r["photons"] == pytest.approx(photons_in_time(18, 7200, "tmt", box_arcsec=0.084))
+    # M ∝ theta_E^2 D_L: the mass error holds the distance error in quadrature
+    assert r["mass_rel_err"] == pytest.approx((4 * r["theta_rel_err"] ** 2 + 0.2**2) ** 0.5, rel=1e-12)
+    assert r["mass_rel_err"] > 0.2 and {"at_bracket_edge", "bias", "warnings"} <= set(r)
     assert main(["forecast", "--mag-j", "18", "--hours", "-1"]) == 2
+
+
+def test_pairs_without_out_writes_no_file(tmp_path, capsys, monkeypatch):
+    gal = tmp_path / "gal.csv"
+    Table({"RA": [200.0], "DEC": [10.0]}).write(gal)
+    monkeypatch.chdir(tmp_path)
+    assert main(["pairs", "--galaxies", str(gal), "--psrcat", str(DATA / "mini_psrcat.db"), "--ra-col", "RA",
+                 "--dec-col", "DEC"]) == 0
+    assert not (tmp_path / "pairs.ecsv").exists()

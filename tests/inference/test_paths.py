@@ -1,0 +1,147 @@
+"""Every fast path against the dense direct path it approximates, where it is hardest:
+lens positions near the field's edge and corner, a mask, a coefficient prior, the paper's
+data-dependent variance, the fixed-variance Cholesky tables -- and the guards that stop
+the fast path from answering outside the range it was built for."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from nsmass.data import ImageData
+from nsmass.errors import InputError
+from nsmass.inference.collapsed import CollapsedLikelihood, strength_range
+from nsmass.inference.fit import LensLikelihood, near_count
+from nsmass.inference.expansion import near_pixels, near_radius
+from nsmass.inference.montecarlo import CampaignSpec, ZeroCountError, _make_batch_fn, campaign_bytes, run_campaign
+from nsmass.inference.optimize import minimise_parabolic
+from nsmass.model.bayes import LensModelSpec
+from nsmass.model.grid import PixelGrid
+from nsmass.model.priors import LensPrior, StrengthPrior
+from nsmass.model.shapelets import ShapeletBasis
+from nsmass.model.simulate import SimulationConfig, simulate
+
+GRID = PixelGrid(21, 21, 0.004)
+BASIS = ShapeletBasis(0.02, 5)
+ATOL = 0.01  # the fast path's stated accuracy in -2 ln L
+
+
+def _data(lens_pix, seed=2, mask=False):
+    cfg = SimulationConfig(theta_e=0.006, lens_pix=lens_pix, grid=GRID, photons=2e6)
+    obs = simulate(cfg, seed)
+    m = None
+    if mask:
+        m = np.zeros(GRID.shape, bool)
+        m[2:5, 14:18] = True  # a bad-column patch
+        m[10, 10] = True
+    return ImageData(np.asarray(obs.image), np.asarray(obs.variance), GRID.pixscale, mask=m), cfg
+
+
+@pytest.mark.parametrize("lens_pix", [(9.5, -9.5), (-9.5, 0.5), (6.5, 8.5)])
+@pytest.mark.parametrize("mask, prior", [(False, None), (True, 50.0)])
+def test_fast_equals_direct_near_the_edge_with_mask_and_prior(lens_pix, mask, prior):
+    data, _ = _data(lens_pix, mask=mask)
+    ts = np.array([0.001, 0.004, 0.008, 0.012])
+    fast = LensLikelihood(data, BASIS, lens_pix, prior_sigma=prior, theta_e_max=0.012)
+    direct = LensLikelihood(data, BASIS, lens_pix, prior_sigma=prior, method="direct")
+    f, cf = fast.scan(ts)
+    g, cg = direct.scan(ts)
+    np.testing.assert_allclose(f, g, rtol=0, atol=ATOL)
+    np.testing.assert_allclose(cf, cg, rtol=0, atol=ATOL)
+
+
+def test_fast_path_refuses_beyond_its_range_and_rebuilds_when_asked():
+    data, cfg = _data((2.5, -2.5))
+    fast = LensLikelihood(data, BASIS, cfg.lens_pix, theta_e_max=0.006)
+    direct = LensLikelihood(data, BASIS, cfg.lens_pix, method="direct")
+    # the raw jitted function gives NaN beyond the built range, never a wrong number
+    assert np.isnan(float(fast.neg2lnl_fn(jnp.asarray(0.006 * 1.6))))
+    assert np.isfinite(float(fast.neg2lnl_fn(jnp.asarray(0.006))))
+    # evaluate() rebuilds for a larger theta_E and then agrees with the direct path
+    v = float(fast.evaluate(0.006 * 2.4).neg2lnl)
+    assert fast.theta_e_max == pytest.approx(0.006 * 2.4)
+    assert v == pytest.approx(float(direct.evaluate(0.006 * 2.4).neg2lnl), abs=ATOL)
+
+
+def test_collapsed_likelihood_guards_its_range_and_drops_the_cap_with_a_free_lens():
+    from nsmass.inference.nuts import _model_and_kwargs
+    from nsmass.inference.fit import FitResult
+
+    data, cfg = _data((2.5, -2.5))
+    counts = np.asarray(data.image) + 100.0
+    fixed = LensModelSpec(GRID, BASIS, 1e3, LensPrior(2.5, -2.5), StrengthPrior("theta_e", 0.0, 0.02), sky=100.0)
+    lk = CollapsedLikelihood(fixed, counts, data.variance, theta_max=0.008)
+    with pytest.raises(InputError, match="beyond the range"):
+        lk(0.01, 0.01, -0.01, 100.0)
+    assert np.isnan(float(jax.jit(lambda t: lk(t, 0.01, -0.01, 100.0).neg2lnl)(0.01)))
+    fit = FitResult(0.006, 2e-4, 2e-4, 2e-4, 0.0, 0.0, 1)
+    _, _, capped = _model_and_kwargs(fixed, counts, "collapsed", data.variance, fit)
+    assert capped.theta_max == pytest.approx(0.006 + 12 * 2e-4)
+    free = fixed.replace(lens=LensPrior(2.5, -2.5, 0.3))
+    _, _, uncapped = _model_and_kwargs(free, counts, "collapsed", data.variance, fit)
+    assert uncapped.theta_max == strength_range(free) == 0.02
+
+
+def test_curvature_probe_stays_inside_the_bracket():
+    calls = []
+
+    def f(t):  # a parabola with its minimum beyond the bracket's upper end; NaN outside it
+        calls.append(t)
+        return jnp.where(t <= 1.0 + 1e-12, ((t - 1.2) / 0.05) ** 2, jnp.nan)
+
+    t, fmin, h = jax.jit(lambda: minimise_parabolic(f, 0.5, 1.0, 7, 4))()
+    assert float(t) == pytest.approx(1.0, abs=0.02)
+    assert float(h) == pytest.approx(2 / 0.05**2, rel=1e-6)  # exact for a parabola
+
+
+def test_near_field_memory_estimate_bounds_the_real_count():
+    big = PixelGrid(71, 71, 0.004)
+    b = ShapeletBasis(0.03, 21)
+    for tmax in (0.005, 0.01, 0.02):
+        r = near_radius(tmax, b.beta, b.n_max, 0.7, pixscale=big.pixscale)
+        actual = near_pixels(big, 0.01, -0.01, r).size
+        assert actual <= near_count(big, tmax, b) <= 1.3 * actual + 20, tmax
+    assert near_count(big, 0.02, b) >= 3072  # the count the old npix/4 estimate (1261) missed
+
+
+# ------------------------------------------------------------------ campaign routes
+def _spec(**kw):
+    base = dict(sim=SimulationConfig(theta_e=0.006, lens_pix=(8.5, -7.5), grid=GRID, photons=2e6), basis=BASIS,
+                bracket=(0.003, 0.009), seed=3)
+    return CampaignSpec(**{**base, **kw})
+
+
+@pytest.mark.parametrize("variance", ["data", "model"])
+def test_campaign_fast_routes_equal_the_direct_route(variance):
+    """The paper's data-dependent variance (series rebuilt per realisation) and the fixed-
+    variance Cholesky tables, each against the dense design matrix on the same draws."""
+    keys = jnp.stack([jax.random.fold_in(jax.random.PRNGKey(3), i) for i in range(4)])
+    fast = [np.asarray(a) for a in _make_batch_fn(_spec(variance=variance))(keys)]
+    direct = [np.asarray(a) for a in _make_batch_fn(_spec(variance=variance, method="direct"))(keys)]
+    sigma = np.sqrt(2 / direct[2])
+    # the tables locate the minimum by a parabola on a 96-point grid: 2 % of sigma
+    np.testing.assert_allclose(fast[0], direct[0], rtol=0, atol=0.02 * sigma.min())
+    np.testing.assert_allclose(fast[2], direct[2], rtol=0.05)
+
+
+def test_campaign_prior_is_used_and_matches_the_direct_route():
+    keys = jnp.stack([jax.random.PRNGKey(5)])
+    flat = float(_make_batch_fn(_spec())(keys)[1][0])
+    fast = [float(np.asarray(a)[0]) for a in _make_batch_fn(_spec(prior_sigma=20.0))(keys)[:3]]
+    direct = [float(np.asarray(a)[0]) for a in _make_batch_fn(_spec(prior_sigma=20.0, method="direct"))(keys)[:3]]
+    assert fast[1] != pytest.approx(flat, abs=1.0)  # a tight prior changes -2 ln L
+    assert fast[0] == pytest.approx(direct[0], abs=0.02 * np.sqrt(2 / direct[2]))
+    assert fast[1] == pytest.approx(direct[1], abs=ATOL)
+
+
+def test_zero_counts_with_the_raw_count_variance_are_named():
+    spec = _spec(sim=SimulationConfig(theta_e=0.006, lens_pix=(2.5, -2.5), grid=GRID, photons=300.0, sky_ratio=0.0))
+    with pytest.raises(ZeroCountError, match="--variance model"):
+        run_campaign(spec, 1, progress=False)
+
+
+def test_campaign_memory_estimate_counts_the_tables():
+    paper = CampaignSpec(bracket=(0.0025, 0.0075), variance="model")
+    # 96 Cholesky tables of 484^2 float64 alone are 180 MB
+    assert campaign_bytes(paper) > 96 * 484**2 * 8
+    assert campaign_bytes(CampaignSpec(bracket=(0.0025, 0.0075))) < campaign_bytes(paper)
