@@ -15,7 +15,8 @@ def quickstart():
            "Simulate the Tian & Mao (2012) Fig. 1 configuration, fit the Einstein radius with the shapelet "
            "coefficients marginalised analytically, and turn it into a mass. Settings are the paper's except "
            "where `SMALL` shrinks them so that CI runs this notebook in seconds."),
-        code("import os\nimport jax\njax.config.update('jax_enable_x64', True)  # likelihood work needs float64\n"
+        code("import os\nimport jax\nimport nsmass\nnsmass.enable_x64()  # likelihood work needs float64\n"
+             "nsmass.enable_compilation_cache()  # compiled programs kept on disk: a rerun does not recompile\n"
              "import numpy as np\nimport matplotlib\nmatplotlib.use('Agg')\nimport matplotlib.pyplot as plt\n"
              "from nsmass.model import PixelGrid, ShapeletBasis\n"
              "from nsmass.model.simulate import SimulationConfig, simulate\n"
@@ -24,13 +25,13 @@ def quickstart():
              "SMALL = os.environ.get('NSMASS_NOTEBOOK_FULL') is None"),
         md("## Simulate\nOffsets are in pixels from the central pixel: x along FITS axis 1 (columns), "
            "y along axis 2 (rows)."),
-        code("npix, nmax = (41, 12) if SMALL else (71, 21)\n"
+        code("npix, nmax, beta = (31, 8, 0.02) if SMALL else (71, 21, 0.03)  # beta: the Refregier rule\n"
              "cfg = SimulationConfig(theta_e=0.005, lens_pix=(2.5, -2.5), grid=PixelGrid(npix, npix, 0.004))\n"
              "obs = simulate(cfg, 1)\ndata = ImageData.from_observation(obs)\n"
              "plt.imshow(np.asarray(obs['image']), origin='lower'); plt.title('sky-subtracted counts');"),
         md("## Fit θ_E\n`LensLikelihood` marginalises the shapelet coefficients (β = 0.03″); the best fit uses "
            "autodiff Newton steps and the error the Δ(−2 ln L) = 1 crossings."),
-        code("lk = LensLikelihood(data, ShapeletBasis(0.03, nmax), cfg.lens_pix, theta_e_max=0.01)\n"
+        code("lk = LensLikelihood(data, ShapeletBasis(beta, nmax), cfg.lens_pix, theta_e_max=0.01)\n"
              "fit = lk.best_fit(0.001, 0.01)\nprint(fit.to_dict())\n"
              "thetas = np.linspace(0.001, 0.01, 31)\nneg2lnl, chi2 = lk.scan(thetas)\n"
              "plt.figure(); plt.plot(thetas, neg2lnl - neg2lnl.min()); plt.axvline(0.005, ls=':')\n"
@@ -50,7 +51,7 @@ def _finish(nb):
     return nb
 
 
-HEADER = ("import os\nimport warnings\nimport jax\njax.config.update('jax_enable_x64', True)\n"
+HEADER = ("import os\nimport warnings\nimport jax\nimport nsmass\nnsmass.enable_x64()\nnsmass.enable_compilation_cache()\n"
           "import numpy as np\nimport matplotlib\nmatplotlib.use('Agg')\nimport matplotlib.pyplot as plt\n"
           "import arviz as az\nwarnings.filterwarnings('ignore', category=FutureWarning)\n"
           "SMALL = os.environ.get('NSMASS_NOTEBOOK_FULL') is None")
@@ -76,7 +77,7 @@ def posterior_diagnostics():
              "from nsmass.posterior_plots import plot_residuals"),
         md("## Simulate\nθ_E = 0.006″ (a 1.4 M☉ neutron star at ~350 pc), lens at (2.5, −2.5) pixels from the "
            "central pixel."),
-        code("npix, nmax, beta, photons = (25, 10, 0.015, 8e5) if SMALL else (71, 21, 0.03, 3.5e6)\n"
+        code("npix, nmax, beta, photons = (21, 6, 0.015, 8e5) if SMALL else (71, 21, 0.03, 3.5e6)\n"
              "grid = PixelGrid(npix, npix, 0.004)\n"
              "cfg = SimulationConfig(theta_e=0.006, lens_pix=(2.5, -2.5), grid=grid, photons=photons)\n"
              "obs = simulate(cfg, 3)\ncounts = np.asarray(obs['raw'])  # raw counts: image + sky\n"
@@ -130,8 +131,8 @@ def analytic_vs_sampled():
              "                                         mass_budget, comparison_markdown, plot_comparison)\n"
              "from IPython.display import Markdown, Image"),
         code("if SMALL:\n"
-             "    grid, basis, photons = PixelGrid(25, 25, 0.004), ShapeletBasis(0.015, 10), 8e5\n"
-             "    cases, mc = [{'theta_e': 0.006, 'lens_pix': (2.5, -2.5)}], 20\n"
+             "    grid, basis, photons = PixelGrid(21, 21, 0.004), ShapeletBasis(0.015, 6), 8e5\n"
+             "    cases, mc = [{'theta_e': 0.006, 'lens_pix': (2.5, -2.5)}], 0  # MC: tested in tests/inference\n"
              "    sampler = SamplerConfig(chains=2, warmup=150, samples=300, progress=False)\n"
              "else:\n"
              "    grid, basis, photons = PixelGrid(), ShapeletBasis(0.03, 21), 3.5e6\n"
@@ -153,7 +154,8 @@ def analytic_vs_sampled():
              "    assert abs(co['mean'] - fu['mean']) < 0.5 * co['sd'], c\n"
              "    assert abs(fu['sd'] / co['sd'] - 1) < 0.15 and abs(co['sd'] / cu['sigma'] - 1) < 0.15, c\n"
              "for b in budgets:\n"
-             "    assert abs(b['share_theta'] + b['share_distance'] - 1) < 1e-12\n"
+             "    # theta_E and D_L are independent a posteriori: Var(ln M) is the sum of its two parts\n"
+             "    assert abs(b['var_lnM'] / (b['var_2ln_theta'] + b['var_ln_distance']) - 1) < 0.2, b\n"
              "    assert abs(b['mass_rel_sd'] ** 2 / (b['theta_rel_sd_x2'] ** 2 + b['distance_rel_sd'] ** 2) - 1) < 0.3"),
     ]
     return _finish(nb)
