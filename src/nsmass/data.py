@@ -24,6 +24,7 @@ class ImageData:
     pixscale: float
     mask: np.ndarray = None
     meta: dict = field(default_factory=dict)
+    psf: object = None  # nsmass.model.psf.PSF of this exposure, or None (no PSF in the model)
 
     def __post_init__(self):
         img = np.asarray(self.image, dtype=float)

@@ -7,6 +7,10 @@ FITS layout read and written by nsmass (any file in this layout works):
 * optional extension ``MASK``: non-zero = bad pixel;
 * header keyword ``PIXSCALE`` (arcsec per pixel) in the ``IMAGE`` header or the primary
   header;
+* optional extension ``PSF``: the exposure's PSF (odd-sized, centred, any normalisation),
+  keywords ``PSFSCALE`` [arcsec per PSF pixel] and optionally ``PSFTYPE`` =
+  ``OPTICAL``|``EFFECTIVE`` (default: optical when sampled finer than ``PIXSCALE``,
+  effective at ``PIXSCALE``);
 * files nsmass writes also carry the simulation truth (``TRUE_TE``, ``LENS_X``, ...).
 """
 
@@ -22,7 +26,7 @@ from astropy.io import fits
 from .data import ImageData
 from .errors import InputError
 
-__all__ = ["write_fits", "read_fits", "atomic_write_bytes", "atomic_write_text", "write_json", "json_safe",
+__all__ = ["write_fits", "read_fits", "read_psf", "psf_from_hdu", "atomic_write_bytes", "atomic_write_text", "write_json", "json_safe",
            "TRUTH_KEYS", "PIXSCALE_RANGE"]
 
 # plausible pixel scales [arcsec]: below 10 micro-arcsec is a unit error (degrees?), above
@@ -90,8 +94,9 @@ def write_json(path, obj):
     atomic_write_text(path, json.dumps(json_safe(obj), indent=2, sort_keys=False, allow_nan=False) + "\n")
 
 
-def write_fits(path, image, variance, pixscale, mask=None, truth=None, overwrite=True):
-    """Write the nsmass FITS layout atomically.  ``truth``: dict of header keywords."""
+def write_fits(path, image, variance, pixscale, mask=None, truth=None, overwrite=True, psf=None):
+    """Write the nsmass FITS layout atomically.  ``truth``: dict of header keywords;
+    ``psf``: a :class:`~nsmass.model.psf.PSF` written as extension ``PSF``."""
     path = Path(path)
     if path.exists() and not overwrite:
         raise InputError(f"{path} exists (pass overwrite=True to replace it)")
@@ -111,6 +116,12 @@ def write_fits(path, image, variance, pixscale, mask=None, truth=None, overwrite
     hdus = [primary, img, var]
     if mask is not None:
         hdus.append(fits.ImageHDU(np.asarray(mask, dtype=np.uint8), name="MASK"))
+    if psf is not None:
+        h = fits.ImageHDU(np.asarray(psf.kernel, dtype=np.float64), name="PSF")
+        h.header["PSFSCALE"] = (float(psf.scale), "arcsec per PSF pixel")
+        h.header["PSFTYPE"] = (psf.kind.upper(), "OPTICAL: before the pixel response")
+        h.header["PSFNAME"] = psf.name[:68]
+        hdus.append(h)
     import io as _io
 
     buf = _io.BytesIO()
@@ -169,6 +180,48 @@ def read_fits(path):
             raise InputError(f"{path} has no PIXSCALE keyword (arcsec per pixel) in the IMAGE or primary header")
         pixscale = _pixscale(pixscale, path)
         meta = {k: hdul[0].header[k] for k in TRUTH_KEYS if k in hdul[0].header}
+        psf = psf_from_hdu(hdul["PSF"], pixscale, f"{path}[PSF]") if "PSF" in names else None
     if image.ndim != 2:
         raise InputError(f"IMAGE in {path} must be 2-D, got shape {image.shape}")
-    return ImageData(image, variance, pixscale, mask=mask, meta=meta)
+    return ImageData(image, variance, pixscale, mask=mask, meta=meta, psf=psf)
+
+
+def psf_from_hdu(hdu, pixscale, where):
+    """A :class:`~nsmass.model.psf.PSF` from a FITS HDU with ``PSFSCALE`` [and ``PSFTYPE``]."""
+    from .model.psf import PSF
+
+    try:
+        data = hdu.data
+    except (OSError, ValueError, TypeError) as exc:
+        raise InputError(f"{where}: the PSF data cannot be read: {exc}") from exc
+    if data is None:
+        raise InputError(f"{where} holds no PSF image")
+    scale = hdu.header.get("PSFSCALE")
+    if scale is None:
+        raise InputError(f"{where} has no PSFSCALE keyword (arcsec per PSF pixel)")
+    if isinstance(scale, (bool, np.bool_)):
+        raise InputError(f"PSFSCALE in {where} is a boolean, not a pixel size in arcsec")
+    try:
+        scale = float(scale)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"PSFSCALE in {where} is not a number: {scale!r}") from exc
+    kind = hdu.header.get("PSFTYPE")
+    if kind is None:
+        kind = "effective" if pixscale is not None and abs(scale - pixscale) <= 1e-9 * pixscale else "optical"
+    return PSF(np.asarray(data, dtype=float), scale, str(kind).strip().lower(), str(hdu.header.get("PSFNAME", where)))
+
+
+def read_psf(path, pixscale=None):
+    """A PSF from a FITS file: extension ``PSF`` if present, else the primary HDU."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"no such PSF file: {path}")
+    try:
+        with fits.open(path, memmap=False) as hdul:
+            names = [h.name.upper() for h in hdul]
+            hdu = hdul["PSF"] if "PSF" in names else hdul[0]
+            return psf_from_hdu(hdu, pixscale, f"{path}[{'PSF' if 'PSF' in names else 0}]")
+    except InputError:
+        raise
+    except (OSError, ValueError, TypeError) as exc:
+        raise InputError(f"{path} is not a readable FITS PSF: {exc}") from exc

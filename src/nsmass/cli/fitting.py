@@ -8,8 +8,9 @@ import numpy as np
 
 from .. import __version__
 from ..errors import InputError, NsmassError
-from .options import (PAPER, add_basis_args, add_sim_args, basis, check_output_dir, check_output_file, finite_float,
-                      grid_spec, positive_float, positive_int, print_json, seed_int, sim_config, warn)
+from .options import (PAPER, add_basis_args, add_psf_args, add_sim_args, basis, check_output_dir, check_output_file,
+                      finite_float, grid_spec, positive_float, positive_int, print_json, psf_from_args, psf_preset,
+                      seed_int, sim_config, warn)
 
 
 class Interrupted(NsmassError):
@@ -25,7 +26,21 @@ def cmd_simulate(a):
 
     check_output_file(a.out)
     cfg = sim_config(a)
-    obs = simulate(cfg, a.seed, variance=a.variance)
+    fit_psf = psf_from_args(a, cfg.grid.pixscale)
+    sim_psf = psf_preset(a) or fit_psf  # a preset is rendered at the simulator's own sub-pixel scale
+    if sim_psf is not None and cfg.supersample == 1 and psf_preset(a) is not None:
+        from dataclasses import replace
+
+        cfg = replace(cfg, supersample=5)  # ray tracing on >= 5x5 sub-pixels under a PSF
+    elif fit_psf is not None and psf_preset(a) is None:
+        from dataclasses import replace
+
+        cfg = replace(cfg, supersample=fit_psf.oversampling(cfg.grid.pixscale))
+    if fit_psf is not None:
+        from ..model.instrument import Instrument
+
+        Instrument(cfg.grid, fit_psf)  # refuses a PSF the image cannot represent, before simulating
+    obs = simulate(cfg, a.seed, variance=a.variance, psf=sim_psf)
     if a.variance == "data":
         n_zero = int(np.sum(np.asarray(obs["raw"]) <= 0))
         if n_zero:
@@ -35,7 +50,7 @@ def cmd_simulate(a):
              "SKYRATIO": cfg.sky_ratio, "SKYPIX": float(cfg.sky_per_pixel), "R_E": cfg.source.r_e,
              "R_C": cfg.source.r_c, "SOURCE": cfg.source.kind, "SUPERSMP": cfg.supersample,
              "VARMODEL": a.variance, "SEED": a.seed}
-    write_fits(a.out, obs["image"], obs["variance"], cfg.grid.pixscale, truth=truth)
+    write_fits(a.out, obs["image"], obs["variance"], cfg.grid.pixscale, truth=truth, psf=fit_psf)
     print(f"wrote {a.out}: {cfg.grid.nx}x{cfg.grid.ny} pixels of {cfg.grid.pixscale}\", theta_E={cfg.theta_e}\", "
           f"lens at ({cfg.lens_pix[0]:g}, {cfg.lens_pix[1]:g}) pix, {cfg.photons:.3g} galaxy photons, "
           f"sky {cfg.sky_per_pixel:.1f}/pixel", file=sys.stderr)
@@ -50,7 +65,13 @@ def cmd_scan(a):
     check_output_file(a.plot, "--plot")
     data = read_fits(a.image)
     b = basis(a, data.grid)
-    lk = LensLikelihood(data, b, tuple(a.lens_pix), prior_sigma=a.prior_sigma, method=a.method, theta_e_max=hi)
+    psf = psf_from_args(a, data.pixscale, data.psf)
+    method = a.method
+    if psf is not None and method == "fast":
+        warn("scan", f"PSF {psf.name}: the fast path does not carry a PSF yet, using the direct path")
+        method = "direct"
+    lk = LensLikelihood(data, b, tuple(a.lens_pix), prior_sigma=a.prior_sigma, method=method, theta_e_max=hi,
+                        instrument=psf)
     thetas = np.linspace(lo, hi, n)
     neg2lnl, chi2 = lk.scan(thetas, progress=not a.no_progress)
     best = lk.best_fit(lo, hi)
@@ -65,7 +86,7 @@ def cmd_scan(a):
                     "sigma_laplace": best.sigma_laplace, "reduced_chi2": best.reduced_chi2,
                     "at_grid_edge": best.at_edge},
            "lens_pix": list(lk.lens_pix), "beta": b.beta, "nmax": b.n_max, "basis": b.kind,
-           "method": a.method, "warnings": problems}
+           "method": method, "psf": None if psf is None else psf.name, "warnings": problems}
     for p in problems:
         warn("scan", p)
     if a.plot:
@@ -214,6 +235,7 @@ def add_parsers(sub, fmt):
     s.add_argument("--seed", type=seed_int, default=0, help="random seed, 0 to 2^32-1 (default: %(default)s)")
     s.add_argument("--variance", choices=("data", "model"), default="data",
                    help="VARIANCE = raw counts (data, the paper) or expected counts (model) (default: %(default)s)")
+    add_psf_args(s, presets=True)
     s.add_argument("--out", required=True, help="output FITS path")
     s.set_defaults(func=cmd_simulate)
 
@@ -224,6 +246,7 @@ def add_parsers(sub, fmt):
     s.add_argument("--grid", type=positive_float, nargs=3, required=True, metavar=("LO", "HI", "N"),
                    help="theta_E grid: LO, HI [arcsec] and the number of points N (an integer >= 2)")
     add_basis_args(s)
+    add_psf_args(s)
     s.add_argument("--json", action="store_true", help="JSON on stdout (NaN written as null)")
     s.add_argument("--plot", default=None, help="write the chi^2 curve to this PNG (default: no plot)")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -198,3 +198,60 @@ def basis(a, grid):
 
     beta = a.beta if a.beta is not None else refregier_beta(grid.pixscale, max(grid.field), sig=1)
     return ShapeletBasis(beta, a.nmax, a.basis)
+
+
+# --------------------------------------------------------------------------- PSF
+PSF_PRESETS = ("gaussian", "moffat", "airy", "strehl")
+
+
+def add_psf_args(p, presets=False):
+    p.add_argument("--psf", default=None,
+                   help="PSF FITS file (primary HDU or extension PSF; keyword PSFSCALE [arcsec], optional PSFTYPE "
+                        "OPTICAL|EFFECTIVE) (default: the image's PSF extension, else no PSF)")
+    if not presets:
+        return
+    p.add_argument("--psf-preset", choices=PSF_PRESETS, default=None,
+                   help="analytic PSF instead of a file: gaussian/moffat (--psf-fwhm), airy (--psf-diameter, "
+                        "--psf-wavelength, --psf-obscuration), strehl (airy core + Gaussian halo) (default: none)")
+    p.add_argument("--psf-fwhm", type=positive_float, default=0.01, help="gaussian/moffat FWHM [arcsec]")
+    p.add_argument("--psf-moffat-beta", type=positive_float, default=3.0, help="Moffat power index (> 1)")
+    p.add_argument("--psf-diameter", type=positive_float, default=30.0, help="aperture diameter [m]")
+    p.add_argument("--psf-wavelength", type=positive_float, default=1.25, help="wavelength [um] (J band)")
+    p.add_argument("--psf-obscuration", type=nonneg_float, default=0.0,
+                   help="linear central obscuration [fraction of the diameter]")
+    p.add_argument("--psf-strehl", type=positive_float, default=0.5, help="Strehl ratio of the strehl preset")
+    p.add_argument("--psf-halo-fwhm", type=positive_float, default=0.06, help="halo FWHM of the strehl preset [arcsec]")
+    p.add_argument("--psf-oversample", type=positive_int, default=2,
+                   help="the preset written to the FITS file (for the fit) is sampled at pixscale / this")
+
+
+def psf_preset(a):
+    """A callable ``scale [arcsec] -> PSF`` for the chosen preset, or None."""
+    from ..model.psf import PSF
+
+    kind = getattr(a, "psf_preset", None)
+    if kind is None:
+        return None
+    if kind == "gaussian":
+        return lambda s: PSF.gaussian(a.psf_fwhm, s)
+    if kind == "moffat":
+        return lambda s: PSF.moffat(a.psf_fwhm, a.psf_moffat_beta, s)
+    airy = lambda s: PSF.airy(a.psf_diameter, a.psf_wavelength, s, a.psf_obscuration)  # noqa: E731
+    if kind == "airy":
+        return airy
+    return lambda s: PSF.strehl_mix(airy(s), a.psf_strehl, a.psf_halo_fwhm)
+
+
+def psf_from_args(a, pixscale, data_psf=None):
+    """The PSF the fit uses: ``--psf FILE``, else a preset at pixscale/--psf-oversample,
+    else the image's own PSF extension, else None."""
+    from ..io import read_psf
+
+    if getattr(a, "psf", None) and getattr(a, "psf_preset", None):
+        raise InputError("give either --psf FILE or --psf-preset, not both")
+    if getattr(a, "psf", None):
+        return read_psf(a.psf, pixscale)
+    preset = psf_preset(a)
+    if preset is not None:
+        return preset(pixscale / a.psf_oversample)
+    return data_psf

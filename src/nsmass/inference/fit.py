@@ -7,6 +7,7 @@ before building anything, and turns conditioning flags into clear errors.
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache, partial
 
 import jax
 import jax.numpy as jnp
@@ -108,6 +109,72 @@ class FitResult:
         }
 
 
+@lru_cache(maxsize=32)
+def _fast_core(basis):
+    """Jitted ``(theta_E, terms, zx, zy, prior) -> MarginalResult`` for one basis."""
+    return jax.jit(lambda t, terms, zx, zy, prior: expansion_marginal(terms, t, zx, zy, basis, prior))
+
+
+@lru_cache(maxsize=32)
+def _direct_core(grid, basis, zx, zy, instrument):
+    """Jitted ``(theta_E, d, w, prior) -> MarginalResult`` of the dense path for one
+    geometry (an instrument, when given, maps sub-pixel sky samples to pixels)."""
+    if instrument is None:
+        x, y = (jnp.asarray(v.ravel()) for v in grid.coordinates())
+
+        def design(t):
+            return lensed_design(x, y, basis, zx, zy, t)
+    else:
+        xs, ys = (jnp.asarray(v.ravel()) for v in instrument.sub_coordinates())
+        h, w_ = instrument.sub_shape
+
+        def design(t):  # sky samples on the padded sub-grid -> PSF -> pixels, column by column
+            Ls = lensed_design(xs, ys, basis, zx, zy, t)
+            return instrument.apply(Ls.T.reshape(basis.size, h, w_)).reshape(basis.size, -1).T
+
+    return jax.jit(lambda t, d, w, prior: marginal_likelihood(design(t), d, w, prior))
+
+
+@partial(jax.jit, static_argnames=("core",))
+def _value(core, args, t):
+    return core(t, *args).neg2lnl
+
+
+@partial(jax.jit, static_argnames=("core",))
+def _scan(core, args, ts):
+    return jax.lax.map(lambda t: core(t, *args), ts)
+
+
+@partial(jax.jit, static_argnames=("core", "n_grid", "n_newton"))
+def _minimise(core, args, lo, hi, *, n_grid, n_newton):
+    return minimise_scalar(lambda t: core(t, *args).neg2lnl, lo, hi, n_grid, n_newton)
+
+
+def _instrument(instrument, data, method):
+    """The exposure's optics/detector operator (None = point sampling, no PSF): from the
+    argument, else from ``data.psf``.  The fast path does not carry one yet."""
+    from ..model.instrument import Instrument
+    from ..model.psf import PSF
+
+    if instrument is None and getattr(data, "psf", None) is not None:
+        instrument = data.psf
+    if isinstance(instrument, PSF):
+        instrument = Instrument(data.grid, instrument)
+    if instrument is None:
+        return None
+    if not isinstance(instrument, Instrument):
+        raise InputError("instrument must be a nsmass.model.instrument.Instrument or a PSF")
+    if instrument.grid != data.grid:
+        raise InputError(f"the instrument's grid {instrument.grid} is not the image's {data.grid}")
+    trivial = instrument.psf is None and instrument.supersample == 1
+    if trivial:
+        return None
+    if method == "fast":
+        raise InputError("the fast likelihood path does not carry a PSF or pixel integration yet: "
+                         "use the direct path (method='direct', --method direct)")
+    return instrument
+
+
 class LensLikelihood:
     """-2 ln L(theta_E) of an :class:`~nsmass.data.ImageData` for a point lens at
     ``lens_pix`` (pixels from the central pixel), shapelet coefficients marginalised.
@@ -118,7 +185,7 @@ class LensLikelihood:
     """
 
     def __init__(self, data, basis, lens_pix, *, prior_sigma=None, method="fast", theta_e_max=0.02,
-                 order=DEFAULT_ORDER, eps_max=DEFAULT_EPS, budget=None):
+                 order=DEFAULT_ORDER, eps_max=DEFAULT_EPS, budget=None, instrument=None):
         if method not in METHODS:
             raise InputError(f"method must be one of {METHODS}, got {method!r}")
         if not isinstance(basis, ShapeletBasis):
@@ -130,6 +197,7 @@ class LensLikelihood:
         self.zx, self.zy = self.grid.pix_to_arcsec(*self.lens_pix)
         self.prior = prior_precision(prior_sigma, basis)
         self.method = method
+        self.instrument = _instrument(instrument, data, method)
         self.order = int(order)
         self.eps_max = float(eps_max)
         self.dof = data.n_good - (basis.size + 1)
@@ -146,6 +214,8 @@ class LensLikelihood:
     # ------------------------------------------------------------------ build
     def _require(self, theta_e_max):
         need = likelihood_bytes(self.grid, self.basis, self.method, theta_e_max, self.order, self.eps_max)
+        if self.instrument is not None:
+            need += self.basis.size * self.instrument.bytes_per_column()
         require_memory(need, f"a {self.basis.kind} basis of {self.basis.size} shapelets (n_max={self.basis.n_max}) "
                              f"on {self.grid.npix} pixels ({self.method} path, theta_E <= {theta_e_max:g}\")",
                        "lower n_max, fit a smaller field or a smaller theta_E range", self._budget)
@@ -156,24 +226,21 @@ class LensLikelihood:
         self._require(theta_e_max)
         self.theta_e_max = float(theta_e_max)
         basis, zx, zy, prior = self.basis, self.zx, self.zy, self.prior
+        d, w = self._d.ravel(), self._w.ravel()
         if self.method == "direct":
-            x, y = self.grid.coordinates()
-            x, y = jnp.asarray(x.ravel()), jnp.asarray(y.ravel())
-            d, w = self._d.ravel(), self._w.ravel()
-
-            def fn(theta_e):
-                L = lensed_design(x, y, basis, zx, zy, theta_e)
-                return marginal_likelihood(L, d, w, prior)
+            # data enter as arguments: likelihoods of the same geometry share one compiled program
+            self._core = _direct_core(self.grid, basis, zx, zy, self.instrument)
+            self._args = (d, w, prior)
         else:
             r = near_radius(self.theta_e_max, basis.beta, basis.n_max, self.eps_max, pixscale=self.grid.pixscale)
             self.near_idx = near_pixels(self.grid, zx, zy, r)
             terms = expansion_terms(self._d, self._w, zx, zy, grid=self.grid, basis=basis, order=self.order,
                                     near_idx=self.near_idx, theta_max=self.theta_e_max)
-
-            def fn(theta_e):
-                return expansion_marginal(terms, theta_e, zx, zy, basis, prior)
-        self._fn = jax.jit(fn)
-        self._f = jax.jit(lambda t: fn(t).neg2lnl)
+            self._core = _fast_core(basis)
+            self._args = (terms, zx, zy, prior)
+        core, args = self._core, self._args
+        self._fn = lambda t: core(t, *args)
+        self._f = lambda t: _value(core, args, t)
 
     def _ensure_range(self, theta_max, grow=1.0):
         """Rebuild the fast path if ``theta_max`` is beyond its range; ``grow`` > 1 builds
@@ -195,7 +262,7 @@ class LensLikelihood:
     # ------------------------------------------------------------------ public
     @property
     def neg2lnl_fn(self):
-        """Jitted ``theta_E -> -2 ln L`` (differentiable) for the current build.
+        """``theta_E -> -2 ln L`` (jitted, differentiable) for the current build.
 
         Valid for ``theta_E <= theta_e_max`` (fast path): beyond it the function returns
         NaN, never an inaccurate number -- call :meth:`evaluate`/:meth:`scan` (which
@@ -218,7 +285,7 @@ class LensLikelihood:
         t = self._check_theta(thetas)
         self._ensure_range(float(t.max()))
         chunk = max(1, min(int(chunk), t.size))
-        run = jax.jit(lambda ts: jax.lax.map(self._fn, ts))
+        run = lambda ts: _scan(self._core, self._args, ts)  # noqa: E731
         n2, c2, rc = [], [], []
         with tqdm(total=t.size, disable=not progress, desc="scan", unit="theta_E") as bar:
             for i in range(0, t.size, chunk):
@@ -239,7 +306,7 @@ class LensLikelihood:
         if not hi > lo:
             raise InputError(f"theta_E range must have hi > lo, got [{lo}, {hi}]")
         self._ensure_range(hi)
-        t, fmin, h = jax.jit(lambda: minimise_scalar(self._f, lo, hi, n_grid, n_newton))()
+        t, fmin, h = _minimise(self._core, self._args, lo, hi, n_grid=int(n_grid), n_newton=int(n_newton))
         t, fmin, h = float(t), float(fmin), float(h)
         res = self.evaluate(t)
         sigma = float(np.sqrt(2.0 / h)) if h > 0 else float("nan")
@@ -255,12 +322,17 @@ class LensLikelihood:
                 if direction < 0 and b <= 0:
                     b = 1e-6 * t
                     # Delta(-2 ln L) < 1 all the way to theta_E ~ 0: the lower error reaches zero
-                    return t - brentq(g, b, a) if g(b) > 0 else t
+                    return t - brentq(g, b, a, xtol=1e-3 * step) if g(b) > 0 else t
                 if direction > 0:  # headroom: one rebuild serves several steps
                     self._ensure_range(b, grow=1.5)
                 if g(b) > 0:
-                    return abs(brentq(g, min(a, b), max(a, b), xtol=1e-12 * t) - t)
+                    # the crossing to 0.1 % of the step (~sigma): errors are quoted to 2 digits
+                    return abs(brentq(g, min(a, b), max(a, b), xtol=1e-3 * step) - t)
                 a = b
             return float("nan")
 
-        return FitResult(t, crossing(-1), crossing(+1), sigma, float(res.neg2lnl), float(res.chi2), self.dof, lo, hi)
+        # on the upper edge the minimum lies beyond the range: no upper crossing to look for
+        # (searching would rebuild the fast path for ever larger theta_E to no purpose)
+        upper_edge = t >= hi - 1e-3 * (hi - lo)
+        err_plus = float("nan") if upper_edge else crossing(+1)
+        return FitResult(t, crossing(-1), err_plus, sigma, float(res.neg2lnl), float(res.chi2), self.dof, lo, hi)

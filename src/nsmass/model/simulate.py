@@ -107,19 +107,63 @@ def lensed_brightness(x, y, source, zx, zy, theta_e):
     return jnp.where(at_lens, 0.0, source(px, py))
 
 
-def mean_counts(config, theta_e=None):
-    """Noise-free expected galaxy counts per pixel ``(ny, nx)`` (sky not included)."""
+def _psf_at(psf, pixscale, s):
+    """The simulator's own PSF at its sub-pixel scale ``pixscale / s``: a preset (a callable
+    ``scale -> PSF``) is rendered there; a sampled PSF must already be at that scale."""
+    from .psf import PSF
+
+    if not isinstance(psf, PSF):
+        return psf(pixscale / s)
+    k = psf.oversampling(pixscale)
+    if psf.kind != "optical" or k != s:
+        raise InputError(f"the simulator convolves with the optical PSF at its own sub-pixel scale: give a PSF "
+                         f"sampled at pixscale/{s} or a preset (this one is {psf.kind}, pixscale/{k})")
+    return psf
+
+
+def _observed_counts(config, theta_e, psf):
+    """Independent route to a telescope image (not the fit's operator): ray tracing on
+    ``supersample^2`` sub-pixels of a field padded by the PSF radius, scipy FFT convolution
+    with the optical PSF at that scale, then summation over each pixel."""
+    from scipy.signal import fftconvolve
+
+    g, s = config.grid, int(config.supersample)
+    kernel = _psf_at(psf, g.pixscale, s)
+    pad = int(np.ceil(kernel.radius / g.pixscale)) + 1
+    big = PixelGrid(g.nx + 2 * pad, g.ny + 2 * pad, g.pixscale)
+    require_memory(12 * 8 * big.npix * s * s + 8 * 4 * big.npix * s * s, f"a {big.nx}x{big.ny}-pixel simulation "
+                   f"with {s}^2 sub-pixels and a PSF", "lower --npix or --supersample")
+    x, y = big.coordinates(s)  # (ny, nx, s*s) sub-pixel centres
+    zx, zy = config.lens_arcsec
+    lensed = np.asarray(lensed_brightness(jnp.asarray(x), jnp.asarray(y), config.source, zx, zy, theta_e))
+    # (ny, nx, s*s) -> the sub-pixel image (ny*s, nx*s)
+    img = lensed.reshape(big.ny, big.nx, s, s).transpose(0, 2, 1, 3).reshape(big.ny * s, big.nx * s)
+    img = fftconvolve(img, kernel.kernel, mode="same")
+    img = img.reshape(big.ny, s, big.nx, s).mean(axis=(1, 3))[pad:-pad, pad:-pad]
+    return img
+
+
+def mean_counts(config, theta_e=None, psf=None):
+    """Noise-free expected galaxy counts per pixel ``(ny, nx)`` (sky not included).
+
+    ``psf``: None (no PSF; ``config.supersample`` sub-pixels averaged per pixel), or an
+    optical :class:`~nsmass.model.psf.PSF` / a preset ``scale -> PSF``: the image is then
+    made by :func:`_observed_counts`, a route that shares none of the fit's operator code.
+    """
     theta_e = config.theta_e if theta_e is None else theta_e
     g = config.grid
     require_memory(config.memory_bytes(), f"a {g.nx}x{g.ny}-pixel simulation with {config.supersample}^2 sub-pixels",
                    "lower --npix or --supersample")
     x, y = g.coordinates(config.supersample)
     zx, zy = config.lens_arcsec
-    lensed = lensed_brightness(jnp.asarray(x), jnp.asarray(y), config.source, zx, zy, theta_e)
     unlensed = config.source(jnp.asarray(x), jnp.asarray(y))
     if config.supersample > 1:
-        lensed = lensed.mean(-1)
         unlensed = unlensed.mean(-1)
+    if psf is not None:
+        return jnp.asarray(_observed_counts(config, theta_e, psf)) * (config.photons / jnp.sum(unlensed))
+    lensed = lensed_brightness(jnp.asarray(x), jnp.asarray(y), config.source, zx, zy, theta_e)
+    if config.supersample > 1:
+        lensed = lensed.mean(-1)
     return lensed * (config.photons / jnp.sum(unlensed))
 
 
@@ -130,15 +174,16 @@ class Observation(dict):
     __getattr__ = dict.__getitem__
 
 
-def simulate(config, key, variance="data", mu=None):
+def simulate(config, key, variance="data", mu=None, psf=None):
     """One noisy observation.  ``key``: a ``jax.random`` key or an int seed.
 
     ``variance="data"``: sigma^2 = raw counts (the paper); ``"model"``: mu + sky.
     ``mu``: precomputed :func:`mean_counts` (saves recomputing it in campaigns).
+    ``psf``: see :func:`mean_counts`.
     """
     if isinstance(key, (int, np.integer)):
         key = jax.random.PRNGKey(int(key))
-    mu = mean_counts(config) if mu is None else mu
+    mu = mean_counts(config, psf=psf) if mu is None else mu
     sky = config.sky_per_pixel
     raw = jax.random.poisson(key, mu + sky, dtype=jnp.int64 if jax.config.jax_enable_x64 else jnp.int32)
     raw = raw.astype(mu.dtype)

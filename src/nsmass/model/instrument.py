@@ -1,0 +1,160 @@
+"""The telescope and detector as a linear operator on sub-pixel samples of the sky.
+
+``image = crop( bin_s( PSF_sub * sky_sub ) )``: the (lensed) sky is sampled on a grid of
+``s x s`` sub-pixels per detector pixel, padded by the PSF's radius so that light from
+just outside the fitted box spills in; it is convolved with the optical PSF at the
+sub-pixel scale (linear convolution by FFT), averaged over each detector pixel (the
+pixel response, applied exactly once) and cropped to the box.  Every step is linear, so
+the same operator maps each column of a design matrix and the model stays linear in the
+shapelet coefficients.
+
+* optical PSF sampled at ``pixscale / k``: ``s`` is a multiple of ``k``; with ``s = m k``
+  the sky is first averaged over ``m x m`` blocks down to the PSF's sampling;
+* effective PSF (holds the pixel response): ``s = 1``, the sky is sampled at pixel centres
+  and convolved at the pixel scale -- no second pixel response;
+* no PSF: pixel integration only (``s x s`` averaging), ``s = 1`` is point sampling.
+
+Pure JAX; the PSF's FFT is computed once per operator.
+"""
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import jax.numpy as jnp
+import numpy as np
+
+from ..errors import InputError
+from .grid import PixelGrid
+from .psf import PSF
+
+__all__ = ["Instrument"]
+
+
+def _fft_size(n):
+    """Smallest 2^a 3^b 5^c >= n (fast FFT lengths)."""
+    m = n
+    while True:
+        k = m
+        for p in (2, 3, 5):
+            while k % p == 0:
+                k //= p
+        if k == 1:
+            return m
+        m += 1
+
+
+@dataclass(frozen=True, eq=False)
+class Instrument:
+    """Forward operator of one exposure's optics and detector on ``grid``.
+
+    ``supersample``: sub-pixels per detector pixel and axis at which the sky is sampled
+    (default: the PSF's oversampling ``k`` for an optical PSF, 1 for an effective PSF).
+    """
+
+    grid: PixelGrid
+    psf: PSF = None
+    supersample: int = None
+
+    def __post_init__(self):
+        ps = self.grid.pixscale
+        if self.psf is None:
+            s = 1 if self.supersample is None else int(self.supersample)
+            k = 1
+        else:
+            k = self.psf.check_against(ps, max(self.grid.field))
+            if self.psf.kind == "effective":
+                s = 1 if self.supersample is None else int(self.supersample)
+                if s != 1:
+                    raise InputError("an effective PSF already holds the pixel response: the sky is sampled at pixel "
+                                     "centres (supersample 1); give the optical PSF to integrate over pixels")
+            else:
+                s = k if self.supersample is None else int(self.supersample)
+                if s % k:
+                    raise InputError(f"supersample {s} must be a multiple of the PSF's oversampling {k}")
+        if s < 1:
+            raise InputError(f"supersample must be >= 1, got {s}")
+        object.__setattr__(self, "supersample", s)
+        object.__setattr__(self, "_k", k)
+        pad = 0 if self.psf is None else int(np.ceil(self.psf.radius / ps)) + 1
+        if self.psf is not None and 2 * pad > 4 * max(self.grid.nx, self.grid.ny):
+            raise InputError(f"the PSF kernel ({self.psf.size} pixels of {self.psf.scale:g}\") is larger than twice "
+                             "the padded field: crop it")
+        object.__setattr__(self, "pad", pad)
+
+    # ------------------------------------------------------------------ geometry
+    @property
+    def padded(self):
+        """The pixel grid padded by the PSF radius on every side."""
+        g = self.grid
+        return PixelGrid(g.nx + 2 * self.pad, g.ny + 2 * self.pad, g.pixscale)
+
+    @property
+    def sub_shape(self):
+        p, s = self.padded, self.supersample
+        return (p.ny * s, p.nx * s)
+
+    def sub_coordinates(self):
+        """Sub-pixel centres ``(x, y)`` of the padded grid, each ``(Ny s, Nx s)`` arcsec,
+        in the frame of the unpadded grid (offsets from its central pixel)."""
+        p, s = self.padded, self.supersample
+        x, y = p.axes()
+        off = ((np.arange(s) + 0.5) / s - 0.5) * p.pixscale
+        xs = (x[:, None] + off[None, :]).ravel()
+        ys = (y[:, None] + off[None, :]).ravel()
+        return np.meshgrid(xs, ys)
+
+    @property
+    def n_sub(self):
+        return self.sub_shape[0] * self.sub_shape[1]
+
+    # ------------------------------------------------------------------ operator
+    @cached_property
+    def _kernel_fft(self):
+        if self.psf is None:
+            return None
+        h, w = self.sub_shape[0] // self._m, self.sub_shape[1] // self._m
+        m = self.psf.size
+        fh, fw = _fft_size(h + m - 1), _fft_size(w + m - 1)
+        return jnp.fft.rfft2(jnp.asarray(self.psf.kernel), s=(fh, fw)), (fh, fw)
+
+    @property
+    def _m(self):
+        """Sub-samples per PSF cell: the sky is averaged over m x m blocks first."""
+        return self.supersample // self._k if self.psf is not None and self.psf.kind == "optical" else 1
+
+    @staticmethod
+    def _block_mean(v, m):
+        if m == 1:
+            return v
+        h, w = v.shape[-2:]
+        return v.reshape(v.shape[:-2] + (h // m, m, w // m, m)).mean(axis=(-3, -1))
+
+    def convolve(self, v):
+        """Linear ('same') convolution of ``(..., H, W)`` PSF-cell samples with the PSF."""
+        kf, (fh, fw) = self._kernel_fft
+        h, w = v.shape[-2:]
+        c = self.psf.half
+        full = jnp.fft.irfft2(jnp.fft.rfft2(v, s=(fh, fw)) * kf, s=(fh, fw))
+        return full[..., c:c + h, c:c + w]
+
+    def apply(self, v):
+        """Detector image ``(..., ny, nx)`` from sky samples ``(..., Ny s, Nx s)`` on the
+        padded sub-grid (any leading batch axes, e.g. design-matrix columns)."""
+        if v.shape[-2:] != self.sub_shape:
+            raise InputError(f"sub-pixel samples must have shape {self.sub_shape}, got {v.shape[-2:]}")
+        v = self._block_mean(v, self._m)
+        if self.psf is not None:
+            v = self.convolve(v)
+        k = self.supersample // self._m  # PSF cells per detector pixel
+        v = self._block_mean(v, k)
+        p = self.pad
+        if p:
+            v = v[..., p:-p, p:-p]
+        return v
+
+    def bytes_per_column(self):
+        """Bytes of one design column through the operator (samples + FFT buffers)."""
+        if self.psf is None:
+            return self.n_sub * 8 * 2
+        _, (fh, fw) = self._kernel_fft
+        return self.n_sub * 8 * 2 + fh * fw * 8 * 3

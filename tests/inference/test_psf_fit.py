@@ -1,0 +1,58 @@
+"""theta_E with a 30-m diffraction-limited PSF: unbiased when the fit carries the PSF and
+the pixel response, biased when it does not -- on images from a simulator that shares
+none of the fit's operator code (6x6 sub-pixel ray tracing on a padded field, its own
+Airy rendering at 0.67 mas, scipy FFT convolution; the fit samples the sky on 2x2
+sub-pixels, convolves a 2-mas Airy kernel with its own JAX FFT)."""
+
+import jax
+import numpy as np
+import pytest
+
+from nsmass.data import ImageData
+from nsmass.inference.fit import LensLikelihood
+from nsmass.model.grid import PixelGrid
+from nsmass.model.instrument import Instrument
+from nsmass.model.psf import PSF
+from nsmass.model.shapelets import ShapeletBasis
+from nsmass.model.simulate import SimulationConfig, mean_counts, simulate
+
+GRID = PixelGrid(21, 21, 0.004)
+THETA = 0.008
+N = 12
+
+
+def airy(scale):  # TMT-like aperture, J band: lambda/D = 8.6 mas, about two 4-mas pixels
+    return PSF.airy(30.0, 1.25, scale)
+
+
+@pytest.fixture(scope="module")
+def fits():
+    cfg = SimulationConfig(theta_e=THETA, lens_pix=(2.5, -2.5), grid=GRID, photons=3e6, supersample=6)
+    mu = mean_counts(cfg, psf=airy)
+    inst = Instrument(GRID, airy(GRID.pixscale / 2))
+    basis = ShapeletBasis(0.02, 6)
+    with_psf, without = [], []
+    for i in range(N):
+        obs = simulate(cfg, jax.random.fold_in(jax.random.PRNGKey(21), i), mu=mu)
+        data = ImageData.from_observation(obs)
+        with_psf.append(LensLikelihood(data, basis, cfg.lens_pix, method="direct", instrument=inst)
+                        .best_fit(0.003, 0.013, n_grid=10))
+        without.append(LensLikelihood(data, basis, cfg.lens_pix, method="direct").best_fit(0.0015, 0.013, n_grid=10))
+    return with_psf, without
+
+
+def test_fit_with_the_psf_is_unbiased(fits):
+    t = np.array([f.theta_e for f in fits[0]])
+    se = t.std(ddof=1) / np.sqrt(t.size)
+    print(f"with the PSF: mean {t.mean():.5f} +- {se:.5f} (true {THETA})")
+    assert abs(t.mean() - THETA) < 3 * se, (t.mean(), se)
+    # and its curvature error describes the scatter (N = 12: the std is known to ~20 %)
+    sig = np.median([f.sigma_laplace for f in fits[0]])
+    assert t.std(ddof=1) == pytest.approx(sig, rel=0.5)
+
+
+def test_fit_without_the_psf_is_biased_low(fits):
+    t = np.array([f.theta_e for f in fits[1]])
+    se = t.std(ddof=1) / np.sqrt(t.size)
+    print(f"without a PSF: mean {t.mean():.5f} +- {se:.5f} (true {THETA})")
+    assert t.mean() < THETA - 5 * se, (t.mean(), se)

@@ -1,0 +1,166 @@
+"""PSF presets against their analytic properties, the instrument operator against scipy
+and against closed forms, pixel integration against a 10x10 brute force, and the pixel
+response applied exactly once."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.signal import fftconvolve
+from scipy.special import erf
+
+from nsmass.errors import InputError
+from nsmass.model.core.shapelets import shapelet_basis
+from nsmass.model.design import lensed_design
+from nsmass.model.grid import PixelGrid
+from nsmass.model.instrument import Instrument
+from nsmass.model.psf import ARCSEC_PER_RAD, PSF
+from nsmass.model.shapelets import ShapeletBasis
+
+GRID = PixelGrid(21, 21, 0.004)
+
+
+def _second_moment_sigma(psf):
+    n = psf.size
+    ax = (np.arange(n) - psf.half) * psf.scale
+    xx, yy = np.meshgrid(ax, ax)
+    return float(np.sqrt(np.sum(psf.kernel * (xx**2 + yy**2)) / 2))
+
+
+def test_gaussian_preset_has_its_width_and_unit_sum():
+    p = PSF.gaussian(0.01, 0.001)
+    assert p.kernel.sum() == pytest.approx(1.0, abs=1e-12)
+    # sigma^2 of the kernel = sigma_gauss^2 + cell^2/12 (each cell is integrated over)
+    sig = 0.01 / np.sqrt(8 * np.log(2))
+    assert _second_moment_sigma(p) == pytest.approx(np.sqrt(sig**2 + 0.001**2 / 12), rel=2e-3)
+    assert p.fwhm() == pytest.approx(0.01, rel=0.05)
+
+
+def test_airy_zero_and_encircled_energy():
+    d, lam = 30.0, 1.25
+    lod = lam * 1e-6 / d * ARCSEC_PER_RAD  # 8.6 mas: the brief's number
+    assert lod == pytest.approx(0.0086, rel=0.01)
+    assert PSF.airy_profile(1.2197 * lod, d, lam) < 1e-7  # first dark ring at 1.22 lambda/D
+    p = PSF.airy(d, lam, 0.0005)
+    n = p.size
+    ax = (np.arange(n) - p.half) * p.scale
+    r = np.hypot(*np.meshgrid(ax, ax))
+    # encircled energy 1 - J0^2 - J1^2: 0.8378 inside the first dark ring (x = 3.8317), 0.9099
+    # inside the second (x = 7.0156); their ratio does not depend on the kernel's extent
+    ratio = p.kernel[r <= 1.2197 * lod].sum() / p.kernel[r <= 2.2331 * lod].sum()
+    assert ratio == pytest.approx(0.8378 / 0.9099, rel=0.01)
+
+
+def test_moffat_half_maximum_and_strehl_mix_peak():
+    m = PSF.moffat(0.02, 3.0, 0.001)
+    assert m.fwhm() == pytest.approx(0.02, rel=0.05)
+    core = PSF.airy(30.0, 1.25, 0.001)
+    mix = PSF.strehl_mix(core, 0.4, 0.06)
+    # the peak of an AO PSF is the Strehl ratio times the diffraction peak (+ the faint halo)
+    halo_peak = (0.001 / (0.06 / np.sqrt(8 * np.log(2)))) ** 2 / (2 * np.pi)
+    assert mix.kernel.max() == pytest.approx(0.4 * core.kernel.max() + 0.6 * halo_peak, rel=0.02)
+
+
+@pytest.mark.parametrize("kernel, scale, kind, match", [
+    (np.ones((4, 4)), 0.002, "optical", "odd side"),
+    (np.ones(5), 0.002, "optical", "2-D"),
+    (np.ones((3, 3, 3)), 0.002, "optical", "2-D"),
+    (np.full((3, 3), np.nan), 0.002, "optical", "non-finite"),
+    (-np.ones((3, 3)), 0.002, "optical", "positive sum"),
+    (np.ones((3, 3)), 0.0, "optical", "PSFSCALE"),
+    (np.ones((3, 3)), 0.002, "airy", "PSFTYPE"),
+])
+def test_bad_psfs_are_refused(kernel, scale, kind, match):
+    with pytest.raises(InputError, match=match):
+        PSF(kernel, scale, kind)
+
+
+def test_sampling_and_size_checks():
+    with pytest.raises(InputError, match="not the image pixel scale"):
+        Instrument(GRID, PSF.gaussian(0.01, 0.0015))
+    with pytest.raises(InputError, match="effective PSF"):
+        Instrument(GRID, PSF(PSF.gaussian(0.01, 0.002).kernel, 0.002, "effective"))
+    with pytest.raises(InputError, match="below one"):
+        Instrument(GRID, PSF.gaussian(0.0005, 0.002))
+    with pytest.raises(InputError, match="exceeds the"):
+        Instrument(GRID, PSF.gaussian(0.2, 0.004))
+
+
+def test_convolution_matches_scipy():
+    psf = PSF.moffat(0.012, 2.5, 0.002)
+    inst = Instrument(GRID, psf)
+    rng = np.random.default_rng(0)
+    v = rng.normal(size=(inst.sub_shape[0], inst.sub_shape[1]))
+    got = np.asarray(inst.convolve(jnp.asarray(v)))
+    np.testing.assert_allclose(got, fftconvolve(v, psf.kernel, mode="same"), atol=1e-12)
+
+
+def test_gaussian_shapelet_through_a_gaussian_psf_is_the_analytic_gaussian():
+    """B_00 of scale beta convolved with a Gaussian of sigma, integrated over pixels:
+    a Gaussian of sigma_t^2 = beta^2 + sigma^2 integrated over each pixel (erf)."""
+    beta, fwhm = 0.01, 0.012
+    sig = fwhm / np.sqrt(8 * np.log(2))
+    inst = Instrument(GRID, PSF.gaussian(fwhm, 0.001))
+    xs, ys = inst.sub_coordinates()
+    b00 = np.asarray(shapelet_basis(jnp.asarray(xs), jnp.asarray(ys), beta, np.array([0]), np.array([0]), 0))[..., 0]
+    got = np.asarray(inst.apply(jnp.asarray(b00)))
+    # analytic: B_00 = exp(-r^2/2beta^2)/(beta sqrt(pi)); total flux 2 sqrt(pi) beta
+    st = np.sqrt(beta**2 + sig**2 + 0.001**2 / 12)  # + the kernel cells' own integration
+    x, y = GRID.axes()
+    h = GRID.pixscale / 2
+
+    def box(u):
+        return 0.5 * (erf((u + h) / (np.sqrt(2) * st)) - erf((u - h) / (np.sqrt(2) * st))) / GRID.pixscale
+
+    want = 2 * np.sqrt(np.pi) * beta * np.outer(box(y), box(x))
+    np.testing.assert_allclose(got, want, rtol=0, atol=2e-3 * want.max())
+
+
+def test_pixel_integration_against_a_10x10_brute_force():
+    """The lensed basis near the lens varies fastest: uniform 5x5 sub-sampling against a
+    10x10 brute-force pixel average (stated accuracy: 3 % of the image's peak at
+    theta_E = 0.006", lens (2.5, -2.5) on 4 mas pixels, measured 2.7 %; point sampling: 21 %)."""
+    basis = ShapeletBasis(0.02, 6)
+    coef = np.random.default_rng(1).normal(size=basis.size)
+    zx, zy = 2.5 * 0.004, -2.5 * 0.004
+
+    def image(s):
+        inst = Instrument(GRID, None, supersample=s)
+        xs, ys = inst.sub_coordinates()
+        L = lensed_design(jnp.asarray(xs), jnp.asarray(ys), basis, zx, zy, 0.006)
+        return np.asarray(inst.apply(jnp.asarray(np.asarray(L) @ coef)))
+
+    brute, five, one = image(10), image(5), image(1)
+    err5 = np.abs(five - brute).max() / np.abs(brute).max()
+    err1 = np.abs(one - brute).max() / np.abs(brute).max()
+    print(f"pixel integration vs 10x10: 5x5 {err5:.4f}, point sampling {err1:.4f} of the peak")
+    assert err5 < 0.03
+    assert err5 < 0.5 * err1  # and sub-sampling is what buys it
+
+
+def test_pixel_response_is_applied_exactly_once():
+    """An effective PSF = optical PSF convolved with the pixel box, sampled at pixel
+    centres. Fitting with it (sky point-sampled) or with the optical PSF (sky integrated
+    over pixels) gives the same image; applying the box twice does not."""
+    k = 5  # odd: the pixel box is centred on a PSF cell
+    optical = PSF.gaussian(0.010, GRID.pixscale / k)
+    # build the ePSF: optical (x) box of one pixel, then sample every k-th cell
+    box = np.ones((k, k)) / k**2
+    fine = fftconvolve(np.pad(optical.kernel, k), box, mode="same")
+    c = fine.shape[0] // 2
+    n_half = (c // k)
+    epsf_kernel = fine[c - n_half * k: c + n_half * k + 1: k, c - n_half * k: c + n_half * k + 1: k]
+    epsf = PSF(epsf_kernel, GRID.pixscale, "effective")
+    beta = 0.012
+
+    def through(inst):
+        xs, ys = inst.sub_coordinates()
+        v = np.asarray(shapelet_basis(jnp.asarray(xs), jnp.asarray(ys), beta, np.array([2]), np.array([1]), 2))[..., 0]
+        return np.asarray(inst.apply(jnp.asarray(v)))
+
+    a = through(Instrument(GRID, optical))
+    b = through(Instrument(GRID, epsf))
+    # the known bug: the ePSF treated as optical, with the sky integrated over pixels again
+    doubled = through(Instrument(GRID, PSF(epsf_kernel, GRID.pixscale, "optical"), supersample=k))
+    peak = np.abs(a).max()
+    assert np.abs(a - b).max() < 0.01 * peak
+    assert np.abs(doubled - b).max() > 3 * np.abs(a - b).max()

@@ -1,0 +1,69 @@
+"""``--psf`` through the CLI: a simulated telescope image carries its PSF, scan fits with
+it, and every malformed PSF is refused with a message naming the problem."""
+
+import json
+
+import numpy as np
+import pytest
+from astropy.io import fits
+
+from nsmass.cli import main
+from nsmass.io import read_fits
+
+SIM = ["simulate", "--theta-e", "0.008", "--lens-pix", "2.5", "-2.5", "--npix", "21", "--photons", "3e6",
+       "--seed", "3", "--psf-preset", "airy"]
+
+
+@pytest.fixture(scope="module")
+def telescope_image(tmp_path_factory):
+    out = tmp_path_factory.mktemp("psf") / "tmt.fits"
+    assert main(SIM + ["--out", str(out)]) == 0
+    return out
+
+
+def test_simulated_image_carries_its_psf_and_scan_uses_it(telescope_image, capsys):
+    data = read_fits(telescope_image)
+    assert data.psf is not None and data.psf.kind == "optical" and data.psf.scale == pytest.approx(0.002)
+    assert data.psf.fwhm() == pytest.approx(1.03 * 1.25e-6 / 30 * 206264.806, rel=0.1)  # Airy FWHM 1.03 lambda/D
+    capsys.readouterr()
+    assert main(["scan", str(telescope_image), "--lens-pix", "2.5", "-2.5", "--grid", "0.004", "0.012", "5",
+                 "--nmax", "6", "--beta", "0.02", "--json", "--no-progress"]) == 0
+    cap = capsys.readouterr()
+    out = json.loads(cap.out)
+    assert out["method"] == "direct" and out["psf"].startswith("airy")
+    assert "using the direct path" in cap.err
+    assert abs(out["best"]["theta_e"] - 0.008) < 4 * out["best"]["sigma_laplace"]
+
+
+def _psf_file(path, data, header):
+    h = fits.PrimaryHDU(np.asarray(data, float))
+    for k, v in header.items():
+        h.header[k] = v
+    h.writeto(path, overwrite=True)
+    return path
+
+
+@pytest.mark.parametrize("data, header, needle", [
+    (np.ones((4, 4)), {"PSFSCALE": 0.002}, "odd side"),
+    (np.ones((3, 3, 3)), {"PSFSCALE": 0.002}, "2-D"),
+    (np.full((5, 5), np.nan), {"PSFSCALE": 0.002}, "non-finite"),
+    (np.zeros((5, 5)), {"PSFSCALE": 0.002}, "positive sum"),
+    (np.ones((5, 5)), {}, "no PSFSCALE"),
+    (np.ones((5, 5)), {"PSFSCALE": -1.0}, "PSFSCALE"),
+    (np.ones((5, 5)), {"PSFSCALE": 0.0015}, "not the image pixel scale"),
+    (np.ones((5, 5)), {"PSFSCALE": 0.002, "PSFTYPE": "FUZZY"}, "PSFTYPE"),
+    (np.ones((5, 5)), {"PSFSCALE": 0.002, "PSFTYPE": "EFFECTIVE"}, "effective PSF"),
+])
+def test_bad_psf_files_are_refused(telescope_image, tmp_path, capsys, data, header, needle):
+    psf = _psf_file(tmp_path / "psf.fits", data, header)
+    capsys.readouterr()
+    rc = main(["scan", str(telescope_image), "--lens-pix", "2.5", "-2.5", "--grid", "0.004", "0.012", "5",
+               "--nmax", "4", "--psf", str(psf), "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 2 and needle in err and "Traceback" not in err, err
+
+
+def test_psf_file_and_preset_together_are_refused(tmp_path, capsys):
+    psf = _psf_file(tmp_path / "psf.fits", np.ones((5, 5)), {"PSFSCALE": 0.002})
+    assert main(SIM + ["--psf", str(psf), "--out", str(tmp_path / "x.fits")]) == 2
+    assert "not both" in capsys.readouterr().err
