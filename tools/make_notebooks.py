@@ -144,7 +144,7 @@ def analytic_vs_sampled():
            "± 20 % (θ_E = 0.0026″, a DM distance, log-normal). M ∝ θ_E² D_L, so "
            "Var(ln M) = 4 Var(ln θ_E) + Var(ln D_L)."),
         code("budgets = [mass_budget(sc, grid=grid, basis=basis, photons=photons, sampler=sampler)\n"
-             "           for sc in DISTANCE_SCENARIOS]\n"
+             "           for sc in (DISTANCE_SCENARIOS[1:] if SMALL else DISTANCE_SCENARIOS)]  # SMALL: the DM distance\n"
              "plot_comparison(results, 'comparison.png')\n"
              "display(Markdown(comparison_markdown(results, budgets)))\nImage('comparison.png')"),
         md("## Checks\nCollapsed and full NUTS must agree with each other and with the curvature error; the "
