@@ -129,13 +129,18 @@ def write_fits(path, image, variance, pixscale, mask=None, truth=None, overwrite
     atomic_write_bytes(path, buf.getvalue())
 
 
-def _pixscale(value, path):
+def _header_number(value, key, where):
+    """A header value as a float: a boolean (``T``) or a string is refused with its key."""
     if isinstance(value, (bool, np.bool_)):
-        raise InputError(f"PIXSCALE in {path} is a boolean ({value!r}), not a pixel size in arcsec")
+        raise InputError(f"{key} in {where} is a boolean ({value!r}), not a pixel size in arcsec")
     try:
-        ps = float(value)
+        return float(value)
     except (TypeError, ValueError) as exc:
-        raise InputError(f"PIXSCALE in {path} is not a number: {value!r}") from exc
+        raise InputError(f"{key} in {where} is not a number: {value!r}") from exc
+
+
+def _pixscale(value, path):
+    ps = _header_number(value, "PIXSCALE", path)
     lo, hi = PIXSCALE_RANGE
     if not (math.isfinite(ps) and lo <= ps <= hi):
         raise InputError(f"PIXSCALE = {value!r} in {path} is not a plausible pixel size: nsmass expects arcsec per "
@@ -199,12 +204,7 @@ def psf_from_hdu(hdu, pixscale, where):
     scale = hdu.header.get("PSFSCALE")
     if scale is None:
         raise InputError(f"{where} has no PSFSCALE keyword (arcsec per PSF pixel)")
-    if isinstance(scale, (bool, np.bool_)):
-        raise InputError(f"PSFSCALE in {where} is a boolean, not a pixel size in arcsec")
-    try:
-        scale = float(scale)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"PSFSCALE in {where} is not a number: {scale!r}") from exc
+    scale = _header_number(scale, "PSFSCALE", where)
     kind = hdu.header.get("PSFTYPE")
     if kind is None:
         kind = "effective" if pixscale is not None and abs(scale - pixscale) <= 1e-9 * pixscale else "optical"

@@ -2,6 +2,7 @@
 Monte-Carlo campaign at a fixed lens position."""
 
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -28,13 +29,9 @@ def cmd_simulate(a):
     cfg = sim_config(a)
     fit_psf = psf_from_args(a, cfg.grid.pixscale)
     sim_psf = psf_preset(a) or fit_psf  # a preset is rendered at the simulator's own sub-pixel scale
-    if sim_psf is not None and cfg.supersample == 1 and psf_preset(a) is not None:
-        from dataclasses import replace
-
+    if psf_preset(a) is not None and cfg.supersample == 1:
         cfg = replace(cfg, supersample=5)  # ray tracing on >= 5x5 sub-pixels under a PSF
-    elif fit_psf is not None and psf_preset(a) is None:
-        from dataclasses import replace
-
+    elif fit_psf is not None and psf_preset(a) is None:  # a file PSF: simulate at its own sampling
         cfg = replace(cfg, supersample=fit_psf.oversampling(cfg.grid.pixscale))
     if fit_psf is not None:
         from ..model.instrument import Instrument
