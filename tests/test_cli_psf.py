@@ -67,3 +67,38 @@ def test_psf_file_and_preset_together_are_refused(tmp_path, capsys):
     psf = _psf_file(tmp_path / "psf.fits", np.ones((5, 5)), {"PSFSCALE": 0.002})
     assert main(SIM + ["--psf", str(psf), "--out", str(tmp_path / "x.fits")]) == 2
     assert "not both" in capsys.readouterr().err
+
+
+def test_lens_light_through_the_cli(tmp_path, capsys):
+    """simulate --lens-flux writes a luminous lens; scan --lens-light point reports its
+    flux in photons (JSON best.lens_flux / lens_flux_err) and the unbiased theta_E."""
+    out = tmp_path / "bright.fits"
+    assert main(SIM + ["--lens-flux", "2e4", "--out", str(out)]) == 0
+    assert read_fits(out).meta["LENSFLUX"] == 2e4
+    capsys.readouterr()
+    assert main(["scan", str(out), "--lens-pix", "2.5", "-2.5", "--grid", "0.004", "0.012", "5", "--nmax", "6",
+                 "--beta", "0.02", "--lens-light", "point", "--json", "--no-progress"]) == 0
+    best = json.loads(capsys.readouterr().out)["best"]
+    assert abs(best["lens_flux"] - 2e4) < 3 * best["lens_flux_err"] and 500 < best["lens_flux_err"] < 3000
+    assert abs(best["theta_e"] - 0.008) < 4 * best["sigma_laplace"]
+
+
+def test_without_lens_light_the_flux_keys_are_null(telescope_image, capsys):
+    capsys.readouterr()
+    assert main(["scan", str(telescope_image), "--lens-pix", "2.5", "-2.5", "--grid", "0.004", "0.012", "3",
+                 "--nmax", "3", "--beta", "0.02", "--json", "--no-progress"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["best"]["lens_flux"] is None and out["best"]["lens_flux_err"] is None and out["lens_light"] == "none"
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--lens-light", "disc"], "invalid choice"),
+])
+def test_bad_lens_light_is_refused(telescope_image, capsys, argv, needle):
+    rc = main(["scan", str(telescope_image), "--lens-pix", "2.5", "-2.5", "--grid", "0.004", "0.012", "3"] + argv)
+    assert rc == 2 and needle in capsys.readouterr().err
+
+
+def test_negative_lens_flux_is_refused(tmp_path, capsys):
+    rc = main(SIM + ["--lens-flux", "-5", "--out", str(tmp_path / "x.fits")])
+    assert rc == 2 and "lens-flux" in capsys.readouterr().err

@@ -47,6 +47,7 @@ TRUTH_KEYS = {
     "SUPERSMP": ("pixel supersampling factor", ""),
     "VARMODEL": ("variance: data = raw counts, model = expected counts", ""),
     "SEED": ("random seed", ""),
+    "LENSFLUX": ("photons from the lens itself (a point source)", "count"),
 }
 
 

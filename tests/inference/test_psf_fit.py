@@ -56,3 +56,52 @@ def test_fit_without_the_psf_is_biased_low(fits):
     se = t.std(ddof=1) / np.sqrt(t.size)
     print(f"without a PSF: mean {t.mean():.5f} +- {se:.5f} (true {THETA})")
     assert t.mean() < THETA - 5 * se, (t.mean(), se)
+
+
+LENS_FLUX = 2e4  # photons from the lens: ~0.7 % of the galaxy's, ~4 sigma of the sky noise in the core
+N_LIGHT = 10
+
+
+@pytest.fixture(scope="module")
+def lens_light_fits():
+    """The same telescope with light from the lens, simulated by the independent route
+    (bilinear deposit on 6x6 sub-pixels, scipy FFT); fitted with and without the point."""
+    cfg = SimulationConfig(theta_e=THETA, lens_pix=(2.5, -2.5), grid=GRID, photons=3e6, supersample=6,
+                           lens_flux=LENS_FLUX)
+    mu = mean_counts(cfg, psf=airy)
+    inst = Instrument(GRID, airy(GRID.pixscale / 2))
+    # n_max = 6 as above (theta_E unbiased; 8 with beta = 0.02 is +3 se high even without lens
+    # light on these seeds).  The galaxy's 8-mas core is a little under-fitted at n_max = 6 and
+    # the point absorbs part of the residual: measured flux 18770 +- 330 of 20000 (-6 %)
+    basis = ShapeletBasis(0.02, 6)
+    out = []
+    for i in range(N_LIGHT):
+        obs = simulate(cfg, jax.random.fold_in(jax.random.PRNGKey(5), i), mu=mu)
+        data = ImageData.from_observation(obs)
+        lk = LensLikelihood(data, basis, cfg.lens_pix, method="direct", instrument=inst, lens_light="point")
+        f = lk.best_fit(0.003, 0.013, n_grid=10)
+        dark = LensLikelihood(data, basis, cfg.lens_pix, method="direct", instrument=inst).best_fit(
+            0.001, 0.013, n_grid=10)
+        out.append((f, lk.lens_flux(f.theta_e, f.sigma_laplace), dark))
+    return out
+
+
+def test_lens_light_modelled_gives_unbiased_theta_and_flux(lens_light_fits):
+    t = np.array([f.theta_e for f, _, _ in lens_light_fits])
+    flux = np.array([fl[0] for _, fl, _ in lens_light_fits])
+    err = np.median([fl[1] for _, fl, _ in lens_light_fits])
+    se_t, se_f = t.std(ddof=1) / np.sqrt(N_LIGHT), flux.std(ddof=1) / np.sqrt(N_LIGHT)
+    print(f"lens light modelled: theta {t.mean():.5f} +- {se_t:.5f}, flux {flux.mean():.0f} +- {se_f:.0f} "
+          f"(true {LENS_FLUX:.0f}), quoted flux error {err:.0f}, scatter {flux.std(ddof=1):.0f}")
+    assert abs(t.mean() - THETA) < 3 * se_t
+    # the flux to 10 % (the galaxy-model residual above), and within 3 se of that band
+    assert abs(flux.mean() - LENS_FLUX) < 0.1 * LENS_FLUX + 3 * se_f
+    # the quoted flux error (theta_E's uncertainty included) describes the scatter
+    assert flux.std(ddof=1) == pytest.approx(err, rel=0.5)
+
+
+def test_lens_light_ignored_biases_theta_low(lens_light_fits):
+    t = np.array([d.theta_e for _, _, d in lens_light_fits])
+    se = t.std(ddof=1) / np.sqrt(N_LIGHT)
+    print(f"lens light ignored: theta {t.mean():.5f} +- {se:.5f} (true {THETA})")
+    assert t.mean() < THETA - 5 * se

@@ -164,3 +164,54 @@ def test_pixel_response_is_applied_exactly_once():
     peak = np.abs(a).max()
     assert np.abs(a - b).max() < 0.01 * peak
     assert np.abs(doubled - b).max() > 3 * np.abs(a - b).max()
+
+
+def _airy_pixel_image(grid, x0, y0, sub=10):
+    """Brute force: the analytic Airy profile integrated over each pixel on sub x sub
+    points, normalised to the flux the 6 lambda/D kernel holds."""
+    xs, ys = grid.axes()
+    off = ((np.arange(sub) + 0.5) / sub - 0.5) * grid.pixscale
+    xx, yy = np.meshgrid((xs[:, None] + off).ravel(), (ys[:, None] + off).ravel())
+    img = PSF.airy_profile(np.hypot(xx - x0, yy - y0), 30.0, 1.25)
+    return img.reshape(grid.ny, sub, grid.nx, sub).mean(axis=(1, 3))
+
+
+@pytest.mark.parametrize("x0, y0", [(0.0105, -0.0093), (-0.002, 0.006)])
+def test_point_source_is_the_shifted_psf_integrated_over_pixels(x0, y0):
+    """The lens's light: a Fourier-shifted 2-mas Airy kernel + pixel response against the
+    analytic profile integrated over pixels at the same off-grid position."""
+    inst = Instrument(GRID, PSF.airy(30.0, 1.25, GRID.pixscale / 2))
+    img = np.asarray(inst.point_source(x0, y0))
+    ref = _airy_pixel_image(GRID, x0, y0)
+    # the kernel stops at 6 lambda/D (99.8 % of the light inside this field): compare shapes
+    ref *= img.sum() / ref.sum()
+    assert 0.985 < img.sum() <= 1.0  # the rest falls outside the 84-mas field
+    assert np.abs(img - ref).max() < 0.006 * img.max()
+    # and centred where asked: the centre of the core (3x3 pixels) is the reference's
+    j, i = np.unravel_index(np.argmax(ref), ref.shape)
+    xx, yy = GRID.coordinates()
+    core = (slice(j - 1, j + 2), slice(i - 1, i + 2))
+    for c in (xx, yy):
+        assert np.sum(img[core] * c[core]) / img[core].sum() == pytest.approx(
+            np.sum(ref[core] * c[core]) / ref[core].sum(), abs=4e-5)
+
+
+def test_point_source_without_a_psf_fills_its_pixel():
+    inst = Instrument(GRID)
+    one = np.asarray(inst.point_source(0.0011, -0.0009))  # (0.275, -0.225) pixels: inside the central pixel
+    assert one.sum() == 1.0 and one[10, 10] == 1.0
+    corner = np.asarray(inst.point_source(0.01, -0.01))  # the paper's lens: (2.5, -2.5) pixels, a pixel corner
+    assert corner.sum() == pytest.approx(1.0) and np.sort(corner.ravel())[-4:].tolist() == [0.25] * 4
+    assert corner[7, 12] == corner[7, 13] == corner[8, 12] == corner[8, 13] == 0.25
+
+
+def test_simulator_point_source_agrees_with_the_fit_operator():
+    """Two independent routes to the lens's light: the simulator's bilinear deposit on 6x6
+    sub-pixels + scipy FFT with a 0.67-mas Airy, and the fit's Fourier shift of a 2-mas kernel."""
+    from nsmass.model.simulate import SimulationConfig, _point_counts
+
+    cfg = SimulationConfig(theta_e=0.008, lens_pix=(2.62, -1.37), grid=GRID, supersample=6)
+    sim = _point_counts(cfg, lambda s: PSF.airy(30.0, 1.25, s))
+    fit = np.asarray(Instrument(GRID, PSF.airy(30.0, 1.25, GRID.pixscale / 2)).point_source(*cfg.lens_arcsec))
+    assert sim.sum() == pytest.approx(fit.sum(), abs=2e-3)
+    assert np.abs(sim - fit).max() < 0.01 * fit.max()

@@ -10,8 +10,8 @@ import numpy as np
 from .. import __version__
 from ..errors import InputError, NsmassError
 from .options import (PAPER, add_basis_args, add_psf_args, add_sim_args, basis, check_output_dir, check_output_file,
-                      finite_float, grid_spec, positive_float, positive_int, print_json, psf_from_args, psf_preset,
-                      seed_int, sim_config, warn)
+                      finite_float, grid_spec, nonneg_float, positive_float, positive_int, print_json, psf_from_args,
+                      psf_preset, seed_int, sim_config, warn)
 
 
 class Interrupted(NsmassError):
@@ -46,11 +46,12 @@ def cmd_simulate(a):
     truth = {"TRUE_TE": cfg.theta_e, "LENS_X": cfg.lens_pix[0], "LENS_Y": cfg.lens_pix[1], "PHOTONS": cfg.photons,
              "SKYRATIO": cfg.sky_ratio, "SKYPIX": float(cfg.sky_per_pixel), "R_E": cfg.source.r_e,
              "R_C": cfg.source.r_c, "SOURCE": cfg.source.kind, "SUPERSMP": cfg.supersample,
-             "VARMODEL": a.variance, "SEED": a.seed}
+             "VARMODEL": a.variance, "SEED": a.seed, "LENSFLUX": cfg.lens_flux}
     write_fits(a.out, obs["image"], obs["variance"], cfg.grid.pixscale, truth=truth, psf=fit_psf)
     print(f"wrote {a.out}: {cfg.grid.nx}x{cfg.grid.ny} pixels of {cfg.grid.pixscale}\", theta_E={cfg.theta_e}\", "
           f"lens at ({cfg.lens_pix[0]:g}, {cfg.lens_pix[1]:g}) pix, {cfg.photons:.3g} galaxy photons, "
-          f"sky {cfg.sky_per_pixel:.1f}/pixel", file=sys.stderr)
+          f"sky {cfg.sky_per_pixel:.1f}/pixel" + (f", lens light {cfg.lens_flux:.3g} photons" if cfg.lens_flux else ""),
+          file=sys.stderr)
 
 
 # --------------------------------------------------------------------------- scan
@@ -64,15 +65,20 @@ def cmd_scan(a):
     b = basis(a, data.grid)
     psf = psf_from_args(a, data.pixscale, data.psf)
     method = a.method
+    lens_light = None if a.lens_light == "none" else a.lens_light
     if psf is not None and method == "fast":
         warn("scan", f"PSF {psf.name}: the fast path does not carry a PSF yet, using the direct path")
         method = "direct"
+    if lens_light is not None and method == "fast":
+        warn("scan", "the fast path does not model the lens's light yet, using the direct path")
+        method = "direct"
     lk = LensLikelihood(data, b, tuple(a.lens_pix), prior_sigma=a.prior_sigma, method=method, theta_e_max=hi,
-                        instrument=psf)
+                        instrument=psf, lens_light=lens_light)
     thetas = np.linspace(lo, hi, n)
     neg2lnl, chi2 = lk.scan(thetas, progress=not a.no_progress)
     best = lk.best_fit(lo, hi)
     problems = best.problems()
+    flux, flux_err = (None, None) if lens_light is None else lk.lens_flux(best.theta_e, best.sigma_laplace)
     i_min = int(np.argmin(neg2lnl))
     if i_min in (0, n - 1) and not best.at_edge:
         problems.append(f"the scanned curve is lowest at its end point theta_E = {thetas[i_min]:.6g}\": "
@@ -81,9 +87,10 @@ def cmd_scan(a):
            "best": {"theta_e": best.theta_e, "err_minus": best.err_minus, "err_plus": best.err_plus,
                     "neg2lnl": best.neg2lnl, "chi2": best.chi2, "dof": best.dof,
                     "sigma_laplace": best.sigma_laplace, "reduced_chi2": best.reduced_chi2,
-                    "at_grid_edge": best.at_edge},
+                    "at_grid_edge": best.at_edge, "lens_flux": flux, "lens_flux_err": flux_err},
            "lens_pix": list(lk.lens_pix), "beta": b.beta, "nmax": b.n_max, "basis": b.kind,
-           "method": method, "psf": None if psf is None else psf.name, "warnings": problems}
+           "method": method, "psf": None if psf is None else psf.name, "lens_light": a.lens_light,
+           "warnings": problems}
     for p in problems:
         warn("scan", p)
     if a.plot:
@@ -100,6 +107,8 @@ def cmd_scan(a):
         print(f"best theta_E = {best.theta_e:.6f} -{best.err_minus:.6f} +{best.err_plus:.6f} arcsec "
               f"(curvature sigma {best.sigma_laplace:.6f}); chi2 = {best.chi2:.1f}, dof = {best.dof}, "
               f"chi2/dof = {best.reduced_chi2:.4f}" + ("  [AT THE GRID EDGE]" if best.at_edge else ""))
+        if flux is not None:
+            print(f"lens light: {flux:.1f} +- {flux_err:.1f} photons (theta_E's error included)")
 
 
 # --------------------------------------------------------------------------- mc
@@ -233,6 +242,9 @@ def add_parsers(sub, fmt):
     s.add_argument("--variance", choices=("data", "model"), default="data",
                    help="VARIANCE = raw counts (data, the paper) or expected counts (model) (default: %(default)s)")
     add_psf_args(s, presets=True)
+    s.add_argument("--lens-flux", type=nonneg_float, default=0.0,
+                   help="photons from the lens itself: a point source at the lens, through the PSF "
+                        "(default: %(default)s, a dark lens)")
     s.add_argument("--out", required=True, help="output FITS path")
     s.set_defaults(func=cmd_simulate)
 
@@ -244,6 +256,9 @@ def add_parsers(sub, fmt):
                    help="theta_E grid: LO, HI [arcsec] and the number of points N (an integer >= 2)")
     add_basis_args(s)
     add_psf_args(s)
+    s.add_argument("--lens-light", choices=("none", "point"), default="none",
+                   help="the lens's own light in the model: none, or a point source at the lens (PSF-shaped), "
+                        "its flux marginalised with the coefficients and reported in photons (default: %(default)s)")
     s.add_argument("--json", action="store_true", help="JSON on stdout (NaN written as null)")
     s.add_argument("--plot", default=None, help="write the chi^2 curve to this PNG (default: no plot)")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")

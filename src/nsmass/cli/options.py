@@ -166,7 +166,8 @@ def sim_config(a):
     r_c = 2 * a.pixscale if a.r_c is None else a.r_c
     return SimulationConfig(theta_e=a.theta_e, lens_pix=tuple(a.lens_pix), grid=grid,
                             source=SourceProfile(a.profile, r_e=a.r_e, r_c=r_c, n=a.sersic_n, q=a.axis_ratio),
-                            photons=a.photons, sky_ratio=a.sky_ratio, supersample=a.supersample)
+                            photons=a.photons, sky_ratio=a.sky_ratio, supersample=a.supersample,
+                            lens_flux=getattr(a, "lens_flux", 0.0))
 
 
 def add_sampler_args(p, seed_help="random seed, 0 to 2^32-1"):

@@ -115,10 +115,15 @@ def _fast_core(basis):
     return jax.jit(lambda t, terms, zx, zy, prior: expansion_marginal(terms, t, zx, zy, basis, prior))
 
 
+LENS_LIGHT = (None, "point")
+
+
 @lru_cache(maxsize=32)
-def _direct_core(grid, basis, zx, zy, instrument):
-    """Jitted ``(theta_E, d, w, prior) -> MarginalResult`` of the dense path for one
-    geometry (an instrument, when given, maps sub-pixel sky samples to pixels)."""
+def _direct_design(grid, basis, zx, zy, instrument, lens_light):
+    """``theta_E -> L`` (N_pix, K [+1]): the dense model design for one geometry.  An
+    instrument, when given, maps sub-pixel sky samples to pixels; ``lens_light="point"``
+    appends the image of a unit-flux point source at the lens (its amplitude is the
+    lens's flux in photons)."""
     if instrument is None:
         x, y = (jnp.asarray(v.ravel()) for v in grid.coordinates())
 
@@ -132,6 +137,18 @@ def _direct_core(grid, basis, zx, zy, instrument):
             Ls = lensed_design(xs, ys, basis, zx, zy, t)
             return instrument.apply(Ls.T.reshape(basis.size, h, w_)).reshape(basis.size, -1).T
 
+    if lens_light is None:
+        return jax.jit(design)
+    from ..model.instrument import Instrument
+
+    point = (instrument or Instrument(grid)).point_source(zx, zy).reshape(-1, 1)
+    return jax.jit(lambda t: jnp.concatenate([design(t), point.astype(jnp.result_type(float))], axis=1))
+
+
+@lru_cache(maxsize=32)
+def _direct_core(grid, basis, zx, zy, instrument, lens_light=None):
+    """Jitted ``(theta_E, d, w, prior) -> MarginalResult`` of the dense path."""
+    design = _direct_design(grid, basis, zx, zy, instrument, lens_light)
     return jax.jit(lambda t, d, w, prior: marginal_likelihood(design(t), d, w, prior))
 
 
@@ -185,9 +202,16 @@ class LensLikelihood:
     """
 
     def __init__(self, data, basis, lens_pix, *, prior_sigma=None, method="fast", theta_e_max=0.02,
-                 order=DEFAULT_ORDER, eps_max=DEFAULT_EPS, budget=None, instrument=None):
+                 order=DEFAULT_ORDER, eps_max=DEFAULT_EPS, budget=None, instrument=None, lens_light=None):
         if method not in METHODS:
             raise InputError(f"method must be one of {METHODS}, got {method!r}")
+        lens_light = None if lens_light in (None, "none") else lens_light
+        if lens_light not in LENS_LIGHT:
+            raise InputError(f"lens light must be 'none' or 'point', got {lens_light!r}")
+        if lens_light is not None and method == "fast":
+            raise InputError("the fast likelihood path does not model the lens's own light yet: "
+                             "use the direct path (method='direct', --method direct)")
+        self.lens_light = lens_light
         if not isinstance(basis, ShapeletBasis):
             raise InputError("basis must be a nsmass.model.ShapeletBasis")
         self.data = data
@@ -196,11 +220,14 @@ class LensLikelihood:
         self.lens_pix = validate_lens(self.grid, lens_pix)
         self.zx, self.zy = self.grid.pix_to_arcsec(*self.lens_pix)
         self.prior = prior_precision(prior_sigma, basis)
+        if self.prior is not None and lens_light is not None:  # a flat prior on the lens's flux
+            self.prior = jnp.concatenate([self.prior, jnp.zeros(1)])
         self.method = method
         self.instrument = _instrument(instrument, data, method)
         self.order = int(order)
         self.eps_max = float(eps_max)
-        self.dof = data.n_good - (basis.size + 1)
+        self.n_linear = basis.size + (lens_light is not None)
+        self.dof = data.n_good - (self.n_linear + 1)
         self._budget = budget
         self._require(theta_e_max)
         if self.dof <= 0:
@@ -229,7 +256,7 @@ class LensLikelihood:
         d, w = self._d.ravel(), self._w.ravel()
         if self.method == "direct":
             # data enter as arguments: likelihoods of the same geometry share one compiled program
-            self._core = _direct_core(self.grid, basis, zx, zy, self.instrument)
+            self._core = _direct_core(self.grid, basis, zx, zy, self.instrument, self.lens_light)
             self._args = (d, w, prior)
         else:
             r = near_radius(self.theta_e_max, basis.beta, basis.n_max, self.eps_max, pixscale=self.grid.pixscale)
@@ -276,6 +303,43 @@ class LensLikelihood:
         r = self._fn(jnp.asarray(t))
         self._check(r.rcond)
         return r
+
+    def amplitudes(self, theta_e):
+        """Best-fit linear amplitudes at ``theta_E`` and their covariance (conditional on
+        theta_E): ``(a_hat (K[+1],), C (K[+1], K[+1]))``; with lens light the last entry
+        is the lens's flux [photons].  One dense evaluation, on either path."""
+        t = float(self._check_theta(theta_e)[0])
+        require_memory(likelihood_bytes(self.grid, self.basis, "direct")
+                       + (0 if self.instrument is None else self.basis.size * self.instrument.bytes_per_column()),
+                       f"the dense design of {self.n_linear} amplitudes on {self.grid.npix} pixels",
+                       "lower n_max or fit a smaller field", self._budget)
+        L = _direct_design(self.grid, self.basis, self.zx, self.zy, self.instrument, self.lens_light)(jnp.asarray(t))
+        L = np.asarray(L)
+        w, d = np.asarray(self._w).ravel(), np.asarray(self._d).ravel()
+        A = L.T @ (L * w[:, None])
+        if self.prior is not None:
+            A = A + np.diag(np.asarray(self.prior))
+        sc = 1.0 / np.sqrt(np.where(np.diag(A) > 0, np.diag(A), 1.0))
+        C = np.linalg.inv(A * sc[:, None] * sc[None, :]) * sc[:, None] * sc[None, :]
+        return C @ (L.T @ (w * d)), C
+
+    def lens_flux(self, theta_e, sigma_theta=None):
+        """``(flux, error)`` of the lens's own light [photons] at ``theta_E``, the shapelet
+        coefficients marginalised; needs ``lens_light="point"``.
+
+        The error is the conditional one ``sqrt(C_FF)``, plus, given the theta_E error
+        ``sigma_theta``, the part that theta_E's uncertainty carries into the flux
+        (``(dF/dtheta_E)^2 sigma_theta^2``, the slope by central differences): the
+        Gaussian marginal of the joint (theta_E, flux) posterior."""
+        if self.lens_light is None:
+            raise InputError("this likelihood has no lens light: build it with lens_light='point'")
+        a, C = self.amplitudes(theta_e)
+        var = float(C[-1, -1])
+        if sigma_theta is not None and math.isfinite(sigma_theta) and sigma_theta > 0:
+            h = min(0.5 * sigma_theta, 0.5 * theta_e)
+            slope = (self.amplitudes(theta_e + h)[0][-1] - self.amplitudes(theta_e - h)[0][-1]) / (2 * h)
+            var += float(slope) ** 2 * sigma_theta**2
+        return float(a[-1]), math.sqrt(var)
 
     def scan(self, thetas, progress=False, chunk=16):
         """``(neg2lnl, chi2)`` arrays over a theta_E grid (in chunks of ``chunk`` points,

@@ -68,12 +68,14 @@ class MarginalResult(NamedTuple):
 def solve_normal(A, P, dWd, prior_precision=None):
     """Marginal likelihood from the normal equations ``A = L^T W L``, ``P = L^T W d``.
 
-    ``prior_precision``: None (flat prior) or the diagonal of ``Lambda`` (shape (K,)).
+    ``prior_precision``: None (flat prior) or the diagonal of ``Lambda`` (shape (K,));
+    zero entries are flat priors on those amplitudes.
     """
     if prior_precision is not None:
         lam = jnp.broadcast_to(jnp.asarray(prior_precision, A.dtype), P.shape)
         A = A + jnp.diag(lam)
-        prior_logdet = jnp.sum(jnp.log(lam))
+        # a zero precision is a flat prior on that amplitude (e.g. the lens's own light)
+        prior_logdet = jnp.sum(jnp.log(jnp.where(lam > 0, lam, 1.0)))
     else:
         prior_logdet = 0.0
     diag = jnp.diagonal(A)

@@ -43,6 +43,14 @@ def _fft_size(n):
         m += 1
 
 
+def _box_weights(x0, centres, pixscale):
+    """1-D pixel response to a point at ``x0``: 1 in the pixel holding it, 1/2 in each of
+    two pixels sharing an edge on which it lies."""
+    d = np.abs(np.asarray(centres) - x0) - 0.5 * pixscale
+    edge = np.abs(d) <= 1e-9 * pixscale
+    return np.where(edge, 0.5, np.where(d < 0, 1.0, 0.0))
+
+
 @dataclass(frozen=True, eq=False)
 class Instrument:
     """Forward operator of one exposure's optics and detector on ``grid``.
@@ -151,6 +159,35 @@ class Instrument:
         if p:
             v = v[..., p:-p, p:-p]
         return v
+
+    def point_source(self, x0, y0):
+        """Detector image ``(ny, nx)`` of a unit-flux point source at ``(x0, y0)`` arcsec
+        (e.g. the lens's own light): the fraction of its photons in each pixel.
+
+        With a PSF, the PSF shifted to the source by the Fourier shift theorem on the
+        PSF-cell grid (exact for a band-limited optical PSF, which a diffraction-limited one
+        is), then the pixel response; without one, all the flux in the pixel that holds
+        the point (shared equally on a pixel edge)."""
+        g = self.grid
+        if self.psf is None:
+            return jnp.asarray(np.outer(_box_weights(y0, g.axes()[1], g.pixscale),
+                                        _box_weights(x0, g.axes()[0], g.pixscale)))
+        kf, (fh, fw) = self._kernel_fft
+        p, k = self.padded, self._k
+        cell = g.pixscale / k
+        xa, ya = p.axes()
+        # continuous cell index of the source on the padded PSF-cell grid
+        i0 = (x0 - (xa[0] - 0.5 * g.pixscale)) / cell - 0.5
+        j0 = (y0 - (ya[0] - 0.5 * g.pixscale)) / cell - 0.5
+        u = np.fft.fftfreq(fh)[:, None]
+        v = np.fft.rfftfreq(fw)[None, :]
+        shift = jnp.asarray(np.exp(-2j * np.pi * (u * j0 + v * i0)))
+        h, w = p.ny * k, p.nx * k
+        c = self.psf.half
+        img = jnp.fft.irfft2(kf * shift, s=(fh, fw))[c:c + h, c:c + w]
+        img = self._block_mean(img, k) * (k * k)  # cells -> pixels, flux conserved
+        q = self.pad
+        return img[q:-q, q:-q] if q else img
 
     def bytes_per_column(self):
         """Bytes of one design column through the operator (samples + FFT buffers)."""

@@ -70,6 +70,7 @@ class SimulationConfig:
     photons: float = 3.5e6  # galaxy photons in the field (unlensed)
     sky_ratio: float = 12.5  # sky photons / galaxy photons in the field
     supersample: int = 1
+    lens_flux: float = 0.0  # photons from the lens itself (a point source at the lens)
 
     def __post_init__(self):
         if not (np.isfinite(self.theta_e) and self.theta_e > 0):
@@ -78,6 +79,8 @@ class SimulationConfig:
             raise InputError(f"photons must be finite and > 0, got {self.photons}")
         if not (np.isfinite(self.sky_ratio) and self.sky_ratio >= 0):
             raise InputError(f"sky ratio must be finite and >= 0, got {self.sky_ratio}")
+        if not (np.isfinite(self.lens_flux) and self.lens_flux >= 0):
+            raise InputError(f"lens flux must be finite and >= 0 photons, got {self.lens_flux}")
         if int(self.supersample) != self.supersample or self.supersample < 1:
             raise InputError(f"supersample must be an integer >= 1, got {self.supersample}")
         # the fit refuses a lens on a pixel centre (singular deflection): never write such a file
@@ -143,8 +146,47 @@ def _observed_counts(config, theta_e, psf):
     return img
 
 
+def _sub_index(x0, first_centre, step):
+    """Continuous index of ``x0`` on a grid of centres ``first_centre + i step``."""
+    return (x0 - first_centre) / step
+
+
+def _point_counts(config, psf):
+    """Independent image of a unit-flux point source at the lens: without a PSF, all of
+    it in the pixel that holds it (split over pixels sharing an edge it lies on); with
+    one, deposited bilinearly on the simulator's sub-pixel grid (padded by the PSF
+    radius), scipy-FFT-convolved with the optical PSF there, summed over each pixel."""
+    from scipy.signal import fftconvolve
+
+    g = config.grid
+    zx, zy = config.lens_arcsec
+    xs, ys = g.axes()
+    if psf is None:
+        def box(x0, c):
+            d = np.abs(c - x0) - 0.5 * g.pixscale
+            return np.where(np.abs(d) <= 1e-9 * g.pixscale, 0.5, (d < 0).astype(float))
+        return np.outer(box(zy, ys), box(zx, xs))
+    s = int(config.supersample)
+    kernel = _psf_at(psf, g.pixscale, s)
+    pad = int(np.ceil(kernel.radius / g.pixscale)) + 1
+    n_x, n_y = (g.nx + 2 * pad) * s, (g.ny + 2 * pad) * s
+    step = g.pixscale / s
+    fx = _sub_index(zx, xs[0] - (pad + 0.5) * g.pixscale + 0.5 * step, step)
+    fy = _sub_index(zy, ys[0] - (pad + 0.5) * g.pixscale + 0.5 * step, step)
+    i, j = int(np.floor(fx)), int(np.floor(fy))
+    tx, ty = fx - i, fy - j
+    img = np.zeros((n_y, n_x))
+    for dj, wy in ((0, 1 - ty), (1, ty)):
+        for di, wx in ((0, 1 - tx), (1, tx)):
+            img[j + dj, i + di] += wx * wy
+    img = fftconvolve(img, kernel.kernel, mode="same")
+    img = img.reshape(n_y // s, s, n_x // s, s).sum(axis=(1, 3))
+    return img[pad:-pad, pad:-pad]
+
+
 def mean_counts(config, theta_e=None, psf=None):
-    """Noise-free expected galaxy counts per pixel ``(ny, nx)`` (sky not included).
+    """Noise-free expected counts per pixel ``(ny, nx)``: the lensed galaxy plus
+    ``config.lens_flux`` photons of the lens's own light (sky not included).
 
     ``psf``: None (no PSF; ``config.supersample`` sub-pixels averaged per pixel), or an
     optical :class:`~nsmass.model.psf.PSF` / a preset ``scale -> PSF``: the image is then
@@ -159,12 +201,13 @@ def mean_counts(config, theta_e=None, psf=None):
     unlensed = config.source(jnp.asarray(x), jnp.asarray(y))
     if config.supersample > 1:
         unlensed = unlensed.mean(-1)
+    light = 0.0 if config.lens_flux == 0 else config.lens_flux * jnp.asarray(_point_counts(config, psf))
     if psf is not None:
-        return jnp.asarray(_observed_counts(config, theta_e, psf)) * (config.photons / jnp.sum(unlensed))
+        return jnp.asarray(_observed_counts(config, theta_e, psf)) * (config.photons / jnp.sum(unlensed)) + light
     lensed = lensed_brightness(jnp.asarray(x), jnp.asarray(y), config.source, zx, zy, theta_e)
     if config.supersample > 1:
         lensed = lensed.mean(-1)
-    return lensed * (config.photons / jnp.sum(unlensed))
+    return lensed * (config.photons / jnp.sum(unlensed)) + light
 
 
 class Observation(dict):
