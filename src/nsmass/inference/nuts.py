@@ -25,8 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
-from numpyro.infer import MCMC, NUTS, init_to_value
-from numpyro.infer.util import initialize_model
+from numpyro.infer import MCMC, NUTS
 
 from ..data import ImageData
 from ..errors import IllConditionedError, InputError
@@ -167,17 +166,34 @@ def _off_centre(spec, tol=1e-3):
     return x, y
 
 
-def find_map(model_fn, model_kwargs, init, *, max_iter=30, rng_seed=0):
+def _compiled_model(model_fn, model_kwargs):
+    """Jitted potential (unconstrained dict -> energy), its unconstrain and constrain maps.
+
+    numpyro's ``initialize_model`` traces the model op by op outside jit -- on this machine
+    some 200-250 small XLA compilations (~8 s) per model and shape, paid once by the MAP and
+    again by NUTS's own initialisation.  These three compiled programs replace it; NUTS
+    then samples the potential directly and ``postprocess_fn`` maps its draws back."""
+    from numpyro.infer.util import constrain_fn, potential_energy, unconstrain_fn
+
+    pot = jax.jit(lambda z: potential_energy(model_fn, (), model_kwargs, z))
+    unconstrain = jax.jit(lambda v: unconstrain_fn(model_fn, (), model_kwargs, v))
+    constrain = jax.jit(lambda z: constrain_fn(model_fn, (), model_kwargs, z, return_deterministic=True))
+    return pot, unconstrain, constrain
+
+
+def find_map(model_fn, model_kwargs, init, *, max_iter=30):
     """Damped-Newton MAP in numpyro's unconstrained space.
 
-    Returns ``(z_map dict, hessian (D, D), site_order, potential_fn)``; raises
-    :class:`~nsmass.errors.IllConditionedError` if the Hessian is not positive definite at the end.
+    Returns ``(z_map dict, hessian (D, D), site_order, potential_fn, constrain_fn)``;
+    raises :class:`~nsmass.errors.IllConditionedError` if the Hessian is not positive
+    definite at the end.  The potential, its gradient and Hessian are compiled once; the
+    Newton arithmetic is numpy (no per-operation compilation).
     """
-    info = initialize_model(jax.random.PRNGKey(rng_seed), model_fn, model_kwargs=model_kwargs,
-                            init_strategy=init_to_value(values=init))
-    z0 = info.param_info.z
+    from scipy.linalg import cho_solve
+
+    pot, unconstrain, constrain = _compiled_model(model_fn, model_kwargs)
+    z0 = unconstrain({k: jnp.asarray(v) for k, v in init.items()})
     q0, unravel = ravel_pytree(z0)
-    pot = info.potential_fn
 
     def u(q):
         return pot(unravel(q))
@@ -185,39 +201,46 @@ def find_map(model_fn, model_kwargs, init, *, max_iter=30, rng_seed=0):
     u_j = jax.jit(u)
     vg = jax.jit(jax.value_and_grad(u))
     hess = jax.jit(jax.hessian(u))
-    q = q0
-    f, g = vg(q)
-    if not np.isfinite(float(f)):
-        raise InputError("the starting point has zero posterior density: check the priors against the data")
+
+    def value_grad(q):
+        f, g = vg(jnp.asarray(q))
+        return float(f), np.asarray(g)
 
     def factor(q):
-        c = jnp.linalg.cholesky(hess(q))
-        return c if bool(jnp.all(jnp.isfinite(c))) else None
+        H = np.asarray(hess(jnp.asarray(q)))
+        try:
+            return np.linalg.cholesky(0.5 * (H + H.T))
+        except np.linalg.LinAlgError:
+            return None
 
+    q = np.asarray(q0)
+    f, g = value_grad(q)
+    if not np.isfinite(f):
+        raise InputError("the starting point has zero posterior density: check the priors against the data")
     # Chord Newton: the posterior is close to Gaussian, so one Hessian factor serves
     # several steps; it is refreshed after a damped step and checked at the end.
     c = factor(q)
     for it in range(max_iter):
         if c is not None:
-            step = -jax.scipy.linalg.cho_solve((c, True), g)
+            step = -cho_solve((c, True), g)
         else:  # not convex here: a short gradient step
-            step = -g / (jnp.linalg.norm(g) + 1e-30) * 1e-2
-        decrement = float(-jnp.dot(g, step))
+            step = -g / (np.linalg.norm(g) + 1e-30) * 1e-2
+        decrement = float(-g @ step)
         if c is not None and decrement < 1e-6:  # within ~1e-3 sd of the optimum
             break
         t = 1.0
         for _ in range(30):
-            f_new = float(u_j(q + t * step))
-            if np.isfinite(f_new) and f_new <= float(f) - 1e-4 * t * max(decrement, 0.0):
+            f_new = float(u_j(jnp.asarray(q + t * step)))
+            if np.isfinite(f_new) and f_new <= f - 1e-4 * t * max(decrement, 0.0):
                 break
             t *= 0.5
         else:
             break
         q = q + t * step
-        f, g = vg(q)
+        f, g = value_grad(q)
         if c is None or t < 0.5:
             c = factor(q)
-    H = np.asarray(hess(q))
+    H = np.asarray(hess(jnp.asarray(q)))
     H = 0.5 * (H + H.T)
     evals = np.linalg.eigvalsh(H)
     if not (np.all(np.isfinite(evals)) and evals.min() > 0):
@@ -225,13 +248,7 @@ def find_map(model_fn, model_kwargs, init, *, max_iter=30, rng_seed=0):
             f"the posterior Hessian at the MAP is not positive definite (smallest eigenvalue {evals.min():.3g}): "
             "a parameter is unconstrained by data and prior")
     order = sorted(z0)
-    return unravel(q), H, order, pot
-
-
-def _constrained(model_fn, model_kwargs, z):
-    from numpyro.infer.util import constrain_fn
-
-    return constrain_fn(model_fn, (), model_kwargs, z)
+    return unravel(jnp.asarray(q)), H, order, pot, constrain
 
 
 def sample_posterior(spec, counts, *, model="full", config=SamplerConfig(), variance=None):
@@ -256,8 +273,8 @@ def sample_posterior(spec, counts, *, model="full", config=SamplerConfig(), vari
     t0 = time.perf_counter()
     init, fit = initial_values(spec, counts, variance, model)
     model_fn, kwargs, lk = _model_and_kwargs(spec, counts, model, variance, fit)
-    z_map, H, order, _ = find_map(model_fn, kwargs, init)
-    map_values = {k: np.asarray(v) for k, v in _constrained(model_fn, kwargs, z_map).items()}
+    z_map, H, order, pot, constrain = find_map(model_fn, kwargs, init)
+    map_values = {k: np.asarray(v) for k, v in constrain(z_map).items()}
     notes = []
     if "lens_x" in map_values and not spec.lens.fixed:
         if spec.grid.distance_to_nearest_centre(float(map_values["lens_x"]), float(map_values["lens_y"])) < 1e-3:
@@ -266,33 +283,33 @@ def sample_posterior(spec, counts, *, model="full", config=SamplerConfig(), vari
     cov = None
     # few non-linear parameters and a Cholesky inside: forward mode is ~1.5x cheaper
     fwd = model == "collapsed"
+    common = dict(potential_fn=pot, target_accept_prob=config.target_accept, max_tree_depth=config.max_tree_depth,
+                  forward_mode_differentiation=fwd)
     if config.mass_matrix == "laplace":
         cov = np.linalg.inv(H)
         cov = 0.5 * (cov + cov.T)
-        kernel = NUTS(model_fn, dense_mass=True, inverse_mass_matrix=jnp.asarray(cov), adapt_mass_matrix=False,
-                      target_accept_prob=config.target_accept, max_tree_depth=config.max_tree_depth,
-                      forward_mode_differentiation=fwd,
-                      init_strategy=init_to_value(values=_to_values(model_fn, kwargs, z_map)))
+        kernel = NUTS(dense_mass=True, inverse_mass_matrix=jnp.asarray(cov), adapt_mass_matrix=False, **common)
     else:
-        kernel = NUTS(model_fn, dense_mass=config.mass_matrix == "dense", target_accept_prob=config.target_accept,
-                      max_tree_depth=config.max_tree_depth, forward_mode_differentiation=fwd,
-                      init_strategy=init_to_value(values=_to_values(model_fn, kwargs, z_map)))
+        kernel = NUTS(dense_mass=config.mass_matrix == "dense", **common)
     chain_method = "sequential"
+    # NUTS samples the compiled potential; postprocess_fn maps its draws to the model's sites
     mcmc = MCMC(kernel, num_warmup=config.warmup, num_samples=config.samples, num_chains=config.chains,
-                chain_method=chain_method, progress_bar=config.progress)
+                chain_method=chain_method, progress_bar=config.progress, postprocess_fn=constrain)
     key = jax.random.PRNGKey(config.seed)
+    n = config.chains
+    start = z_map if n == 1 else jax.tree.map(lambda v: jnp.broadcast_to(v, (n,) + jnp.shape(v)), z_map)
     t1 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message="There are not enough devices")
         if config.warmup > 0:
-            mcmc.warmup(key, extra_fields=("num_steps",), collect_warmup=True, **kwargs)
+            mcmc.warmup(key, init_params=start, extra_fields=("num_steps",), collect_warmup=True)
             n_warm = np.asarray(mcmc.get_extra_fields(group_by_chain=True)["num_steps"]).reshape(config.chains, -1).sum(1)
             t2 = time.perf_counter()
-            mcmc.run(mcmc.post_warmup_state.rng_key, extra_fields=EXTRA_FIELDS, **kwargs)
+            mcmc.run(mcmc.post_warmup_state.rng_key, extra_fields=EXTRA_FIELDS)
         else:
             n_warm = np.zeros(config.chains)
             t2 = time.perf_counter()
-            mcmc.run(key, extra_fields=EXTRA_FIELDS, **kwargs)
+            mcmc.run(key, init_params=start, extra_fields=EXTRA_FIELDS)
     t3 = time.perf_counter()
     wall.update(warmup_s=t2 - t1, sampling_s=t3 - t2)
     if lk is not None and lk.theta_max < strength_range(spec):
@@ -302,9 +319,3 @@ def sample_posterior(spec, counts, *, model="full", config=SamplerConfig(), vari
                          "(best fit + 12 sigma): the analytic fit and the posterior disagree; rerun with --model full")
     n_samp = np.asarray(mcmc.get_extra_fields(group_by_chain=True)["num_steps"]).reshape(config.chains, -1).sum(1)
     return SampleResult(mcmc, model, spec, counts, config, map_values, cov, order, n_warm, n_samp, wall, lk, notes)
-
-
-def _to_values(model_fn, kwargs, z_map):
-    """Constrained values of the sampled sites at the MAP (for ``init_to_value``)."""
-    vals = _constrained(model_fn, kwargs, z_map)
-    return {k: vals[k] for k in z_map}
