@@ -87,16 +87,21 @@ def near_pixels(grid, zx, zy, r_near):
     return np.flatnonzero(r < r_near)
 
 
-def _pair_factors(f, order):
-    """E_p[n, m, i] = sum_{a+a'=p} f[a, n, i] f[a', m, i] / (a! a'!), p = 0..order."""
-    out = []
-    for p in range(order + 1):
-        acc = 0.0
-        for a in range(p + 1):
-            c = 1.0 / (factorial(a) * factorial(p - a))
-            acc = acc + c * f[a][:, None, :] * f[p - a][None, :, :]
-        out.append(acc)
-    return jnp.stack(out)
+def _order_pairs(order):
+    """Static index pairs ``(a, b)`` with ``a + b <= order``, their sums and the
+    coefficients ``1 / (a! b!)`` (one vectorised product instead of a Python double loop:
+    a small XLA program that compiles in a fraction of the time)."""
+    a, b = np.array([(i, j) for i in range(order + 1) for j in range(order + 1 - i)]).T
+    c = np.array([1.0 / (factorial(i) * factorial(j)) for i, j in zip(a, b)])
+    return a, b, a + b, c
+
+
+def _pair_factors(f, order, iu, ju):
+    """E_p[t, i] = sum_{a+a'=p} f[a, iu[t], i] f[a', ju[t], i] / (a! a'!), p = 0..order,
+    for the index pairs ``(iu, ju)``: shape ``(order+1, T, n_points)``."""
+    a, b, m, c = _order_pairs(order)
+    prod = f[a][:, iu, :] * f[b][:, ju, :] * jnp.asarray(c, f.dtype)[:, None, None]
+    return jax.ops.segment_sum(prod, jnp.asarray(m), num_segments=order + 1, indices_are_sorted=False)
 
 
 def _geometry(zx, zy, grid, basis, order, near_idx):
@@ -125,21 +130,20 @@ def normal_series(w, zx, zy, *, grid, basis, order, near_idx):
     pos = np.zeros((nm + 1, nm + 1), dtype=int)
     pos[iu, ju] = np.arange(iu.size)
     pos[ju, iu] = np.arange(iu.size)
-    Ex = _pair_factors(fx, order)[:, iu, ju, :]  # (M+1, T, nx)
-    Ey = _pair_factors(fy, order)[:, iu, ju, :]  # (M+1, T, ny)
+    Ex = _pair_factors(fx, order, iu, ju)  # (M+1, T, nx)
+    Ey = _pair_factors(fy, order, iu, ju)  # (M+1, T, ny)
     wf = jnp.where(far, w, 0.0)
     n1, n2 = basis.indices
     g1 = pos[n1[:, None], n1[None, :]]
     g2 = pos[n2[:, None], n2[None, :]]
-    Hs = []
-    for m in range(order + 1):
-        G = 0.0
-        for p in range(m + 1):
-            q = m - p
-            Wpq = wf * vx**p * vy**q  # (ny, nx)
-            G = G + Ex[p] @ (Wpq.T @ Ey[q].T)  # (T, nx) @ (nx, T)
-        Hs.append((-1.0) ** m * G[g1, g2])
-    return jnp.stack(Hs)
+    p, q, m, _ = _order_pairs(order)
+    # all (p, q) with p + q <= M at once: W vx^p vy^q contracted with Ex_p and Ey_q
+    Wpq = wf[None] * vx[None] ** p[:, None, None] * vy[None] ** q[:, None, None]  # (pairs, ny, nx)
+    tmp = jnp.einsum("kyx,kuy->kxu", Wpq, Ey[q])  # (pairs, nx, T)
+    G = jnp.einsum("ktx,kxu->ktu", Ex[p], tmp)  # (pairs, T, T)
+    G = jax.ops.segment_sum(G, jnp.asarray(m), num_segments=order + 1)
+    sign = jnp.asarray((-1.0) ** np.arange(order + 1), G.dtype)[:, None, None]
+    return sign * G[:, g1, g2]
 
 
 def projection_series(d, w, zx, zy, *, grid, basis, order, near_idx):
@@ -147,15 +151,13 @@ def projection_series(d, w, zx, zy, *, grid, basis, order, near_idx):
     fx, fy, vx, vy, far = _geometry(zx, zy, grid, basis, order, near_idx)
     wd = jnp.where(far, w * d, 0.0)
     n1, n2 = basis.indices
-    Ps = []
-    for m in range(order + 1):
-        Pm = 0.0
-        for p in range(m + 1):
-            q = m - p
-            cpq = 1.0 / (factorial(p) * factorial(q))
-            Pm = Pm + cpq * jnp.einsum("ai,ji,bj->ab", fx[p], wd * vx**p * vy**q, fy[q])
-        Ps.append((-1.0) ** m * Pm[n1, n2])
-    return jnp.stack(Ps)
+    p, q, m, c = _order_pairs(order)
+    Wpq = wd[None] * vx[None] ** p[:, None, None] * vy[None] ** q[:, None, None]  # (pairs, ny, nx)
+    tmp = jnp.einsum("kji,kbj->kib", Wpq, fy[q])  # (pairs, nx, n+1)
+    Pp = jnp.einsum("kai,kib->kab", fx[p], tmp) * jnp.asarray(c, wd.dtype)[:, None, None]
+    Pm = jax.ops.segment_sum(Pp, jnp.asarray(m), num_segments=order + 1)
+    sign = jnp.asarray((-1.0) ** np.arange(order + 1), Pm.dtype)[:, None]
+    return sign * Pm[:, n1, n2]
 
 
 def assemble_terms(H, d, w, zx, zy, *, grid, basis, order, near_idx, theta_max):
