@@ -102,3 +102,31 @@ def test_bad_lens_light_is_refused(telescope_image, capsys, argv, needle):
 def test_negative_lens_flux_is_refused(tmp_path, capsys):
     rc = main(SIM + ["--lens-flux", "-5", "--out", str(tmp_path / "x.fits")])
     assert rc == 2 and "lens-flux" in capsys.readouterr().err
+
+
+MC = ["mc", "--theta-e", "0.008", "--npix", "21", "--photons", "3e6", "--nmax", "6", "--beta", "0.02",
+      "--psf-preset", "airy", "--bracket", "0.003", "0.013", "--batch", "4", "--no-progress"]
+
+
+def test_mc_with_a_psf_is_unbiased_and_its_scatter_is_the_fit_error(telescope_image, tmp_path, capsys):
+    """A campaign through the 30-m J-band PSF (images by the simulator's own route, fits by
+    the PSF-aware direct path): the MC scatter against the curvature error of one fit of
+    the same configuration (the independent number), and no bias."""
+    from nsmass.inference.fit import LensLikelihood
+    from nsmass.model.shapelets import ShapeletBasis
+
+    ck = tmp_path / "mc.npz"
+    capsys.readouterr()
+    assert main(MC + ["--realizations", "12", "--json", "--checkpoint", str(ck)]) == 0
+    cap = capsys.readouterr()
+    out = json.loads(cap.out)
+    assert out["method"] == "direct" and out["psf"].startswith("airy") and "using the direct path" in cap.err
+    data = read_fits(telescope_image)
+    sigma = LensLikelihood(data, ShapeletBasis(0.02, 6), (2.5, -2.5), method="direct").best_fit(
+        0.003, 0.013, n_grid=8).sigma_laplace
+    print(f"mc with PSF: median {out['median']:.5f}, std {out['std']:.5f}; one fit's sigma {sigma:.5f}")
+    assert abs(out["bias_standard_errors"]) < 3
+    assert out["std"] == pytest.approx(sigma, rel=0.5)  # 12 realisations: the std is known to ~20 %
+    # the checkpoint knows its PSF: another wavelength is another campaign
+    assert main(MC + ["--realizations", "12", "--checkpoint", str(ck), "--psf-wavelength", "2.2"]) == 2
+    assert "different campaign" in capsys.readouterr().err

@@ -69,3 +69,17 @@ def test_pairs_without_out_writes_no_file(tmp_path, capsys, monkeypatch):
     assert main(["pairs", "--galaxies", str(gal), "--psrcat", str(DATA / "mini_psrcat.db"), "--ra-col", "RA",
                  "--dec-col", "DEC"]) == 0
     assert not (tmp_path / "pairs.ecsv").exists()
+
+
+def test_forecast_with_the_telescope_psf_is_less_precise(capsys):
+    """Same photons, same seeds: the 30-m J-band Airy PSF (lambda/D = 8.6 mas ~ theta_E)
+    doubles the theta_E scatter (measured 0.24 % -> 0.48 % at theta_E = 0.008")."""
+    args = ["forecast", "--mag-j", "18", "--hours", "2", "--box", "0.084", "--nmax", "6", "--beta", "0.02",
+            "--theta-e", "0.008", "--realizations", "12", "--json", "--no-progress"]
+    assert main(args) == 0
+    plain = json.loads(capsys.readouterr().out)
+    assert main(args + ["--psf-preset", "airy"]) == 0
+    psf = json.loads(capsys.readouterr().out)
+    assert plain["psf"] is None and plain["method"] == "fast"
+    assert psf["psf"].startswith("airy") and psf["method"] == "direct"
+    assert psf["theta_rel_err"] > 1.4 * plain["theta_rel_err"]

@@ -21,22 +21,30 @@ class Interrupted(NsmassError):
 
 
 # --------------------------------------------------------------------------- simulate
-def cmd_simulate(a):
-    from ..io import write_fits
-    from ..model.simulate import simulate
-
-    check_output_file(a.out)
-    cfg = sim_config(a)
+def telescope(a, cfg):
+    """``(config, fit PSF, simulator PSF)`` from the PSF flags: a preset is rendered by the
+    simulator at its own sub-pixel scale (ray tracing on >= 5x5 sub-pixels) and handed to
+    the fit at pixscale/--psf-oversample; a file PSF is simulated at its own sampling."""
     fit_psf = psf_from_args(a, cfg.grid.pixscale)
-    sim_psf = psf_preset(a) or fit_psf  # a preset is rendered at the simulator's own sub-pixel scale
-    if psf_preset(a) is not None and cfg.supersample == 1:
-        cfg = replace(cfg, supersample=5)  # ray tracing on >= 5x5 sub-pixels under a PSF
-    elif fit_psf is not None and psf_preset(a) is None:  # a file PSF: simulate at its own sampling
+    preset = psf_preset(a)
+    sim_psf = preset or fit_psf
+    if preset is not None and cfg.supersample == 1:
+        cfg = replace(cfg, supersample=5)
+    elif fit_psf is not None and preset is None:
         cfg = replace(cfg, supersample=fit_psf.oversampling(cfg.grid.pixscale))
     if fit_psf is not None:
         from ..model.instrument import Instrument
 
         Instrument(cfg.grid, fit_psf)  # refuses a PSF the image cannot represent, before simulating
+    return cfg, fit_psf, sim_psf
+
+
+def cmd_simulate(a):
+    from ..io import write_fits
+    from ..model.simulate import simulate
+
+    check_output_file(a.out)
+    cfg, fit_psf, sim_psf = telescope(a, sim_config(a))
     obs = simulate(cfg, a.seed, variance=a.variance, psf=sim_psf)
     if a.variance == "data":
         n_zero = int(np.sum(np.asarray(obs["raw"]) <= 0))
@@ -152,11 +160,16 @@ def cmd_mc(a):
     from ..model.shapelets import ShapeletBasis
 
     check_output_file(a.checkpoint, "--checkpoint")
-    cfg = sim_config(a)
+    cfg, fit_psf, sim_psf = telescope(a, sim_config(a))
     beta = a.beta if a.beta is not None else basis(a, cfg.grid).beta
     lo, hi = a.bracket if a.bracket else (0.5 * cfg.theta_e, 1.5 * cfg.theta_e)
+    method = a.method
+    if fit_psf is not None and method == "fast":
+        warn("mc", f"PSF {fit_psf.name}: the fast path does not carry a PSF yet, using the direct path")
+        method = "direct"
     spec = CampaignSpec(sim=cfg, basis=ShapeletBasis(beta, a.nmax, a.basis), bracket=(lo, hi),
-                        variance=a.variance, method=a.method, seed=a.seed, prior_sigma=a.prior_sigma)
+                        variance=a.variance, method=method, seed=a.seed, prior_sigma=a.prior_sigma,
+                        psf=fit_psf, sim_psf=sim_psf)
     res = run_with_interrupt(lambda: run_campaign(spec, a.realizations, checkpoint=a.checkpoint, batch=a.batch,
                                                   progress=not a.no_progress), a.realizations, a.checkpoint)
     s = res.summary()
@@ -164,7 +177,8 @@ def cmd_mc(a):
     for w in warns:
         warn("mc", w)
     out = {**s, "best": res.best.tolist(), "theta_e_true": cfg.theta_e, "bracket": [lo, hi], **checks,
-           "variance": a.variance, "seed": a.seed, "warnings": warns}
+           "variance": a.variance, "seed": a.seed, "method": method,
+           "psf": None if fit_psf is None else fit_psf.name, "warnings": warns}
     if a.json:
         print_json(out)
     else:
@@ -276,6 +290,7 @@ def add_parsers(sub, fmt):
     s.add_argument("--checkpoint", default=None,
                    help="checkpoint .npz: resume a killed run without repeats (default: none)")
     s.add_argument("--batch", type=positive_int, default=8, help="realisations per compiled batch (default: %(default)s)")
+    add_psf_args(s, presets=True)
     s.add_argument("--json", action="store_true", help="JSON on stdout")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_mc)

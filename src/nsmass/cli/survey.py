@@ -7,8 +7,8 @@ import sys
 import numpy as np
 
 from ..errors import InputError
-from .options import (PAPER, check_output_file, finite_float, nonneg_float, positive_float, positive_int, print_json,
-                      seed_int, warn)
+from .options import (PAPER, add_psf_args, check_output_file, finite_float, nonneg_float, positive_float,
+                      positive_int, print_json, seed_int, warn)
 
 
 def _print_table(t, fmt=None):
@@ -139,7 +139,7 @@ def cmd_forecast(a):
     from ..model.shapelets import ShapeletBasis
     from ..model.simulate import SimulationConfig
     from ..survey.exptime import photons_in_time
-    from .fitting import campaign_checks, run_with_interrupt
+    from .fitting import campaign_checks, run_with_interrupt, telescope
 
     if a.distance_frac_err < 0:
         raise InputError(f"--distance-frac-err must be >= 0, got {a.distance_frac_err}")
@@ -149,9 +149,11 @@ def cmd_forecast(a):
     photons = photons_in_time(a.mag_j, a.hours * 3600, tel, box_arcsec=a.box)
     cfg = SimulationConfig(theta_e=a.theta_e, lens_pix=tuple(a.lens_pix), grid=PixelGrid(npix, npix, a.pixscale),
                            photons=photons, sky_ratio=ratio)
+    cfg, fit_psf, sim_psf = telescope(a, cfg)
     lo, hi = 0.5 * a.theta_e, 1.5 * a.theta_e
+    method = "fast" if fit_psf is None else "direct"  # the fast path carries no PSF yet
     spec = CampaignSpec(sim=cfg, basis=ShapeletBasis(a.beta, a.nmax), bracket=(lo, hi), variance="data",
-                        seed=a.seed)
+                        seed=a.seed, method=method, psf=fit_psf, sim_psf=sim_psf)
     res = run_with_interrupt(lambda: run_campaign(spec, a.realizations, progress=not a.no_progress, desc="forecast"),
                              a.realizations, None)
     s = res.summary()
@@ -162,7 +164,8 @@ def cmd_forecast(a):
         warn("forecast", w)
     out = {**s, "photons": photons, "sky_ratio": ratio, "hours": a.hours, "telescope": tel.name,
            "theta_e_true": a.theta_e, "frac_error": theta_rel, "theta_rel_err": theta_rel,
-           "distance_rel_err": a.distance_frac_err, "mass_rel_err": mass_rel, **checks, "warnings": warns}
+           "distance_rel_err": a.distance_frac_err, "mass_rel_err": mass_rel, **checks, "method": method,
+           "psf": None if fit_psf is None else fit_psf.name, "warnings": warns}
     if a.json:
         print_json(out)
     else:
@@ -231,6 +234,7 @@ def add_parsers(sub, fmt):
     s.add_argument("--nmax", type=positive_int, default=21, help="maximum shapelet order per axis " + PAPER)
     s.add_argument("--realizations", type=positive_int, default=100, help="noise realisations (default: %(default)s)")
     s.add_argument("--seed", type=seed_int, default=0, help="random seed (default: %(default)s)")
+    add_psf_args(s, presets=True)
     s.add_argument("--json", action="store_true", help="JSON on stdout")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_forecast)

@@ -85,6 +85,11 @@ class CampaignSpec:
     observed_seed: int = 1
     seed: int = 0
     prior_sigma: float = None  # Gaussian prior sd on every coefficient [count arcsec]; None = flat
+    # the telescope: ``psf`` (a nsmass.model.psf.PSF) is the fit's; the images are made with
+    # ``sim_psf`` (a preset ``scale -> PSF`` rendered at the simulator's own sub-pixel scale,
+    # or a PSF sampled there; default: ``psf``) by the simulator's independent route
+    psf: object = None
+    sim_psf: object = None
 
     def __post_init__(self):
         if self.variance not in ("data", "model"):
@@ -104,11 +109,40 @@ class CampaignSpec:
         for name in ("n_grid", "grid_points"):
             if int(getattr(self, name)) < 3:
                 raise InputError(f"{name} must be >= 3, got {getattr(self, name)}")
+        if self.psf is not None:
+            from ..model.instrument import Instrument
+            from ..model.psf import PSF
+
+            if not isinstance(self.psf, PSF):
+                raise InputError("the campaign's fit PSF must be a nsmass.model.psf.PSF")
+            if self.method != "direct":
+                raise InputError("the fast likelihood path does not carry a PSF yet: use method='direct' "
+                                 "(--method direct)")
+            Instrument(self.sim.grid, self.psf)  # refuses a PSF the image cannot represent
+
+    @property
+    def simulator_psf(self):
+        """What the simulator convolves with (None = no PSF)."""
+        return self.psf if self.sim_psf is None else self.sim_psf
+
+    def _psf_identity(self):
+        from ..model.psf import PSF
+
+        def ident(p):
+            if p is None:
+                return None
+            if not isinstance(p, PSF):  # a preset: identified by its rendering at the simulator's scale
+                p = p(self.sim.grid.pixscale / int(self.sim.supersample))
+            return {"name": p.name, "scale": p.scale, "kind": p.kind,
+                    "kernel_sha256": hashlib.sha256(np.ascontiguousarray(p.kernel).tobytes()).hexdigest()[:16]}
+
+        return ident(self.psf), ident(self.simulator_psf)
 
     def to_dict(self):
         d = asdict(self)
         d["bracket"] = list(self.bracket)
         d["sim"]["lens_pix"] = list(self.sim.lens_pix)
+        d["psf"], d["sim_psf"] = self._psf_identity()
         return d
 
     def digest(self):
@@ -124,7 +158,12 @@ def campaign_bytes(spec):
     grid, basis = spec.sim.grid, spec.basis
     sim = spec.sim.memory_bytes()
     if spec.method == "direct":
-        return sim + design_bytes(grid.npix, basis.size)
+        need = sim + design_bytes(grid.npix, basis.size)
+        if spec.psf is not None:
+            from ..model.instrument import Instrument
+
+            need += basis.size * Instrument(grid, spec.psf).bytes_per_column()
+        return need
     need = sim + likelihood_bytes(grid, basis, "fast", spec.bracket[1], spec.order, spec.eps_max)
     if spec.variance == "model":
         nn = near_count(grid, spec.bracket[1], basis, spec.eps_max)
@@ -184,7 +223,7 @@ def _make_batch_fn(spec):
     sim, basis = spec.sim, spec.basis
     grid = sim.grid
     zx, zy = sim.lens_arcsec
-    mu = mean_counts(sim)
+    mu = mean_counts(sim, psf=spec.simulator_psf)
     sky = sim.sky_per_pixel
     lo, hi = spec.bracket
     fixed_w = 1.0 / (mu + sky)
@@ -212,6 +251,14 @@ def _make_batch_fn(spec):
         def likelihood(d, w):
             terms = assemble_terms(normal_series(w, zx, zy, **kw), d, w, zx, zy, theta_max=hi, **kw)
             return lambda t: expansion_marginal(terms, t, zx, zy, basis, prior)
+    elif spec.psf is not None:
+        from ..model.instrument import Instrument
+        from .fit import _direct_design
+
+        design = _direct_design(grid, basis, zx, zy, Instrument(grid, spec.psf), None)
+
+        def likelihood(d, w):
+            return lambda t: marginal_likelihood(design(t), d.ravel(), w.ravel(), prior)
     else:
         x, y = grid.coordinates()
         x, y = jnp.asarray(x.ravel()), jnp.asarray(y.ravel())
