@@ -9,20 +9,44 @@ constant that depends on the shapelet normalisation convention.
 import numpy as np
 
 
-def lenstronomy_loglike_factory(image, sigma, pixscale, n_max, beta, lens_xy):
+def lenstronomy_loglike_factory(image, sigma, pixscale, n_max, beta, lens_xy, psf_kernel=None, supersampling=1,
+                                pad=0):
+    """``theta_E -> ln L`` of lenstronomy's source-marginalised linear fit.
+
+    With ``psf_kernel`` (sampled at ``pixscale / supersampling``): ``PSF('PIXEL')`` with that
+    ``point_source_supersampling_factor`` and supersampled convolution.  lenstronomy
+    convolves inside its data grid, so to let light from outside the box spill in as nsmass
+    does, the grid is padded by ``pad`` pixels (nsmass's ``Instrument.pad``) that the
+    likelihood mask excludes."""
     from lenstronomy.Data.imaging_data import ImageData
     from lenstronomy.Data.psf import PSF
     from lenstronomy.ImSim.image_linear_solve import ImageLinearFit
     from lenstronomy.LensModel.lens_model import LensModel
     from lenstronomy.LightModel.light_model import LightModel
 
+    image, sigma = np.asarray(image, float), np.asarray(sigma, float)
+    mask = np.ones(image.shape)
+    if pad:
+        image, sigma = np.pad(image, pad), np.pad(sigma, pad, constant_values=1.0)
+        mask = np.pad(mask, pad)
     ny, nx = image.shape
     cx, cy = (nx - 1) / 2, (ny - 1) / 2
-    data = ImageData(image_data=np.asarray(image), noise_map=np.asarray(sigma),
+    data = ImageData(image_data=image, noise_map=sigma,
                      transform_pix2angle=np.eye(2) * pixscale, ra_at_xy_0=-cx * pixscale, dec_at_xy_0=-cy * pixscale)
-    fit = ImageLinearFit(data, PSF(psf_type="NONE"), lens_model_class=LensModel(["POINT_MASS"]),
-                         source_model_class=LightModel(["SHAPELETS"]),
-                         kwargs_numerics={"supersampling_factor": 1, "supersampling_convolution": False})
+    if psf_kernel is None:
+        psf = PSF(psf_type="NONE")
+        numerics = {"supersampling_factor": int(supersampling), "supersampling_convolution": False}
+    else:
+        psf = PSF(psf_type="PIXEL", kernel_point_source=np.asarray(psf_kernel),
+                  point_source_supersampling_factor=int(supersampling))
+        # the whole kernel at the sub-pixel scale (lenstronomy's default convolves only the
+        # central 5 x 5 pixels there and the rest at the pixel scale)
+        size = int(np.ceil(np.shape(psf_kernel)[0] / supersampling))
+        numerics = {"supersampling_factor": int(supersampling), "supersampling_convolution": supersampling > 1,
+                    "supersampling_kernel_size": size + 1 - size % 2}
+    fit = ImageLinearFit(data, psf, lens_model_class=LensModel(["POINT_MASS"]),
+                         source_model_class=LightModel(["SHAPELETS"]), kwargs_numerics=numerics,
+                         likelihood_mask=mask)
     zx, zy = lens_xy
 
     def loglike(theta_e):

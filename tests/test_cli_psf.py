@@ -30,8 +30,7 @@ def test_simulated_image_carries_its_psf_and_scan_uses_it(telescope_image, capsy
                  "--nmax", "6", "--beta", "0.02", "--json", "--no-progress"]) == 0
     cap = capsys.readouterr()
     out = json.loads(cap.out)
-    assert out["method"] == "direct" and out["psf"].startswith("airy")
-    assert "using the direct path" in cap.err
+    assert out["method"] == "fast" and out["psf"].startswith("airy")  # the convolved far-field series
     assert abs(out["best"]["theta_e"] - 0.008) < 4 * out["best"]["sigma_laplace"]
 
 

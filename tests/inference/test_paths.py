@@ -145,3 +145,45 @@ def test_campaign_memory_estimate_counts_the_tables():
     # 96 Cholesky tables of 484^2 float64 alone are 180 MB
     assert campaign_bytes(paper) > 96 * 484**2 * 8
     assert campaign_bytes(CampaignSpec(bracket=(0.0025, 0.0075))) < campaign_bytes(paper)
+
+
+# ---------------------------------------------------------------- the convolved fast series
+def _airy(scale):
+    from nsmass.model.psf import PSF
+
+    return PSF.airy(30.0, 1.25, scale)
+
+
+@pytest.mark.parametrize("lens_pix, light, mask, prior", [
+    ((2.5, -2.5), None, False, None),
+    ((9.5, -9.5), "point", True, None),  # the corner: the window and the PSF leave the field
+    ((-6.5, 3.5), "point", False, 50.0),
+])
+def test_psf_fast_series_equals_the_psf_direct_path(lens_pix, light, mask, prior):
+    """The convolved far-field series + exact near window against the dense PSF-aware design
+    (the same instrument operator applied column by column): |Delta(-2 ln L)| <= 0.01."""
+    from nsmass.model.instrument import Instrument
+
+    data, _ = _data(lens_pix, mask=mask)
+    inst = Instrument(GRID, _airy(GRID.pixscale / 2))
+    ts = np.array([0.002, 0.005, 0.009, 0.012])
+    kw = dict(prior_sigma=prior, instrument=inst, lens_light=light)
+    fast = LensLikelihood(data, BASIS, lens_pix, theta_e_max=0.012, **kw)
+    direct = LensLikelihood(data, BASIS, lens_pix, method="direct", **kw)
+    f, cf = fast.scan(ts)
+    g, cg = direct.scan(ts)
+    np.testing.assert_allclose(f, g, rtol=0, atol=ATOL)
+    np.testing.assert_allclose(cf, cg, rtol=0, atol=ATOL)
+    # and the raw function refuses beyond its range (NaN), as the unconvolved series does
+    assert np.isnan(float(fast.neg2lnl_fn(jnp.asarray(0.012 * 1.5))))
+
+
+def test_psf_fast_series_reduces_to_the_pixel_series_without_a_psf():
+    """With no PSF (the instrument is the identity) the lens's light alone sends the fast
+    path through the convolved series: its -2 ln L equals the direct path with lens light."""
+    data, cfg = _data((2.5, -2.5))
+    ts = np.array([0.003, 0.006, 0.010])
+    lit = LensLikelihood(data, BASIS, cfg.lens_pix, theta_e_max=0.010, lens_light="point")
+    assert lit._through_instrument
+    np.testing.assert_allclose(lit.scan(ts)[0], LensLikelihood(data, BASIS, cfg.lens_pix, method="direct",
+                                                               lens_light="point").scan(ts)[0], rtol=0, atol=ATOL)

@@ -30,3 +30,26 @@ def test_theta_e_dependence_matches_lenstronomy():
     ts = [0.002, 0.006, 0.01]
     offsets = [-2 * ll(t) - float(lk.evaluate(t).neg2lnl) for t in ts]
     assert np.ptp(offsets) < 1e-6
+
+
+def test_psf_likelihood_matches_lenstronomy_with_the_same_kernel():
+    """The PSF-aware likelihood against lenstronomy's PSF('PIXEL') with the same 2-mas Airy
+    kernel, supersampled convolution at 2x2 (its whole kernel at the sub-pixel scale) and
+    its grid padded by nsmass's PSF radius under the likelihood mask: the direct path to
+    1e-6, the convolved fast series to its stated 0.01."""
+    from nsmass.model.instrument import Instrument
+    from nsmass.model.psf import PSF
+
+    cfg = SimulationConfig(theta_e=0.008, lens_pix=(2.5, -1.5), grid=PixelGrid(21, 21, 0.004), photons=3e6,
+                           supersample=6)
+    data = ImageData.from_observation(simulate(cfg, 3, psf=lambda s: PSF.airy(30.0, 1.25, s)))
+    psf = PSF.airy(30.0, 1.25, 0.002)
+    inst = Instrument(cfg.grid, psf)
+    ll = lenstronomy_loglike_factory(data.image, np.sqrt(data.variance), 0.004, 6, 0.02, cfg.lens_arcsec,
+                                     psf_kernel=psf.kernel, supersampling=2, pad=inst.pad)
+    basis = ShapeletBasis(0.02, 6, "triangular")
+    ts = [0.003, 0.006, 0.009, 0.012]
+    for method, tol in (("direct", 1e-6), ("fast", 0.01)):
+        lk = LensLikelihood(data, basis, cfg.lens_pix, method=method, instrument=inst, theta_e_max=0.012)
+        offsets = [-2 * ll(t) - float(lk.evaluate(t).neg2lnl) for t in ts]
+        assert np.ptp(offsets) < tol, (method, offsets)

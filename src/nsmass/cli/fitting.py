@@ -74,12 +74,6 @@ def cmd_scan(a):
     psf = psf_from_args(a, data.pixscale, data.psf)
     method = a.method
     lens_light = None if a.lens_light == "none" else a.lens_light
-    if psf is not None and method == "fast":
-        warn("scan", f"PSF {psf.name}: the fast path does not carry a PSF yet, using the direct path")
-        method = "direct"
-    if lens_light is not None and method == "fast":
-        warn("scan", "the fast path does not model the lens's light yet, using the direct path")
-        method = "direct"
     lk = LensLikelihood(data, b, tuple(a.lens_pix), prior_sigma=a.prior_sigma, method=method, theta_e_max=hi,
                         instrument=psf, lens_light=lens_light)
     thetas = np.linspace(lo, hi, n)
@@ -165,7 +159,8 @@ def cmd_mc(a):
     lo, hi = a.bracket if a.bracket else (0.5 * cfg.theta_e, 1.5 * cfg.theta_e)
     method = a.method
     if fit_psf is not None and method == "fast":
-        warn("mc", f"PSF {fit_psf.name}: the fast path does not carry a PSF yet, using the direct path")
+        warn("mc", f"PSF {fit_psf.name}: campaigns through a PSF do not use the convolved fast series yet, "
+                   "using the direct path")
         method = "direct"
     spec = CampaignSpec(sim=cfg, basis=ShapeletBasis(beta, a.nmax, a.basis), bracket=(lo, hi),
                         variance=a.variance, method=method, seed=a.seed, prior_sigma=a.prior_sigma,

@@ -152,6 +152,16 @@ def _direct_core(grid, basis, zx, zy, instrument, lens_light=None):
     return jax.jit(lambda t, d, w, prior: marginal_likelihood(design(t), d, w, prior))
 
 
+@lru_cache(maxsize=32)
+def _psf_fast_core(basis, lens_light):
+    """Jitted ``(theta_E, terms, zx, zy, prior) -> MarginalResult`` of the convolved series
+    (the geometry travels in the terms: one program per basis and shape)."""
+    from .expansion_psf import psf_expansion_marginal
+
+    return jax.jit(lambda t, terms, zx, zy, prior: psf_expansion_marginal(
+        terms, t, zx, zy, basis=basis, prior_precision=prior, lens_light=lens_light))
+
+
 @partial(jax.jit, static_argnames=("core",))
 def _value(core, args, t):
     return core(t, *args).neg2lnl
@@ -169,7 +179,7 @@ def _minimise(core, args, lo, hi, *, n_grid, n_newton):
 
 def _instrument(instrument, data, method):
     """The exposure's optics/detector operator (None = point sampling, no PSF): from the
-    argument, else from ``data.psf``.  The fast path does not carry one yet."""
+    argument, else from ``data.psf``."""
     from ..model.instrument import Instrument
     from ..model.psf import PSF
 
@@ -184,12 +194,7 @@ def _instrument(instrument, data, method):
     if instrument.grid != data.grid:
         raise InputError(f"the instrument's grid {instrument.grid} is not the image's {data.grid}")
     trivial = instrument.psf is None and instrument.supersample == 1
-    if trivial:
-        return None
-    if method == "fast":
-        raise InputError("the fast likelihood path does not carry a PSF or pixel integration yet: "
-                         "use the direct path (method='direct', --method direct)")
-    return instrument
+    return None if trivial else instrument
 
 
 class LensLikelihood:
@@ -208,9 +213,6 @@ class LensLikelihood:
         lens_light = None if lens_light in (None, "none") else lens_light
         if lens_light not in LENS_LIGHT:
             raise InputError(f"lens light must be 'none' or 'point', got {lens_light!r}")
-        if lens_light is not None and method == "fast":
-            raise InputError("the fast likelihood path does not model the lens's own light yet: "
-                             "use the direct path (method='direct', --method direct)")
         self.lens_light = lens_light
         if not isinstance(basis, ShapeletBasis):
             raise InputError("basis must be a nsmass.model.ShapeletBasis")
@@ -239,9 +241,26 @@ class LensLikelihood:
         self._build(theta_e_max)
 
     # ------------------------------------------------------------------ build
+    @property
+    def _through_instrument(self):
+        """The fast path goes through the instrument operator (a PSF, pixel integration or
+        the lens's light): the convolved series of :mod:`~nsmass.inference.expansion_psf`."""
+        return self.method == "fast" and (self.instrument is not None or self.lens_light is not None)
+
     def _require(self, theta_e_max):
-        need = likelihood_bytes(self.grid, self.basis, self.method, theta_e_max, self.order, self.eps_max)
-        if self.instrument is not None:
+        if self._through_instrument:
+            from ..model.instrument import Instrument
+            from .expansion_psf import psf_expansion_bytes
+
+            inst = self.instrument or Instrument(self.grid)
+            n_near = near_count(inst.padded, theta_e_max, self.basis, self.eps_max)
+            nw = min(n_near * 4 + self.grid.npix // 4, self.grid.npix)
+            # + the near response R: (near sub-pixels) x (window pixels)
+            need = (psf_expansion_bytes(inst, self.basis, self.order, nw)
+                    + 8 * n_near * inst.supersample**2 * nw)
+        else:
+            need = likelihood_bytes(self.grid, self.basis, self.method, theta_e_max, self.order, self.eps_max)
+        if self.instrument is not None and self.method == "direct":
             need += self.basis.size * self.instrument.bytes_per_column()
         require_memory(need, f"a {self.basis.kind} basis of {self.basis.size} shapelets (n_max={self.basis.n_max}) "
                              f"on {self.grid.npix} pixels ({self.method} path, theta_E <= {theta_e_max:g}\")",
@@ -258,6 +277,17 @@ class LensLikelihood:
             # data enter as arguments: likelihoods of the same geometry share one compiled program
             self._core = _direct_core(self.grid, basis, zx, zy, self.instrument, self.lens_light)
             self._args = (d, w, prior)
+        elif self._through_instrument:
+            from ..model.instrument import Instrument
+            from .expansion_psf import near_window, psf_expansion_terms
+
+            inst = self.instrument or Instrument(self.grid)
+            r = near_radius(self.theta_e_max, basis.beta, basis.n_max, self.eps_max, pixscale=self.grid.pixscale)
+            self.window = near_window(inst, zx, zy, r)
+            terms = psf_expansion_terms(self._d, self._w, zx, zy, instrument=inst, basis=basis, order=self.order,
+                                        window=self.window, theta_max=self.theta_e_max, lens_light=self.lens_light)
+            self._core = _psf_fast_core(basis, self.lens_light)
+            self._args = (terms, zx, zy, prior)
         else:
             r = near_radius(self.theta_e_max, basis.beta, basis.n_max, self.eps_max, pixscale=self.grid.pixscale)
             self.near_idx = near_pixels(self.grid, zx, zy, r)

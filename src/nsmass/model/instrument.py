@@ -123,7 +123,8 @@ class Instrument:
         h, w = self.sub_shape[0] // self._m, self.sub_shape[1] // self._m
         m = self.psf.size
         fh, fw = _fft_size(h + m - 1), _fft_size(w + m - 1)
-        return jnp.fft.rfft2(jnp.asarray(self.psf.kernel), s=(fh, fw)), (fh, fw)
+        # numpy, not jnp: a cached value first computed inside a jit trace would be a tracer
+        return np.fft.rfft2(self.psf.kernel, s=(fh, fw)), (fh, fw)
 
     @property
     def _m(self):
