@@ -10,7 +10,7 @@ from nsmass.inference.fit import LensLikelihood
 from nsmass.inference.montecarlo import CampaignSpec, run_campaign, summarise
 from nsmass.model.grid import PixelGrid
 from nsmass.model.shapelets import ShapeletBasis
-from nsmass.model.simulate import SimulationConfig, mean_counts
+from nsmass.model.simulate import SimulationConfig, mean_counts, simulate
 
 SMALL = dict(grid=PixelGrid(31, 31, 0.004), photons=3e6, lens_pix=(2.5, -2.5))
 SMALL_BASIS = ShapeletBasis(0.02, 8)
@@ -47,6 +47,28 @@ def test_evidence_beta_is_the_scan_maximum():
     best_val = float(LensLikelihood(data, ShapeletBasis(best, 8), cfg.lens_pix, method="direct")
                      .evaluate(0.005).neg2lnl)
     assert best_val <= min(vals) + 1e-6 * abs(min(vals)) + 0.5
+
+
+def test_evidence_beta_through_a_psf_matches_the_psf_likelihood():
+    """The beta search carries the PSF: its -2 ln L at each tried beta equals the PSF-aware
+    LensLikelihood's (another code path to the same model), and its answer is the minimum of
+    a grid of those."""
+    from nsmass.model.instrument import Instrument
+    from nsmass.model.psf import PSF
+
+    g = PixelGrid(21, 21, 0.004)
+    cfg = SimulationConfig(theta_e=0.008, lens_pix=(2.5, -2.5), grid=g, photons=3e6, supersample=5)
+    data = ImageData.from_observation(simulate(cfg, 4, psf=lambda s: PSF.airy(30.0, 1.25, s)))
+    inst = Instrument(g, PSF.airy(30.0, 1.25, 0.002))
+    best, tried = evidence_beta(data, cfg.lens_pix, 0.008, n_max=5, bounds=(0.008, 0.04), instrument=inst)
+
+    def lk(b):
+        return float(LensLikelihood(data, ShapeletBasis(b, 5), cfg.lens_pix, method="direct", instrument=inst)
+                     .evaluate(0.008).neg2lnl)
+
+    for b, v in tried[:: max(1, len(tried) // 3)]:
+        assert v == pytest.approx(lk(b), abs=1e-6)
+    assert lk(best) <= min(lk(b) for b in np.geomspace(0.008, 0.04, 9)) + 0.5
 
 
 def test_mc_matches_curvature_and_is_seeded(tmp_path):

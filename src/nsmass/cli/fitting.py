@@ -190,11 +190,14 @@ def cmd_beta(a):
     data = read_fits(a.image)
     g = data.grid
     rule = refregier_beta(g.pixscale, max(g.field))
-    out = {"refregier": rule, "refregier_1sig": refregier_beta(g.pixscale, max(g.field), sig=1), "warnings": []}
+    psf = psf_from_args(a, data.pixscale, data.psf)
+    out = {"refregier": rule, "refregier_1sig": refregier_beta(g.pixscale, max(g.field), sig=1),
+           "psf": None if psf is None else psf.name, "warnings": []}
     if a.theta_e is not None:
         best, tried, bounds = evidence_beta(data, tuple(a.lens_pix), a.theta_e, n_max=a.nmax, kind=a.basis,
                                             prior_sigma=a.prior_sigma, progress=not a.no_progress,
-                                            bounds=a.beta_range, return_bounds=True)
+                                            bounds=a.beta_range, return_bounds=True,
+                                            instrument=psf)
         at_bound = bool(np.isclose(best, bounds[0], rtol=1e-2) or np.isclose(best, bounds[1], rtol=1e-2))
         out.update({"evidence": best, "tried": [[b, v] for b, v in tried], "bounds": list(bounds),
                     "at_bound": at_bound})
@@ -300,6 +303,7 @@ def add_parsers(sub, fmt):
     add_basis_args(s, method=False)
     s.add_argument("--beta-range", type=positive_float, nargs=2, default=None, metavar=("LO", "HI"),
                    help="search range of the evidence maximum [arcsec] (default: one pixel to half the field)")
+    add_psf_args(s)
     s.add_argument("--json", action="store_true", help="JSON on stdout")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_beta)

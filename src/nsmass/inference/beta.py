@@ -41,19 +41,26 @@ def refregier_beta(pixscale, field, sig=None):
     return b
 
 
-@partial(jax.jit, static_argnames=("n1", "n2", "n_max"))
-def _neg2lnl_at_beta(beta, x, y, d, w, zx, zy, theta_e, prior, *, n1, n2, n_max):
-    """Dense-path -2 ln L with beta a traced argument: one compilation serves every beta."""
+@partial(jax.jit, static_argnames=("n1", "n2", "n_max", "instrument"))
+def _neg2lnl_at_beta(beta, x, y, d, w, zx, zy, theta_e, prior, *, n1, n2, n_max, instrument=None):
+    """Dense-path -2 ln L with beta a traced argument: one compilation serves every beta.
+    With an instrument, ``x, y`` are its sub-pixel samples and the design goes through it."""
     px, py, at_lens = deflect(x, y, zx, zy, theta_e * theta_e)
     L = shapelet_basis(px, py, beta, np.asarray(n1), np.asarray(n2), n_max)
     L = jnp.where(at_lens[:, None], 0.0, L)
+    if instrument is not None:
+        K = L.shape[-1]
+        L = instrument.apply(L.T.reshape((K,) + instrument.sub_shape)).reshape(K, -1).T
     r = marginal_likelihood(L, d, w, prior)
     return r.neg2lnl, r.rcond
 
 
 def evidence_beta(data, lens_pix, theta_e, n_max=21, kind="square", bounds=None, prior_sigma=None, xatol=1e-3,
-                  progress=False, return_bounds=False):
+                  progress=False, return_bounds=False, instrument=None):
     """Maximise the evidence over ``ln beta`` at fixed ``theta_e``.
+
+    ``instrument``: a :class:`~nsmass.model.instrument.Instrument` or a PSF (default: the
+    image's own PSF, if it carries one) -- the evidence of the model the fit will use.
 
     Returns ``(beta_best, table)`` with ``table`` a list of ``(beta, neg2lnl)`` tried
     (and the bounds used, with ``return_bounds``).  ``bounds`` default: (pixel,
@@ -75,13 +82,19 @@ def evidence_beta(data, lens_pix, theta_e, n_max=21, kind="square", bounds=None,
     probe = ShapeletBasis(lo, n_max, kind)
     require_memory(design_bytes(g.npix, probe.size), f"the evidence search ({probe.size} shapelets on {g.npix} "
                                                       "pixels)", "lower n_max")
+    from .fit import _instrument
+
+    inst = _instrument(instrument, data, "direct")
+    if inst is not None:
+        require_memory(probe.size * inst.bytes_per_column(), f"the evidence search through the PSF "
+                       f"({probe.size} shapelets on {inst.n_sub} sub-pixels)", "lower n_max")
     px, py = validate_lens(g, lens_pix)
     zx, zy = g.pix_to_arcsec(px, py)
-    xx, yy = g.coordinates()
+    xx, yy = g.coordinates() if inst is None else inst.sub_coordinates()
     n1, n2 = probe.indices
     args = (jnp.asarray(xx.ravel()), jnp.asarray(yy.ravel()), jnp.asarray(data.clean_image.ravel()),
             jnp.asarray(data.weights.ravel()), zx, zy, float(theta_e), prior_precision(prior_sigma, probe))
-    static = dict(n1=tuple(int(i) for i in n1), n2=tuple(int(i) for i in n2), n_max=int(n_max))
+    static = dict(n1=tuple(int(i) for i in n1), n2=tuple(int(i) for i in n2), n_max=int(n_max), instrument=inst)
 
     def f(logb):
         b = float(np.exp(logb))
