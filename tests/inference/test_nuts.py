@@ -113,3 +113,51 @@ def test_diagonal_mass_matrix_gives_the_same_answer(problem):
                            config=SamplerConfig(chains=2, warmup=600, samples=1500, seed=3, mass_matrix="diagonal",
                                                 progress=False))
     _check(res.samples()["theta_e"], exact["theta_mean"], exact["theta_sd"])
+
+
+def test_full_nuts_through_a_psf_with_lens_light_recovers_the_quadrature_posterior():
+    """The full model through a Gaussian PSF (optical, at pixscale/2, sky on 2x2 sub-pixels)
+    with the lens's light as a sampled ``lens_flux``: theta_E and the flux against the exact
+    posterior by quadrature over theta_E with a dense numpy normal matrix (the coefficients
+    and the flux are linear and Gaussian, so they integrate out exactly)."""
+    from nsmass.inference.fit import _direct_design
+    from nsmass.model.instrument import Instrument
+    from nsmass.model.psf import PSF
+
+    grid = PixelGrid(15, 15, 0.004)
+    inst = Instrument(grid, PSF.gaussian(0.008, 0.002))
+    zx, zy = 1.5 * 0.004, -1.5 * 0.004
+    design = _direct_design(grid, BASIS, zx, zy, inst, "point")  # (N, K + 1): basis through the PSF + point
+    sig_f = 5e4
+    rng = np.random.default_rng(3)
+    truth = np.array([300.0, 20.0, -40.0, 15.0, 30.0, -10.0, -60.0, 5.0, 25.0, 2.0e4])  # the last: lens photons
+    mu = np.asarray(design(THETA)) @ truth
+    var = np.maximum(mu + SKY, 1.0)
+    counts = (mu + SKY + rng.normal(0, np.sqrt(var))).reshape(grid.shape)
+    spec = LensModelSpec(grid, BASIS, SIGMA_A, LensPrior(1.5, -1.5), StrengthPrior("theta_e", 0.0, 0.02), sky=SKY,
+                         likelihood="gaussian", variance=var.reshape(grid.shape), instrument=inst, lens_light="point",
+                         lens_flux_sigma=sig_f)
+    thetas = np.linspace(1e-5, 0.02, 801)
+    d, w = counts.ravel() - SKY, 1.0 / var
+    lam = np.r_[np.full(BASIS.size, 1 / SIGMA_A**2), 1 / sig_f**2]
+    lnp, fm, fv = [], [], []
+    for t in thetas:
+        L = np.asarray(design(t))
+        A = L.T @ (L * w[:, None]) + np.diag(lam)
+        C = np.linalg.inv(A)
+        a_hat = C @ (L.T @ (w * d))
+        lnp.append(-0.5 * (np.sum(w * d * d) - (L.T @ (w * d)) @ a_hat + np.linalg.slogdet(A)[1]))
+        fm.append(a_hat[-1])
+        fv.append(C[-1, -1])
+    lnp = np.array(lnp)
+    p = np.exp(lnp - lnp.max())
+    p /= p.sum()
+    fm, fv = np.array(fm), np.array(fv)
+    t_mean, f_mean = p @ thetas, p @ fm
+    t_sd = np.sqrt(p @ thetas**2 - t_mean**2)
+    f_sd = np.sqrt(p @ (fv + fm**2) - f_mean**2)
+    res = sample_posterior(spec, counts, model="full",
+                           config=SamplerConfig(chains=2, warmup=300, samples=1000, seed=5, progress=False))
+    s = res.samples()
+    _check(s["theta_e"], t_mean, t_sd)
+    _check(s["lens_flux"], f_mean, f_sd)

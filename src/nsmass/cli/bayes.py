@@ -7,8 +7,8 @@ import sys
 import numpy as np
 
 from ..errors import InputError
-from .options import (add_sampler_args, basis, check_output_dir, check_output_file, finite_float, nonneg_float,
-                      nonneg_int, positive_float, positive_int, print_json)
+from .options import (add_psf_args, add_sampler_args, basis, check_output_dir, check_output_file, finite_float,
+                      nonneg_float, nonneg_int, positive_float, positive_int, print_json, psf_from_args)
 
 __all__ = ["add_parsers"]
 
@@ -57,8 +57,18 @@ def _spec_from_args(a, data):
     else:
         strength = StrengthPrior.mass(*a.mass_range)
     coef_sigma = a.coef_sigma if a.coef_sigma is not None else default_coef_sigma(data.clean_image, grid.pixscale)
+    psf = psf_from_args(a, grid.pixscale, data.psf)
+    instrument = None
+    if psf is not None:
+        from ..model.instrument import Instrument
+
+        instrument = Instrument(grid, psf)
+    lens_light = None if a.lens_light == "none" else a.lens_light
+    # the lens's flux: a weakly informative Normal(0, total counts of the image) [photons]
+    flux_sigma = float(np.sum(np.abs(data.clean_image))) if lens_light else None
     return LensModelSpec(grid, shapelets, coef_sigma, lens, strength, _distance_prior(a), a.source_distance_pc, sky,
-                         likelihood=a.likelihood, variance=data.variance, mask=data.mask if data.mask.any() else None)
+                         likelihood=a.likelihood, variance=data.variance, mask=data.mask if data.mask.any() else None,
+                         instrument=instrument, lens_light=lens_light, lens_flux_sigma=flux_sigma)
 
 
 def cmd_sample(a):
@@ -210,6 +220,10 @@ def add_parsers(sub, fmt):
     s.add_argument("--nmax", type=nonneg_int, default=21, help="maximum shapelet order per axis (default: %(default)s)")
     s.add_argument("--basis", choices=("square", "triangular"), default="square",
                    help="shapelet index set (default: %(default)s)")
+    add_psf_args(s)
+    s.add_argument("--lens-light", choices=("none", "point"), default="none",
+                   help="the lens's own light: a sampled lens_flux [photons] times the PSF at the lens, prior "
+                        "Normal(0, total counts) (full model) (default: %(default)s)")
     add_sampler_args(s)
     s.add_argument("--target-accept", type=finite_float, default=0.8,
                    help="NUTS target acceptance probability, in (0, 1) (default: %(default)s)")

@@ -105,8 +105,12 @@ def sampler_bytes(spec, model):
     t_hi = spec.strength.hi if spec.strength.param == "theta_e" else 0.05
     lk = likelihood_bytes(g, b, "fast", min(t_hi, 0.05))
     if model == "full":
-        D = b.size + n_nonlin
-        return lk + 8 * (6 * D * D + 2 * D * (b.n_max + 1) * g.npix)
+        D = b.size + n_nonlin + (spec.lens_light is not None)
+        inst = spec.instrument
+        if inst is None:
+            return lk + 8 * (6 * D * D + 2 * D * (b.n_max + 1) * g.npix)
+        # through the instrument: the tangents live on the padded sub-pixel grid and its FFTs
+        return 2 * lk + 8 * (6 * D * D + 2 * D * (b.n_max + 1) * inst.n_sub) + D * inst.bytes_per_column()
     dense = 0 if spec.lens.fixed else likelihood_bytes(g, b, "direct")
     return lk + dense + 8 * 4 * b.size * b.size * (n_nonlin + 1)
 
@@ -133,7 +137,8 @@ def initial_values(spec, counts, variance=None, model="full"):
     st = spec.strength
     t_hi = st.hi if st.param == "theta_e" else 0.05
     lk = LensLikelihood(data, spec.basis, (spec.lens.x, spec.lens.y) if spec.lens.fixed else _off_centre(spec),
-                        prior_sigma=spec.coef_sigma, theta_e_max=t_hi)
+                        prior_sigma=spec.coef_sigma, theta_e_max=t_hi, instrument=spec.instrument,
+                        lens_light=spec.lens_light)
     lo = max(st.lo, 1e-3 * t_hi) if st.param == "theta_e" else 1e-3 * t_hi
     fit = lk.best_fit(lo, t_hi * 0.999)
     theta = float(np.clip(fit.theta_e, lo * 1.01 + 1e-12, t_hi * 0.99))
@@ -155,7 +160,10 @@ def initial_values(spec, counts, variance=None, model="full"):
     if not spec.sky_known:
         values["sky"] = sky
     if model == "full":
-        values["coef"] = np.asarray(lk.evaluate(theta).coef)
+        a = np.asarray(lk.evaluate(theta).coef)
+        values["coef"] = a[:spec.basis.size]
+        if spec.lens_light is not None:
+            values["lens_flux"] = float(a[-1])
     return values, fit
 
 
@@ -255,6 +263,8 @@ def sample_posterior(spec, counts, *, model="full", config=SamplerConfig(), vari
     """Run NUTS.  ``counts``: raw counts (image + sky), ``(ny, nx)``."""
     if model not in MODELS:
         raise InputError(f"model must be one of {MODELS}, got {model!r}")
+    if model == "collapsed" and (spec.instrument is not None or spec.lens_light is not None):
+        raise InputError("the collapsed model does not carry a PSF or the lens's light yet: use --model full")
     counts = np.asarray(counts, float)
     if counts.shape != spec.grid.shape:
         raise InputError(f"counts shape {counts.shape} does not match the grid {spec.grid.shape}")

@@ -163,8 +163,8 @@ def to_inference_data(result, ppc_draws=200, seed=1, extra_attrs=None):
         "nsmass_map": json.dumps({k: np.asarray(v).tolist() for k, v in result.map_values.items()
                                   if k not in ("coef", "model_image")}),
         "nsmass_notes": json.dumps(result.notes),
-        "units": "theta_e arcsec; mass Msun; distance pc; parallax mas; lens_x/lens_y pixels from the central "
-                 "pixel (x = FITS axis 1); sky and counts photons per pixel; coef count arcsec",
+        "units": "theta_e arcsec; mass Msun; distance pc; parallax mas; lens_flux photons; lens_x/lens_y pixels "
+                 "from the central pixel (x = FITS axis 1); sky and counts photons per pixel; coef count arcsec",
     }
     attrs.update(extra_attrs or {})
     for name in idata.groups():

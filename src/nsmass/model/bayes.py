@@ -9,7 +9,10 @@ conditions (``data`` = the raw counts, image + sky, shape ``(ny, nx)``)::
     distance ~ DistancePrior  (optional; mass = deterministic)
     lens_x, lens_y ~ Normal(prior centre, sigma)     pixels from the central pixel
     sky      = known, or ~ SkyPrior                  counts per pixel
-    model_image = lensed_image(coef; theta_e, lens)  deterministic, counts per pixel
+    lens_flux ~ Normal(0, lens_flux_sigma)            optional: the lens's own light [photons]
+    model_image = O[lensed_image(coef; theta_e, lens)] (+ lens_flux x PSF at the lens)
+                                                     deterministic, counts per pixel; O = the
+                                                     instrument (PSF + pixel response) if any
     counts   ~ Poisson(model_image + sky)            (or Normal with a variance map)
 
 The coefficient prior ``Normal(0, coef_sigma)`` is the Gaussian prior
@@ -67,6 +70,11 @@ class LensModelSpec:
     variance: np.ndarray = None  # (ny, nx), for likelihood="gaussian"
     mask: np.ndarray = None  # (ny, nx), True = bad pixel
     keep_image: bool = True  # record the model image as a deterministic site
+    # the telescope: an Instrument (PSF + pixel response) the lensed galaxy goes through,
+    # and the lens's own light ("point": lens_flux ~ Normal(0, lens_flux_sigma) photons)
+    instrument: object = None
+    lens_light: str = None
+    lens_flux_sigma: float = None
 
     def __post_init__(self):
         if not isinstance(self.basis, ShapeletBasis):
@@ -100,6 +108,17 @@ class LensModelSpec:
             good = np.ones(v.shape, bool) if self.mask is None else ~np.asarray(self.mask, bool)
             if v.shape != self.grid.shape or not np.all(np.isfinite(v[good]) & (v[good] > 0)):
                 raise InputError("VARIANCE must match the grid and be finite and > 0 on unmasked pixels")
+        if self.instrument is not None:
+            from .instrument import Instrument
+
+            if not isinstance(self.instrument, Instrument) or self.instrument.grid != self.grid:
+                raise InputError("instrument must be a nsmass.model.instrument.Instrument on the model's grid")
+        if self.lens_light not in (None, "point"):
+            raise InputError(f"lens light must be None or 'point', got {self.lens_light!r}")
+        if self.lens_light is not None:
+            f = self.lens_flux_sigma
+            if f is None or not (np.isfinite(f) and f > 0):
+                raise InputError(f"lens light needs a prior width lens_flux_sigma > 0 photons, got {f!r}")
         if self.mask is not None and np.asarray(self.mask).shape != self.grid.shape:
             raise InputError(f"MASK shape {np.asarray(self.mask).shape} does not match the grid {self.grid.shape}")
 
@@ -126,6 +145,10 @@ class LensModelSpec:
             "sky": float(self.sky) if self.sky_known else self.sky.to_dict(),
             "likelihood": self.likelihood,
             "masked_pixels": 0 if self.mask is None else int(np.asarray(self.mask, bool).sum()),
+            "psf": None if self.instrument is None or self.instrument.psf is None else self.instrument.psf.name,
+            "supersample": None if self.instrument is None else self.instrument.supersample,
+            "lens_light": self.lens_light,
+            "lens_flux_sigma": self.lens_flux_sigma,
         }
 
 
@@ -161,8 +184,18 @@ def lens_model(spec, data=None):
     sigma = jnp.broadcast_to(jnp.asarray(spec.coef_sigma, float), (basis.size,))
     coef = numpyro.sample("coef", dist.Normal(0.0, sigma).to_event(1))
     theta_e, zx, zy, sky = sample_lens_parameters(spec)
-    x, y = (jnp.asarray(v) for v in grid.coordinates())
-    mu = lensed_image(x, y, basis, coef, zx, zy, theta_e)
+    inst = spec.instrument
+    if inst is None:
+        x, y = (jnp.asarray(v) for v in grid.coordinates())
+        mu = lensed_image(x, y, basis, coef, zx, zy, theta_e)
+    else:  # sky on the instrument's padded sub-pixels -> PSF -> pixel response
+        x, y = (jnp.asarray(v) for v in inst.sub_coordinates())
+        mu = inst.apply(lensed_image(x, y, basis, coef, zx, zy, theta_e))
+    if spec.lens_light is not None:
+        from .instrument import Instrument
+
+        flux = numpyro.sample("lens_flux", dist.Normal(0.0, float(spec.lens_flux_sigma)))
+        mu = mu + flux * (inst or Instrument(grid)).point_source(zx, zy)
     if spec.keep_image:
         numpyro.deterministic("model_image", mu)
     if spec.likelihood == "poisson":

@@ -46,9 +46,9 @@ def _fft_size(n):
 def _box_weights(x0, centres, pixscale):
     """1-D pixel response to a point at ``x0``: 1 in the pixel holding it, 1/2 in each of
     two pixels sharing an edge on which it lies."""
-    d = np.abs(np.asarray(centres) - x0) - 0.5 * pixscale
-    edge = np.abs(d) <= 1e-9 * pixscale
-    return np.where(edge, 0.5, np.where(d < 0, 1.0, 0.0))
+    d = jnp.abs(jnp.asarray(centres) - x0) - 0.5 * pixscale
+    edge = jnp.abs(d) <= 1e-9 * pixscale
+    return jnp.where(edge, 0.5, jnp.where(d < 0, 1.0, 0.0))
 
 
 @dataclass(frozen=True, eq=False)
@@ -163,7 +163,8 @@ class Instrument:
 
     def point_source(self, x0, y0):
         """Detector image ``(ny, nx)`` of a unit-flux point source at ``(x0, y0)`` arcsec
-        (e.g. the lens's own light): the fraction of its photons in each pixel.
+        (e.g. the lens's own light): the fraction of its photons in each pixel.  Traceable
+        in the position (a sampled lens position works inside the NumPyro model).
 
         With a PSF, the PSF shifted to the source by the Fourier shift theorem on the
         PSF-cell grid (exact for a band-limited optical PSF, which a diffraction-limited one
@@ -171,8 +172,8 @@ class Instrument:
         the point (shared equally on a pixel edge)."""
         g = self.grid
         if self.psf is None:
-            return jnp.asarray(np.outer(_box_weights(y0, g.axes()[1], g.pixscale),
-                                        _box_weights(x0, g.axes()[0], g.pixscale)))
+            xa, ya = g.axes()
+            return _box_weights(y0, ya, g.pixscale)[:, None] * _box_weights(x0, xa, g.pixscale)[None, :]
         kf, (fh, fw) = self._kernel_fft
         p, k = self.padded, self._k
         cell = g.pixscale / k
@@ -182,7 +183,7 @@ class Instrument:
         j0 = (y0 - (ya[0] - 0.5 * g.pixscale)) / cell - 0.5
         u = np.fft.fftfreq(fh)[:, None]
         v = np.fft.rfftfreq(fw)[None, :]
-        shift = jnp.asarray(np.exp(-2j * np.pi * (u * j0 + v * i0)))
+        shift = jnp.exp(-2j * np.pi * (u * j0 + v * i0))
         h, w = p.ny * k, p.nx * k
         c = self.psf.half
         img = jnp.fft.irfft2(kf * shift, s=(fh, fw))[c:c + h, c:c + w]
