@@ -1,8 +1,10 @@
 """theta_E with a 30-m diffraction-limited PSF: unbiased when the fit carries the PSF and
 the pixel response, biased when it does not -- on images from a simulator that shares
 none of the fit's operator code (6x6 sub-pixel ray tracing on a padded field, its own
-Airy rendering at 0.67 mas, scipy FFT convolution; the fit samples the sky on 2x2
-sub-pixels, convolves a 2-mas Airy kernel with its own JAX FFT)."""
+Airy rendering at 0.67 mas, scipy FFT convolution; the fit -- the default fast path, its
+far-field series convolved once and an exact near window, checked against the dense
+PSF-aware design in test_paths.py -- samples the sky on 2x2 sub-pixels and convolves a
+2-mas Airy kernel with its own JAX FFT)."""
 
 import jax
 import numpy as np
@@ -35,9 +37,10 @@ def fits():
     for i in range(N):
         obs = simulate(cfg, jax.random.fold_in(jax.random.PRNGKey(21), i), mu=mu)
         data = ImageData.from_observation(obs)
-        with_psf.append(LensLikelihood(data, basis, cfg.lens_pix, method="direct", instrument=inst)
+        with_psf.append(LensLikelihood(data, basis, cfg.lens_pix, instrument=inst, theta_e_max=0.013)
                         .best_fit(0.003, 0.013, n_grid=10))
-        without.append(LensLikelihood(data, basis, cfg.lens_pix, method="direct").best_fit(0.0015, 0.013, n_grid=10))
+        without.append(LensLikelihood(data, basis, cfg.lens_pix, theta_e_max=0.013).best_fit(0.0015, 0.013,
+                                                                                              n_grid=10))
     return with_psf, without
 
 
@@ -78,9 +81,9 @@ def lens_light_fits():
     for i in range(N_LIGHT):
         obs = simulate(cfg, jax.random.fold_in(jax.random.PRNGKey(5), i), mu=mu)
         data = ImageData.from_observation(obs)
-        lk = LensLikelihood(data, basis, cfg.lens_pix, method="direct", instrument=inst, lens_light="point")
+        lk = LensLikelihood(data, basis, cfg.lens_pix, instrument=inst, lens_light="point", theta_e_max=0.013)
         f = lk.best_fit(0.003, 0.013, n_grid=10)
-        dark = LensLikelihood(data, basis, cfg.lens_pix, method="direct", instrument=inst).best_fit(
+        dark = LensLikelihood(data, basis, cfg.lens_pix, instrument=inst, theta_e_max=0.013).best_fit(
             0.001, 0.013, n_grid=10)
         out.append((f, lk.lens_flux(f.theta_e, f.sigma_laplace), dark))
     return out
