@@ -226,3 +226,28 @@ def read_psf(path, pixscale=None):
         raise
     except (OSError, ValueError, TypeError) as exc:
         raise InputError(f"{path} is not a readable FITS PSF: {exc}") from exc
+
+
+def read_real_galaxy(catalog, index):
+    """One real galaxy of a GalSim-style real-galaxy catalogue (FITS table with
+    ``GAL_FILENAME``, ``GAL_HDU``, ``PIXEL_SCALE``, ``NOISE_MEAN``, ``NOISE_VARIANCE``,
+    ``MAG``, ``IDENT``; stamps in files next to it), e.g. ``../shared/data/galaxies``.
+
+    Returns ``(stamp (ny, nx), meta dict)``; pass them to
+    :func:`nsmass.model.sources.from_stamp` to use the galaxy as a source."""
+    catalog = Path(catalog)
+    try:
+        with fits.open(catalog) as h:
+            t = h[1].data
+            row = t[int(index)]
+            meta = {k: (row[k].item() if hasattr(row[k], "item") else row[k]) for k in t.columns.names}
+    except (OSError, IndexError, KeyError, TypeError) as exc:
+        raise InputError(f"cannot read galaxy {index} of the catalogue {catalog}: {exc}") from None
+    path = catalog.parent / str(meta["GAL_FILENAME"]).strip()
+    try:
+        with fits.open(path) as h:
+            stamp = np.asarray(h[int(meta["GAL_HDU"])].data, dtype=float)
+    except (OSError, IndexError) as exc:
+        raise InputError(f"cannot read the stamp {path} (HDU {meta['GAL_HDU']}): {exc}") from None
+    return stamp, meta
+

@@ -108,3 +108,42 @@ def test_lens_light_ignored_biases_theta_low(lens_light_fits):
     se = t.std(ddof=1) / np.sqrt(N_LIGHT)
     print(f"lens light ignored: theta {t.mean():.5f} +- {se:.5f} (true {THETA})")
     assert t.mean() < THETA - 5 * se
+
+
+@pytest.fixture(scope="module")
+def real_galaxy_fits(shared_dir):
+    """A real galaxy (HST/ACS F814W, AEGIS 14886, GalSim's test stamps in ../shared): sky
+    pedestal removed, smoothed by 1 stamp pixel, scaled so its 156-pixel stamp spans 0.3" --
+    the 84-mas box holds its bulge and inner structure -- lensed on 6x6 sub-pixels and
+    convolved with the simulator's own Airy rendering."""
+    from nsmass.io import read_real_galaxy
+    from nsmass.model.sources import from_stamp
+
+    stamp, meta = read_real_galaxy(shared_dir / "data" / "galaxies" / "AEGIS_F814w_catalog.fits", 1)
+    src = from_stamp(stamp, 0.3, sky=meta["NOISE_MEAN"], smooth_pix=1.0, name=f"AEGIS {meta['IDENT']}")
+    cfg = SimulationConfig(theta_e=THETA, lens_pix=(2.5, -2.5), grid=GRID, photons=3e6, supersample=6, source=src)
+    mu = mean_counts(cfg, psf=airy)
+    inst = Instrument(GRID, airy(GRID.pixscale / 2))
+    basis = ShapeletBasis(0.02, 6)
+    out = []
+    for i in range(N_LIGHT):
+        data = ImageData.from_observation(simulate(cfg, jax.random.fold_in(jax.random.PRNGKey(8), i), mu=mu))
+        out.append((LensLikelihood(data, basis, cfg.lens_pix, instrument=inst, theta_e_max=0.013)
+                    .best_fit(0.003, 0.013, n_grid=10),
+                    LensLikelihood(data, basis, cfg.lens_pix, theta_e_max=0.013).best_fit(0.0015, 0.013, n_grid=10)))
+    return out
+
+
+def test_real_galaxy_through_the_psf_is_unbiased(real_galaxy_fits):
+    """Measured: theta_E = 0.00801 +- 0.00002 with the PSF (reduced chi^2 ~3.8: 49 shapelets
+    do not hold all of a real galaxy's structure at 3e6 photons, yet theta_E is unbiased);
+    ignoring the PSF it is far off."""
+    t = np.array([f.theta_e for f, _ in real_galaxy_fits])
+    se = t.std(ddof=1) / np.sqrt(t.size)
+    dark = np.array([g.theta_e for _, g in real_galaxy_fits])
+    print(f"real galaxy: with the PSF {t.mean():.5f} +- {se:.5f}, without {dark.mean():.5f} (true {THETA}); "
+          f"reduced chi2 {np.mean([f.reduced_chi2 for f, _ in real_galaxy_fits]):.2f}")
+    assert abs(t.mean() - THETA) < 3 * se
+    # the curvature error describes the scatter of real-galaxy fits too
+    assert t.std(ddof=1) == pytest.approx(np.median([f.sigma_laplace for f, _ in real_galaxy_fits]), rel=0.5)
+    assert abs(dark.mean() - THETA) > 20 * se

@@ -1,6 +1,7 @@
 """Simulator: the paper's set-up numbers, eq. 10 evaluated independently, Poisson
 statistics, surface-brightness conservation, Sersic b_n vs scipy."""
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from scipy.special import gammaincinv
@@ -87,3 +88,33 @@ def test_bad_config():
         SimulationConfig(lens_pix=(40.0, 0.5))
     with pytest.raises(InputError, match="R_e"):
         SourceProfile(r_e=-1)
+
+
+def test_image_source_interpolates_its_stamp_and_is_zero_outside():
+    import json
+
+    from nsmass.model.sources import ImageSource, from_stamp
+
+    rng = np.random.default_rng(0)
+    stamp = rng.uniform(0, 1, (9, 12))
+    src = ImageSource(stamp, 0.01, cx=0.003, cy=-0.002)
+    i, j = np.meshgrid(np.arange(12), np.arange(9))
+    px, py = (i - 5.5) * 0.01 + 0.003, (j - 4) * 0.01 - 0.002
+    np.testing.assert_allclose(np.asarray(src(jnp.asarray(px), jnp.asarray(py))), stamp, atol=1e-12)
+    # halfway between two pixel centres: their mean (bilinear); beyond the stamp: zero
+    mid = float(src(jnp.asarray(px[3, 4] + 0.005), jnp.asarray(py[3, 4])))
+    assert mid == pytest.approx(0.5 * (stamp[3, 4] + stamp[3, 5]), abs=1e-12)
+    assert float(src(jnp.asarray(1.0), jnp.asarray(0.0))) == 0.0
+    s2 = from_stamp(stamp + 3.0, 0.3, sky=3.0, smooth_pix=0)
+    assert s2.scale == pytest.approx(0.3 / 12) and np.allclose(s2.stamp, stamp)
+    cfg = SimulationConfig(source=s2)
+    assert json.loads(json.dumps(cfg.to_dict()))["source"]["shape"] == [9, 12]
+
+
+def test_real_galaxy_catalogue_is_read(shared_dir):
+    from nsmass.io import read_real_galaxy
+
+    stamp, meta = read_real_galaxy(shared_dir / "data" / "galaxies" / "AEGIS_F814w_catalog.fits", 1)
+    assert stamp.shape == (156, 142) and meta["IDENT"] == 14886 and meta["PIXEL_SCALE"] == pytest.approx(0.03)
+    with pytest.raises(InputError, match="cannot read galaxy 99"):
+        read_real_galaxy(shared_dir / "data" / "galaxies" / "AEGIS_F814w_catalog.fits", 99)

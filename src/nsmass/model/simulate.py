@@ -12,7 +12,7 @@ brightness, so the lensed field holds slightly more or fewer photons).  The sky 
 with ``sky_ratio * photons`` photons in the field.
 """
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields, is_dataclass
 
 import jax
 import jax.numpy as jnp
@@ -99,7 +99,13 @@ class SimulationConfig:
         return self.sky_ratio * self.photons / self.grid.npix
 
     def to_dict(self):
-        d = asdict(self)
+        d = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if hasattr(v, "identity"):  # an image source: its identity, not its pixels
+                d[f.name] = v.identity()
+            else:
+                d[f.name] = asdict(v) if is_dataclass(v) else v
         d["lens_pix"] = list(self.lens_pix)
         return d
 
