@@ -163,3 +163,19 @@ def test_simulate_sersic_n1_is_exponential(tmp_path):
     assert ratio == pytest.approx(np.exp(gammaincinv(2, 0.5) * 0.02 / 0.05), rel=1e-9)
     assert main(["simulate", "--theta-e", "0.005", "--profile", "sersic", "--sersic-n", "1.5", "--out",
                  str(tmp_path / "s.fits")] + TINY) == 0
+
+
+def test_reproduce_telescope_quick(tmp_path, capsys):
+    """The Table-1-with-a-telescope pipeline on the quick set-up (two configurations, three
+    realisations): its files, and the one number three realisations can show -- images
+    through the J-band PSF fitted without one come out far low (measured: -37 %)."""
+    out = tmp_path / "tel"
+    assert main(["reproduce", "telescope", "--quick", "--realizations", "3", "--cases", "2", "--configs", "none",
+                 "J_ignored", "--out", str(out), "--no-progress"]) == 0
+    rows = json.loads((out / "telescope.json").read_text())["rows"]
+    by = {r["config"]: r for r in rows}
+    assert set(by) == {"none", "J_ignored"} and by["none"]["n"] == 3 and by["J_ignored"]["psf"] is None
+    assert by["J_ignored"]["bias"] < -0.2 * 0.005 and abs(by["none"]["bias"]) < 0.05 * 0.005
+    assert (out / "telescope.md").exists() and (out / "telescope.png").stat().st_size > 1000
+    assert main(["reproduce", "telescope", "--quick", "--configs", "L_band", "--out", str(out)]) == 2
+    assert "unknown --configs L_band" in capsys.readouterr().err

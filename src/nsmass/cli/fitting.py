@@ -222,6 +222,20 @@ def cmd_reproduce(a):
     from ..reproduce import run_readings, run_table1
 
     check_output_dir(a.out)
+    if a.what == "telescope":
+        from ..telescope import CONFIGS, run_telescope
+
+        configs = a.configs or list(CONFIGS)
+        unknown = [c for c in configs if c not in CONFIGS]
+        if unknown:
+            raise InputError(f"unknown --configs {', '.join(unknown)}: choose from {', '.join(CONFIGS)}")
+        cases = [k - 1 for k in (a.cases or [1, 2, 3, 4])]
+        if any(not 0 <= k < 4 for k in cases):
+            raise InputError(f"--cases are Table 1 rows 1..4, got {a.cases}")
+        run_telescope(a.out, n=a.realizations, seed=a.seed, quick=a.quick, cases=cases, configs=configs,
+                      batch=a.batch, progress=not a.no_progress)
+        print((Path(a.out) / "telescope.md").read_text())
+        return
     if a.what == "readings":
         run_readings(a.out, n=a.realizations, seed=a.seed, progress=not a.no_progress)
         print((Path(a.out) / "readings.md").read_text())
@@ -309,9 +323,10 @@ def add_parsers(sub, fmt):
     s.set_defaults(func=cmd_beta)
 
     s = sub.add_parser("reproduce", help="reproduce the paper's results", formatter_class=fmt)
-    s.add_argument("what", choices=("table1", "readings"),
+    s.add_argument("what", choices=("table1", "readings", "telescope"),
                    help="table1: Table 1 + Fig. 1 + Fig. 2; readings: the Fig. 1 case's MC error and chi^2 under "
-                        "the plausible readings of the paper's text")
+                        "the plausible readings of the paper's text; telescope: Table 1 through the 30-m PSFs "
+                        "(J, J Strehl 0.4, K Strehl 0.7) and the bias of an ignored or mis-sized PSF")
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--realizations", type=positive_int, default=300, help="per case (default: %(default)s)")
     s.add_argument("--seed", type=seed_int, default=0, help="random seed (default: %(default)s)")
@@ -319,7 +334,13 @@ def add_parsers(sub, fmt):
                    help="likelihood path (default: %(default)s)")
     s.add_argument("--batch", type=positive_int, default=8, help="realisations per compiled batch (default: %(default)s)")
     s.add_argument("--quick", action="store_true",
-                   help="table1 on a 31x31 field with n_max = 8: checks the pipeline in seconds, not the paper's numbers")
+                   help="table1/telescope on a 31x31 field with n_max = 8: checks the pipeline, not the paper's "
+                        "numbers")
+    s.add_argument("--cases", type=positive_int, nargs="+", default=None, metavar="K",
+                   help="telescope: Table 1 rows to run, 1..4 (default: all)")
+    s.add_argument("--configs", nargs="+", default=None, metavar="NAME",
+                   help="telescope: configurations, of none J J_S0.4 K_S0.7 J_ignored J_wide5 J_narrow5 "
+                        "(default: all)")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_reproduce)
 
