@@ -109,7 +109,7 @@ MC = ["mc", "--theta-e", "0.008", "--npix", "21", "--photons", "3e6", "--nmax", 
 
 def test_mc_with_a_psf_is_unbiased_and_its_scatter_is_the_fit_error(telescope_image, tmp_path, capsys):
     """A campaign through the 30-m J-band PSF (images by the simulator's own route, fits by
-    the PSF-aware direct path): the MC scatter against the curvature error of one fit of
+    the convolved fast series): the MC scatter against the curvature error of one fit of
     the same configuration (the independent number), and no bias."""
     from nsmass.inference.fit import LensLikelihood
     from nsmass.model.shapelets import ShapeletBasis
@@ -119,7 +119,7 @@ def test_mc_with_a_psf_is_unbiased_and_its_scatter_is_the_fit_error(telescope_im
     assert main(MC + ["--realizations", "12", "--json", "--checkpoint", str(ck)]) == 0
     cap = capsys.readouterr()
     out = json.loads(cap.out)
-    assert out["method"] == "direct" and out["psf"].startswith("airy") and "using the direct path" in cap.err
+    assert out["method"] == "fast" and out["psf"].startswith("airy") and "WARNING" not in cap.err
     data = read_fits(telescope_image)
     sigma = LensLikelihood(data, ShapeletBasis(0.02, 6), (2.5, -2.5), method="direct").best_fit(
         0.003, 0.013, n_grid=8).sigma_laplace

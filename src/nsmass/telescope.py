@@ -55,7 +55,7 @@ CONFIGS = {
 }
 
 
-def campaign(case, config, *, quick=False, seed=0):
+def campaign(case, config, *, quick=False, seed=0, method="fast"):
     """The :class:`CampaignSpec` of one Table 1 case through one configuration."""
     sim_psf, fit_psf, _ = CONFIGS[config]
     grid = QUICK["grid"] if quick else SimulationConfig().grid
@@ -65,8 +65,8 @@ def campaign(case, config, *, quick=False, seed=0):
     # a PSF blurs the signal: the bracket is wider than the paper's 0.5-1.5 x theta_E
     lo, hi = 0.2 * case["theta_e"], 2.0 * case["theta_e"]
     psf = None if fit_psf is None else fit_psf(grid.pixscale / 2)
-    return CampaignSpec(sim=sim, basis=basis, bracket=(lo, hi), variance="data", seed=seed,
-                        method="fast" if psf is None else "direct", psf=psf, sim_psf=sim_psf)
+    return CampaignSpec(sim=sim, basis=basis, bracket=(lo, hi), variance="data", seed=seed, method=method,
+                        psf=psf, sim_psf=sim_psf)
 
 
 def telescope_markdown(rows, n, quick):
@@ -83,7 +83,8 @@ def telescope_markdown(rows, n, quick):
     return head + "\n".join(lines) + "\n" + note + "\n"
 
 
-def run_telescope(out, n=300, seed=0, quick=False, cases=None, configs=None, batch=8, progress=True):
+def run_telescope(out, n=300, seed=0, quick=False, cases=None, configs=None, batch=8, progress=True,
+                  method="fast"):
     """Run the campaigns (checkpointed under ``out/checkpoints``) and write
     ``telescope.json``, ``telescope.md`` and ``telescope.png``; returns the rows."""
     out = Path(out)
@@ -94,7 +95,7 @@ def run_telescope(out, n=300, seed=0, quick=False, cases=None, configs=None, bat
     for k in cases:
         case = TABLE1[k]
         for c in configs:
-            spec = campaign(case, c, quick=quick, seed=seed)
+            spec = campaign(case, c, quick=quick, seed=seed, method=method)
             res = run_campaign(spec, n, checkpoint=out / "checkpoints" / f"case{k + 1}_{c}.npz", batch=batch,
                                progress=progress, desc=f"case {k + 1} {c}")
             best = np.asarray(res.best)

@@ -187,3 +187,18 @@ def test_psf_fast_series_reduces_to_the_pixel_series_without_a_psf():
     assert lit._through_instrument
     np.testing.assert_allclose(lit.scan(ts)[0], LensLikelihood(data, BASIS, cfg.lens_pix, method="direct",
                                                                lens_light="point").scan(ts)[0], rtol=0, atol=ATOL)
+
+
+@pytest.mark.parametrize("variance", ["data", "model"])
+def test_campaign_through_a_psf_fast_equals_direct(variance):
+    """Campaigns through the J-band PSF: the convolved fast series (built per realisation)
+    against the PSF-aware dense design on the same draws."""
+    psf = _airy(GRID.pixscale / 2)
+    spec = dict(sim=SimulationConfig(theta_e=0.006, lens_pix=(2.5, -2.5), grid=GRID, photons=2e6, supersample=5),
+                basis=BASIS, bracket=(0.003, 0.009), variance=variance, seed=4, psf=psf, sim_psf=_airy)
+    keys = jnp.stack([jax.random.fold_in(jax.random.PRNGKey(6), i) for i in range(3)])
+    fast = [np.asarray(a) for a in _make_batch_fn(CampaignSpec(method="fast", **spec))(keys)]
+    direct = [np.asarray(a) for a in _make_batch_fn(CampaignSpec(method="direct", **spec))(keys)]
+    sigma = np.sqrt(2 / direct[2])
+    np.testing.assert_allclose(fast[0], direct[0], rtol=0, atol=0.02 * sigma.min())
+    np.testing.assert_allclose(fast[1], direct[1], rtol=0, atol=ATOL)

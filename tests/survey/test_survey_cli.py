@@ -81,5 +81,5 @@ def test_forecast_with_the_telescope_psf_is_less_precise(capsys):
     assert main(args + ["--psf-preset", "airy"]) == 0
     psf = json.loads(capsys.readouterr().out)
     assert plain["psf"] is None and plain["method"] == "fast"
-    assert psf["psf"].startswith("airy") and psf["method"] == "direct"
+    assert psf["psf"].startswith("airy") and psf["method"] == "fast"
     assert psf["theta_rel_err"] > 1.4 * plain["theta_rel_err"]

@@ -158,10 +158,6 @@ def cmd_mc(a):
     beta = a.beta if a.beta is not None else basis(a, cfg.grid).beta
     lo, hi = a.bracket if a.bracket else (0.5 * cfg.theta_e, 1.5 * cfg.theta_e)
     method = a.method
-    if fit_psf is not None and method == "fast":
-        warn("mc", f"PSF {fit_psf.name}: campaigns through a PSF do not use the convolved fast series yet, "
-                   "using the direct path")
-        method = "direct"
     spec = CampaignSpec(sim=cfg, basis=ShapeletBasis(beta, a.nmax, a.basis), bracket=(lo, hi),
                         variance=a.variance, method=method, seed=a.seed, prior_sigma=a.prior_sigma,
                         psf=fit_psf, sim_psf=sim_psf)
@@ -233,7 +229,7 @@ def cmd_reproduce(a):
         if any(not 0 <= k < 4 for k in cases):
             raise InputError(f"--cases are Table 1 rows 1..4, got {a.cases}")
         run_telescope(a.out, n=a.realizations, seed=a.seed, quick=a.quick, cases=cases, configs=configs,
-                      batch=a.batch, progress=not a.no_progress)
+                      batch=a.batch, progress=not a.no_progress, method=a.method)
         print((Path(a.out) / "telescope.md").read_text())
         return
     if a.what == "readings":

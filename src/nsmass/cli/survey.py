@@ -151,7 +151,7 @@ def cmd_forecast(a):
                            photons=photons, sky_ratio=ratio)
     cfg, fit_psf, sim_psf = telescope(a, cfg)
     lo, hi = 0.5 * a.theta_e, 1.5 * a.theta_e
-    method = "fast" if fit_psf is None else "direct"  # the fast path carries no PSF yet
+    method = "fast"
     spec = CampaignSpec(sim=cfg, basis=ShapeletBasis(a.beta, a.nmax), bracket=(lo, hi), variance="data",
                         seed=a.seed, method=method, psf=fit_psf, sim_psf=sim_psf)
     res = run_with_interrupt(lambda: run_campaign(spec, a.realizations, progress=not a.no_progress, desc="forecast"),

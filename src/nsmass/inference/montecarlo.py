@@ -115,9 +115,6 @@ class CampaignSpec:
 
             if not isinstance(self.psf, PSF):
                 raise InputError("the campaign's fit PSF must be a nsmass.model.psf.PSF")
-            if self.method != "direct":
-                raise InputError("the fast likelihood path does not carry a PSF yet: use method='direct' "
-                                 "(--method direct)")
             Instrument(self.sim.grid, self.psf)  # refuses a PSF the image cannot represent
 
     @property
@@ -164,6 +161,14 @@ def campaign_bytes(spec):
 
             need += basis.size * Instrument(grid, spec.psf).bytes_per_column()
         return need
+    if spec.psf is not None:  # the convolved series, built per realisation
+        from ..model.instrument import Instrument
+        from .expansion_psf import psf_expansion_bytes
+
+        inst = Instrument(grid, spec.psf)
+        n_near = near_count(inst.padded, spec.bracket[1], basis, spec.eps_max)
+        nw = min(4 * n_near + grid.npix // 4, grid.npix)
+        return sim + psf_expansion_bytes(inst, basis, spec.order, nw) + 8 * n_near * inst.supersample**2 * nw
     need = sim + likelihood_bytes(grid, basis, "fast", spec.bracket[1], spec.order, spec.eps_max)
     if spec.variance == "model":
         nn = near_count(grid, spec.bracket[1], basis, spec.eps_max)
@@ -235,7 +240,23 @@ def _make_batch_fn(spec):
     else:
         lam = mu + sky
 
-    if spec.method == "fast":
+    if spec.method == "fast" and spec.psf is not None:
+        # through the telescope: the convolved far-field series, built per realisation (its
+        # normal matrix holds the weights; with a fixed variance it is the same every time)
+        from ..model.instrument import Instrument
+        from .expansion_psf import _builder, near_response, near_window, psf_expansion_marginal
+
+        inst = Instrument(grid, spec.psf)
+        win = near_window(inst, zx, zy, near_radius(hi, basis.beta, basis.n_max, spec.eps_max,
+                                                    pixscale=grid.pixscale))
+        R = jnp.asarray(near_response(inst, win))
+        build = _builder(inst, basis, int(spec.order), win, None)
+        no_point = jnp.zeros(grid.shape)
+
+        def likelihood(d, w):
+            terms = build(d, w, zx, zy, hi, no_point, R)
+            return lambda t: psf_expansion_marginal(terms, t, zx, zy, basis=basis, prior_precision=prior)
+    elif spec.method == "fast":
         r = near_radius(hi, basis.beta, basis.n_max, spec.eps_max, pixscale=grid.pixscale)
         near_idx = tuple(int(i) for i in near_pixels(grid, zx, zy, r))
         kw = dict(grid=grid, basis=basis, order=spec.order, near_idx=near_idx)
