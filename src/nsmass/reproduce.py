@@ -6,7 +6,6 @@ square shapelets n_max = 21, beta = 0.03", sigma^2 = raw counts), and the errors
 the Monte Carlo gives.
 """
 
-import json
 from pathlib import Path
 
 import numpy as np

@@ -2,7 +2,6 @@
 integral, (b) brute-force numerical integration over the coefficients of a 2-coefficient
 toy; gradients; conditioning errors; the fast expansion vs the direct path."""
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest

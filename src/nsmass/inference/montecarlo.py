@@ -205,7 +205,7 @@ def _vertex_on_grid(ts, f):
     """Minimum of tabulated ``f`` by the parabola through the best point and its
     neighbours; returns ``(t, f(t), f''(t))``."""
     i = jnp.clip(jnp.argmin(jnp.where(jnp.isfinite(f), f, jnp.inf)), 1, ts.shape[0] - 2)
-    a, b, c = ts[i - 1], ts[i], ts[i + 1]
+    a, b = ts[i - 1], ts[i]
     fa, fb, fc = f[i - 1], f[i], f[i + 1]
     h = b - a  # uniform grid
     curv = (fa - 2 * fb + fc) / h**2
