@@ -115,7 +115,7 @@ def test_summarize_missing_file(tmp_path, capsys):
 
 def test_sample_through_a_psf_with_lens_light_stores_lens_flux(tmp_path, capsys):
     """The NetCDF contract of the telescope: ``lens_flux`` [photons] in the posterior, the PSF
-    in the stored spec; the collapsed model refuses what it does not carry yet."""
+    in the stored spec."""
     img = tmp_path / "tmt.fits"
     assert main(["simulate", "--theta-e", "0.008", "--npix", "15", "--photons", "1e6", "--seed", "4",
                  "--psf-preset", "gaussian", "--psf-fwhm", "0.008", "--lens-flux", "1e4", "--out", str(img)]) == 0
@@ -129,7 +129,3 @@ def test_sample_through_a_psf_with_lens_light_stores_lens_flux(tmp_path, capsys)
     spec = json.loads(p.attrs["nsmass_spec"])
     assert "lens_flux" in p.data_vars and spec["lens_light"] == "point" and spec["psf"].startswith("gaussian")
     assert "lens_flux photons" in p.attrs["units"]
-    capsys.readouterr()
-    assert main(["sample", str(img), "--lens-pix", "2.5", "-2.5", "--model", "collapsed", "--out",
-                 str(tmp_path / "c.nc")] + dist + tiny) == 2
-    assert "collapsed model does not carry a PSF" in capsys.readouterr().err

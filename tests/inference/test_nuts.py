@@ -115,19 +115,18 @@ def test_diagonal_mass_matrix_gives_the_same_answer(problem):
     _check(res.samples()["theta_e"], exact["theta_mean"], exact["theta_sd"])
 
 
-def test_full_nuts_through_a_psf_with_lens_light_recovers_the_quadrature_posterior():
-    """The full model through a Gaussian PSF (optical, at pixscale/2, sky on 2x2 sub-pixels)
-    with the lens's light as a sampled ``lens_flux``: theta_E and the flux against the exact
-    posterior by quadrature over theta_E with a dense numpy normal matrix (the coefficients
-    and the flux are linear and Gaussian, so they integrate out exactly)."""
+@pytest.fixture(scope="module")
+def psf_problem():
+    """A Gaussian PSF (optical, at pixscale/2, sky on 2x2 sub-pixels) and the lens's light;
+    the exact posterior by quadrature over theta_E with a dense numpy normal matrix (the
+    coefficients and the flux are linear and Gaussian, so they integrate out exactly)."""
     from nsmass.inference.fit import _direct_design
     from nsmass.model.instrument import Instrument
     from nsmass.model.psf import PSF
 
     grid = PixelGrid(15, 15, 0.004)
     inst = Instrument(grid, PSF.gaussian(0.008, 0.002))
-    zx, zy = 1.5 * 0.004, -1.5 * 0.004
-    design = _direct_design(grid, BASIS, zx, zy, inst, "point")  # (N, K + 1): basis through the PSF + point
+    design = _direct_design(grid, BASIS, 1.5 * 0.004, -1.5 * 0.004, inst, "point")  # (N, K + 1)
     sig_f = 5e4
     rng = np.random.default_rng(3)
     truth = np.array([300.0, 20.0, -40.0, 15.0, 30.0, -10.0, -60.0, 5.0, 25.0, 2.0e4])  # the last: lens photons
@@ -154,10 +153,26 @@ def test_full_nuts_through_a_psf_with_lens_light_recovers_the_quadrature_posteri
     p /= p.sum()
     fm, fv = np.array(fm), np.array(fv)
     t_mean, f_mean = p @ thetas, p @ fm
-    t_sd = np.sqrt(p @ thetas**2 - t_mean**2)
-    f_sd = np.sqrt(p @ (fv + fm**2) - f_mean**2)
-    res = sample_posterior(spec, counts, model="full",
-                           config=SamplerConfig(chains=2, warmup=300, samples=1000, seed=5, progress=False))
-    s = res.samples()
-    _check(s["theta_e"], t_mean, t_sd)
-    _check(s["lens_flux"], f_mean, f_sd)
+    exact = {"theta_mean": t_mean, "theta_sd": np.sqrt(p @ thetas**2 - t_mean**2), "flux_mean": f_mean,
+             "flux_sd": np.sqrt(p @ (fv + fm**2) - f_mean**2)}
+    return spec, counts, var.reshape(grid.shape), exact
+
+
+PSF_CFG = SamplerConfig(chains=2, warmup=300, samples=1000, seed=5, progress=False)
+
+
+def test_full_nuts_through_a_psf_with_lens_light_recovers_the_quadrature_posterior(psf_problem):
+    spec, counts, var, exact = psf_problem
+    s = sample_posterior(spec, counts, model="full", config=PSF_CFG).samples()
+    _check(s["theta_e"], exact["theta_mean"], exact["theta_sd"])
+    _check(s["lens_flux"], exact["flux_mean"], exact["flux_sd"])
+
+
+def test_collapsed_nuts_through_a_psf_with_lens_light_recovers_theta(psf_problem):
+    """The collapsed model through the PSF (the convolved fast series with the lens's light
+    as one more marginalised amplitude, its prior the full model's): the same posterior."""
+    spec, counts, var, exact = psf_problem
+    res = sample_posterior(spec, counts, model="collapsed", config=PSF_CFG, variance=var)
+    _check(res.samples()["theta_e"], exact["theta_mean"], exact["theta_sd"])
+    idata = to_inference_data(res, ppc_draws=10)  # the predictive goes through the instrument too
+    assert idata.posterior_predictive["model_image"].shape[-2:] == spec.grid.shape

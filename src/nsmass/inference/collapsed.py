@@ -27,7 +27,7 @@ from ..data import ImageData
 from ..errors import InputError
 from ..memory import require_memory
 from ..model.bayes import sample_lens_parameters
-from ..model.design import design_bytes, lensed_design
+from ..model.design import design_bytes, telescope_design
 from .expansion import expansion_marginal, expansion_terms, projection_series
 from .fit import LensLikelihood, prior_precision
 from .marginal import data_constant, marginal_likelihood
@@ -77,11 +77,18 @@ class CollapsedLikelihood:
         self.variance = var
         self.constant = data_constant(var, mask)
         self.prior = prior_precision(spec.coef_sigma, spec.basis)
+        inst, light = spec.instrument, spec.lens_light
+        if light is not None:  # the lens's flux: the full model's Normal(0, lens_flux_sigma) prior
+            self.prior = jnp.concatenate([self.prior, jnp.asarray([1.0 / float(spec.lens_flux_sigma) ** 2])])
         self.theta_max = strength_range(spec) if theta_max is None else min(float(theta_max), strength_range(spec))
         counts_c = jnp.asarray(np.where(data.mask, 0.0, counts))
         w = jnp.asarray(data.weights)
         self.fast = spec.lens.fixed
-        if self.fast:
+        if self.fast and (inst is not None or light is not None):
+            self._lk = LensLikelihood(data, spec.basis, (spec.lens.x, spec.lens.y), prior_sigma=spec.coef_sigma,
+                                      theta_e_max=self.theta_max, budget=budget, instrument=inst, lens_light=light)
+            fn = self._psf_fast(counts_c, w)
+        elif self.fast:
             self._lk = LensLikelihood(data, spec.basis, (spec.lens.x, spec.lens.y), prior_sigma=spec.coef_sigma,
                                       theta_e_max=self.theta_max, budget=budget)
             lk = self._lk
@@ -100,19 +107,45 @@ class CollapsedLikelihood:
                 return expansion_marginal(terms, theta_e, lk.zx, lk.zy, basis, prior)
         else:
             good = np.flatnonzero(~data.mask.ravel())
-            require_memory(design_bytes(good.size, spec.basis.size),
-                           f"the collapsed model with a free lens position ({good.size} x {spec.basis.size} design)",
-                           "lower n_max or use --model full", budget)
-            xx, yy = spec.grid.coordinates()
-            x, y = jnp.asarray(xx.ravel()[good]), jnp.asarray(yy.ravel()[good])
+            need = design_bytes(spec.grid.npix, spec.basis.size)
+            if inst is not None:
+                need += spec.basis.size * inst.bytes_per_column()
+            require_memory(need, f"the collapsed model with a free lens position ({good.size} x {spec.basis.size} "
+                                 "design)", "lower n_max or use --model full", budget)
             n_g, w_g = counts_c.ravel()[good], w.ravel()[good]
             basis, prior = spec.basis, self.prior
 
             def fn(theta_e, zx, zy, sky):
-                L = lensed_design(x, y, basis, zx, zy, theta_e)
+                L = telescope_design(spec.grid, basis, zx, zy, theta_e, inst, light)[good]
                 return marginal_likelihood(L, n_g - sky, w_g, prior)
 
         self._fn = fn
+
+    def _psf_fast(self, counts_c, w):
+        """Fixed lens through the telescope: the convolved series of the counts and of a
+        flat image (the sky enters linearly: ``P(sky) = P[counts] - sky P[1]``)."""
+        from .expansion_psf import psf_expansion_marginal, psf_expansion_terms
+
+        lk, spec = self._lk, self.spec
+        inst = lk.instrument
+        if inst is None:
+            from ..model.instrument import Instrument
+
+            inst = Instrument(spec.grid)
+        kw = dict(instrument=inst, basis=spec.basis, order=lk.order, window=lk.window, theta_max=lk.theta_e_max,
+                  lens_light=lk.lens_light)
+        tc = psf_expansion_terms(counts_c, w, lk.zx, lk.zy, **kw)
+        t1 = psf_expansion_terms(jnp.ones_like(w), w, lk.zx, lk.zy, **kw)
+        wsum, wn, wnn = jnp.sum(w), jnp.sum(w * counts_c), jnp.sum(w * counts_c * counts_c)
+        basis, prior, light = spec.basis, self.prior, lk.lens_light
+
+        def fn(theta_e, zx, zy, sky):
+            terms = tc._replace(P=tc.P - sky * t1.P, d_win=tc.d_win - sky, pWd=tc.pWd - sky * t1.pWd,
+                                dWd=wnn - 2.0 * sky * wn + sky * sky * wsum)
+            return psf_expansion_marginal(terms, theta_e, lk.zx, lk.zy, basis=basis, prior_precision=prior,
+                                          lens_light=light)
+
+        return fn
 
     def __call__(self, theta_e, zx, zy, sky):
         """:class:`~nsmass.inference.marginal.MarginalResult` (unnormalised).  A concrete

@@ -16,7 +16,7 @@ from scipy.optimize import brentq
 
 from ..errors import InputError
 from ..memory import memory_budget, require_memory
-from ..model.design import design_bytes, lensed_design
+from ..model.design import design_bytes, telescope_design
 from ..model.grid import validate_lens
 from ..model.shapelets import ShapeletBasis
 from .expansion import expansion_marginal, expansion_terms, near_pixels, near_radius
@@ -120,29 +120,9 @@ LENS_LIGHT = (None, "point")
 
 @lru_cache(maxsize=32)
 def _direct_design(grid, basis, zx, zy, instrument, lens_light):
-    """``theta_E -> L`` (N_pix, K [+1]): the dense model design for one geometry.  An
-    instrument, when given, maps sub-pixel sky samples to pixels; ``lens_light="point"``
-    appends the image of a unit-flux point source at the lens (its amplitude is the
-    lens's flux in photons)."""
-    if instrument is None:
-        x, y = (jnp.asarray(v.ravel()) for v in grid.coordinates())
-
-        def design(t):
-            return lensed_design(x, y, basis, zx, zy, t)
-    else:
-        xs, ys = (jnp.asarray(v.ravel()) for v in instrument.sub_coordinates())
-        h, w_ = instrument.sub_shape
-
-        def design(t):  # sky samples on the padded sub-grid -> PSF -> pixels, column by column
-            Ls = lensed_design(xs, ys, basis, zx, zy, t)
-            return instrument.apply(Ls.T.reshape(basis.size, h, w_)).reshape(basis.size, -1).T
-
-    if lens_light is None:
-        return jax.jit(design)
-    from ..model.instrument import Instrument
-
-    point = (instrument or Instrument(grid)).point_source(zx, zy).reshape(-1, 1)
-    return jax.jit(lambda t: jnp.concatenate([design(t), point.astype(jnp.result_type(float))], axis=1))
+    """Jitted ``theta_E -> L`` (N_pix, K [+1]): the dense model design for one geometry
+    (:func:`~nsmass.model.design.telescope_design`)."""
+    return jax.jit(lambda t: telescope_design(grid, basis, zx, zy, t, instrument, lens_light))
 
 
 @lru_cache(maxsize=32)

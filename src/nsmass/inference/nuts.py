@@ -263,8 +263,6 @@ def sample_posterior(spec, counts, *, model="full", config=SamplerConfig(), vari
     """Run NUTS.  ``counts``: raw counts (image + sky), ``(ny, nx)``."""
     if model not in MODELS:
         raise InputError(f"model must be one of {MODELS}, got {model!r}")
-    if model == "collapsed" and (spec.instrument is not None or spec.lens_light is not None):
-        raise InputError("the collapsed model does not carry a PSF or the lens's light yet: use --model full")
     counts = np.asarray(counts, float)
     if counts.shape != spec.grid.shape:
         raise InputError(f"counts shape {counts.shape} does not match the grid {spec.grid.shape}")

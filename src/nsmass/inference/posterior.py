@@ -30,7 +30,7 @@ from numpyro.infer import Predictive
 from .. import __version__
 from ..errors import InputError
 from ..model.bayes import RATE_FLOOR, lens_model
-from ..model.design import lensed_design
+from ..model.design import telescope_design
 
 __all__ = ["tree_depth", "to_inference_data", "save_netcdf", "load_netcdf", "posterior_predictive", "conditional_coefficients"]
 
@@ -86,7 +86,6 @@ def posterior_predictive(result, ppc_draws=200, seed=1):
 def _collapsed_predictive(result, flat, key):
     spec, lk = result.spec, result.likelihood
     g = spec.grid
-    xx, yy = (jnp.asarray(v.ravel()) for v in g.coordinates())
     counts = jnp.asarray(result.counts.ravel())
     w = jnp.asarray(_weights(spec, lk.variance).ravel())
     prior = lk.prior
@@ -98,7 +97,7 @@ def _collapsed_predictive(result, flat, key):
 
     def one(a):
         theta, zx, zy, s, k = a
-        L = lensed_design(xx, yy, spec.basis, zx, zy, theta)
+        L = telescope_design(g, spec.basis, zx, zy, theta, spec.instrument, spec.lens_light)
         k1, k2 = jax.random.split(k)
         coef = conditional_coefficients(L, counts - s, w, prior, k1)
         mu = L @ coef

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 from .core.lens import deflect
 from .core.shapelets import shapelet_basis
 
-__all__ = ["lensed_design", "design_bytes"]
+__all__ = ["lensed_design", "telescope_design", "design_bytes"]
 
 
 def lensed_design(x, y, basis, zx, zy, theta_e):
@@ -23,6 +23,26 @@ def lensed_design(x, y, basis, zx, zy, theta_e):
     n1, n2 = basis.indices
     b = shapelet_basis(px - basis.cx, py - basis.cy, basis.beta, n1, n2, basis.n_max)
     return jnp.where(at_lens[..., None], 0.0, b)
+
+
+def telescope_design(grid, basis, zx, zy, theta_e, instrument=None, lens_light=None):
+    """The model design through the telescope, ``(N_pix, K [+1])``, traceable in the lens
+    position and theta_E: the lensed basis sampled on the instrument's padded sub-pixels
+    and sent through its PSF and pixel response (pixel centres without one); with
+    ``lens_light="point"`` a last column, the image of a unit-flux point at the lens."""
+    if instrument is None:
+        x, y = (jnp.asarray(v.ravel()) for v in grid.coordinates())
+        L = lensed_design(x, y, basis, zx, zy, theta_e)
+    else:
+        xs, ys = (jnp.asarray(v.ravel()) for v in instrument.sub_coordinates())
+        Ls = lensed_design(xs, ys, basis, zx, zy, theta_e)
+        L = instrument.apply(Ls.T.reshape((basis.size,) + instrument.sub_shape)).reshape(basis.size, -1).T
+    if lens_light is None:
+        return L
+    from .instrument import Instrument
+
+    point = (instrument or Instrument(grid)).point_source(zx, zy).reshape(-1, 1)
+    return jnp.concatenate([L, point.astype(L.dtype)], axis=1)
 
 
 def design_bytes(npix, ncoef, itemsize=8, copies=3):
