@@ -129,3 +129,15 @@ def test_mc_with_a_psf_is_unbiased_and_its_scatter_is_the_fit_error(telescope_im
     # the checkpoint knows its PSF: another wavelength is another campaign
     assert main(MC + ["--realizations", "12", "--checkpoint", str(ck), "--psf-wavelength", "2.2"]) == 2
     assert "different campaign" in capsys.readouterr().err
+
+
+def test_mc_with_lens_light(capsys):
+    """mc --lens-flux makes luminous lenses, --lens-light point fits them: unbiased, where
+    the same images fitted dark come out low (measured: +0.5 % (0.5 se) lit, -24 % dark)."""
+    args = MC + ["--realizations", "6", "--lens-flux", "2e4", "--json"]
+    assert main(args + ["--lens-light", "point"]) == 0
+    lit = json.loads(capsys.readouterr().out)
+    assert main(args) == 0
+    dark = json.loads(capsys.readouterr().out)
+    assert lit["lens_light"] == "point" and lit["lens_flux_true"] == 2e4
+    assert abs(lit["bias_standard_errors"]) < 3 and dark["bias"] < -0.1 * 0.008

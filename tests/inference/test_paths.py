@@ -202,3 +202,17 @@ def test_campaign_through_a_psf_fast_equals_direct(variance):
     sigma = np.sqrt(2 / direct[2])
     np.testing.assert_allclose(fast[0], direct[0], rtol=0, atol=0.02 * sigma.min())
     np.testing.assert_allclose(fast[1], direct[1], rtol=0, atol=ATOL)
+
+
+def test_campaign_with_lens_light_fast_equals_direct():
+    """Images with 2e4 photons of lens light through the J PSF, fitted with the point as one
+    more amplitude: the convolved fast series against the dense design on the same draws."""
+    psf = _airy(GRID.pixscale / 2)
+    spec = dict(sim=SimulationConfig(theta_e=0.006, lens_pix=(2.5, -2.5), grid=GRID, photons=2e6, supersample=5,
+                                     lens_flux=2e4),
+                basis=BASIS, bracket=(0.003, 0.009), seed=4, psf=psf, sim_psf=_airy, lens_light="point")
+    keys = jnp.stack([jax.random.fold_in(jax.random.PRNGKey(7), i) for i in range(3)])
+    fast = [np.asarray(a) for a in _make_batch_fn(CampaignSpec(method="fast", **spec))(keys)]
+    direct = [np.asarray(a) for a in _make_batch_fn(CampaignSpec(method="direct", **spec))(keys)]
+    np.testing.assert_allclose(fast[0], direct[0], rtol=0, atol=0.02 * np.sqrt(2 / direct[2]).min())
+    np.testing.assert_allclose(fast[1], direct[1], rtol=0, atol=ATOL)

@@ -160,7 +160,7 @@ def cmd_mc(a):
     method = a.method
     spec = CampaignSpec(sim=cfg, basis=ShapeletBasis(beta, a.nmax, a.basis), bracket=(lo, hi),
                         variance=a.variance, method=method, seed=a.seed, prior_sigma=a.prior_sigma,
-                        psf=fit_psf, sim_psf=sim_psf)
+                        psf=fit_psf, sim_psf=sim_psf, lens_light=None if a.lens_light == "none" else a.lens_light)
     res = run_with_interrupt(lambda: run_campaign(spec, a.realizations, checkpoint=a.checkpoint, batch=a.batch,
                                                   progress=not a.no_progress), a.realizations, a.checkpoint)
     s = res.summary()
@@ -168,7 +168,8 @@ def cmd_mc(a):
     for w in warns:
         warn("mc", w)
     out = {**s, "best": res.best.tolist(), "theta_e_true": cfg.theta_e, "bracket": [lo, hi], **checks,
-           "variance": a.variance, "seed": a.seed, "method": method,
+           "variance": a.variance, "seed": a.seed, "method": method, "lens_light": a.lens_light,
+           "lens_flux_true": cfg.lens_flux,
            "psf": None if fit_psf is None else fit_psf.name, "warnings": warns}
     if a.json:
         print_json(out)
@@ -299,6 +300,10 @@ def add_parsers(sub, fmt):
                    help="checkpoint .npz: resume a killed run without repeats (default: none)")
     s.add_argument("--batch", type=positive_int, default=8, help="realisations per compiled batch (default: %(default)s)")
     add_psf_args(s, presets=True)
+    s.add_argument("--lens-flux", type=nonneg_float, default=0.0,
+                   help="photons from the lens itself in the simulated images (default: %(default)s, a dark lens)")
+    s.add_argument("--lens-light", choices=("none", "point"), default="none",
+                   help="fit the lens's light as a point source (its flux marginalised) (default: %(default)s)")
     s.add_argument("--json", action="store_true", help="JSON on stdout")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_mc)

@@ -90,6 +90,9 @@ class CampaignSpec:
     # or a PSF sampled there; default: ``psf``) by the simulator's independent route
     psf: object = None
     sim_psf: object = None
+    # the lens's own light in the fit ("point": one more marginalised amplitude, flat prior);
+    # the images carry ``sim.lens_flux`` photons of it either way
+    lens_light: str = None
 
     def __post_init__(self):
         if self.variance not in ("data", "model"):
@@ -109,6 +112,8 @@ class CampaignSpec:
         for name in ("n_grid", "grid_points"):
             if int(getattr(self, name)) < 3:
                 raise InputError(f"{name} must be >= 3, got {getattr(self, name)}")
+        if self.lens_light not in (None, "point"):
+            raise InputError(f"lens light must be None or 'point', got {self.lens_light!r}")
         if self.psf is not None:
             from ..model.instrument import Instrument
             from ..model.psf import PSF
@@ -161,7 +166,7 @@ def campaign_bytes(spec):
 
             need += basis.size * Instrument(grid, spec.psf).bytes_per_column()
         return need
-    if spec.psf is not None:  # the convolved series, built per realisation
+    if spec.psf is not None or spec.lens_light is not None:  # the convolved series, built per realisation
         from ..model.instrument import Instrument
         from .expansion_psf import psf_expansion_bytes
 
@@ -234,15 +239,18 @@ def _make_batch_fn(spec):
     fixed_w = 1.0 / (mu + sky)
     tables = None
     prior = None if spec.prior_sigma is None else prior_precision(spec.prior_sigma, basis)
+    light = spec.lens_light
+    if prior is not None and light is not None:  # a flat prior on the lens's flux
+        prior = jnp.concatenate([prior, jnp.zeros(1)])
     objective = OBJECTIVES[spec.objective]
     if spec.around == "observed":
         lam = jax.random.poisson(jax.random.PRNGKey(spec.observed_seed), mu + sky).astype(mu.dtype)
     else:
         lam = mu + sky
 
-    if spec.method == "fast" and spec.psf is not None:
-        # through the telescope: the convolved far-field series, built per realisation (its
-        # normal matrix holds the weights; with a fixed variance it is the same every time)
+    if spec.method == "fast" and (spec.psf is not None or light is not None):
+        # through the telescope (and/or with the lens's light): the convolved far-field
+        # series, built per realisation (its normal matrix holds the weights)
         from ..model.instrument import Instrument
         from .expansion_psf import _builder, near_response, near_window, psf_expansion_marginal
 
@@ -250,12 +258,13 @@ def _make_batch_fn(spec):
         win = near_window(inst, zx, zy, near_radius(hi, basis.beta, basis.n_max, spec.eps_max,
                                                     pixscale=grid.pixscale))
         R = jnp.asarray(near_response(inst, win))
-        build = _builder(inst, basis, int(spec.order), win, None)
-        no_point = jnp.zeros(grid.shape)
+        build = _builder(inst, basis, int(spec.order), win, light)
+        point = jnp.zeros(grid.shape) if light is None else jnp.asarray(inst.point_source(zx, zy))
 
         def likelihood(d, w):
-            terms = build(d, w, zx, zy, hi, no_point, R)
-            return lambda t: psf_expansion_marginal(terms, t, zx, zy, basis=basis, prior_precision=prior)
+            terms = build(d, w, zx, zy, hi, point, R)
+            return lambda t: psf_expansion_marginal(terms, t, zx, zy, basis=basis, prior_precision=prior,
+                                                    lens_light=light)
     elif spec.method == "fast":
         r = near_radius(hi, basis.beta, basis.n_max, spec.eps_max, pixscale=grid.pixscale)
         near_idx = tuple(int(i) for i in near_pixels(grid, zx, zy, r))
@@ -272,11 +281,11 @@ def _make_batch_fn(spec):
         def likelihood(d, w):
             terms = assemble_terms(normal_series(w, zx, zy, **kw), d, w, zx, zy, theta_max=hi, **kw)
             return lambda t: expansion_marginal(terms, t, zx, zy, basis, prior)
-    elif spec.psf is not None:
+    elif spec.psf is not None or light is not None:
         from ..model.instrument import Instrument
         from .fit import _direct_design
 
-        design = _direct_design(grid, basis, zx, zy, Instrument(grid, spec.psf), None)
+        design = _direct_design(grid, basis, zx, zy, None if spec.psf is None else Instrument(grid, spec.psf), light)
 
         def likelihood(d, w):
             return lambda t: marginal_likelihood(design(t), d.ravel(), w.ravel(), prior)
