@@ -159,9 +159,14 @@ def main():
         r = c[v]
         lines.append(f"campaign ({v} variance): fast {r['fast']['per_realisation_s'] * 1e3:.1f} ms, direct "
                      f"{r['direct']['per_realisation_s'] * 1e3:.1f} ms per realisation -> {r['speedup']:.1f}x")
+    write_report(res, lines, a.out)
+
+
+def write_report(res, lines, out):
+    """Store the results with their human-readable report in ``out`` (JSON) and print it."""
     res["report"] = lines
-    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(a.out).write_text(json.dumps(res, indent=2) + "\n")
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    Path(out).write_text(json.dumps(res, indent=2) + "\n")
     print("\n".join(lines))
 
 

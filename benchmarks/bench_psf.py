@@ -19,7 +19,6 @@ Targets (issue 8): fast >= 5x lenstronomy and >= 5x the direct path, |Delta| <= 
 """
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -37,7 +36,7 @@ from nsmass.model.shapelets import ShapeletBasis  # noqa: E402
 from nsmass.model.simulate import SimulationConfig, mean_counts, simulate  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
-from bench_likelihood import best_time, machine  # noqa: E402
+from bench_likelihood import best_time, machine, write_report  # noqa: E402
 
 
 def airy(scale):
@@ -119,10 +118,7 @@ def main():
               f"(theta_E dependence): {ev['lenstronomy_minus_nsmass_direct_tri21_spread']:.1e}",
               f"100-point scan, warm process: nsmass {scan_ns:.1f} s (build included), lenstronomy "
               f"{scan_ls:.1f} s -> {scan_ls / scan_ns:.1f}x"]
-    res["report"] = lines
-    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(a.out).write_text(json.dumps(res, indent=2) + "\n")
-    print("\n".join(lines))
+    write_report(res, lines, a.out)
 
 
 if __name__ == "__main__":

@@ -84,7 +84,7 @@ def evidence_beta(data, lens_pix, theta_e, n_max=21, kind="square", bounds=None,
                                                       "pixels)", "lower n_max")
     from .fit import _instrument
 
-    inst = _instrument(instrument, data, "direct")
+    inst = _instrument(instrument, data)
     if inst is not None:
         require_memory(probe.size * inst.bytes_per_column(), f"the evidence search through the PSF "
                        f"({probe.size} shapelets on {inst.n_sub} sub-pixels)", "lower n_max")

@@ -124,18 +124,10 @@ class CollapsedLikelihood:
     def _psf_fast(self, counts_c, w):
         """Fixed lens through the telescope: the convolved series of the counts and of a
         flat image (the sky enters linearly: ``P(sky) = P[counts] - sky P[1]``)."""
-        from .expansion_psf import psf_expansion_marginal, psf_expansion_terms
+        from .expansion_psf import psf_expansion_marginal
 
         lk, spec = self._lk, self.spec
-        inst = lk.instrument
-        if inst is None:
-            from ..model.instrument import Instrument
-
-            inst = Instrument(spec.grid)
-        kw = dict(instrument=inst, basis=spec.basis, order=lk.order, window=lk.window, theta_max=lk.theta_e_max,
-                  lens_light=lk.lens_light)
-        tc = psf_expansion_terms(counts_c, w, lk.zx, lk.zy, **kw)
-        t1 = psf_expansion_terms(jnp.ones_like(w), w, lk.zx, lk.zy, **kw)
+        tc, t1 = lk.terms_fn(counts_c, w), lk.terms_fn(jnp.ones_like(w), w)
         wsum, wn, wnn = jnp.sum(w), jnp.sum(w * counts_c), jnp.sum(w * counts_c * counts_c)
         basis, prior, light = spec.basis, self.prior, lk.lens_light
 

@@ -33,11 +33,11 @@ import numpy as np
 
 from ..model.core.lens import deflect
 from ..model.core.shapelets import shapelet_basis, shapelet_factors
-from .expansion import RANGE_RTOL, _order_pairs
+from .expansion import RANGE_RTOL, _order_pairs, near_radius
 from .marginal import solve_normal
 
-__all__ = ["PSFExpansionTerms", "NearWindow", "near_window", "near_response", "psf_expansion_terms",
-           "psf_expansion_marginal", "psf_expansion_bytes"]
+__all__ = ["PSFExpansionTerms", "NearWindow", "near_window", "near_response", "convolved_series",
+           "psf_expansion_marginal", "psf_expansion_bytes", "convolved_bytes"]
 
 
 class PSFExpansionTerms(NamedTuple):
@@ -143,6 +143,31 @@ def psf_expansion_bytes(instrument, basis, order, n_window):
     return per_order + 2 * far + M1 * K * K * 8 * 2 + M1 * K * n_window * 8
 
 
+def convolved_bytes(instrument, basis, order, theta_max, eps_max):
+    """Peak bytes of the convolved fast path for ``theta_max``: the build
+    (:func:`psf_expansion_bytes`) plus the near response ``R`` (near sub-pixels x window
+    pixels), the window bounded from the near disc."""
+    from .fit import near_count
+
+    n_near = near_count(instrument.padded, theta_max, basis, eps_max)
+    nw = min(4 * n_near + instrument.grid.npix // 4, instrument.grid.npix)
+    return psf_expansion_bytes(instrument, basis, order, nw) + 8 * n_near * instrument.supersample**2 * nw
+
+
+def convolved_series(instrument, basis, zx, zy, *, order, theta_max, eps_max, lens_light=None):
+    """``(window, terms_fn)`` for a lens at ``(zx, zy)`` and theta_E up to ``theta_max``:
+    ``terms_fn(d, w) -> PSFExpansionTerms`` is jittable (the near window, its response and
+    the lens's point image are prepared here, once), so campaigns call it per realisation
+    inside their compiled loop."""
+    r = near_radius(theta_max, basis.beta, basis.n_max, eps_max, pixscale=instrument.grid.pixscale)
+    window = near_window(instrument, zx, zy, r)
+    build = _builder(instrument, basis, int(order), window, lens_light)
+    R = jnp.asarray(near_response(instrument, window))
+    pt = (jnp.asarray(instrument.point_source(zx, zy)) if lens_light is not None
+          else jnp.zeros(instrument.grid.shape))
+    return window, lambda d, w: build(d, w, zx, zy, float(theta_max), pt.astype(jnp.result_type(d)), R)
+
+
 @lru_cache(maxsize=16)
 def _builder(instrument, basis, order, win, lens_light):
     """Jitted ``(d, w, zx, zy, theta_max) -> PSFExpansionTerms`` for one geometry."""
@@ -193,16 +218,6 @@ def _builder(instrument, basis, order, win, lens_light):
                                  jnp.asarray(theta_max, dflat.dtype))
 
     return jax.jit(build)
-
-
-def psf_expansion_terms(d, w, zx, zy, *, instrument, basis, order, window, theta_max, lens_light=None):
-    """Precompute the convolved far-field series for data ``d`` and weights ``w`` (both
-    (ny, nx)); ``window`` from :func:`near_window` for ``theta_max`` [arcsec]."""
-    fn = _builder(instrument, basis, int(order), window, lens_light)
-    d = jnp.asarray(d)
-    pt = instrument.point_source(zx, zy) if lens_light is not None else jnp.zeros_like(d)
-    R = jnp.asarray(near_response(instrument, window))
-    return fn(d, jnp.asarray(w), zx, zy, float(theta_max), jnp.asarray(pt, d.dtype), R)
 
 
 def _near_image(terms, theta_e, zx, zy, basis):

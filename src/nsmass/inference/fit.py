@@ -157,7 +157,7 @@ def _minimise(core, args, lo, hi, *, n_grid, n_newton):
     return minimise_scalar(lambda t: core(t, *args).neg2lnl, lo, hi, n_grid, n_newton)
 
 
-def _instrument(instrument, data, method):
+def _instrument(instrument, data):
     """The exposure's optics/detector operator (None = point sampling, no PSF): from the
     argument, else from ``data.psf``."""
     from ..model.instrument import Instrument
@@ -205,7 +205,7 @@ class LensLikelihood:
         if self.prior is not None and lens_light is not None:  # a flat prior on the lens's flux
             self.prior = jnp.concatenate([self.prior, jnp.zeros(1)])
         self.method = method
-        self.instrument = _instrument(instrument, data, method)
+        self.instrument = _instrument(instrument, data)
         self.order = int(order)
         self.eps_max = float(eps_max)
         self.n_linear = basis.size + (lens_light is not None)
@@ -230,14 +230,10 @@ class LensLikelihood:
     def _require(self, theta_e_max):
         if self._through_instrument:
             from ..model.instrument import Instrument
-            from .expansion_psf import psf_expansion_bytes
+            from .expansion_psf import convolved_bytes
 
-            inst = self.instrument or Instrument(self.grid)
-            n_near = near_count(inst.padded, theta_e_max, self.basis, self.eps_max)
-            nw = min(n_near * 4 + self.grid.npix // 4, self.grid.npix)
-            # + the near response R: (near sub-pixels) x (window pixels)
-            need = (psf_expansion_bytes(inst, self.basis, self.order, nw)
-                    + 8 * n_near * inst.supersample**2 * nw)
+            need = convolved_bytes(self.instrument or Instrument(self.grid), self.basis, self.order, theta_e_max,
+                                   self.eps_max)
         else:
             need = likelihood_bytes(self.grid, self.basis, self.method, theta_e_max, self.order, self.eps_max)
         if self.instrument is not None and self.method == "direct":
@@ -259,15 +255,13 @@ class LensLikelihood:
             self._args = (d, w, prior)
         elif self._through_instrument:
             from ..model.instrument import Instrument
-            from .expansion_psf import near_window, psf_expansion_terms
+            from .expansion_psf import convolved_series
 
-            inst = self.instrument or Instrument(self.grid)
-            r = near_radius(self.theta_e_max, basis.beta, basis.n_max, self.eps_max, pixscale=self.grid.pixscale)
-            self.window = near_window(inst, zx, zy, r)
-            terms = psf_expansion_terms(self._d, self._w, zx, zy, instrument=inst, basis=basis, order=self.order,
-                                        window=self.window, theta_max=self.theta_e_max, lens_light=self.lens_light)
+            self.window, self.terms_fn = convolved_series(
+                self.instrument or Instrument(self.grid), basis, zx, zy, order=self.order,
+                theta_max=self.theta_e_max, eps_max=self.eps_max, lens_light=self.lens_light)
             self._core = _psf_fast_core(basis, self.lens_light)
-            self._args = (terms, zx, zy, prior)
+            self._args = (self.terms_fn(self._d, self._w), zx, zy, prior)
         else:
             r = near_radius(self.theta_e_max, basis.beta, basis.n_max, self.eps_max, pixscale=self.grid.pixscale)
             self.near_idx = near_pixels(self.grid, zx, zy, r)

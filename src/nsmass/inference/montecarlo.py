@@ -168,12 +168,9 @@ def campaign_bytes(spec):
         return need
     if spec.psf is not None or spec.lens_light is not None:  # the convolved series, built per realisation
         from ..model.instrument import Instrument
-        from .expansion_psf import psf_expansion_bytes
+        from .expansion_psf import convolved_bytes
 
-        inst = Instrument(grid, spec.psf)
-        n_near = near_count(inst.padded, spec.bracket[1], basis, spec.eps_max)
-        nw = min(4 * n_near + grid.npix // 4, grid.npix)
-        return sim + psf_expansion_bytes(inst, basis, spec.order, nw) + 8 * n_near * inst.supersample**2 * nw
+        return sim + convolved_bytes(Instrument(grid, spec.psf), basis, spec.order, spec.bracket[1], spec.eps_max)
     need = sim + likelihood_bytes(grid, basis, "fast", spec.bracket[1], spec.order, spec.eps_max)
     if spec.variance == "model":
         nn = near_count(grid, spec.bracket[1], basis, spec.eps_max)
@@ -252,17 +249,13 @@ def _make_batch_fn(spec):
         # through the telescope (and/or with the lens's light): the convolved far-field
         # series, built per realisation (its normal matrix holds the weights)
         from ..model.instrument import Instrument
-        from .expansion_psf import _builder, near_response, near_window, psf_expansion_marginal
+        from .expansion_psf import convolved_series, psf_expansion_marginal
 
-        inst = Instrument(grid, spec.psf)
-        win = near_window(inst, zx, zy, near_radius(hi, basis.beta, basis.n_max, spec.eps_max,
-                                                    pixscale=grid.pixscale))
-        R = jnp.asarray(near_response(inst, win))
-        build = _builder(inst, basis, int(spec.order), win, light)
-        point = jnp.zeros(grid.shape) if light is None else jnp.asarray(inst.point_source(zx, zy))
+        _, terms_fn = convolved_series(Instrument(grid, spec.psf), basis, zx, zy, order=spec.order, theta_max=hi,
+                                       eps_max=spec.eps_max, lens_light=light)
 
         def likelihood(d, w):
-            terms = build(d, w, zx, zy, hi, point, R)
+            terms = terms_fn(d, w)
             return lambda t: psf_expansion_marginal(terms, t, zx, zy, basis=basis, prior_precision=prior,
                                                     lens_light=light)
     elif spec.method == "fast":
