@@ -2,11 +2,18 @@ import os
 import tempfile
 from pathlib import Path
 
-import jax
-import numpy as np
-import pytest
+# The suite compiles ~2000 XLA programs and runs most of them for milliseconds: LLVM at -O0
+# compiles them ~35 % faster (IEEE arithmetic either way -- XLA:CPU never enables fast-math
+# unless asked -- so the numbers are the same).  Set before JAX creates its CPU client;
+# inherited by the notebook kernels.  A user's own XLA_FLAGS level wins.
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
 
-import nsmass
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+import nsmass  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 # one persistent compilation cache for this test session, shared with the notebook kernels

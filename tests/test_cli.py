@@ -107,15 +107,20 @@ def test_scan_errors(tmp_path, capsys):
 
 
 def test_reproduce_table1_tiny(tmp_path, capsys):
-    assert main(["reproduce", "table1", "--out", str(tmp_path), "--realizations", "2", "--quick", "--no-progress"]) == 0
+    """Two of the four rows (one per theta_E, both lens offsets): the whole pipeline, Fig. 1-2
+    included; each extra row is one more compiled campaign."""
+    assert main(["reproduce", "table1", "--out", str(tmp_path), "--realizations", "2", "--quick", "--no-progress",
+                 "--cases", "3", "2"]) == 0
     md = (tmp_path / "table1.md").read_text()
-    assert md.count("\n| 0.0") == 4  # four Table 1 rows
+    assert md.count("\n| 0.0") == 2  # the two Table 1 rows asked for
     for f in ("fig1_lensed_image.png", "fig2_chi2.png", "table1.json"):
         assert (tmp_path / f).stat().st_size > 1000
     rows = json.loads((tmp_path / "table1.json").read_text())["cases"]
-    assert [r["theta_e"] for r in rows] == [0.005, 0.005, 0.01, 0.01]
+    assert [(r["case"], r["theta_e"], r["lens_pix"]) for r in rows] == [(2, 0.005, [2.5, -2.5]), (3, 0.01, [5.5, -2.5])]
     for r in rows:  # two realisations, each a fit inside its bracket around the truth
         assert 0.5 * r["theta_e"] < r["median"] < 1.5 * r["theta_e"]
+    assert main(["reproduce", "table1", "--out", str(tmp_path), "--quick", "--cases", "5"]) == 2
+    assert "--cases are Table 1 rows 1..4" in capsys.readouterr().err
 
 
 def test_table1_paper_errors_match_the_paper_source(shared_dir):

@@ -77,24 +77,27 @@ def table1_markdown(rows):
     return head + "\n".join(lines) + "\n"
 
 
-def run_table1(out, n=300, seed=0, method="fast", batch=8, progress=True, variance="data", quick=False):
-    """All four Table 1 cases (checkpointed under ``out/checkpoints``), Fig. 1-2,
-    ``table1.md`` and ``table1.json``.  ``quick``: the :data:`QUICK` set-up."""
+def run_table1(out, n=300, seed=0, method="fast", batch=8, progress=True, variance="data", quick=False, cases=None):
+    """The Table 1 cases (checkpointed under ``out/checkpoints``), Fig. 1-2,
+    ``table1.md`` and ``table1.json``.  ``quick``: the :data:`QUICK` set-up; ``cases``:
+    the rows to run, 0-based (default: all four)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     basis = QUICK["basis"] if quick else PAPER_BASIS
     sim_kwargs = {"grid": QUICK["grid"]} if quick else None
     rows = []
-    for k, case in enumerate(TABLE1):
+    cases = range(len(TABLE1)) if cases is None else sorted(set(int(k) for k in cases))
+    for k in cases:
+        case = TABLE1[k]
         spec = case_spec(case, seed=seed, variance=variance, method=method, sim_kwargs=sim_kwargs, basis=basis)
         res = run_campaign(spec, n, checkpoint=out / "checkpoints" / f"case{k + 1}.npz", batch=batch,
-                           progress=progress, desc=f"Table 1 case {k + 1}/4")
+                           progress=progress, desc=f"Table 1 case {k + 1} of 1-4")
         s = res.summary()
         h = res.curvature
         sig = np.sqrt(2.0 / h[h > 0])
         lo, hi = spec.bracket
         at_edge = int(np.sum((res.best <= lo * 1.0001) | (res.best >= hi * 0.9999)))
-        rows.append({**case, "lens_pix": list(case["lens_pix"]), "paper_err": list(case["paper_err"]), **s,
+        rows.append({**case, "case": k + 1, "lens_pix": list(case["lens_pix"]), "paper_err": list(case["paper_err"]), **s,
                      "sigma_curv": float(np.median(sig)), "at_bracket_edge": at_edge, "bracket": [lo, hi],
                      "best": res.best.tolist()})
         plot_mc_histogram(res.best, case["theta_e"], out / f"mc_case{k + 1}.png",

@@ -38,15 +38,44 @@ def test_refregier_rule_paper_value():
     assert refregier_beta(0.004, 0.284, sig=1) == 0.03  # the paper's "beta = 0.03''"
 
 
+def _evidence_numpy(data, beta, n_max, lens_pix, theta_e):
+    """-2 ln L at one beta (flat coefficient prior), up to a beta-independent constant, in
+    plain numpy: the lens equation, orthonormal Hermite functions by their recurrence, a
+    dense normal matrix -- none of nsmass's design, shapelet or marginal code."""
+    x, y = (v.ravel() for v in data.grid.coordinates())
+    zx, zy = data.grid.pix_to_arcsec(*lens_pix)
+    dx, dy = x - zx, y - zy
+    r2 = dx * dx + dy * dy
+    px, py = x - theta_e**2 * dx / r2, y - theta_e**2 * dy / r2
+
+    def herm(u):
+        h = [np.pi**-0.25 * np.exp(-0.5 * u * u)]
+        h.append(np.sqrt(2.0) * u * h[0])
+        for n in range(1, n_max):
+            h.append(np.sqrt(2.0 / (n + 1)) * u * h[n] - np.sqrt(n / (n + 1)) * h[n - 1])
+        return np.array(h[: n_max + 1])
+
+    hx, hy = herm(px / beta), herm(py / beta)
+    L = (hx[:, None, :] * hy[None, :, :]).reshape(-1, x.size).T / beta  # orthonormal on the plane
+    w, d = data.weights.ravel(), data.clean_image.ravel()
+    c = np.linalg.cholesky(L.T @ (L * w[:, None]))
+    u = np.linalg.solve(c, L.T @ (w * d))
+    return float(np.sum(w * d * d) - u @ u + 2 * np.sum(np.log(np.diag(c))))
+
+
 def test_evidence_beta_is_the_scan_maximum():
     data, cfg = noise_free(0.005)
     best, tried = evidence_beta(data, cfg.lens_pix, 0.005, n_max=8, bounds=(0.01, 0.05), xatol=1e-3)
-    grid = np.geomspace(0.01, 0.05, 15)
-    vals = [float(LensLikelihood(data, ShapeletBasis(b, 8), cfg.lens_pix, method="direct").evaluate(0.005).neg2lnl)
-            for b in grid]
-    best_val = float(LensLikelihood(data, ShapeletBasis(best, 8), cfg.lens_pix, method="direct")
-                     .evaluate(0.005).neg2lnl)
-    assert best_val <= min(vals) + 1e-6 * abs(min(vals)) + 0.5
+    assert len(tried) >= 5
+    # every tried value is the numpy evidence plus one beta-independent constant: to 1e-6
+    # where the normal matrix is well conditioned; towards the upper bound (81 functions
+    # wider than the 0.12" field: an ill-conditioned normal matrix) the two solves agree to 0.1
+    b = np.array([b for b, _ in tried])
+    off = np.array([v - _evidence_numpy(data, bb, 8, cfg.lens_pix, 0.005) for bb, v in tried])
+    assert np.all(np.abs(off[b < 0.035] - off[0]) < 1e-6) and np.all(np.abs(off - off[0]) < 0.1), off
+    # and the answer is at least as good as a fine grid of the numpy evidence
+    grid = [_evidence_numpy(data, b, 8, cfg.lens_pix, 0.005) for b in np.geomspace(0.01, 0.05, 41)]
+    assert _evidence_numpy(data, best, 8, cfg.lens_pix, 0.005) <= min(grid) + 0.5
 
 
 def test_evidence_beta_through_a_psf_matches_the_psf_likelihood():
@@ -68,7 +97,7 @@ def test_evidence_beta_through_a_psf_matches_the_psf_likelihood():
 
     for b, v in tried[:: max(1, len(tried) // 3)]:
         assert v == pytest.approx(lk(b), abs=1e-6)
-    assert lk(best) <= min(lk(b) for b in np.geomspace(0.008, 0.04, 9)) + 0.5
+    assert lk(best) <= min(lk(b) for b in np.geomspace(0.008, 0.04, 5)) + 0.5  # each beta: one compilation
 
 
 def test_mc_matches_curvature_and_is_seeded(tmp_path):

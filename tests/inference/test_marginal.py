@@ -2,6 +2,7 @@
 integral, (b) brute-force numerical integration over the coefficients of a 2-coefficient
 toy; gradients; conditioning errors; the fast expansion vs the direct path."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -90,7 +91,10 @@ def small_data(theta_e=0.005, seed=2, n=25, lens=(2.5, -1.5)):
 def test_check_grads_likelihood():
     data, _ = small_data()
     lk = LensLikelihood(data, ShapeletBasis(0.02, 5), (2.5, -1.5), method="direct")
-    check_grads(lk.neg2lnl_fn, (0.005,), order=2, modes=["fwd", "rev"], eps=1e-7, rtol=1e-5)
+    # the derivatives nsmass takes: first order both ways (NUTS: reverse; the collapsed model:
+    # forward) and the curvature's forward-over-reverse (best_fit's Newton steps, errors)
+    check_grads(lk.neg2lnl_fn, (0.005,), order=1, modes=["fwd", "rev"], eps=1e-7, rtol=1e-5)
+    check_grads(jax.grad(lk.neg2lnl_fn), (0.005,), order=1, modes=["fwd"], eps=1e-7, rtol=1e-5)
 
 
 def test_expansion_matches_direct_on_paper_setup():

@@ -110,7 +110,7 @@ def test_collapsed_nuts_recovers_theta(problem):
 def test_diagonal_mass_matrix_gives_the_same_answer(problem):
     spec, counts, var, exact = problem
     res = sample_posterior(spec, counts, model="full",
-                           config=SamplerConfig(chains=2, warmup=600, samples=1500, seed=3, mass_matrix="diagonal",
+                           config=SamplerConfig(chains=2, warmup=300, samples=600, seed=3, mass_matrix="diagonal",
                                                 progress=False))
     _check(res.samples()["theta_e"], exact["theta_mean"], exact["theta_sd"])
 
@@ -158,7 +158,7 @@ def psf_problem():
     return spec, counts, var.reshape(grid.shape), exact
 
 
-PSF_CFG = SamplerConfig(chains=2, warmup=300, samples=1000, seed=5, progress=False)
+PSF_CFG = SamplerConfig(chains=2, warmup=200, samples=500, seed=5, progress=False)  # ~1 ms per gradient through the FFTs
 
 
 def test_full_nuts_through_a_psf_with_lens_light_recovers_the_quadrature_posterior(psf_problem):

@@ -73,10 +73,14 @@ def test_check_grads_lens_and_design():
     from nsmass.model.shapelets import ShapeletBasis
 
     # jitted: check_grads then compiles one program per derivative instead of every
-    # primitive one by one (the same derivatives, a fraction of the compile time)
-    check_grads(jax.jit(lambda zx, zy, s: deflect(jnp.array([0.013, -0.02]), jnp.array([0.004, 0.011]), zx, zy, s)[0]),
-                (0.001, -0.002, 2.5e-5), order=2, modes=["fwd", "rev"], eps=1e-6)
+    # primitive one by one.  The derivatives nsmass takes: first order both ways, and the
+    # second order forward-over-reverse (the curvature of -2 ln L, the MAP Hessian)
+    defl = jax.jit(lambda zx, zy, s: deflect(jnp.array([0.013, -0.02]), jnp.array([0.004, 0.011]), zx, zy, s)[0])
+    args = (0.001, -0.002, 2.5e-5)
+    check_grads(defl, args, order=1, modes=["fwd", "rev"], eps=1e-6)
+    check_grads(jax.jit(jax.jacrev(defl, argnums=(0, 1, 2))), args, order=1, modes=["fwd"], eps=1e-6)
     b = ShapeletBasis(0.03, 5)
     xs = jnp.linspace(-0.05, 0.05, 7)
-    check_grads(jax.jit(lambda te, zx: lensed_design(xs, 0.3 * xs + 0.001, b, zx, 0.002, te)), (0.005, 0.0101),
-                order=2, modes=["fwd", "rev"], eps=1e-7)
+    design = jax.jit(lambda te, zx: lensed_design(xs, 0.3 * xs + 0.001, b, zx, 0.002, te))
+    check_grads(design, (0.005, 0.0101), order=1, modes=["fwd", "rev"], eps=1e-7)
+    check_grads(jax.jit(jax.jacrev(design, argnums=(0, 1))), (0.005, 0.0101), order=1, modes=["fwd"], eps=1e-7)

@@ -219,6 +219,9 @@ def cmd_reproduce(a):
     from ..reproduce import run_readings, run_table1
 
     check_output_dir(a.out)
+    cases = [k - 1 for k in (a.cases or [1, 2, 3, 4])]
+    if any(not 0 <= k < 4 for k in cases):
+        raise InputError(f"--cases are Table 1 rows 1..4, got {a.cases}")
     if a.what == "telescope":
         from ..telescope import CONFIGS, run_telescope
 
@@ -226,9 +229,6 @@ def cmd_reproduce(a):
         unknown = [c for c in configs if c not in CONFIGS]
         if unknown:
             raise InputError(f"unknown --configs {', '.join(unknown)}: choose from {', '.join(CONFIGS)}")
-        cases = [k - 1 for k in (a.cases or [1, 2, 3, 4])]
-        if any(not 0 <= k < 4 for k in cases):
-            raise InputError(f"--cases are Table 1 rows 1..4, got {a.cases}")
         run_telescope(a.out, n=a.realizations, seed=a.seed, quick=a.quick, cases=cases, configs=configs,
                       batch=a.batch, progress=not a.no_progress, method=a.method)
         print((Path(a.out) / "telescope.md").read_text())
@@ -238,7 +238,7 @@ def cmd_reproduce(a):
         print((Path(a.out) / "readings.md").read_text())
         return
     run_table1(a.out, n=a.realizations, seed=a.seed, method=a.method, batch=a.batch, progress=not a.no_progress,
-               quick=a.quick)
+               quick=a.quick, cases=cases)
     print((Path(a.out) / "table1.md").read_text())
 
 
@@ -338,7 +338,7 @@ def add_parsers(sub, fmt):
                    help="table1/telescope on a 31x31 field with n_max = 8: checks the pipeline, not the paper's "
                         "numbers")
     s.add_argument("--cases", type=positive_int, nargs="+", default=None, metavar="K",
-                   help="telescope: Table 1 rows to run, 1..4 (default: all)")
+                   help="table1/telescope: Table 1 rows to run, 1..4 (default: all)")
     s.add_argument("--configs", nargs="+", default=None, metavar="NAME",
                    help="telescope: configurations, of none J J_S0.4 K_S0.7 J_ignored J_wide5 J_narrow5 "
                         "(default: all)")

@@ -309,17 +309,10 @@ def sample_posterior(spec, counts, *, model="full", config=SamplerConfig(), vari
     t1 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message="There are not enough devices")
-        if config.warmup > 0:
-            mcmc.warmup(key, init_params=start, extra_fields=("num_steps",), collect_warmup=True)
-            n_warm = np.asarray(mcmc.get_extra_fields(group_by_chain=True)["num_steps"]).reshape(config.chains, -1).sum(1)
-            t2 = time.perf_counter()
-            mcmc.run(mcmc.post_warmup_state.rng_key, extra_fields=EXTRA_FIELDS)
-        else:
-            n_warm = np.zeros(config.chains)
-            t2 = time.perf_counter()
-            mcmc.run(key, init_params=start, extra_fields=EXTRA_FIELDS)
+        n_warm, split = _run_chains(mcmc, key, start, config)
     t3 = time.perf_counter()
-    wall.update(warmup_s=t2 - t1, sampling_s=t3 - t2)
+    # compilation included; one loop runs both phases, so they are timed together
+    wall.update({"warmup_s": split - t1, "sampling_s": t3 - split} if split else {"chains_s": t3 - t1})
     if lk is not None and lk.theta_max < strength_range(spec):
         th = np.asarray(mcmc.get_samples()["theta_e"])
         if np.mean(th > lk.theta_max - 0.25 * (lk.theta_max - fit.theta_e)) > 0.001:
@@ -327,3 +320,34 @@ def sample_posterior(spec, counts, *, model="full", config=SamplerConfig(), vari
                          "(best fit + 12 sigma): the analytic fit and the posterior disagree; rerun with --model full")
     n_samp = np.asarray(mcmc.get_extra_fields(group_by_chain=True)["num_steps"]).reshape(config.chains, -1).sum(1)
     return SampleResult(mcmc, model, spec, counts, config, map_values, cov, order, n_warm, n_samp, wall, lk, notes)
+
+
+def _run_chains(mcmc, key, start, config):
+    """Warmup and sampling of every chain in one compiled loop.
+
+    numpyro's ``warmup()`` then ``run()`` compiles (and, chain after chain, traces) two
+    loops of the same kernel -- the warmup's and the sampling's -- which on CPU costs more
+    than sampling a small problem.  Here one ``run()`` collects the warmup draws too (the
+    kernel adapts while ``i < num_warmup`` either way, so the chain is the same); they are
+    counted (gradient evaluations) and dropped.  Uses numpyro's collection window
+    (``MCMC._set_collection_params``, numpyro 0.22 as pinned); without it the two-phase
+    route is taken.  Returns the warmup gradient count per chain and the time the warmup
+    ended where the phases ran apart (else None)."""
+    W, S, n = config.warmup, config.samples, config.chains
+    if W == 0:
+        t = time.perf_counter()
+        mcmc.run(key, init_params=start, extra_fields=EXTRA_FIELDS)
+        return np.zeros(n), t
+    if not hasattr(mcmc, "_set_collection_params"):  # another numpyro: warmup, then sampling
+        mcmc.warmup(key, init_params=start, extra_fields=("num_steps",), collect_warmup=True)
+        n_warm = np.asarray(mcmc.get_extra_fields(group_by_chain=True)["num_steps"]).reshape(n, -1).sum(1)
+        t2 = time.perf_counter()
+        mcmc.run(mcmc.post_warmup_state.rng_key, extra_fields=EXTRA_FIELDS)
+        return n_warm, t2
+    mcmc._set_collection_params(0, W + S, W + S, None)
+    mcmc.run(key, init_params=start, extra_fields=EXTRA_FIELDS)
+    states = mcmc._states  # (chains, W + S, ...)
+    n_warm = np.asarray(states["num_steps"])[:, :W].reshape(n, -1).sum(1)
+    mcmc._states = jax.tree.map(lambda v: v[:, W:], states)
+    mcmc._states_flat = None
+    return n_warm, None

@@ -28,24 +28,28 @@ def minimise_scalar(f, lo, hi, n_grid=12, n_newton=4):
     i = jnp.argmin(vals)
     a = ts[jnp.maximum(i - 1, 0)]
     b = ts[jnp.minimum(i + 1, n_grid - 1)]
-    g = jax.grad(f)
+    vg = jax.value_and_grad(f)
 
-    def gh(t):
-        return jax.jvp(g, (t,), (jnp.ones_like(t),))
+    def fgh(t):  # f, f', f'' in one forward-over-reverse pass
+        (ft, gt), (_, ht) = jax.jvp(vg, (t,), (jnp.ones_like(t),))
+        return ft, gt, ht
 
     def body(_, state):
-        t, a, b = state
-        gt, ht = gh(t)
+        # evaluates at t, then steps; one extra pass returns f and f'' at the final t, so the
+        # derivative graph is traced (and compiled) once
+        t, a, b, _, _, _ = state
+        ft, gt, ht = fgh(t)
         newton = t - gt / jnp.where(ht > 0, ht, 1.0)
         mid = jnp.where(gt > 0, 0.5 * (a + t), 0.5 * (t + b))
         tn = jnp.where((ht > 0) & (newton > a) & (newton < b), newton, mid)
         a = jnp.where(gt > 0, a, t)
         b = jnp.where(gt > 0, t, b)
-        return tn, jnp.minimum(a, tn), jnp.maximum(b, tn)
+        return tn, jnp.minimum(a, tn), jnp.maximum(b, tn), t, ft, ht
 
-    t, _, _ = jax.lax.fori_loop(0, n_newton, body, (ts[i], a, b))
-    _, ht = gh(t)
-    return t, f(t), ht
+    t0 = ts[i]
+    nan = jnp.full_like(t0, jnp.nan)
+    *_, t, ft, ht = jax.lax.fori_loop(0, n_newton + 1, body, (t0, a, b, nan, nan, nan))
+    return t, ft, ht
 
 
 def _vertex(a, b, c, fa, fb, fc):
@@ -99,6 +103,7 @@ def minimise_parabolic(f, lo, hi, n_grid=7, n_iter=4, curvature_step=0.25):
     # the stencil stays inside [lo, hi] (a fast path is only valid up to hi): near an end it
     # is centred at the nearest admissible point, where the curvature is nearly the same
     c = jnp.clip(b, lo + h, hi - h)
-    fc0 = jax.lax.cond(c == b, lambda: fb, lambda: f(c))
-    fp, fm = f(c + h), f(c - h)
+    # the stencil in one lax.map: one copy of f in the program (compiled once), not three
+    fc0, fp, fm = jax.lax.map(f, jnp.stack([c, c + h, c - h]))
+    fc0 = jnp.where(c == b, fb, fc0)
     return b, fb, (fp - 2 * fc0 + fm) / h**2
