@@ -76,11 +76,12 @@ def test_autodiff_rule_matches_finite_differences_to_second_order():
     x = jnp.linspace(-6.0, 6.0, 41)
     h = 1e-4
     f = lambda t: hermite_functions(t, 30)  # noqa: E731
-    d1 = jax.vmap(jax.jacfwd(f))(x)  # (41, 31)
-    d1_rev = jax.vmap(jax.jacrev(f))(x)
-    fd1 = (f(x + h) - f(x - h)).T / (2 * h)
+    fj = jax.jit(f)  # jitted: one program per derivative, not one per primitive
+    d1 = jax.jit(jax.vmap(jax.jacfwd(f)))(x)  # (41, 31)
+    d1_rev = jax.jit(jax.vmap(jax.jacrev(f)))(x)
+    fd1 = (fj(x + h) - fj(x - h)).T / (2 * h)
     np.testing.assert_allclose(d1, fd1, atol=1e-7)
     np.testing.assert_allclose(d1_rev, d1, atol=1e-13)
-    d2 = jax.vmap(jax.jacfwd(jax.jacrev(f)))(x)
-    fd2 = (f(x + h) - 2 * f(x) + f(x - h)).T / h**2
+    d2 = jax.jit(jax.vmap(jax.jacfwd(jax.jacrev(f))))(x)
+    fd2 = (fj(x + h) - 2 * fj(x) + fj(x - h)).T / h**2
     np.testing.assert_allclose(d2, fd2, atol=2e-5)

@@ -42,9 +42,13 @@ def test_flux_conservation_small_source():
     ax = np.linspace(-2.5, 2.5, n)
     h = ax[1] - ax[0]
     x, y = np.meshgrid(ax, ax)
-    px, py, _ = deflect(jnp.asarray(x), jnp.asarray(y), 0.0, 0.0, te**2)
-    src = jnp.exp(-((px - u) ** 2 + py**2) / (2 * rho**2))
-    flux = float(jnp.sum(src)) * h * h
+
+    @jax.jit  # one fused program over the 16e6 samples, not one array per operation
+    def lensed_flux(x, y):
+        px, py, _ = deflect(x, y, 0.0, 0.0, te**2)
+        return jnp.sum(jnp.exp(-((px - u) ** 2 + py**2) / (2 * rho**2)))
+
+    flux = float(lensed_flux(jnp.asarray(x), jnp.asarray(y))) * h * h
     unlensed = 2 * np.pi * rho**2
     assert flux / unlensed == pytest.approx((u * u + 2) / (u * np.sqrt(u * u + 4)), rel=2e-3)
 
@@ -60,10 +64,10 @@ def test_lens_on_pixel_centre_is_finite():
     def total(zx, te):
         return jnp.sum(lensed_design(x, y, b, zx, 0.0, te))
 
-    L = lensed_design(x, y, b, 0.0, 0.0, 0.005)
+    L = jax.jit(lambda te: lensed_design(x, y, b, 0.0, 0.0, te))(0.005)
     assert np.all(np.asarray(L[0]) == 0.0)  # defined: zero brightness on the lens
     assert np.all(np.isfinite(L))
-    g = jax.grad(total, argnums=(0, 1))(0.0, 0.005)
+    g = jax.jit(jax.grad(total, argnums=(0, 1)))(0.0, 0.005)
     assert all(np.isfinite(float(v)) for v in g)
     assert float(magnification(0.0, 0.0, 0.0, 0.0, 0.005**2)) == 0.0
 

@@ -119,7 +119,9 @@ class CollapsedLikelihood:
                 L = telescope_design(spec.grid, basis, zx, zy, theta_e, inst, light)[good]
                 return marginal_likelihood(L, n_g - sky, w_g, prior)
 
-        self._fn = fn
+        # jitted: called on its own (tests, the predictive) it is one program, not ~100
+        # op-by-op dispatches; inside NUTS it is inlined into the sampler's program
+        self._fn = jax.jit(fn)
 
     def _psf_fast(self, counts_c, w):
         """Fixed lens through the telescope: the convolved series of the counts and of a

@@ -103,7 +103,8 @@ def minimise_parabolic(f, lo, hi, n_grid=7, n_iter=4, curvature_step=0.25):
     # the stencil stays inside [lo, hi] (a fast path is only valid up to hi): near an end it
     # is centred at the nearest admissible point, where the curvature is nearly the same
     c = jnp.clip(b, lo + h, hi - h)
-    # the stencil in one lax.map: one copy of f in the program (compiled once), not three
-    fc0, fp, fm = jax.lax.map(f, jnp.stack([c, c + h, c - h]))
-    fc0 = jnp.where(c == b, fb, fc0)
+    # the stencil in one lax.map: one copy of f in the program (compiled once), not three;
+    # f(c) is skipped at run time when the stencil is centred on b (the usual case)
+    pts, known = jnp.stack([c, c + h, c - h]), jnp.stack([c == b, False, False])
+    fc0, fp, fm = jax.lax.map(lambda a: jax.lax.cond(a[1], lambda: fb, lambda: f(a[0])), (pts, known))
     return b, fb, (fp - 2 * fc0 + fm) / h**2
