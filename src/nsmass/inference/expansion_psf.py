@@ -154,23 +154,46 @@ def convolved_bytes(instrument, basis, order, theta_max, eps_max):
     return psf_expansion_bytes(instrument, basis, order, nw) + 8 * n_near * instrument.supersample**2 * nw
 
 
-def convolved_series(instrument, basis, zx, zy, *, order, theta_max, eps_max, lens_light=None):
+def convolved_series(instrument, basis, zx, zy, *, order, theta_max, eps_max, lens_light=None, reuse_far=False):
     """``(window, terms_fn)`` for a lens at ``(zx, zy)`` and theta_E up to ``theta_max``:
     ``terms_fn(d, w) -> PSFExpansionTerms`` is jittable (the near window, its response and
     the lens's point image are prepared here, once), so campaigns call it per realisation
-    inside their compiled loop."""
+    inside their compiled loop.
+
+    ``reuse_far``: for eager calls (one likelihood per image): the convolved far-field
+    terms ``F`` -- the PSF's FFTs, most of a build, and independent of the data and the
+    weights -- are computed once per geometry and shared by every image of it (and by the
+    collapsed model's two projections).  Not for use under ``jit``/``vmap`` with a traced
+    lens position."""
     r = near_radius(theta_max, basis.beta, basis.n_max, eps_max, pixscale=instrument.grid.pixscale)
     window = near_window(instrument, zx, zy, r)
-    build = _builder(instrument, basis, int(order), window, lens_light)
+    build, far, assemble = _builder(instrument, basis, int(order), window, lens_light)
     R = jnp.asarray(near_response(instrument, window))
     pt = (jnp.asarray(instrument.point_source(zx, zy)) if lens_light is not None
           else jnp.zeros(instrument.grid.shape))
+    if reuse_far:
+        F = _far_terms(far, (instrument, basis, int(order), window, float(zx), float(zy)))
+        return window, lambda d, w: assemble(F, d, w, zx, zy, float(theta_max), pt.astype(jnp.result_type(d)), R)
     return window, lambda d, w: build(d, w, zx, zy, float(theta_max), pt.astype(jnp.result_type(d)), R)
+
+
+_FAR = {}  # the last geometry's F only: (order + 1) x K x N_pix doubles, 175 MB at the paper's size
+
+
+def _far_terms(far, key):
+    """F of the geometry ``key`` (instrument, basis, order, window, zx, zy): the same with
+    or without the lens's light, so fits of one image with and without it share it."""
+    if key not in _FAR:
+        _FAR.clear()
+        _FAR[key] = far(*key[-2:])
+    return _FAR[key]
 
 
 @lru_cache(maxsize=16)
 def _builder(instrument, basis, order, win, lens_light):
-    """Jitted ``(d, w, zx, zy, theta_max) -> PSFExpansionTerms`` for one geometry."""
+    """Jitted ``build(d, w, zx, zy, theta_max, pt, R) -> PSFExpansionTerms`` for one geometry,
+    and its two halves: ``far(zx, zy) -> F`` (the convolved far-field terms) and
+    ``assemble(F, d, w, ...)`` (the weighted normal series and projections)."""
     inst = instrument
     xs, ys = inst.sub_coordinates()
     x1, y1 = xs[0], ys[:, 0]  # separable sub-grid axes (numpy: constants of the compiled build)
@@ -183,7 +206,7 @@ def _builder(instrument, basis, order, win, lens_light):
     out_img = np.asarray(win.out_img, dtype=int)
     near_sub = np.asarray(win.sub_idx, dtype=int)
 
-    def build(d, w, zx, zy, theta_max, pt, R):
+    def far_terms(zx, zy):  # F_m = O[T_m] for m = 0..order: (M+1, K, Npix), data-independent
         fx, fy = shapelet_factors(x1 - basis.cx, y1 - basis.cy, basis.beta, basis.n_max, order)
         X, Y = jnp.meshgrid(x1, y1)
         dx, dy = X - zx, Y - zy
@@ -199,7 +222,9 @@ def _builder(instrument, basis, order, win, lens_light):
                 T = T + fy[b][n2][:, :, None] * fx[a][n1][:, None, :] * V[None]
             return (-1.0) ** mm * inst.apply(jnp.where(far[None], T, 0.0))
 
-        F = jnp.stack([order_m(m).reshape(basis.size, -1) for m in range(order + 1)])  # (M+1, K, Npix)
+        return jnp.stack([order_m(m).reshape(basis.size, -1) for m in range(order + 1)])
+
+    def assemble(F, d, w, zx, zy, theta_max, pt, R):
         dflat, wflat = d.ravel(), w.ravel()
         Fw = F * wflat
         H = jnp.stack([sum(Fw[p] @ F[mm - p].T for p in range(mm + 1)) for mm in range(order + 1)])
@@ -217,7 +242,10 @@ def _builder(instrument, basis, order, win, lens_light):
                                  pt_win, pWp, pWd, jnp.asarray(near_x), jnp.asarray(near_y), R,
                                  jnp.asarray(theta_max, dflat.dtype))
 
-    return jax.jit(build)
+    def build(d, w, zx, zy, theta_max, pt, R):
+        return assemble(far_terms(zx, zy), d, w, zx, zy, theta_max, pt, R)
+
+    return jax.jit(build), jax.jit(far_terms), jax.jit(assemble)
 
 
 def _near_image(terms, theta_e, zx, zy, basis):
