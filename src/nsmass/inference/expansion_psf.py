@@ -36,7 +36,7 @@ from ..model.core.shapelets import shapelet_basis, shapelet_factors
 from .expansion import RANGE_RTOL, _order_pairs, near_radius
 from .marginal import solve_normal
 
-__all__ = ["PSFExpansionTerms", "NearWindow", "near_window", "near_response", "convolved_series",
+__all__ = ["PSFExpansionTerms", "NearWindow", "near_window", "near_response", "convolved_series", "convolved_parts",
            "psf_expansion_marginal", "psf_expansion_bytes", "convolved_bytes"]
 
 
@@ -165,16 +165,31 @@ def convolved_series(instrument, basis, zx, zy, *, order, theta_max, eps_max, le
     weights -- are computed once per geometry and shared by every image of it (and by the
     collapsed model's two projections).  Not for use under ``jit``/``vmap`` with a traced
     lens position."""
-    r = near_radius(theta_max, basis.beta, basis.n_max, eps_max, pixscale=instrument.grid.pixscale)
-    window = near_window(instrument, zx, zy, r)
-    build, far, assemble = _builder(instrument, basis, int(order), window, lens_light)
-    R = jnp.asarray(near_response(instrument, window))
-    pt = (jnp.asarray(instrument.point_source(zx, zy)) if lens_light is not None
-          else jnp.zeros(instrument.grid.shape))
+    window, (build, far, assemble), R, pt = _prepare(instrument, basis, zx, zy, order, theta_max, eps_max, lens_light)
     if reuse_far:
         F = _far_terms(far, (instrument, basis, int(order), window, float(zx), float(zy)))
         return window, lambda d, w: assemble(F, d, w, zx, zy, float(theta_max), pt.astype(jnp.result_type(d)), R)
     return window, lambda d, w: build(d, w, zx, zy, float(theta_max), pt.astype(jnp.result_type(d)), R)
+
+
+def convolved_parts(instrument, basis, zx, zy, *, order, theta_max, eps_max, lens_light=None):
+    """``(window, F, terms_fn)`` for campaigns: the convolved far-field terms ``F``
+    computed here, once, and a jittable ``terms_fn(d, w, F) -> PSFExpansionTerms`` -- the
+    compiled loop takes ``F`` as an argument and assembles each realisation's normal series
+    from it instead of redoing the PSF's FFTs."""
+    window, (_, far, assemble), R, pt = _prepare(instrument, basis, zx, zy, order, theta_max, eps_max, lens_light)
+    F = far(zx, zy)
+    return window, F, lambda d, w, F: assemble(F, d, w, zx, zy, float(theta_max), pt.astype(jnp.result_type(d)), R)
+
+
+def _prepare(instrument, basis, zx, zy, order, theta_max, eps_max, lens_light):
+    r = near_radius(theta_max, basis.beta, basis.n_max, eps_max, pixscale=instrument.grid.pixscale)
+    window = near_window(instrument, zx, zy, r)
+    fns = _builder(instrument, basis, int(order), window, lens_light)
+    R = jnp.asarray(near_response(instrument, window))
+    pt = (jnp.asarray(instrument.point_source(zx, zy)) if lens_light is not None
+          else jnp.zeros(instrument.grid.shape))
+    return window, fns, R, pt
 
 
 _FAR = {}  # the last geometry's F only: (order + 1) x K x N_pix doubles, 175 MB at the paper's size

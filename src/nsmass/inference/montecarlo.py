@@ -235,6 +235,7 @@ def _make_batch_fn(spec):
     lo, hi = spec.bracket
     fixed_w = 1.0 / (mu + sky)
     tables = None
+    aux = None  # what a route hands its compiled loop as an argument (the PSF route: F)
     prior = None if spec.prior_sigma is None else prior_precision(spec.prior_sigma, basis)
     light = spec.lens_light
     if prior is not None and light is not None:  # a flat prior on the lens's flux
@@ -249,13 +250,15 @@ def _make_batch_fn(spec):
         # through the telescope (and/or with the lens's light): the convolved far-field
         # series, built per realisation (its normal matrix holds the weights)
         from ..model.instrument import Instrument
-        from .expansion_psf import convolved_series, psf_expansion_marginal
+        from .expansion_psf import convolved_parts, psf_expansion_marginal
 
-        _, terms_fn = convolved_series(Instrument(grid, spec.psf), basis, zx, zy, order=spec.order, theta_max=hi,
-                                       eps_max=spec.eps_max, lens_light=light)
+        # the PSF's FFTs of the far-field terms once per campaign: the loop takes them as an
+        # argument (not a constant of the program: 175 MB at the paper's size)
+        _, aux, terms_fn = convolved_parts(Instrument(grid, spec.psf), basis, zx, zy, order=spec.order, theta_max=hi,
+                                           eps_max=spec.eps_max, lens_light=light)
 
-        def likelihood(d, w):
-            terms = terms_fn(d, w)
+        def likelihood(d, w, F):
+            terms = terms_fn(d, w, F)
             return lambda t: psf_expansion_marginal(terms, t, zx, zy, basis=basis, prior_precision=prior,
                                                     lens_light=light)
     elif spec.method == "fast":
@@ -271,7 +274,7 @@ def _make_batch_fn(spec):
             check_conditioning(tables.rcond, beta=basis.beta, n_max=basis.n_max, pixscale=grid.pixscale,
                                field=max(grid.field))
 
-        def likelihood(d, w):
+        def likelihood(d, w, _):
             terms = assemble_terms(normal_series(w, zx, zy, **kw), d, w, zx, zy, theta_max=hi, **kw)
             return lambda t: expansion_marginal(terms, t, zx, zy, basis, prior)
     elif spec.psf is not None or light is not None:
@@ -280,16 +283,16 @@ def _make_batch_fn(spec):
 
         design = _direct_design(grid, basis, zx, zy, None if spec.psf is None else Instrument(grid, spec.psf), light)
 
-        def likelihood(d, w):
+        def likelihood(d, w, _):
             return lambda t: marginal_likelihood(design(t), d.ravel(), w.ravel(), prior)
     else:
         x, y = grid.coordinates()
         x, y = jnp.asarray(x.ravel()), jnp.asarray(y.ravel())
 
-        def likelihood(d, w):
+        def likelihood(d, w, _):
             return lambda t: marginal_likelihood(lensed_design(x, y, basis, zx, zy, t), d.ravel(), w.ravel(), prior)
 
-    def one(key):
+    def one(key, aux):
         raw = jax.random.poisson(key, lam).astype(mu.dtype)
         d = raw - sky
         if tables is not None:
@@ -305,7 +308,7 @@ def _make_batch_fn(spec):
         else:
             n_zero = jnp.zeros((), jnp.int32)
             w = fixed_w
-        fn = likelihood(d, w)
+        fn = likelihood(d, w, aux)
         def obj(t):
             r = fn(t)
             return objective(r.neg2lnl - r.logdet, r.logdet)
@@ -315,7 +318,8 @@ def _make_batch_fn(spec):
 
     # lax.map, not vmap: a vmapped Newton loop (while + batched Cholesky) deadlocked
     # XLA:CPU in jax 0.10.2; one compiled sequential loop per batch costs nothing on CPU.
-    return jax.jit(lambda keys: jax.lax.map(one, keys))
+    batch = jax.jit(lambda keys, aux: jax.lax.map(lambda k: one(k, aux), keys))
+    return lambda keys: batch(keys, aux)
 
 
 def _load_checkpoint(path, spec, n):
