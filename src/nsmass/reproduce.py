@@ -97,7 +97,8 @@ def run_table1(out, n=300, seed=0, method="fast", batch=8, progress=True, varian
         sig = np.sqrt(2.0 / h[h > 0])
         lo, hi = spec.bracket
         at_edge = int(np.sum((res.best <= lo * 1.0001) | (res.best >= hi * 0.9999)))
-        rows.append({**case, "case": k + 1, "lens_pix": list(case["lens_pix"]), "paper_err": list(case["paper_err"]), **s,
+        rows.append({**case, "case": k + 1, "lens_pix": list(case["lens_pix"]),
+                     "paper_err": list(case["paper_err"]), **s,
                      "sigma_curv": float(np.median(sig)), "at_bracket_edge": at_edge, "bracket": [lo, hi],
                      "best": res.best.tolist()})
         plot_mc_histogram(res.best, case["theta_e"], out / f"mc_case{k + 1}.png",
