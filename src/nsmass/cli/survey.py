@@ -148,12 +148,13 @@ def cmd_forecast(a):
     npix += 1 - npix % 2
     photons = photons_in_time(a.mag_j, a.hours * 3600, tel, box_arcsec=a.box)
     cfg = SimulationConfig(theta_e=a.theta_e, lens_pix=tuple(a.lens_pix), grid=PixelGrid(npix, npix, a.pixscale),
-                           photons=photons, sky_ratio=ratio)
+                           photons=photons, sky_ratio=ratio, lens_flux=a.lens_flux)
     cfg, fit_psf, sim_psf = telescope(a, cfg)
+    lens_light = None if a.lens_light == "none" else a.lens_light
     lo, hi = 0.5 * a.theta_e, 1.5 * a.theta_e
     method = "fast"
     spec = CampaignSpec(sim=cfg, basis=ShapeletBasis(a.beta, a.nmax), bracket=(lo, hi), variance="data",
-                        seed=a.seed, method=method, psf=fit_psf, sim_psf=sim_psf)
+                        seed=a.seed, method=method, psf=fit_psf, sim_psf=sim_psf, lens_light=lens_light)
     res = run_with_interrupt(lambda: run_campaign(spec, a.realizations, progress=not a.no_progress, desc="forecast"),
                              a.realizations, None)
     s = res.summary()
@@ -165,7 +166,8 @@ def cmd_forecast(a):
     out = {**s, "photons": photons, "sky_ratio": ratio, "hours": a.hours, "telescope": tel.name,
            "theta_e_true": a.theta_e, "frac_error": theta_rel, "theta_rel_err": theta_rel,
            "distance_rel_err": a.distance_frac_err, "mass_rel_err": mass_rel, **checks, "method": method,
-           "psf": None if fit_psf is None else fit_psf.name, "warnings": warns}
+           "psf": None if fit_psf is None else fit_psf.name, "lens_light": a.lens_light,
+           "lens_flux_true": a.lens_flux, "warnings": warns}
     if a.json:
         print_json(out)
     else:
@@ -235,6 +237,10 @@ def add_parsers(sub, fmt):
     s.add_argument("--realizations", type=positive_int, default=100, help="noise realisations (default: %(default)s)")
     s.add_argument("--seed", type=seed_int, default=0, help="random seed (default: %(default)s)")
     add_psf_args(s, presets=True)
+    s.add_argument("--lens-flux", type=nonneg_float, default=0.0,
+                   help="photons from the lens itself in the simulated images (default: %(default)s, a dark lens)")
+    s.add_argument("--lens-light", choices=("none", "point"), default="none",
+                   help="fit the lens's light as a point source (its flux marginalised) (default: %(default)s)")
     s.add_argument("--json", action="store_true", help="JSON on stdout")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_forecast)
