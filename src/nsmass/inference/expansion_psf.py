@@ -154,42 +154,31 @@ def convolved_bytes(instrument, basis, order, theta_max, eps_max):
     return psf_expansion_bytes(instrument, basis, order, nw) + 8 * n_near * instrument.supersample**2 * nw
 
 
-def convolved_series(instrument, basis, zx, zy, *, order, theta_max, eps_max, lens_light=None, reuse_far=False):
+def convolved_series(instrument, basis, zx, zy, *, order, theta_max, eps_max, lens_light=None):
     """``(window, terms_fn)`` for a lens at ``(zx, zy)`` and theta_E up to ``theta_max``:
-    ``terms_fn(d, w) -> PSFExpansionTerms`` is jittable (the near window, its response and
-    the lens's point image are prepared here, once), so campaigns call it per realisation
-    inside their compiled loop.
-
-    ``reuse_far``: for eager calls (one likelihood per image): the convolved far-field
-    terms ``F`` -- the PSF's FFTs, most of a build, and independent of the data and the
-    weights -- are computed once per geometry and shared by every image of it (and by the
-    collapsed model's two projections).  Not for use under ``jit``/``vmap`` with a traced
-    lens position."""
-    window, (build, far, assemble), R, pt = _prepare(instrument, basis, zx, zy, order, theta_max, eps_max, lens_light)
-    if reuse_far:
-        F = _far_terms(far, (instrument, basis, int(order), window, float(zx), float(zy)))
-        return window, lambda d, w: assemble(F, d, w, zx, zy, float(theta_max), pt.astype(jnp.result_type(d)), R)
-    return window, lambda d, w: build(d, w, zx, zy, float(theta_max), pt.astype(jnp.result_type(d)), R)
+    ``terms_fn(d, w) -> PSFExpansionTerms`` (one likelihood per image).  The convolved
+    far-field terms ``F`` -- the PSF's FFTs, most of a build, independent of the data and
+    the weights -- are computed once per geometry and shared by every image of it (and by
+    the collapsed model's two projections)."""
+    window, F, terms_fn = convolved_parts(instrument, basis, zx, zy, order=order, theta_max=theta_max,
+                                          eps_max=eps_max, lens_light=lens_light)
+    return window, lambda d, w: terms_fn(d, w, F)
 
 
 def convolved_parts(instrument, basis, zx, zy, *, order, theta_max, eps_max, lens_light=None):
-    """``(window, F, terms_fn)`` for campaigns: the convolved far-field terms ``F``
-    computed here, once, and a jittable ``terms_fn(d, w, F) -> PSFExpansionTerms`` -- the
-    compiled loop takes ``F`` as an argument and assembles each realisation's normal series
-    from it instead of redoing the PSF's FFTs."""
-    window, (_, far, assemble), R, pt = _prepare(instrument, basis, zx, zy, order, theta_max, eps_max, lens_light)
-    F = far(zx, zy)
-    return window, F, lambda d, w, F: assemble(F, d, w, zx, zy, float(theta_max), pt.astype(jnp.result_type(d)), R)
-
-
-def _prepare(instrument, basis, zx, zy, order, theta_max, eps_max, lens_light):
+    """``(window, F, terms_fn)``: the convolved far-field terms ``F`` (computed once per
+    geometry) and a jittable ``terms_fn(d, w, F) -> PSFExpansionTerms`` -- campaigns pass
+    ``F`` to their compiled loop as an argument and assemble each realisation's normal
+    series from it instead of redoing the PSF's FFTs.  The near window, its response and
+    the lens's point image are prepared here, once."""
     r = near_radius(theta_max, basis.beta, basis.n_max, eps_max, pixscale=instrument.grid.pixscale)
     window = near_window(instrument, zx, zy, r)
-    fns = _builder(instrument, basis, int(order), window, lens_light)
+    far, assemble = _builder(instrument, basis, int(order), window, lens_light)
     R = jnp.asarray(near_response(instrument, window))
     pt = (jnp.asarray(instrument.point_source(zx, zy)) if lens_light is not None
           else jnp.zeros(instrument.grid.shape))
-    return window, fns, R, pt
+    F = _far_terms(far, (instrument, basis, int(order), window, float(zx), float(zy)))
+    return window, F, lambda d, w, F: assemble(F, d, w, zx, zy, float(theta_max), pt.astype(jnp.result_type(d)), R)
 
 
 _FAR = {}  # the last geometry's F only: (order + 1) x K x N_pix doubles, 175 MB at the paper's size
@@ -206,9 +195,9 @@ def _far_terms(far, key):
 
 @lru_cache(maxsize=16)
 def _builder(instrument, basis, order, win, lens_light):
-    """Jitted ``build(d, w, zx, zy, theta_max, pt, R) -> PSFExpansionTerms`` for one geometry,
-    and its two halves: ``far(zx, zy) -> F`` (the convolved far-field terms) and
-    ``assemble(F, d, w, ...)`` (the weighted normal series and projections)."""
+    """Jitted ``far(zx, zy) -> F`` (the convolved far-field terms) and ``assemble(F, d, w, zx,
+    zy, theta_max, pt, R) -> PSFExpansionTerms`` (the weighted normal series and
+    projections) for one geometry."""
     inst = instrument
     xs, ys = inst.sub_coordinates()
     x1, y1 = xs[0], ys[:, 0]  # separable sub-grid axes (numpy: constants of the compiled build)
@@ -257,10 +246,7 @@ def _builder(instrument, basis, order, win, lens_light):
                                  pt_win, pWp, pWd, jnp.asarray(near_x), jnp.asarray(near_y), R,
                                  jnp.asarray(theta_max, dflat.dtype))
 
-    def build(d, w, zx, zy, theta_max, pt, R):
-        return assemble(far_terms(zx, zy), d, w, zx, zy, theta_max, pt, R)
-
-    return jax.jit(build), jax.jit(far_terms), jax.jit(assemble)
+    return jax.jit(far_terms), jax.jit(assemble)
 
 
 def _near_image(terms, theta_e, zx, zy, basis):

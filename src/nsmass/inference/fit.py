@@ -259,7 +259,7 @@ class LensLikelihood:
 
             self.window, self.terms_fn = convolved_series(
                 self.instrument or Instrument(self.grid), basis, zx, zy, order=self.order,
-                theta_max=self.theta_e_max, eps_max=self.eps_max, lens_light=self.lens_light, reuse_far=True)
+                theta_max=self.theta_e_max, eps_max=self.eps_max, lens_light=self.lens_light)
             self._core = _psf_fast_core(basis, self.lens_light)
             self._args = (self.terms_fn(self._d, self._w), zx, zy, prior)
         else:

@@ -248,7 +248,7 @@ def _make_batch_fn(spec):
 
     if spec.method == "fast" and (spec.psf is not None or light is not None):
         # through the telescope (and/or with the lens's light): the convolved far-field
-        # series, built per realisation (its normal matrix holds the weights)
+        # series, assembled per realisation (its normal matrix holds the weights)
         from ..model.instrument import Instrument
         from .expansion_psf import convolved_parts, psf_expansion_marginal
 
