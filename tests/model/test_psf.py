@@ -115,6 +115,65 @@ def test_gaussian_shapelet_through_a_gaussian_psf_is_the_analytic_gaussian():
     np.testing.assert_allclose(got, want, rtol=0, atol=2e-3 * want.max())
 
 
+def _hermite_function_through_a_gaussian(n, u, beta, sig):
+    """Closed form of [H_n(x/beta) exp(-x^2/2beta^2)] (x) N(0, sig^2) (Refregier & Bacon 2003,
+    Sect. 2.3; from the generating function exp(2ut - t^2)): with gamma^2 = beta^2 + sig^2,
+    (beta/gamma) exp(-x^2/2gamma^2) sum_k n!/(k!(n-2k)!) (sig/gamma)^2k (beta/gamma)^(n-2k) H_(n-2k)(x/gamma)."""
+    from math import factorial
+
+    from numpy.polynomial.hermite import hermval
+
+    g = np.hypot(beta, sig)
+    out = np.zeros_like(u)
+    for k in range(n // 2 + 1):
+        m = n - 2 * k
+        c = np.zeros(m + 1)
+        c[m] = 1.0
+        out += factorial(n) / (factorial(k) * factorial(m)) * (sig / g) ** (2 * k) * (beta / g) ** m * hermval(u / g, c)
+    return beta / g * np.exp(-u**2 / (2 * g**2)) * out
+
+
+@pytest.mark.parametrize("n1, n2", [(2, 1), (3, 3), (0, 5)])
+def test_higher_order_shapelets_through_a_gaussian_psf_match_refregier_bacon(n1, n2):
+    """Shapelets of order up to 6 convolved with a Gaussian PSF and integrated over pixels
+    against the analytic convolution of Hermite functions (Refregier & Bacon 2003), each
+    pixel integrated by 8-point Gauss-Legendre quadrature -- independent of nsmass's
+    Hermite recurrence and of its FFT.  Measured: 1.7-2.6e-3 of the peak with 1-mas PSF
+    cells, falling as the cell size squared (sampling at the cell scale is second order)."""
+    from math import factorial
+
+    beta, fwhm = 0.008, 0.012
+    node, wt = np.polynomial.legendre.leggauss(8)
+    h = GRID.pixscale / 2
+    x, y = GRID.axes()
+
+    def through(inst):
+        xs, ys = inst.sub_coordinates()
+        b = shapelet_basis(jnp.asarray(xs), jnp.asarray(ys), beta, np.array([n1]), np.array([n2]), max(n1, n2))
+        return np.asarray(inst.apply(b[..., 0]))
+
+    def analytic(cell):
+        sig = np.sqrt((fwhm / np.sqrt(8 * np.log(2)))**2 + cell**2 / 12)  # + the kernel cells' own integration
+
+        def pixel_mean(n, centres):  # 1-D factor beta^-1/2 [2^n sqrt(pi) n!]^-1/2 H_n e^{-x^2/2beta^2}, averaged
+            u = centres[:, None] + h * node[None, :]
+            norm = np.sqrt(2.0**n * np.sqrt(np.pi) * factorial(n) * beta)
+            return 0.5 * (_hermite_function_through_a_gaussian(n, u, beta, sig) / norm * wt).sum(axis=1)
+
+        return np.outer(pixel_mean(n2, y), pixel_mean(n1, x))
+
+    err = {}
+    for cell in (0.001, 0.0005):
+        want = analytic(cell)
+        err[cell] = np.abs(through(Instrument(GRID, PSF.gaussian(fwhm, cell))) - want).max() / np.abs(want).max()
+    print(f"({n1}, {n2}): max |nsmass - analytic| = {err[0.001]:.2e} (1-mas cells), {err[0.0005]:.2e} (0.5 mas)")
+    assert err[0.001] < 3e-3
+    assert err[0.0005] < 0.35 * err[0.001]  # converges to the closed form at second order
+    # and the convolution is not a no-op at this scale: the bare pixel-averaged shapelet is far off
+    want = analytic(0.001)
+    assert np.abs(through(Instrument(GRID, None, supersample=4)) - want).max() > 0.1 * np.abs(want).max()
+
+
 def test_pixel_integration_against_a_10x10_brute_force():
     """The lensed basis near the lens varies fastest: uniform 5x5 sub-sampling against a
     10x10 brute-force pixel average (stated accuracy: 3 % of the image's peak at
