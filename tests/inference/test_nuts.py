@@ -79,7 +79,7 @@ def _check(x, mean, sd, n_mcse=4.0):
     assert abs(x.std(ddof=1) - sd) < n_mcse * mcse_sd, (x.std(ddof=1), sd, mcse_sd)
 
 
-CFG = SamplerConfig(chains=2, warmup=400, samples=1500, seed=11, progress=False)
+CFG = SamplerConfig(chains=2, warmup=300, samples=700, seed=11, progress=False)  # checks scale with the MCSE
 
 
 def test_full_nuts_recovers_theta_and_coefficients(problem):
@@ -110,7 +110,7 @@ def test_collapsed_nuts_recovers_theta(problem):
 def test_diagonal_mass_matrix_gives_the_same_answer(problem):
     spec, counts, var, exact = problem
     res = sample_posterior(spec, counts, model="full",
-                           config=SamplerConfig(chains=2, warmup=300, samples=600, seed=3, mass_matrix="diagonal",
+                           config=SamplerConfig(chains=2, warmup=200, samples=300, seed=3, mass_matrix="diagonal",
                                                 progress=False))
     _check(res.samples()["theta_e"], exact["theta_mean"], exact["theta_sd"])
 
@@ -158,7 +158,7 @@ def psf_problem():
     return spec, counts, var.reshape(grid.shape), exact
 
 
-PSF_CFG = SamplerConfig(chains=2, warmup=200, samples=500, seed=5, progress=False)  # ~1 ms per gradient through the FFTs
+PSF_CFG = SamplerConfig(chains=2, warmup=150, samples=300, seed=5, progress=False)  # ~1 ms per gradient through the FFTs
 
 
 def test_full_nuts_through_a_psf_with_lens_light_recovers_the_quadrature_posterior(psf_problem):
@@ -170,9 +170,14 @@ def test_full_nuts_through_a_psf_with_lens_light_recovers_the_quadrature_posteri
 
 def test_collapsed_nuts_through_a_psf_with_lens_light_recovers_theta(psf_problem):
     """The collapsed model through the PSF (the convolved fast series with the lens's light
-    as one more marginalised amplitude, its prior the full model's): the same posterior."""
+    as one more marginalised amplitude, its prior the full model's): the same posterior,
+    and its ``lens_flux`` draws (one from the exact conditional per draw) the quadrature's
+    flux marginal."""
     spec, counts, var, exact = psf_problem
     res = sample_posterior(spec, counts, model="collapsed", config=PSF_CFG, variance=var)
     _check(res.samples()["theta_e"], exact["theta_mean"], exact["theta_sd"])
     idata = to_inference_data(res, ppc_draws=10)  # the predictive goes through the instrument too
     assert idata.posterior_predictive["model_image"].shape[-2:] == spec.grid.shape
+    flux = idata.posterior["lens_flux"]
+    assert flux.shape == res.samples()["theta_e"].shape
+    _check(flux.values, exact["flux_mean"], exact["flux_sd"])

@@ -28,9 +28,9 @@ from ..errors import InputError
 from ..memory import require_memory
 from ..model.bayes import sample_lens_parameters
 from ..model.design import design_bytes, telescope_design
-from .expansion import expansion_marginal, expansion_terms, projection_series
+from .expansion import expansion_marginal, expansion_normal, expansion_terms, projection_series
 from .fit import LensLikelihood, prior_precision
-from .marginal import data_constant, marginal_likelihood
+from .marginal import data_constant, gaussian_amplitudes, marginal_likelihood
 
 __all__ = ["CollapsedLikelihood", "collapsed_lens_model", "strength_range"]
 
@@ -87,7 +87,7 @@ class CollapsedLikelihood:
         if self.fast and (inst is not None or light is not None):
             self._lk = LensLikelihood(data, spec.basis, (spec.lens.x, spec.lens.y), prior_sigma=spec.coef_sigma,
                                       theta_e_max=self.theta_max, budget=budget, instrument=inst, lens_light=light)
-            fn = self._psf_fast(counts_c, w)
+            fn, normal = self._psf_fast(counts_c, w)
         elif self.fast:
             self._lk = LensLikelihood(data, spec.basis, (spec.lens.x, spec.lens.y), prior_sigma=spec.coef_sigma,
                                       theta_e_max=self.theta_max, budget=budget)
@@ -101,10 +101,15 @@ class CollapsedLikelihood:
             wsum, wn, wnn = jnp.sum(w), jnp.sum(w * counts_c), jnp.sum(w * counts_c * counts_c)
             basis, prior = spec.basis, self.prior
 
+            def at_sky(sky):
+                return t_counts._replace(P=t_counts.P - sky * p_one, near_d=n_near - sky,
+                                         dWd=wnn - 2.0 * sky * wn + sky * sky * wsum)
+
             def fn(theta_e, zx, zy, sky):
-                terms = t_counts._replace(P=t_counts.P - sky * p_one, near_d=n_near - sky,
-                                          dWd=wnn - 2.0 * sky * wn + sky * sky * wsum)
-                return expansion_marginal(terms, theta_e, lk.zx, lk.zy, basis, prior)
+                return expansion_marginal(at_sky(sky), theta_e, lk.zx, lk.zy, basis, prior)
+
+            def normal(theta_e, zx, zy, sky):
+                return expansion_normal(at_sky(sky), theta_e, lk.zx, lk.zy, basis)
         else:
             good = np.flatnonzero(~data.mask.ravel())
             need = design_bytes(spec.grid.npix, spec.basis.size)
@@ -119,27 +124,38 @@ class CollapsedLikelihood:
                 L = telescope_design(spec.grid, basis, zx, zy, theta_e, inst, light)[good]
                 return marginal_likelihood(L, n_g - sky, w_g, prior)
 
+            def normal(theta_e, zx, zy, sky):
+                L = telescope_design(spec.grid, basis, zx, zy, theta_e, inst, light)[good]
+                Lw = L * w_g[:, None]
+                return L.T @ Lw, Lw.T @ (n_g - sky)
+
         # jitted: called on its own (tests, the predictive) it is one program, not ~100
         # op-by-op dispatches; inside NUTS it is inlined into the sampler's program
         self._fn = jax.jit(fn)
+        self._normal = normal
 
     def _psf_fast(self, counts_c, w):
         """Fixed lens through the telescope: the convolved series of the counts and of a
         flat image (the sky enters linearly: ``P(sky) = P[counts] - sky P[1]``)."""
-        from .expansion_psf import psf_expansion_marginal
+        from .expansion_psf import psf_expansion_marginal, psf_expansion_normal
 
         lk, spec = self._lk, self.spec
         tc, t1 = lk.terms_fn(counts_c, w), lk.terms_fn(jnp.ones_like(w), w)
         wsum, wn, wnn = jnp.sum(w), jnp.sum(w * counts_c), jnp.sum(w * counts_c * counts_c)
         basis, prior, light = spec.basis, self.prior, lk.lens_light
 
+        def at_sky(sky):
+            return tc._replace(P=tc.P - sky * t1.P, d_win=tc.d_win - sky, pWd=tc.pWd - sky * t1.pWd,
+                               dWd=wnn - 2.0 * sky * wn + sky * sky * wsum)
+
         def fn(theta_e, zx, zy, sky):
-            terms = tc._replace(P=tc.P - sky * t1.P, d_win=tc.d_win - sky, pWd=tc.pWd - sky * t1.pWd,
-                                dWd=wnn - 2.0 * sky * wn + sky * sky * wsum)
-            return psf_expansion_marginal(terms, theta_e, lk.zx, lk.zy, basis=basis, prior_precision=prior,
+            return psf_expansion_marginal(at_sky(sky), theta_e, lk.zx, lk.zy, basis=basis, prior_precision=prior,
                                           lens_light=light)
 
-        return fn
+        def normal(theta_e, zx, zy, sky):
+            return psf_expansion_normal(at_sky(sky), theta_e, lk.zx, lk.zy, basis=basis, lens_light=light)
+
+        return fn, normal
 
     def __call__(self, theta_e, zx, zy, sky):
         """:class:`~nsmass.inference.marginal.MarginalResult` (unnormalised).  A concrete
@@ -152,6 +168,24 @@ class CollapsedLikelihood:
             raise InputError(f"theta_E = {t:g}\" is beyond the range this likelihood was built for "
                              f"(theta_max = {self.theta_max:g}\"): build it with a larger theta_max")
         return self._fn(theta_e, zx, zy, sky)
+
+    def amplitude_draws(self, theta_e, zx, zy, sky, key):
+        """Exact draws of the linear amplitudes (shapelet coefficients, then the lens's flux
+        [photons] with lens light) from their Gaussian conditional posterior given each set of
+        non-linear parameters (arrays of one length ``n``: theta_E [arcsec], lens position
+        [arcsec], sky [counts/pixel]): with the draws of ``p(theta | data)`` these are draws of
+        the joint posterior, as the full model's would be.  Returns ``(mean, draw)``, each
+        ``(n, K)``.  Costs one likelihood evaluation per draw (no gradient)."""
+        theta_e, zx, zy, sky = (jnp.atleast_1d(jnp.asarray(v, float)) for v in (theta_e, zx, zy, sky))
+        keys = jax.random.split(key, theta_e.shape[0])
+        prior = self.prior
+
+        def one(a):
+            t, x, y, s, k = a
+            A, P = self._normal(t, x, y, s)
+            return gaussian_amplitudes(A, P, prior, k)
+
+        return jax.lax.map(jax.jit(one), (theta_e, zx, zy, sky, keys))
 
     def log_likelihood(self, theta_e, zx, zy, sky):
         """Normalised ``ln p(data | theta)``; ``-inf`` beyond the validated theta_E range."""

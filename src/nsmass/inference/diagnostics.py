@@ -1,7 +1,7 @@
 """The ArviZ summary of a lens posterior, with the warnings a user must not miss.
 
 :func:`summarize` returns one row per quantity (``theta_e``, ``mass``, ``distance``,
-``lens_x``, ``lens_y``, and ``sky``/``parallax`` where sampled) with mean, sd, the 68 %
+``lens_x``, ``lens_y``, and ``sky``/``parallax``/``lens_flux`` where sampled) with mean, sd, the 68 %
 and 95 % highest-density intervals, MCSE of mean and sd, bulk and tail ESS and R-hat,
 plus a list of warnings:
 
@@ -28,7 +28,7 @@ import numpy as np
 
 __all__ = ["summarize", "SUMMARY_VARS", "convergence_warnings"]
 
-SUMMARY_VARS = ("theta_e", "mass", "distance", "lens_x", "lens_y", "parallax", "sky")
+SUMMARY_VARS = ("theta_e", "mass", "distance", "lens_x", "lens_y", "parallax", "sky", "lens_flux")
 COLUMNS = ("mean", "sd", "hdi_2.5%", "hdi_16%", "hdi_84%", "hdi_97.5%", "mcse_mean", "mcse_sd", "ess_bulk",
            "ess_tail", "r_hat")
 RHAT_MAX = 1.01

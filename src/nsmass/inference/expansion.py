@@ -46,6 +46,7 @@ __all__ = [
     "projection_series",
     "assemble_terms",
     "expansion_terms",
+    "expansion_normal",
     "expansion_marginal",
     "in_range",
     "FixedWeightTables",
@@ -201,11 +202,10 @@ def in_range(terms, theta_e):
     return theta_e <= terms.theta_max * (1 + RANGE_RTOL)
 
 
-def expansion_marginal(terms, theta_e, zx, zy, basis, prior_precision=None):
-    """Marginal likelihood at ``theta_e`` from precomputed terms (jittable, differentiable).
-
-    Beyond ``terms.theta_max`` the series is not accurate: ``neg2lnl`` and ``chi2`` are
-    NaN there (never a silently wrong value); rebuild the terms for a larger range."""
+def expansion_normal(terms, theta_e, zx, zy, basis):
+    """Normal equations ``(A, P) = (L^T W L, L^T W d)`` at ``theta_e`` from the far-field
+    series and the exact near-field pixels (jittable; no range check: see
+    :func:`expansion_marginal`)."""
     s = theta_e * theta_e
     M = terms.H.shape[0] - 1
     powers = s ** jnp.arange(M + 1, dtype=terms.H.dtype)
@@ -216,8 +216,15 @@ def expansion_marginal(terms, theta_e, zx, zy, basis, prior_precision=None):
     Ln = shapelet_basis(px - basis.cx, py - basis.cy, basis.beta, n1, n2, basis.n_max)
     Ln = jnp.where(at_lens[:, None], 0.0, Ln)
     Lw = Ln * terms.near_w[:, None]
-    A = A + Ln.T @ Lw
-    P = P + Lw.T @ terms.near_d
+    return A + Ln.T @ Lw, P + Lw.T @ terms.near_d
+
+
+def expansion_marginal(terms, theta_e, zx, zy, basis, prior_precision=None):
+    """Marginal likelihood at ``theta_e`` from precomputed terms (jittable, differentiable).
+
+    Beyond ``terms.theta_max`` the series is not accurate: ``neg2lnl`` and ``chi2`` are
+    NaN there (never a silently wrong value); rebuild the terms for a larger range."""
+    A, P = expansion_normal(terms, theta_e, zx, zy, basis)
     r = solve_normal(A, P, terms.dWd, prior_precision)
     ok = in_range(terms, theta_e)
     return r._replace(neg2lnl=jnp.where(ok, r.neg2lnl, jnp.nan), chi2=jnp.where(ok, r.chi2, jnp.nan))

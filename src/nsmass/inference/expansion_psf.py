@@ -37,7 +37,7 @@ from .expansion import RANGE_RTOL, _order_pairs, near_radius
 from .marginal import solve_normal
 
 __all__ = ["PSFExpansionTerms", "NearWindow", "near_window", "near_response", "convolved_series", "convolved_parts",
-           "psf_expansion_marginal", "psf_expansion_bytes", "convolved_bytes"]
+           "psf_expansion_normal", "psf_expansion_marginal", "psf_expansion_bytes", "convolved_bytes"]
 
 
 class PSFExpansionTerms(NamedTuple):
@@ -258,9 +258,10 @@ def _near_image(terms, theta_e, zx, zy, basis):
     return B.T @ terms.R
 
 
-def psf_expansion_marginal(terms, theta_e, zx, zy, *, basis, prior_precision=None, lens_light=None):
-    """Marginal likelihood at ``theta_e`` (jittable, differentiable); NaN beyond
-    ``terms.theta_max``.  With ``lens_light="point"`` the last amplitude is the lens's flux."""
+def psf_expansion_normal(terms, theta_e, zx, zy, *, basis, lens_light=None):
+    """Normal equations ``(A, P)`` at ``theta_e`` through the telescope (jittable; no
+    range check: see :func:`psf_expansion_marginal`); with ``lens_light="point"`` the
+    last amplitude is the lens's flux."""
     s = theta_e * theta_e
     M = terms.H.shape[0] - 1
     pw = s ** jnp.arange(M + 1, dtype=terms.H.dtype)
@@ -275,6 +276,13 @@ def psf_expansion_marginal(terms, theta_e, zx, zy, *, basis, prior_precision=Non
         b = jnp.tensordot(pw, terms.pt_far, axes=1) + Nw @ terms.pt_win
         A = jnp.block([[A, b[:, None]], [b[None, :], terms.pWp[None, None]]])
         P = jnp.concatenate([P, terms.pWd[None]])
+    return A, P
+
+
+def psf_expansion_marginal(terms, theta_e, zx, zy, *, basis, prior_precision=None, lens_light=None):
+    """Marginal likelihood at ``theta_e`` (jittable, differentiable); NaN beyond
+    ``terms.theta_max``.  With ``lens_light="point"`` the last amplitude is the lens's flux."""
+    A, P = psf_expansion_normal(terms, theta_e, zx, zy, basis=basis, lens_light=lens_light)
     r = solve_normal(A, P, terms.dWd, prior_precision)
     ok = theta_e <= terms.theta_max * (1 + RANGE_RTOL)
     return r._replace(neg2lnl=jnp.where(ok, r.neg2lnl, jnp.nan), chi2=jnp.where(ok, r.chi2, jnp.nan))

@@ -47,6 +47,7 @@ __all__ = [
     "MarginalResult",
     "solve_normal",
     "marginal_likelihood",
+    "gaussian_amplitudes",
     "check_conditioning",
     "data_constant",
     "RCOND_MIN",
@@ -97,6 +98,18 @@ def solve_normal(A, P, dWd, prior_precision=None):
     else:
         chi2 = dWd - pcp
     return MarginalResult(dWd - pcp + logdet, chi2, logdet, coef, rcond)
+
+
+def gaussian_amplitudes(A, P, prior_precision, key):
+    """Mean ``C P`` and one draw of the amplitudes' Gaussian posterior, covariance
+    ``C = (A + Lambda)^-1`` (``A = L^T W L``, ``P = L^T W d``; Jacobi-scaled Cholesky)."""
+    if prior_precision is not None:
+        A = A + jnp.diag(jnp.broadcast_to(jnp.asarray(prior_precision, A.dtype), (A.shape[0],)))
+    s = 1.0 / jnp.sqrt(jnp.diagonal(A))
+    c = jnp.linalg.cholesky(A * s[:, None] * s[None, :])
+    mean = s * jax.scipy.linalg.cho_solve((c, True), P * s)
+    eps = jax.random.normal(key, mean.shape, mean.dtype)
+    return mean, mean + s * jax.scipy.linalg.solve_triangular(c.T, eps, lower=False)
 
 
 def marginal_likelihood(L, d, w, prior_precision=None):

@@ -4,7 +4,9 @@ Groups written:
 
 * ``posterior``: every sampled and derived site -- ``theta_e`` [arcsec], ``mass``
   [Msun], ``distance`` [pc], ``parallax`` [mas], ``lens_x``/``lens_y`` [pixels from the
-  central pixel], ``sky`` [counts/pixel], ``coef`` (dim ``shapelet``, with coordinates ``n1``, ``n2``; full model only);
+  central pixel], ``sky`` [counts/pixel], ``coef`` (dim ``shapelet``, with coordinates ``n1``, ``n2``; full model only),
+  ``lens_flux`` [photons] with lens light (the collapsed model: one draw per posterior draw from
+  its exact Gaussian conditional, see :func:`collapsed_lens_flux`);
 * ``sample_stats``: ``diverging``, ``energy``, ``lp``, ``n_steps``, ``tree_depth``,
   ``acceptance_rate``, ``step_size``;
 * ``observed_data``: ``counts`` (raw counts, dims ``y``, ``x``);
@@ -31,8 +33,10 @@ from .. import __version__
 from ..errors import InputError
 from ..model.bayes import RATE_FLOOR, lens_model
 from ..model.design import telescope_design
+from .marginal import gaussian_amplitudes
 
-__all__ = ["tree_depth", "to_inference_data", "save_netcdf", "load_netcdf", "posterior_predictive", "conditional_coefficients"]
+__all__ = ["tree_depth", "to_inference_data", "save_netcdf", "load_netcdf", "posterior_predictive", "conditional_coefficients",
+           "collapsed_lens_flux"]
 
 _STATS = {"diverging": "diverging", "energy": "energy", "num_steps": "n_steps", "accept_prob": "acceptance_rate",
           "adapt_state.step_size": "step_size"}
@@ -54,15 +58,7 @@ def conditional_coefficients(L, d, w, prior_precision, key):
     """One draw from the Gaussian posterior of the coefficients given the design ``L``:
     mean ``C P``, covariance ``C = (L^T W L + Lambda)^-1`` (Jacobi-scaled Cholesky)."""
     Lw = L * w[:, None]
-    A = L.T @ Lw
-    if prior_precision is not None:
-        A = A + jnp.diag(jnp.broadcast_to(prior_precision, (A.shape[0],)))
-    P = Lw.T @ d
-    s = 1.0 / jnp.sqrt(jnp.diagonal(A))
-    c = jnp.linalg.cholesky(A * s[:, None] * s[None, :])
-    mean = s * jax.scipy.linalg.cho_solve((c, True), P * s)
-    eps = jax.random.normal(key, mean.shape, mean.dtype)
-    return mean + s * jax.scipy.linalg.solve_triangular(c.T, eps, lower=False)
+    return gaussian_amplitudes(L.T @ Lw, Lw.T @ d, prior_precision, key)[1]
 
 
 def posterior_predictive(result, ppc_draws=200, seed=1):
@@ -111,6 +107,22 @@ def _collapsed_predictive(result, flat, key):
     return {"counts": np.asarray(rep), "model_image": np.asarray(mu)}
 
 
+def collapsed_lens_flux(result, samples, seed=1):
+    """The lens's flux [photons] for every draw of the collapsed model, ``(chain, draw)``:
+    one exact draw from its Gaussian conditional posterior given the draw's theta_E, lens
+    position and sky (the coefficients marginalised), so the set is a sample of its
+    marginal posterior, as the full model's ``lens_flux`` site is."""
+    spec, lk = result.spec, result.likelihood
+    shape = samples["theta_e"].shape
+    n = int(np.prod(shape))
+    ps = spec.grid.pixscale
+    sky = samples["sky"].ravel() if "sky" in samples else np.full(n, float(spec.sky))
+    _, draw = lk.amplitude_draws(samples["theta_e"].ravel(), samples["lens_x"].ravel() * ps,
+                                 samples["lens_y"].ravel() * ps, sky,
+                                 jax.random.fold_in(jax.random.PRNGKey(seed), 1))
+    return np.asarray(draw[:, -1]).reshape(shape)
+
+
 def _weights(spec, variance):
     v = np.asarray(variance, float)
     w = 1.0 / np.where(v > 0, v, 1.0)
@@ -124,6 +136,8 @@ def to_inference_data(result, ppc_draws=200, seed=1, extra_attrs=None):
     spec = result.spec
     post = result.samples()
     post.pop("model_image", None)
+    if result.model == "collapsed" and spec.lens_light is not None:
+        post["lens_flux"] = collapsed_lens_flux(result, post, seed)
     ef = result.extra_fields()
     stats = {new: ef[old] for old, new in _STATS.items() if old in ef}
     if "potential_energy" in ef:
