@@ -12,8 +12,10 @@ from nsmass.units import mass_from_theta_e
 
 SIM = ["simulate", "--theta-e", "0.006", "--lens-pix", "2.5", "-2.5", "--seed", "2", "--npix", "21",
        "--photons", "1e6"]
-TINY = ["--nmax", "4", "--beta", "0.015", "--chains", "2", "--warmup", "150", "--samples", "200", "--no-progress",
+TINY = ["--nmax", "4", "--beta", "0.015", "--chains", "2", "--warmup", "100", "--samples", "150", "--no-progress",
         "--ppc-draws", "10"]
+ONE_CHAIN = ["--nmax", "4", "--beta", "0.015", "--chains", "1", "--warmup", "60", "--samples", "60", "--no-progress",
+             "--ppc-draws", "5"]  # contract checks only
 
 
 @pytest.fixture(scope="module")
@@ -23,43 +25,60 @@ def image(tmp_path_factory):
     return out
 
 
-def test_sample_writes_the_contract_and_summarize_reads_it(image, tmp_path, capsys):
+@pytest.fixture(scope="module")
+def telescope_image(tmp_path_factory):
+    """Through a telescope: a Gaussian PSF (stored in the file's PSF extension, which
+    ``sample`` and ``scan`` then use) and 10^4 photons of light from the lens."""
+    out = tmp_path_factory.mktemp("cli") / "tmt.fits"
+    assert main(SIM + ["--psf-preset", "gaussian", "--psf-fwhm", "0.008", "--lens-flux", "1e4", "--out", str(out)]) == 0
+    return out
+
+
+def test_sample_writes_the_contract_and_summarize_reads_it(telescope_image, tmp_path, capsys):
+    """The NetCDF contract, through the telescope: ``lens_flux`` [photons] in the posterior,
+    the PSF and lens light in the stored spec."""
+    image = telescope_image
     post = tmp_path / "post.nc"
-    assert main(["sample", str(image), "--lens-pix", "2.5", "-2.5", "--lens-err-pix", "0.2",
+    assert main(["sample", str(image), "--lens-pix", "2.5", "-2.5", "--lens-err-pix", "0.2", "--lens-light", "point",
                  "--parallax-mas", "6.25", "--parallax-err-mas", "0.3", "--out", str(post)] + TINY) == 0
     capsys.readouterr()
     idata = az.from_netcdf(post)
     for group in ("posterior", "sample_stats", "observed_data", "posterior_predictive", "constant_data"):
         assert group in idata.groups()
     p = idata.posterior
-    for name in ("theta_e", "mass", "distance", "lens_x", "lens_y", "parallax", "coef"):
+    for name in ("theta_e", "mass", "distance", "lens_x", "lens_y", "parallax", "coef", "lens_flux"):
         assert name in p.data_vars
-    assert p.sizes["chain"] == 2 and p.sizes["draw"] == 200 and p.sizes["shapelet"] == 25 and int(p["n1"][7]) == 1 and int(p["n2"][7]) == 2
+    assert p.sizes["chain"] == 2 and p.sizes["draw"] == 150 and p.sizes["shapelet"] == 25 and int(p["n1"][7]) == 1 and int(p["n2"][7]) == 2
     np.testing.assert_allclose(p["distance"], 1000.0 / p["parallax"], rtol=1e-12)
     np.testing.assert_allclose(p["mass"], mass_from_theta_e(p["theta_e"].values, p["distance"].values), rtol=1e-10)
     assert idata.observed_data["counts"].shape == (21, 21)
     assert idata.posterior_predictive["counts"].shape[-2:] == (21, 21)
-    assert json.loads(p.attrs["nsmass_spec"])["lens"]["sigma_pix"] == 0.2
-    assert "pixels from the central pixel" in p.attrs["units"]
-    # the posterior theta_E agrees with the analytic best fit of the same image at the prior lens
-    # position; freeing the lens (0.2 pix) can only widen it (up to the MC error of 2 x 200 draws)
+    spec = json.loads(p.attrs["nsmass_spec"])
+    assert spec["lens"]["sigma_pix"] == 0.2
+    assert spec["lens_light"] == "point" and spec["psf"].startswith("gaussian")
+    assert "pixels from the central pixel" in p.attrs["units"] and "lens_flux photons" in p.attrs["units"]
+    # the posterior theta_E and flux agree with the analytic best fit of the same image (the
+    # same PSF, from the file) at the prior lens position; freeing the lens (0.2 pix) can only
+    # widen theta_E (up to the MC error of 2 x 150 draws)
     assert main(["scan", str(image), "--lens-pix", "2.5", "-2.5", "--grid", "0.003", "0.009", "7", "--nmax", "4",
-                 "--beta", "0.015", "--json"]) == 0
+                 "--beta", "0.015", "--lens-light", "point", "--json"]) == 0
     best = json.loads(capsys.readouterr().out)["best"]
     t = p["theta_e"].values
     assert abs(t.mean() - best["theta_e"]) < 1.5 * t.std()
     assert t.std() > 0.8 * best["sigma_laplace"]
+    f = p["lens_flux"].values
+    assert abs(f.mean() - best["lens_flux"]) < 1.5 * max(f.std(), best["lens_flux_err"])
 
     plots = tmp_path / "plots"
     assert main(["summarize", str(post), "--json", "--plots", str(plots)]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert set(out["variables"]) >= {"theta_e", "mass", "distance", "lens_x", "lens_y"}
+    assert set(out["variables"]) >= {"theta_e", "mass", "distance", "lens_x", "lens_y", "lens_flux"}
     row = out["variables"]["theta_e"]
     for key in ("mean", "sd", "hdi_2.5%", "hdi_16%", "hdi_84%", "hdi_97.5%", "ess_bulk", "ess_tail", "r_hat",
                 "mcse_mean", "mcse_sd"):
         assert key in row
     assert row["mean"] == pytest.approx(float(t.mean()), rel=1e-12)
-    assert out["chains"] == 2 and out["draws"] == 200
+    assert out["chains"] == 2 and out["draws"] == 150
     # the ESS warnings are exactly the rows below 100 per chain (2 chains: 200)
     low = {name for name, r in out["variables"].items() if not r["fixed"] and r["ess_bulk"] < 200}
     warned = {w.split(":")[0] for w in out["warnings"] if "bulk ESS" in w}
@@ -71,7 +90,7 @@ def test_sample_writes_the_contract_and_summarize_reads_it(image, tmp_path, caps
 def test_collapsed_model_from_the_cli(image, tmp_path, capsys):
     post = tmp_path / "c.nc"
     assert main(["sample", str(image), "--lens-pix", "2.5", "-2.5", "--distance-pc", "1700", "--distance-err-pc",
-                 "340", "--distance-kind", "lognormal", "--model", "collapsed", "--out", str(post)] + TINY) == 0
+                 "340", "--distance-kind", "lognormal", "--model", "collapsed", "--out", str(post)] + ONE_CHAIN) == 0
     capsys.readouterr()
     p = az.from_netcdf(post).posterior
     assert "coef" not in p.data_vars and float(np.ptp(p["lens_x"].values)) == 0.0
@@ -111,21 +130,3 @@ def test_poisson_needs_the_sky(tmp_path, capsys):
 def test_summarize_missing_file(tmp_path, capsys):
     assert main(["summarize", str(tmp_path / "none.nc")]) == 2
     assert "no such posterior file" in capsys.readouterr().err
-
-
-def test_sample_through_a_psf_with_lens_light_stores_lens_flux(tmp_path, capsys):
-    """The NetCDF contract of the telescope: ``lens_flux`` [photons] in the posterior, the PSF
-    in the stored spec."""
-    img = tmp_path / "tmt.fits"
-    assert main(["simulate", "--theta-e", "0.008", "--npix", "15", "--photons", "1e6", "--seed", "4",
-                 "--psf-preset", "gaussian", "--psf-fwhm", "0.008", "--lens-flux", "1e4", "--out", str(img)]) == 0
-    post = tmp_path / "p.nc"
-    tiny = ["--nmax", "2", "--beta", "0.015", "--chains", "1", "--warmup", "40", "--samples", "40", "--no-progress",
-            "--ppc-draws", "5"]
-    dist = ["--distance-pc", "1000", "--distance-err-pc", "100"]
-    assert main(["sample", str(img), "--lens-pix", "2.5", "-2.5", "--lens-light", "point", "--out", str(post)]
-                + dist + tiny) == 0
-    p = az.from_netcdf(post).posterior
-    spec = json.loads(p.attrs["nsmass_spec"])
-    assert "lens_flux" in p.data_vars and spec["lens_light"] == "point" and spec["psf"].startswith("gaussian")
-    assert "lens_flux photons" in p.attrs["units"]

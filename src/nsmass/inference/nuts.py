@@ -335,6 +335,7 @@ def _run_chains(mcmc, key, start, config):
     ended where the phases ran apart (else None)."""
     W, S, n = config.warmup, config.samples, config.chains
     if W == 0:
+        _compiled_init(mcmc, key, start, config)
         t = time.perf_counter()
         mcmc.run(key, init_params=start, extra_fields=EXTRA_FIELDS)
         return np.zeros(n), t
@@ -344,6 +345,7 @@ def _run_chains(mcmc, key, start, config):
         t2 = time.perf_counter()
         mcmc.run(mcmc.post_warmup_state.rng_key, extra_fields=EXTRA_FIELDS)
         return n_warm, t2
+    _compiled_init(mcmc, key, start, config)
     mcmc._set_collection_params(0, W + S, W + S, None)
     mcmc.run(key, init_params=start, extra_fields=EXTRA_FIELDS)
     states = mcmc._states  # (chains, W + S, ...)
@@ -351,3 +353,27 @@ def _run_chains(mcmc, key, start, config):
     mcmc._states = jax.tree.map(lambda v: v[:, W:], states)
     mcmc._states_flat = None
     return n_warm, None
+
+
+def _compiled_init(mcmc, key, start, config):
+    """Initialise every chain in one compiled, vmapped call.
+
+    numpyro initialises each sequential chain outside jit: the heuristic step-size search
+    and the adapter's set-up run op by op (~300 dispatches per chain, and the potential's
+    gradient compiled once more for them).  Here the same ``kernel.init`` (same per-chain
+    keys as ``MCMC.run`` splits) runs under ``jit(vmap)``, and the states are handed to
+    ``run()`` through its init-state cache (numpyro 0.22 as pinned; without that cache
+    numpyro initialises as usual)."""
+    try:
+        from numpyro.infer.mcmc import _hashable
+    except ImportError:
+        return
+    if not isinstance(getattr(mcmc, "_init_state_cache", None), dict):
+        return
+    kernel, W, n = mcmc.sampler, config.warmup, config.chains
+
+    def one(k, z):
+        return kernel.init(k, W, z, (), {})
+
+    state = jax.jit(one)(key, start) if n == 1 else jax.jit(jax.vmap(one))(jax.random.split(key, n), start)
+    mcmc._init_state_cache[(_hashable(key),)] = state
