@@ -26,7 +26,7 @@ from astropy.io import fits
 from .data import ImageData
 from .errors import InputError
 
-__all__ = ["write_fits", "read_fits", "read_psf", "psf_from_hdu", "atomic_write_bytes", "atomic_write_text", "write_json", "json_safe",
+__all__ = ["write_fits", "read_fits", "read_psf", "read_frame", "write_psf", "psf_from_hdu", "atomic_write_bytes", "atomic_write_text", "write_json", "json_safe",
            "TRUTH_KEYS", "PIXSCALE_RANGE"]
 
 # plausible pixel scales [arcsec]: below 10 micro-arcsec is a unit error (degrees?), above
@@ -159,9 +159,9 @@ def _data(hdul, name, path):
     return np.asarray(data, dtype=float)
 
 
-def read_fits(path):
-    """Read an image in the nsmass layout into a validated :class:`ImageData`."""
-    path = Path(path)
+def _open_fits(path):
+    """``(hdul, extension names)``; a missing, directory, unreadable or truncated file is
+    an :class:`InputError` naming it."""
     if not path.exists():
         raise InputError(f"no such file: {path}")
     if path.is_dir():
@@ -170,11 +170,19 @@ def read_fits(path):
         hdul = fits.open(path, memmap=False)
     except (OSError, ValueError, TypeError) as exc:
         raise InputError(f"{path} is not a readable FITS file: {exc}") from exc
+    try:
+        names = [h.name.upper() for h in hdul]
+    except (OSError, ValueError, TypeError) as exc:
+        hdul.close()
+        raise InputError(f"{path} is truncated or corrupt: {exc}") from exc
+    return hdul, names
+
+
+def read_fits(path):
+    """Read an image in the nsmass layout into a validated :class:`ImageData`."""
+    path = Path(path)
+    hdul, names = _open_fits(path)
     with hdul:
-        try:
-            names = [h.name.upper() for h in hdul]
-        except (OSError, ValueError, TypeError) as exc:
-            raise InputError(f"{path} is truncated or corrupt: {exc}") from exc
         for need in ("IMAGE", "VARIANCE"):
             if need not in names:
                 raise InputError(f"{path} has no {need} extension (found: {', '.join(names)})")
@@ -226,6 +234,46 @@ def read_psf(path, pixscale=None):
         raise
     except (OSError, ValueError, TypeError) as exc:
         raise InputError(f"{path} is not a readable FITS PSF: {exc}") from exc
+
+
+def read_frame(path, pixscale=None):
+    """A plain image for calibration (e.g. the stars for :func:`nsmass.epsf.build_epsf`):
+    extension ``IMAGE`` if present, else the primary HDU; ``(image, pixscale, mask)``.
+    ``pixscale`` [arcsec] replaces the header's ``PIXSCALE``; a disagreement is an error."""
+    path = Path(path)
+    hdul, names = _open_fits(path)
+    with hdul:
+        name = "IMAGE" if "IMAGE" in names else 0
+        image = _data(hdul, name, path)
+        mask = _data(hdul, "MASK", path) != 0 if "MASK" in names else None
+        head = hdul[name].header.get("PIXSCALE", hdul[0].header.get("PIXSCALE"))
+    if image.ndim != 2:
+        raise InputError(f"the image in {path} must be 2-D, got shape {image.shape}")
+    if head is not None:
+        head = _pixscale(head, path)
+        if pixscale is not None and abs(head - pixscale) > 1e-9 * head:
+            raise InputError(f"--pixscale {pixscale:g} disagrees with PIXSCALE = {head:g} in {path}")
+    ps = head if pixscale is None else float(pixscale)
+    if ps is None:
+        raise InputError(f"{path} has no PIXSCALE keyword: give --pixscale (arcsec per pixel)")
+    return image, ps, mask
+
+
+def write_psf(path, psf, extra=None):
+    """A PSF as a FITS file that ``--psf`` reads (primary HDU, ``PSFSCALE``, ``PSFTYPE``,
+    ``PSFNAME``; ``extra``: more header keywords), written atomically."""
+    h = fits.PrimaryHDU(np.asarray(psf.kernel, dtype=np.float64))
+    h.header["PSFSCALE"] = (float(psf.scale), "arcsec per PSF pixel")
+    h.header["PSFTYPE"] = (psf.kind.upper(), "OPTICAL: before the pixel response")
+    h.header["PSFNAME"] = psf.name[:68]
+    h.header["ORIGIN"] = "nsmass"
+    for k, v in (extra or {}).items():
+        h.header[k] = v
+    import io as _io
+
+    buf = _io.BytesIO()
+    h.writeto(buf)
+    atomic_write_bytes(path, buf.getvalue())
 
 
 def read_real_galaxy(catalog, index):

@@ -7,7 +7,8 @@ was kept.
 
 Modules: :mod:`.options` (shared flags, argument types, output checks),
 :mod:`.fitting` (simulate, scan, mc, beta, reproduce, demo), :mod:`.survey` (pairs,
-swept-area, exptime, forecast), :mod:`.bayes` (sample, summarize, compare).
+swept-area, exptime, forecast), :mod:`.bayes` (sample, summarize, compare),
+:mod:`.calibration` (epsf).
 """
 
 import argparse
@@ -15,7 +16,7 @@ import sys
 
 from .. import __version__, enable_compilation_cache, enable_x64
 from ..errors import NsmassError
-from . import bayes, fitting, survey
+from . import bayes, calibration, fitting, survey
 from .options import HelpFormatter
 
 __all__ = ["main", "build_parser"]
@@ -30,6 +31,7 @@ def build_parser():
     fitting.add_parsers(sub, HelpFormatter)
     survey.add_parsers(sub, HelpFormatter)
     bayes.add_parsers(sub, HelpFormatter)
+    calibration.add_parsers(sub, HelpFormatter)
     return p
 
 
