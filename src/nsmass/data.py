@@ -1,23 +1,30 @@
-"""A validated image: sky-subtracted counts, variance, mask, pixel scale.
+"""One exposure: sky-subtracted counts, variance, mask, pixel scale, the PSF it was taken
+through and the sky that was subtracted -- what travels together from the FITS file to
+the likelihoods, the simulator's comparison and the NumPyro model.
 
 This is the boundary between files/users and the jitted code: every check that can fail
 on real data happens here, once, with a message that names the problem.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from .errors import InputError
 from .model.grid import PixelGrid
 
-__all__ = ["ImageData"]
+__all__ = ["Exposure", "ImageData"]
 
 
 @dataclass(frozen=True, eq=False)
-class ImageData:
+class Exposure:
     """``image`` and ``variance`` are ``(ny, nx)`` arrays (counts, counts^2); ``mask``
-    is boolean with True = bad pixel (excluded); ``pixscale`` in arcsec."""
+    is boolean with True = bad pixel (excluded); ``pixscale`` in arcsec; ``psf`` the
+    :class:`~nsmass.model.psf.PSF` of this exposure (None: no PSF in the model); ``sky``
+    the level subtracted from ``image`` [counts/pixel] where known (``SKYPIX``); ``meta``
+    the header keywords nsmass reads.  :func:`nsmass.io.read_fits` builds one from a file,
+    :meth:`from_observation` from the simulator; :class:`~nsmass.inference.fit.LensLikelihood`
+    and :meth:`nsmass.model.bayes.LensModelSpec.from_exposure` take it whole."""
 
     image: np.ndarray
     variance: np.ndarray
@@ -25,6 +32,7 @@ class ImageData:
     mask: np.ndarray = None
     meta: dict = field(default_factory=dict)
     psf: object = None  # nsmass.model.psf.PSF of this exposure, or None (no PSF in the model)
+    sky: float = None  # counts/pixel subtracted from image, where known
 
     def __post_init__(self):
         img = np.asarray(self.image, dtype=float)
@@ -70,6 +78,17 @@ class ImageData:
         object.__setattr__(self, "variance", var)
         object.__setattr__(self, "mask", mask)
         object.__setattr__(self, "pixscale", float(ps))
+        if self.sky is not None:
+            sky = float(self.sky)
+            if not (np.isfinite(sky) and sky >= 0):
+                raise InputError(f"the sky level must be finite and >= 0 counts/pixel, got {self.sky!r}")
+            object.__setattr__(self, "sky", sky)
+        if self.psf is not None:
+            from .model.psf import PSF
+
+            if not isinstance(self.psf, PSF):
+                raise InputError("an exposure's psf must be a nsmass.model.psf.PSF")
+            self.psf.check_against(self.pixscale, max(self.grid.field))
 
     @property
     def grid(self):
@@ -93,8 +112,34 @@ class ImageData:
     def n_good(self):
         return int((~self.mask).sum())
 
+    def with_psf(self, psf):
+        """The same exposure seen through ``psf`` (None: without one); a new object."""
+        return replace(self, psf=psf)
+
+    def instrument(self, supersample=None):
+        """The :class:`~nsmass.model.instrument.Instrument` (PSF + pixel response) of this
+        exposure, or None without a PSF."""
+        if self.psf is None:
+            return None
+        from .model.instrument import Instrument
+
+        return Instrument(self.grid, self.psf, supersample=supersample)
+
+    def raw_counts(self, sky=None):
+        """Image + sky [counts], 0 on masked pixels: what the Poisson model conditions on.
+        ``sky`` [counts/pixel] overrides the exposure's own."""
+        s = self.sky if sky is None else float(sky)
+        if s is None:
+            raise InputError("the raw counts need the sky level that was subtracted (SKYPIX, or give it)")
+        return np.where(self.mask, 0.0, self.image + s)
+
     @classmethod
-    def from_observation(cls, obs):
-        """From :func:`nsmass.model.simulate.simulate` output."""
+    def from_observation(cls, obs, psf=None):
+        """From :func:`nsmass.model.simulate.simulate` output (``psf``: the fit's PSF)."""
         cfg = obs["config"]
-        return cls(np.asarray(obs["image"]), np.asarray(obs["variance"]), cfg.grid.pixscale)
+        return cls(np.asarray(obs["image"]), np.asarray(obs["variance"]), cfg.grid.pixscale, psf=psf,
+                   sky=float(np.asarray(obs["sky"])) if "sky" in obs else None)
+
+
+# the earlier name of :class:`Exposure`
+ImageData = Exposure

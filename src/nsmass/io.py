@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 from astropy.io import fits
 
-from .data import ImageData
+from .data import Exposure
 from .errors import InputError
 
 __all__ = ["write_fits", "read_fits", "read_psf", "read_frame", "write_psf", "psf_from_hdu", "atomic_write_bytes", "atomic_write_text", "write_json", "json_safe",
@@ -133,7 +133,7 @@ def write_fits(path, image, variance, pixscale, mask=None, truth=None, overwrite
 def _header_number(value, key, where):
     """A header value as a float: a boolean (``T``) or a string is refused with its key."""
     if isinstance(value, (bool, np.bool_)):
-        raise InputError(f"{key} in {where} is a boolean ({value!r}), not a pixel size in arcsec")
+        raise InputError(f"{key} in {where} is a boolean ({value!r}), not a number")
     try:
         return float(value)
     except (TypeError, ValueError) as exc:
@@ -179,7 +179,8 @@ def _open_fits(path):
 
 
 def read_fits(path):
-    """Read an image in the nsmass layout into a validated :class:`ImageData`."""
+    """Read an image in the nsmass layout into a validated :class:`~nsmass.data.Exposure`
+    (its ``PSF`` extension and ``SKYPIX`` sky level with it)."""
     path = Path(path)
     hdul, names = _open_fits(path)
     with hdul:
@@ -197,7 +198,10 @@ def read_fits(path):
         psf = psf_from_hdu(hdul["PSF"], pixscale, f"{path}[PSF]") if "PSF" in names else None
     if image.ndim != 2:
         raise InputError(f"IMAGE in {path} must be 2-D, got shape {image.shape}")
-    return ImageData(image, variance, pixscale, mask=mask, meta=meta, psf=psf)
+    sky = meta.get("SKYPIX")
+    if sky is not None:
+        sky = _header_number(sky, "SKYPIX", str(path))
+    return Exposure(image, variance, pixscale, mask=mask, meta=meta, psf=psf, sky=sky)
 
 
 def psf_from_hdu(hdu, pixscale, where):

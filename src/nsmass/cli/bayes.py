@@ -37,8 +37,8 @@ def _spec_from_args(a, data):
     shapelets = basis(a, grid)
     if a.sky is not None:
         sky = float(a.sky)
-    elif "SKYPIX" in data.meta:
-        sky = float(data.meta["SKYPIX"])
+    elif data.sky is not None:
+        sky = data.sky
     elif a.model == "full" and a.likelihood == "poisson":
         raise InputError(
             "the Poisson likelihood needs the sky level that was subtracted from IMAGE: give --sky "
@@ -57,18 +57,12 @@ def _spec_from_args(a, data):
     else:
         strength = StrengthPrior.mass(*a.mass_range)
     coef_sigma = a.coef_sigma if a.coef_sigma is not None else default_coef_sigma(data.clean_image, grid.pixscale)
-    psf = psf_from_args(a, grid.pixscale, data.psf)
-    instrument = None
-    if psf is not None:
-        from ..model.instrument import Instrument
-
-        instrument = Instrument(grid, psf)
     lens_light = None if a.lens_light == "none" else a.lens_light
     # the lens's flux: a weakly informative Normal(0, total counts of the image) [photons]
     flux_sigma = float(np.sum(np.abs(data.clean_image))) if lens_light else None
-    return LensModelSpec(grid, shapelets, coef_sigma, lens, strength, _distance_prior(a), a.source_distance_pc, sky,
-                         likelihood=a.likelihood, variance=data.variance, mask=data.mask if data.mask.any() else None,
-                         instrument=instrument, lens_light=lens_light, lens_flux_sigma=flux_sigma)
+    return LensModelSpec.from_exposure(data, shapelets, coef_sigma, lens, strength, _distance_prior(a), sky=sky,
+                                       source_distance_pc=a.source_distance_pc, likelihood=a.likelihood,
+                                       lens_light=lens_light, lens_flux_sigma=flux_sigma)
 
 
 def cmd_sample(a):
@@ -80,9 +74,9 @@ def cmd_sample(a):
     check_output_file(a.out)
     check_output_dir(a.plots, "--plots")
     data = read_fits(a.image)
+    data = data.with_psf(psf_from_args(a, data.pixscale, data.psf))  # --psf / presets, else the file's
     spec = _spec_from_args(a, data)
-    sky0 = float(spec.sky) if spec.sky_known else float(spec.sky.mean)
-    counts = np.where(data.mask, 0.0, data.image + sky0)
+    counts = data.raw_counts(float(spec.sky) if spec.sky_known else float(spec.sky.mean))
     cfg = SamplerConfig(chains=a.chains, warmup=a.warmup, samples=a.samples, seed=a.seed,
                         target_accept=a.target_accept, max_tree_depth=a.max_tree_depth, mass_matrix=a.mass_matrix,
                         progress=not a.no_progress)

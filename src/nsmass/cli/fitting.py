@@ -70,12 +70,13 @@ def cmd_scan(a):
     lo, hi, n = grid_spec(a.grid)
     check_output_file(a.plot, "--plot")
     data = read_fits(a.image)
+    data = data.with_psf(psf_from_args(a, data.pixscale, data.psf))  # --psf / presets, else the file's
+    psf = data.psf
     b = basis(a, data.grid)
-    psf = psf_from_args(a, data.pixscale, data.psf)
     method = a.method
     lens_light = None if a.lens_light == "none" else a.lens_light
     lk = LensLikelihood(data, b, tuple(a.lens_pix), prior_sigma=a.prior_sigma, method=method, theta_e_max=hi,
-                        instrument=psf, lens_light=lens_light)
+                        lens_light=lens_light)
     thetas = np.linspace(lo, hi, n)
     neg2lnl, chi2 = lk.scan(thetas, progress=not a.no_progress)
     best = lk.best_fit(lo, hi)

@@ -122,6 +122,21 @@ class LensModelSpec:
         if self.mask is not None and np.asarray(self.mask).shape != self.grid.shape:
             raise InputError(f"MASK shape {np.asarray(self.mask).shape} does not match the grid {self.grid.shape}")
 
+    @classmethod
+    def from_exposure(cls, exposure, basis, coef_sigma, lens, strength=None, distance=None, *, sky=None,
+                      source_distance_pc=None, likelihood="poisson", lens_light=None, lens_flux_sigma=None,
+                      supersample=None):
+        """The model of one :class:`~nsmass.data.Exposure`: its grid, variance, mask and
+        instrument (the exposure's PSF + pixel response) come with it.  ``sky``: a known
+        level or a :class:`SkyPrior` (default: the exposure's own ``sky``, else 0)."""
+        if sky is None:
+            sky = 0.0 if exposure.sky is None else float(exposure.sky)
+        mask = exposure.mask if np.any(exposure.mask) else None
+        return cls(exposure.grid, basis, coef_sigma, lens, StrengthPrior() if strength is None else strength,
+                   distance, source_distance_pc, sky, likelihood=likelihood, variance=exposure.variance, mask=mask,
+                   instrument=exposure.instrument(supersample), lens_light=lens_light,
+                   lens_flux_sigma=lens_flux_sigma)
+
     @property
     def sky_known(self):
         return not isinstance(self.sky, SkyPrior)
