@@ -274,3 +274,42 @@ def test_simulator_point_source_agrees_with_the_fit_operator():
     fit = np.asarray(Instrument(GRID, PSF.airy(30.0, 1.25, GRID.pixscale / 2)).point_source(*cfg.lens_arcsec))
     assert sim.sum() == pytest.approx(fit.sum(), abs=2e-3)
     assert np.abs(sim - fit).max() < 0.01 * fit.max()
+
+
+def test_hcipy_propagation_of_a_circular_pupil_is_the_airy_preset():
+    """The route of the TMT preset (hcipy's Fraunhofer propagation onto nsmass's kernel
+    sub-grid) with a plain 30-m circular pupil against the analytic Airy preset: the same
+    kernel, so the focal-plane scale, centre and cell integration are right."""
+    hc = pytest.importorskip("hcipy", reason="hcipy (the optional 'psf' extra) drives the TMT preset")
+    from nsmass.model import psf as psf_mod
+
+    ref = PSF.airy(30.0, 1.25, 0.002)
+    grid = hc.make_pupil_grid(512, 30.6)
+    circ = hc.evaluate_supersampled(hc.make_circular_aperture(30.0), grid, 4)
+    saved = psf_mod._tmt_pupil
+    try:
+        psf_mod._tmt_pupil = lambda pixels: (grid, circ)
+        got = PSF.tmt(1.25, 0.002, half=ref.half)
+    finally:
+        psf_mod._tmt_pupil = saved
+    assert got.kernel.shape == ref.kernel.shape
+    assert np.abs(got.kernel - ref.kernel).max() < 5e-3 * ref.kernel.max()
+
+
+def test_tmt_segmented_pupil_psf_has_a_30m_diffraction_core():
+    """hcipy's TMT pupil (492 segments, obscuration, spiders): the core is a 30-m Airy's
+    (FWHM within 3 %), with less light in it (the obscuration and spiders feed the rings)."""
+    pytest.importorskip("hcipy", reason="hcipy (the optional 'psf' extra) drives the TMT preset")
+    tmt, airy = PSF.tmt(1.25, 0.002), PSF.airy(30.0, 1.25, 0.002)
+    assert tmt.kernel.shape == airy.kernel.shape and tmt.kind == "optical"
+
+    def half_width(p):  # the half-maximum crossing of the central row, linearly interpolated
+        row = p.kernel[p.half, p.half:] / p.kernel.max()
+        i = int(np.argmax(row < 0.5))
+        return (i - 1 + (row[i - 1] - 0.5) / (row[i - 1] - row[i])) * p.scale
+
+    print(f"FWHM along x: TMT {2e3 * half_width(tmt):.2f} mas, 30-m Airy {2e3 * half_width(airy):.2f} mas")
+    assert half_width(tmt) == pytest.approx(half_width(airy), rel=0.03)
+    assert 0.6 < tmt.kernel.max() / airy.kernel.max() < 0.98
+    inst = Instrument(GRID, tmt)  # usable by the fit as any optical PSF
+    assert inst.supersample == 2

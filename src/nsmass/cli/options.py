@@ -202,7 +202,7 @@ def basis(a, grid):
 
 
 # --------------------------------------------------------------------------- PSF
-PSF_PRESETS = ("gaussian", "moffat", "airy", "strehl")
+PSF_PRESETS = ("gaussian", "moffat", "airy", "tmt", "strehl")
 
 
 def add_psf_args(p, presets=False):
@@ -213,7 +213,8 @@ def add_psf_args(p, presets=False):
         return
     p.add_argument("--psf-preset", choices=PSF_PRESETS, default=None,
                    help="analytic PSF instead of a file: gaussian/moffat (--psf-fwhm), airy (--psf-diameter, "
-                        "--psf-wavelength, --psf-obscuration), strehl (airy core + Gaussian halo) (default: none)")
+                        "--psf-wavelength, --psf-obscuration), tmt (the TMT segmented pupil by hcipy, "
+                        "--psf-wavelength), strehl (airy core + Gaussian halo) (default: none)")
     p.add_argument("--psf-fwhm", type=positive_float, default=0.01, help="gaussian/moffat FWHM [arcsec]")
     p.add_argument("--psf-moffat-beta", type=positive_float, default=3.0, help="Moffat power index (> 1)")
     p.add_argument("--psf-diameter", type=positive_float, default=30.0, help="aperture diameter [m]")
@@ -240,6 +241,8 @@ def psf_preset(a):
     airy = lambda s: PSF.airy(a.psf_diameter, a.psf_wavelength, s, a.psf_obscuration)  # noqa: E731
     if kind == "airy":
         return airy
+    if kind == "tmt":
+        return lambda s: PSF.tmt(a.psf_wavelength, s)
     return lambda s: PSF.strehl_mix(airy(s), a.psf_strehl, a.psf_halo_fwhm)
 
 

@@ -16,10 +16,12 @@ scale -> effective (``PSFTYPE`` in a FITS header overrides it).
 
 Presets (all optical, built by integrating the analytic profile over each kernel pixel
 on a 5x5 sub-grid): :meth:`PSF.gaussian`, :meth:`PSF.moffat`, :meth:`PSF.airy` (circular
-aperture with a central obscuration) and :meth:`PSF.strehl_mix` (an AO-like PSF: a
+aperture with a central obscuration), :meth:`PSF.tmt` (the Thirty Meter Telescope's
+segmented pupil, propagated by hcipy) and :meth:`PSF.strehl_mix` (an AO-like PSF: a
 diffraction core holding the Strehl fraction of the light plus a seeing halo).
 """
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -181,6 +183,28 @@ class PSF:
                    f"airy(D={diameter_m:g} m, lambda={wavelength_um:g} um, obscuration={obscuration:g})")
 
     @classmethod
+    def tmt(cls, wavelength_um, scale, half=None, pupil_pixels=512):
+        """Diffraction-limited PSF of the Thirty Meter Telescope's segmented pupil (492
+        hexagonal segments, central obscuration, spiders: hcipy's ``make_tmt_aperture``),
+        by hcipy's Fraunhofer propagation, integrated over each kernel pixel on the same
+        5x5 sub-grid as the analytic presets; kernel to 6 lambda/D (D = 30 m).  Needs the
+        optional hcipy (``pip install 'nsmass[psf]'``; in the lock)."""
+        _positive(wavelength_um, "wavelength [um]")
+        try:
+            import hcipy as hc
+        except ImportError as exc:  # pragma: no cover - hcipy is in the lock
+            raise InputError("the TMT pupil needs hcipy: pip install 'nsmass[psf]'") from exc
+        lod = wavelength_um * 1e-6 / 30.0 * ARCSEC_PER_RAD
+        half = half or cls._half(6 * lod, scale)
+        n = (2 * half + 1) * _SUB
+        pupil_grid, aperture = _tmt_pupil(int(pupil_pixels))
+        focal = hc.make_uniform_grid([n, n], [n * scale / _SUB / ARCSEC_PER_RAD] * 2, has_center=True)
+        field = hc.FraunhoferPropagator(pupil_grid, focal)(hc.Wavefront(aperture, wavelength_um * 1e-6))
+        img = np.asarray(field.power, float).reshape(n, n)
+        k = img.reshape(2 * half + 1, _SUB, 2 * half + 1, _SUB).mean(axis=(1, 3))
+        return cls(k, scale, "optical", f"tmt(lambda={wavelength_um:g} um, hcipy segmented pupil)")
+
+    @classmethod
     def strehl_mix(cls, core, strehl, halo_fwhm):
         """AO-like PSF: ``strehl`` of the light in the diffraction ``core`` (a PSF), the
         rest in a Gaussian seeing halo of FWHM ``halo_fwhm`` [arcsec] (kernel to 2 halo FWHM)."""
@@ -192,6 +216,15 @@ class PSF:
         if k is None:  # core kernel larger than the halo's
             k = strehl * core.kernel + (1 - strehl) * np.pad(halo.kernel, -pad)
         return cls(k, core.scale, "optical", f"strehl {strehl:g}: {core.name} + halo {halo_fwhm:g}\"")
+
+
+@functools.lru_cache(maxsize=2)
+def _tmt_pupil(pixels):
+    """hcipy's TMT aperture on a ``pixels``-square grid 30.6 m across (4x4 supersampled)."""
+    import hcipy as hc
+
+    grid = hc.make_pupil_grid(pixels, 30.6)
+    return grid, hc.evaluate_supersampled(hc.make_tmt_aperture(), grid, 4)
 
 
 def _positive(v, what):
