@@ -74,3 +74,21 @@ def test_bad_files(tmp_path):
         read_fits(tmp_path / "junk.fits")
     with pytest.raises(InputError, match="no such file"):
         read_fits(tmp_path / "missing.fits")
+
+
+def test_atomic_writes_get_the_permissions_of_a_plain_write(tmp_path):
+    """mkstemp makes 0600 files; renamed into place they would be unreadable to the
+    user's group: outputs must get 0666 less the umask, as open(path, "w") gives."""
+    import os
+
+    from nsmass.io import atomic_write_text
+
+    old = os.umask(0o022)
+    try:
+        atomic_write_text(tmp_path / "a.json", "{}")
+        with open(tmp_path / "plain.txt", "w") as fh:
+            fh.write("x")
+    finally:
+        os.umask(old)
+    assert (tmp_path / "a.json").stat().st_mode & 0o777 == 0o644
+    assert (tmp_path / "a.json").stat().st_mode & 0o777 == (tmp_path / "plain.txt").stat().st_mode & 0o777

@@ -51,9 +51,19 @@ TRUTH_KEYS = {
 }
 
 
+def file_mode():
+    """The permissions a plain ``open(path, "w")`` would give (0666 less the umask):
+    a temporary file from ``mkstemp`` is 0600, which would leave every output unreadable
+    to the user's group once renamed."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 def atomic_write_bytes(path, data):
     """Write ``data`` to ``path`` through a temporary file in the same folder and
-    ``os.replace``, so a crash never leaves a half-written file."""
+    ``os.replace``, so a crash never leaves a half-written file (permissions as a plain
+    write would set them)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -62,6 +72,7 @@ def atomic_write_bytes(path, data):
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
+        os.chmod(tmp, file_mode())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

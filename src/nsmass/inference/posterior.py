@@ -31,6 +31,7 @@ from numpyro.infer import Predictive
 
 from .. import __version__
 from ..errors import InputError
+from ..io import file_mode
 from ..model.bayes import RATE_FLOOR, lens_model
 from ..model.design import telescope_design
 from .marginal import gaussian_amplitudes
@@ -194,6 +195,7 @@ def save_netcdf(idata, path):
     os.close(fd)
     try:
         idata.to_netcdf(tmp, engine="h5netcdf")
+        os.chmod(tmp, file_mode())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
