@@ -204,6 +204,26 @@ def test_campaign_through_a_psf_fast_equals_direct(variance):
     np.testing.assert_allclose(fast[1], direct[1], rtol=0, atol=ATOL)
 
 
+def test_campaigns_one_after_another_keep_one_convolved_series_alive():
+    """A campaign through a PSF holds its convolved far-field terms (GBs at the paper's size
+    with a halo kernel); run after another it must let the previous one's go -- with eight
+    kept, `reproduce telescope` grew to 24 GB over eight campaigns and was killed."""
+    import gc
+
+    psf = _airy(GRID.pixscale / 2)
+
+    def series_arrays():
+        gc.collect()
+        return [a for a in jax.live_arrays() if a.ndim == 3 and a.shape[1] == BASIS.size and a.shape[2] > 100]
+
+    before = len(series_arrays())
+    for lens in ((2.5, -2.5), (3.5, 1.5)):
+        spec = CampaignSpec(sim=SimulationConfig(theta_e=0.006, lens_pix=lens, grid=GRID, photons=2e6, supersample=5),
+                            basis=BASIS, bracket=(0.003, 0.009), seed=4, psf=psf, sim_psf=_airy)
+        _make_batch_fn(spec)
+    assert len(series_arrays()) - before <= 1
+
+
 def test_campaign_with_lens_light_fast_equals_direct():
     """Images with 2e4 photons of lens light through the J PSF, fitted with the point as one
     more amplitude: the convolved fast series against the dense design on the same draws."""

@@ -103,7 +103,7 @@ def near_window(instrument, zx, zy, r_near):
                       (int(r1 - r0), int(c1 - c0)), tuple(int(i) for i in out_win), tuple(int(i) for i in out_img))
 
 
-@lru_cache(maxsize=16)
+@lru_cache(maxsize=2)  # R is Nns x Nw doubles: hundreds of MB with a wide kernel; fits with and without lens light share it
 def near_response(instrument, window):
     """``R`` (Nns, Nw), numpy: the image, on the window's image pixels, of unit sky
     brightness in each near sub-pixel -- through the PSF at its cell scale and the pixel
@@ -193,7 +193,7 @@ def _far_terms(far, key):
     return _FAR[key]
 
 
-@lru_cache(maxsize=16)
+@lru_cache(maxsize=4)
 def _builder(instrument, basis, order, win, lens_light):
     """Jitted ``far(zx, zy) -> F`` (the convolved far-field terms) and ``assemble(F, d, w, zx,
     zy, theta_max, pt, R) -> PSFExpansionTerms`` (the weighted normal series and

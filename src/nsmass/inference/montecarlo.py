@@ -216,7 +216,10 @@ def _vertex_on_grid(ts, f):
     return b + step, fb + 0.5 * (fc - fa) / h * step + 0.5 * curv * step**2, curv
 
 
-@lru_cache(maxsize=8)
+# one campaign at a time: the entry holds its compiled loop and, through a PSF, its
+# convolved far-field terms (GBs at the paper's size with a halo kernel) -- with 8 kept,
+# `reproduce telescope` (28 campaigns in one process) grew to 24 GB and was killed
+@lru_cache(maxsize=1)
 def _make_batch_fn(spec):
     """A jitted function ``keys (B, 2) -> (best, fmin, curvature, rcond)`` for a batch.
 
