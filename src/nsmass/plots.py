@@ -6,7 +6,7 @@ import numpy as np
 
 from .io import atomic_write_bytes
 
-__all__ = ["plot_lensed_image", "plot_chi2_curve", "plot_mc_histogram"]
+__all__ = ["plot_lensed_image", "plot_chi2_curve", "plot_mc_histogram", "plot_psf"]
 
 
 def _plt():
@@ -73,4 +73,22 @@ def plot_mc_histogram(best, theta_true, path, title=None):
     ax.set_ylabel("realisations")
     ax.set_title(title or f"{b.size} realisations")
     ax.legend(fontsize=8)
+    _save(fig, path)
+
+
+def plot_psf(psf, path, title=None):
+    """A PSF kernel (log scale) and its central row and column, in mas."""
+    plt = _plt()
+    fig, ax = plt.subplots(1, 2, figsize=(9, 4))
+    k = psf.kernel / psf.kernel.max()
+    h = psf.half * psf.scale * 1e3
+    off = (np.arange(psf.size) - psf.half) * psf.scale * 1e3
+    fwhm = psf.fwhm() * 1e3
+    im = ax[0].imshow(np.log10(np.clip(k, 1e-4, None)), origin="lower", extent=(-h, h, -h, h))
+    fig.colorbar(im, ax=ax[0], label="log10 (PSF / peak)")
+    ax[0].set(xlabel="x [mas]", ylabel="y [mas]", title=title or psf.name)
+    ax[1].plot(off, k[psf.half], "o-", label="row through centre")
+    ax[1].plot(off, k[:, psf.half], "s--", label="column")
+    ax[1].set(xlabel="offset [mas]", ylabel="PSF / peak", title=f"FWHM {fwhm:.2f} mas")
+    ax[1].legend()
     _save(fig, path)

@@ -11,7 +11,7 @@ from .options import check_output_file, finite_float, positive_float, positive_i
 
 def cmd_epsf(a):
     from ..epsf import build_epsf, find_stars
-    from ..io import atomic_write_bytes, read_frame, write_psf
+    from ..io import read_frame, write_psf
 
     check_output_file(a.out)
     check_output_file(a.plot, "--plot")
@@ -32,28 +32,9 @@ def cmd_epsf(a):
           f"stars (photutils EPSFBuilder, oversampling {info['oversampling']}); FWHM {fwhm * 1e3:.2f} mas "
           f"({fwhm / pixscale:.2f} pixels)")
     if a.plot:
-        import io
+        from ..plots import plot_psf
 
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, ax = plt.subplots(1, 2, figsize=(9, 4))
-        k = psf.kernel / psf.kernel.max()
-        h = psf.half * pixscale * 1e3
-        im = ax[0].imshow(np.log10(np.clip(k, 1e-4, None)), origin="lower", extent=(-h, h, -h, h))
-        fig.colorbar(im, ax=ax[0], label="log10 (ePSF / peak)")
-        ax[0].set(xlabel="x [mas]", ylabel="y [mas]", title=f"ePSF from {info['n_stars']} stars")
-        ax[1].plot((np.arange(psf.size) - psf.half) * pixscale * 1e3, k[psf.half], "o-", label="row through centre")
-        ax[1].plot((np.arange(psf.size) - psf.half) * pixscale * 1e3, k[:, psf.half], "s--", label="column")
-        ax[1].set(xlabel="offset [mas]", ylabel="ePSF / peak", title=f"FWHM {fwhm * 1e3:.2f} mas")
-        ax[1].legend()
-        fig.tight_layout()
-        buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=100)
-        plt.close(fig)
-        atomic_write_bytes(a.plot, buf.getvalue())
+        plot_psf(psf, a.plot, title=f"ePSF from {info['n_stars']} stars")
     if a.json:
         print(json.dumps({"psf": str(a.out), "n_stars": info["n_stars"], "fwhm_arcsec": fwhm, "pixscale": pixscale,
                           "stars_pix": info["fitted_positions_pix"]}))

@@ -30,7 +30,7 @@ from ..model.bayes import sample_lens_parameters
 from ..model.design import design_bytes, telescope_design
 from .expansion import expansion_marginal, expansion_normal, expansion_terms, projection_series
 from .fit import LensLikelihood, prior_precision
-from .marginal import data_constant, gaussian_amplitudes, marginal_likelihood
+from .marginal import data_constant, gaussian_amplitudes, marginal_likelihood, normal_equations
 
 __all__ = ["CollapsedLikelihood", "collapsed_lens_model", "strength_range"]
 
@@ -125,9 +125,8 @@ class CollapsedLikelihood:
                 return marginal_likelihood(L, n_g - sky, w_g, prior)
 
             def normal(theta_e, zx, zy, sky):
-                L = telescope_design(spec.grid, basis, zx, zy, theta_e, inst, light)[good]
-                Lw = L * w_g[:, None]
-                return L.T @ Lw, Lw.T @ (n_g - sky)
+                return normal_equations(telescope_design(spec.grid, basis, zx, zy, theta_e, inst, light)[good],
+                                        n_g - sky, w_g)
 
         # jitted: called on its own (tests, the predictive) it is one program, not ~100
         # op-by-op dispatches; inside NUTS it is inlined into the sampler's program

@@ -47,6 +47,7 @@ __all__ = [
     "MarginalResult",
     "solve_normal",
     "marginal_likelihood",
+    "normal_equations",
     "gaussian_amplitudes",
     "check_conditioning",
     "data_constant",
@@ -112,14 +113,18 @@ def gaussian_amplitudes(A, P, prior_precision, key):
     return mean, mean + s * jax.scipy.linalg.solve_triangular(c.T, eps, lower=False)
 
 
+def normal_equations(L, d, w):
+    """``(A, P) = (L^T W L, L^T W d)`` for a design ``L`` (N, K), data ``d`` (N,) and
+    weights ``w = 1/sigma^2`` (N,; 0 = masked)."""
+    Lw = L * w[:, None]
+    return L.T @ Lw, Lw.T @ d
+
+
 def marginal_likelihood(L, d, w, prior_precision=None):
     """Marginal likelihood for a design matrix ``L`` (N, K), data ``d`` (N,) and
     weights ``w = 1/sigma^2`` (N,; 0 = masked)."""
-    Lw = L * w[:, None]
-    A = L.T @ Lw
-    P = Lw.T @ d
-    dWd = jnp.sum(w * d * d)
-    return solve_normal(A, P, dWd, prior_precision)
+    A, P = normal_equations(L, d, w)
+    return solve_normal(A, P, jnp.sum(w * d * d), prior_precision)
 
 
 def data_constant(variance, mask=None):

@@ -34,7 +34,7 @@ from ..errors import InputError
 from ..io import file_mode
 from ..model.bayes import RATE_FLOOR, lens_model
 from ..model.design import telescope_design
-from .marginal import gaussian_amplitudes
+from .marginal import gaussian_amplitudes, normal_equations
 
 __all__ = ["tree_depth", "to_inference_data", "save_netcdf", "load_netcdf", "posterior_predictive", "conditional_coefficients",
            "collapsed_lens_flux"]
@@ -58,8 +58,7 @@ def _thin_index(n_draws, per_chain):
 def conditional_coefficients(L, d, w, prior_precision, key):
     """One draw from the Gaussian posterior of the coefficients given the design ``L``:
     mean ``C P``, covariance ``C = (L^T W L + Lambda)^-1`` (Jacobi-scaled Cholesky)."""
-    Lw = L * w[:, None]
-    return gaussian_amplitudes(L.T @ Lw, Lw.T @ d, prior_precision, key)[1]
+    return gaussian_amplitudes(*normal_equations(L, d, w), prior_precision, key)[1]
 
 
 def posterior_predictive(result, ppc_draws=200, seed=1):
