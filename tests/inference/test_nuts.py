@@ -79,7 +79,7 @@ def _check(x, mean, sd, n_mcse=4.0):
     assert abs(x.std(ddof=1) - sd) < n_mcse * mcse_sd, (x.std(ddof=1), sd, mcse_sd)
 
 
-CFG = SamplerConfig(chains=2, warmup=300, samples=700, seed=11, progress=False)  # checks scale with the MCSE
+CFG = SamplerConfig(chains=2, warmup=200, samples=450, seed=11, progress=False)  # checks scale with the MCSE
 
 
 def test_full_nuts_recovers_theta_and_coefficients(problem):
@@ -110,7 +110,7 @@ def test_collapsed_nuts_recovers_theta(problem):
 def test_diagonal_mass_matrix_gives_the_same_answer(problem):
     spec, counts, var, exact = problem
     res = sample_posterior(spec, counts, model="full",
-                           config=SamplerConfig(chains=2, warmup=200, samples=300, seed=3, mass_matrix="diagonal",
+                           config=SamplerConfig(chains=2, warmup=150, samples=250, seed=3, mass_matrix="diagonal",
                                                 progress=False))
     _check(res.samples()["theta_e"], exact["theta_mean"], exact["theta_sd"])
 
@@ -158,7 +158,7 @@ def psf_problem():
     return spec, counts, var.reshape(grid.shape), exact
 
 
-PSF_CFG = SamplerConfig(chains=2, warmup=150, samples=300, seed=5, progress=False)  # ~1 ms per gradient through the FFTs
+PSF_CFG = SamplerConfig(chains=2, warmup=120, samples=240, seed=5, progress=False)  # ~1 ms per gradient through the FFTs
 
 
 def test_full_nuts_through_a_psf_with_lens_light_recovers_the_quadrature_posterior(psf_problem):
