@@ -27,11 +27,22 @@ def test_simulated_image_carries_its_psf_and_scan_uses_it(telescope_image, capsy
     assert data.psf.fwhm() == pytest.approx(1.03 * 1.25e-6 / 30 * 206264.806, rel=0.1)  # Airy FWHM 1.03 lambda/D
     capsys.readouterr()
     assert main(["scan", str(telescope_image), "--lens-pix", "2.5", "-2.5", "--grid", "0.004", "0.012", "5",
-                 "--nmax", "6", "--beta", "0.02", "--json", "--no-progress"]) == 0
+                 "--nmax", "6", "--beta", "0.02", "--json", "--no-progress", "--bias-check"]) == 0
     cap = capsys.readouterr()
     out = json.loads(cap.out)
     assert out["method"] == "fast" and out["psf"].startswith("airy")  # the convolved far-field series
-    assert abs(out["best"]["theta_e"] - 0.008) < 4 * out["best"]["sigma_laplace"]
+    best = out["best"]
+    assert abs(best["theta_e"] - 0.008) < 4 * best["sigma_laplace"]
+    # the bias check: the Occam shift, to first order -(d ln det A/d theta) sigma^2 / 2 with the
+    # slope of (-2 ln L - chi^2) between the scan's grid points around the best fit (ln det A
+    # depends on the weights alone, near-linearly); small through the diffraction-limited PSF
+    chk = out["bias_check"]
+    t, ld = np.array(out["theta_e"]), np.array(out["neg2lnl"]) - np.array(out["chi2"])
+    i = int(np.clip(np.searchsorted(t, best["theta_e"]), 1, t.size - 1))
+    first_order = -(ld[i] - ld[i - 1]) / (t[i] - t[i - 1]) * best["sigma_laplace"] ** 2 / 2
+    assert chk["theta_e_refit"] - best["theta_e"] == pytest.approx(chk["bias"], rel=1e-12)
+    assert chk["bias"] == pytest.approx(first_order, rel=0.3)
+    assert 0 < chk["bias_sigma"] < 0.25 and not any("estimator is biased" in w for w in out["warnings"])
 
 
 def _psf_file(path, data, header):

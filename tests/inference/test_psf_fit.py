@@ -147,3 +147,30 @@ def test_real_galaxy_through_the_psf_is_unbiased(real_galaxy_fits):
     # the curvature error describes the scatter of real-galaxy fits too
     assert t.std(ddof=1) == pytest.approx(np.median([f.sigma_laplace for f, _ in real_galaxy_fits]), rel=0.5)
     assert abs(dark.mean() - THETA) > 20 * se
+
+
+def test_noise_free_refit_shift_is_the_occam_term():
+    """``noise_free_refit``: the best-fit model, noise-free, refitted.  Its residual chi^2 is
+    lowest at the first fit's theta_E by construction, so the shift must be the marginal
+    likelihood's Occam term, to first order ``-(d ln det A/d theta) sigma^2 / 2`` -- the slope
+    of (-2 ln L - chi^2) from a scan, an independent route.  Through a Strehl-0.4 PSF at 10^6
+    photons it is ~0.75 sigma (measured: shift 0.736 sigma, first order 0.782)."""
+    strehl = lambda s: PSF.strehl_mix(airy(s), 0.4, 0.06)  # noqa: E731
+    cfg = SimulationConfig(theta_e=THETA, lens_pix=(2.5, -2.5), grid=GRID, photons=1e6, supersample=4)
+    mu = np.asarray(mean_counts(cfg, psf=strehl))
+    data = ImageData(mu, mu + cfg.sky_per_pixel, GRID.pixscale)
+    lk = LensLikelihood(data, ShapeletBasis(0.02, 6), cfg.lens_pix, instrument=Instrument(GRID, strehl(0.002)),
+                        theta_e_max=0.016)
+    f = lk.best_fit(0.002, 0.016, n_grid=12)
+    r = lk.noise_free_refit(f.theta_e, 0.002, 0.016)
+    ts = f.theta_e + np.linspace(-0.3, 0.3, 7) * f.sigma_laplace
+    n2, c2 = lk.scan(ts)
+    first_order = -np.polyfit(ts, n2 - c2, 1)[0] * f.sigma_laplace**2 / 2
+    shift = r.theta_e - f.theta_e
+    print(f"noise-free fit {f.theta_e:.6f} (true {THETA}), refit shift {shift / f.sigma_laplace:+.3f} sigma, "
+          f"first order {first_order / f.sigma_laplace:+.3f} sigma")
+    assert shift > 0.3 * f.sigma_laplace  # a real effect here, not a rounding
+    assert shift == pytest.approx(first_order, rel=0.15)
+    # and the simulator's own noise-free image is fitted high by more than the refit shows
+    # (the bias falls with theta_E; at the truth it is larger than at the biased best fit)
+    assert f.theta_e - THETA > shift

@@ -82,6 +82,18 @@ def cmd_scan(a):
     best = lk.best_fit(lo, hi)
     problems = best.problems()
     flux, flux_err = (None, None) if lens_light is None else lk.lens_flux(best.theta_e, best.sigma_laplace)
+    check = None
+    if a.bias_check and np.isfinite(best.theta_e):
+        refit = lk.noise_free_refit(best.theta_e, lo, hi)
+        shift = refit.theta_e - best.theta_e
+        sig = best.sigma_laplace
+        check = {"theta_e_refit": refit.theta_e, "bias": shift,
+                 "bias_sigma": shift / sig if np.isfinite(sig) and sig > 0 else None}
+        if check["bias_sigma"] is not None and abs(check["bias_sigma"]) > 0.25:
+            problems.append(f"the estimator is biased here: a noise-free image of the best-fit model refits at "
+                            f"theta_E = {refit.theta_e:.6g}\" ({shift:+.3g}\", {check['bias_sigma']:+.2f} sigma; the "
+                            "marginal likelihood's Occam term, large where the PSF blurs the lensing signal): "
+                            "theta_E is likely high by at least this much (docs/reproduction/telescope.md)")
     i_min = int(np.argmin(neg2lnl))
     if i_min in (0, n - 1) and not best.at_edge:
         problems.append(f"the scanned curve is lowest at its end point theta_E = {thetas[i_min]:.6g}\": "
@@ -93,7 +105,7 @@ def cmd_scan(a):
                     "at_grid_edge": best.at_edge, "lens_flux": flux, "lens_flux_err": flux_err},
            "lens_pix": list(lk.lens_pix), "beta": b.beta, "nmax": b.n_max, "basis": b.kind,
            "method": method, "psf": None if psf is None else psf.name, "lens_light": a.lens_light,
-           "warnings": problems}
+           "bias_check": check, "warnings": problems}
     for p in problems:
         warn("scan", p)
     if a.plot:
@@ -112,6 +124,9 @@ def cmd_scan(a):
               f"chi2/dof = {best.reduced_chi2:.4f}" + ("  [AT THE GRID EDGE]" if best.at_edge else ""))
         if flux is not None:
             print(f"lens light: {flux:.1f} +- {flux_err:.1f} photons (theta_E's error included)")
+        if check is not None:
+            print(f"bias check: the noise-free best-fit model refits at theta_E = {check['theta_e_refit']:.6f} "
+                  f"({check['bias']:+.6f} arcsec)")
 
 
 # --------------------------------------------------------------------------- mc
@@ -283,6 +298,10 @@ def add_parsers(sub, fmt):
     s.add_argument("--lens-light", choices=("none", "point"), default="none",
                    help="the lens's own light in the model: none, or a point source at the lens (PSF-shaped), "
                         "its flux marginalised with the coefficients and reported in photons (default: %(default)s)")
+    s.add_argument("--bias-check", action="store_true",
+                   help="refit a noise-free image of the best-fit model (same PSF, weights, mask): the shift is the "
+                        "estimator's own bias at this configuration (the marginal likelihood's Occam term), "
+                        "reported in 'bias_check' and warned about above 0.25 sigma (default: off; one more fit)")
     s.add_argument("--json", action="store_true", help="JSON on stdout (NaN written as null)")
     s.add_argument("--plot", default=None, help="write the chi^2 curve to this PNG (default: no plot)")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -201,6 +201,7 @@ class LensLikelihood:
         self.grid = data.grid
         self.lens_pix = validate_lens(self.grid, lens_pix)
         self.zx, self.zy = self.grid.pix_to_arcsec(*self.lens_pix)
+        self.prior_sigma = prior_sigma
         self.prior = prior_precision(prior_sigma, basis)
         if self.prior is not None and lens_light is not None:  # a flat prior on the lens's flux
             self.prior = jnp.concatenate([self.prior, jnp.zeros(1)])
@@ -366,6 +367,30 @@ class LensLikelihood:
                 bar.update(part.size)
         self._check(np.concatenate(rc))
         return np.concatenate(n2), np.concatenate(c2)
+
+    def noise_free_refit(self, theta_e, lo, hi):
+        """Best fit (a :class:`FitResult`) of the noise-free image of this likelihood's own
+        best model at ``theta_E`` -- its amplitudes there, through the same operator, with
+        the same weights, mask and prior.
+
+        ``refit.theta_e - theta_E`` is the estimator's own bias at this configuration: the
+        model is in the basis and the operator by construction, so the residual chi^2 is
+        lowest exactly at ``theta_E`` and the shift is the marginal likelihood's Occam term
+        (``ln det A(theta_E)`` in -2 ln L), to first order ``-(d ln det A/d theta_E) sigma^2 / 2``.
+        Through a PSF that blurs the lensing signal it grows to a sizeable part of sigma
+        (docs/reproduction/telescope.md).  Evaluated at the biased best fit rather than at
+        the truth it is a lower estimate when the bias falls with theta_E, as it does there."""
+        from dataclasses import replace
+
+        t = float(self._check_theta(theta_e)[0])
+        a, _ = self.amplitudes(t)
+        design = _direct_design(self.grid, self.basis, self.zx, self.zy, self.instrument, self.lens_light)
+        model = (np.asarray(design(jnp.asarray(t))) @ a).reshape(self.grid.shape)
+        data = replace(self.data, image=model)
+        twin = LensLikelihood(data, self.basis, self.lens_pix, prior_sigma=self.prior_sigma, method=self.method,
+                              theta_e_max=max(self.theta_e_max, hi), order=self.order, eps_max=self.eps_max,
+                              budget=self._budget, instrument=self.instrument, lens_light=self.lens_light)
+        return twin.best_fit(lo, hi)
 
     def best_fit(self, lo, hi, n_grid=24, n_newton=6):
         """Best theta_E in ``[lo, hi]`` by grid + autodiff Newton; errors from the
