@@ -33,6 +33,8 @@ class Exposure:
     meta: dict = field(default_factory=dict)
     psf: object = None  # nsmass.model.psf.PSF of this exposure, or None (no PSF in the model)
     sky: float = None  # counts/pixel subtracted from image, where known
+    wcs: object = None  # the celestial astropy.wcs.WCS of the frame, where it has one
+    epoch: object = None  # astropy.time.Time of the observation (MJD-OBS / DATE-OBS), where known
 
     def __post_init__(self):
         img = np.asarray(self.image, dtype=float)
@@ -83,6 +85,13 @@ class Exposure:
             if not (np.isfinite(sky) and sky >= 0):
                 raise InputError(f"the sky level must be finite and >= 0 counts/pixel, got {self.sky!r}")
             object.__setattr__(self, "sky", sky)
+        if self.wcs is not None:
+            from .sky import SQUARE_TOL, wcs_pixscale
+
+            ws = wcs_pixscale(self.wcs, "the exposure's WCS")
+            if abs(ws - self.pixscale) > SQUARE_TOL * self.pixscale:
+                raise InputError(f"PIXSCALE = {self.pixscale:.6g}\" disagrees with the WCS's pixel scale {ws:.6g}\": "
+                                 "fix one of them")
         if self.psf is not None:
             from .model.psf import PSF
 
@@ -111,6 +120,21 @@ class Exposure:
     @property
     def n_good(self):
         return int((~self.mask).sum())
+
+    def lens_offset(self, coord):
+        """Offset ``(x, y)`` [pixels from the central pixel] of a sky position (an astropy
+        ``SkyCoord``) in this frame, through its WCS; a position outside the frame is refused."""
+        from .sky import radec_to_offset
+
+        if self.wcs is None:
+            raise InputError("a sky position needs a celestial WCS in the image header (CTYPE/CRVAL/CD keywords): "
+                             "this frame has none; give the lens offset in pixels instead")
+        px, py = radec_to_offset(self.wcs, self.image.shape, coord)
+        if not self.grid.contains(px, py):
+            ny, nx = self.image.shape
+            raise InputError(f"the sky position {coord.to_string('hmsdms', precision=3)} falls at ({px:.2f}, {py:.2f}) "
+                             f"pixels from the central pixel, outside the {nx}x{ny} frame")
+        return px, py
 
     def with_psf(self, psf):
         """The same exposure seen through ``psf`` (None: without one); a new object."""

@@ -106,9 +106,12 @@ def write_json(path, obj):
     atomic_write_text(path, json.dumps(json_safe(obj), indent=2, sort_keys=False, allow_nan=False) + "\n")
 
 
-def write_fits(path, image, variance, pixscale, mask=None, truth=None, overwrite=True, psf=None):
+def write_fits(path, image, variance, pixscale, mask=None, truth=None, overwrite=True, psf=None, wcs=None,
+               epoch=None):
     """Write the nsmass FITS layout atomically.  ``truth``: dict of header keywords;
-    ``psf``: a :class:`~nsmass.model.psf.PSF` written as extension ``PSF``."""
+    ``psf``: a :class:`~nsmass.model.psf.PSF` written as extension ``PSF``; ``wcs``: a
+    celestial astropy WCS written into the ``IMAGE`` header; ``epoch``: an astropy ``Time``
+    written as ``DATE-OBS`` and ``MJD-OBS`` (UTC)."""
     path = Path(path)
     if path.exists() and not overwrite:
         raise InputError(f"{path} exists (pass overwrite=True to replace it)")
@@ -123,6 +126,12 @@ def write_fits(path, image, variance, pixscale, mask=None, truth=None, overwrite
     img.header["PIXSCALE"] = (float(pixscale), "arcsec per pixel")
     img.header["BUNIT"] = "count"
     img.header["COMMENT"] = "sky-subtracted counts; x = axis 1 (columns), y = axis 2 (rows)"
+    if wcs is not None:
+        img.header.update(wcs.to_header())
+    if epoch is not None:
+        utc = epoch.utc
+        primary.header["DATE-OBS"] = (utc.isot, "observation start [UTC]")
+        primary.header["MJD-OBS"] = (float(utc.mjd), "observation start [MJD, UTC]")
     var = fits.ImageHDU(np.asarray(variance, dtype=np.float64), name="VARIANCE")
     var.header["BUNIT"] = "count2"
     hdus = [primary, img, var]
@@ -201,9 +210,17 @@ def read_fits(path):
         image = _data(hdul, "IMAGE", path)
         variance = _data(hdul, "VARIANCE", path)
         mask = _data(hdul, "MASK", path) != 0 if "MASK" in names else None
-        pixscale = hdul["IMAGE"].header.get("PIXSCALE", hdul[0].header.get("PIXSCALE"))
-        if pixscale is None:
-            raise InputError(f"{path} has no PIXSCALE keyword (arcsec per pixel) in the IMAGE or primary header")
+        from .sky import frame_epoch, frame_wcs, wcs_pixscale
+
+        head, prim = hdul["IMAGE"].header, hdul[0].header
+        wcs = frame_wcs(head, f"{path}[IMAGE]")
+        epoch = frame_epoch(head, f"{path}[IMAGE]") or frame_epoch(prim, f"{path}[0]")
+        pixscale = head.get("PIXSCALE", prim.get("PIXSCALE"))
+        if pixscale is None and wcs is None:
+            raise InputError(f"{path} has no PIXSCALE keyword (arcsec per pixel) in the IMAGE or primary header "
+                             "and no celestial WCS")
+        if pixscale is None:  # the scale from the WCS (square pixels required)
+            pixscale = wcs_pixscale(wcs, f"{path}[IMAGE]")
         pixscale = _pixscale(pixscale, path)
         meta = {k: hdul[0].header[k] for k in TRUTH_KEYS if k in hdul[0].header}
         psf = psf_from_hdu(hdul["PSF"], pixscale, f"{path}[PSF]") if "PSF" in names else None
@@ -212,7 +229,14 @@ def read_fits(path):
     sky = meta.get("SKYPIX")
     if sky is not None:
         sky = _header_number(sky, "SKYPIX", str(path))
-    return Exposure(image, variance, pixscale, mask=mask, meta=meta, psf=psf, sky=sky)
+    if wcs is not None:
+        wcs_pixscale(wcs, f"{path}[IMAGE]")  # square pixels, named by file
+    try:
+        return Exposure(image, variance, pixscale, mask=mask, meta=meta, psf=psf, sky=sky, wcs=wcs, epoch=epoch)
+    except InputError as exc:
+        if wcs is not None and "disagrees with the WCS" in str(exc):
+            raise InputError(f"{path}: {exc}") from None
+        raise
 
 
 def psf_from_hdu(hdu, pixscale, where):

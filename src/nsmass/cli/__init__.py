@@ -35,10 +35,25 @@ def build_parser():
     return p
 
 
+# flags followed by two sky coordinates: a declination such as -43:01:08.8 must not be taken
+# for an option (argparse only lets plain negative numbers through)
+_RADEC_FLAGS = ("--lens-radec", "--radec")
+
+
+def _protect_coordinates(argv):
+    argv = list(sys.argv[1:] if argv is None else argv)
+    for i, tok in enumerate(argv):
+        if tok in _RADEC_FLAGS:
+            for j in (i + 1, i + 2):
+                if j < len(argv) and argv[j][:1] == "-" and argv[j][1:2].isdigit():
+                    argv[j] = " " + argv[j]  # a leading space: a value to argparse, stripped when parsed
+    return argv
+
+
 def main(argv=None):
     """Run one command; returns the exit code (0 ok, 2 bad input, 130 interrupted)."""
     try:
-        args = build_parser().parse_args(argv)
+        args = build_parser().parse_args(_protect_coordinates(argv))
     except SystemExit as exc:  # argparse: --help (0) or a bad flag (2, message already printed)
         return exc.code if isinstance(exc.code, int) else 2
     enable_x64()

@@ -7,8 +7,9 @@ import sys
 import numpy as np
 
 from ..errors import InputError
-from .options import (add_psf_args, add_sampler_args, basis, check_output_dir, check_output_file, finite_float,
-                      nonneg_float, nonneg_int, positive_float, positive_int, print_json, psf_from_args)
+from .options import (add_lens_position_args, add_psf_args, add_sampler_args, basis, check_output_dir,
+                      check_output_file, finite_float, lens_offset, nonneg_float, nonneg_int, positive_float,
+                      positive_int, print_json, psf_from_args)
 
 __all__ = ["add_parsers"]
 
@@ -48,10 +49,12 @@ def _spec_from_args(a, data):
     if a.sample_sky:
         err = a.sky_err if a.sky_err is not None else max(0.01 * sky, 1.0)
         sky = SkyPrior(sky, err)
-    if a.lens_err_arcsec is not None:
-        lens = LensPrior.from_arcsec(a.lens_pix[0], a.lens_pix[1], a.lens_err_arcsec, grid.pixscale)
+    (lx, ly), _ = lens_offset(a, data)
+    err_arcsec = a.lens_err_mas / 1000.0 if a.lens_err_mas is not None else a.lens_err_arcsec
+    if err_arcsec is not None:
+        lens = LensPrior.from_arcsec(lx, ly, err_arcsec, grid.pixscale)
     else:
-        lens = LensPrior(a.lens_pix[0], a.lens_pix[1], a.lens_err_pix)
+        lens = LensPrior(lx, ly, a.lens_err_pix)
     if a.param == "theta_e":
         strength = StrengthPrior("theta_e", 0.0, a.theta_e_max)
     else:
@@ -173,12 +176,13 @@ def add_parsers(sub, fmt):
     s = sub.add_parser("sample", help="NUTS posterior of theta_E, mass, distance and lens position (NetCDF)",
                        formatter_class=fmt)
     s.add_argument("image", help="FITS with IMAGE, VARIANCE (optional MASK) and PIXSCALE")
-    s.add_argument("--lens-pix", type=finite_float, nargs=2, required=True, metavar=("X", "Y"),
-                   help="lens prior centre, offset from the central pixel [pixels]")
+    add_lens_position_args(s, "lens prior centre, offset from the central pixel [pixels]")
     s.add_argument("--lens-err-pix", type=nonneg_float, default=0.0,
                    help="astrometric 1-sigma of the lens position [pixels]; 0 = fixed (default: %(default)s)")
     s.add_argument("--lens-err-arcsec", type=nonneg_float, default=None,
                    help="the same in arcsec (overrides --lens-err-pix) (default: none)")
+    s.add_argument("--lens-err-mas", type=nonneg_float, default=None,
+                   help="the same in mas (overrides --lens-err-pix and --lens-err-arcsec) (default: none)")
     g = s.add_mutually_exclusive_group(required=True)
     g.add_argument("--distance-pc", type=finite_float, help="lens distance [pc] (with --distance-err-pc)")
     g.add_argument("--parallax-mas", type=finite_float, help="lens parallax [mas] (with --parallax-err-mas)")

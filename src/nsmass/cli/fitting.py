@@ -9,9 +9,9 @@ import numpy as np
 
 from .. import __version__
 from ..errors import InputError, NsmassError
-from .options import (PAPER, add_basis_args, add_psf_args, add_sim_args, basis, check_output_dir, check_output_file,
-                      finite_float, grid_spec, nonneg_float, positive_float, positive_int, print_json, psf_from_args,
-                      psf_preset, seed_int, sim_config, warn)
+from .options import (PAPER, add_basis_args, add_lens_position_args, add_psf_args, add_sim_args, basis,
+                      check_output_dir, check_output_file, finite_float, grid_spec, lens_offset, nonneg_float,
+                      positive_float, positive_int, print_json, psf_from_args, psf_preset, seed_int, sim_config, warn)
 
 
 class Interrupted(NsmassError):
@@ -39,12 +39,31 @@ def telescope(a, cfg):
     return cfg, fit_psf, sim_psf
 
 
+def _sky_header(a, cfg):
+    """``(WCS or None, Time or None)`` from ``--radec/--pa-deg/--date-obs``, checked before simulating."""
+    from ..sky import parse_radec, simple_wcs
+
+    wcs = epoch = None
+    if a.radec is not None:
+        c = parse_radec(*a.radec)
+        wcs = simple_wcs(cfg.grid.shape, cfg.grid.pixscale, c.ra.deg, c.dec.deg, a.pa_deg)
+    if a.date_obs is not None:
+        from astropy.time import Time
+
+        try:
+            epoch = Time(str(a.date_obs), scale="utc")
+        except ValueError as exc:
+            raise InputError(f"--date-obs {a.date_obs!r} is not an ISO date (YYYY-MM-DD[Thh:mm:ss])") from exc
+    return wcs, epoch
+
+
 def cmd_simulate(a):
     from ..io import write_fits
     from ..model.simulate import simulate
 
     check_output_file(a.out)
     cfg, fit_psf, sim_psf = telescope(a, sim_config(a))
+    wcs, epoch = _sky_header(a, cfg)
     obs = simulate(cfg, a.seed, variance=a.variance, psf=sim_psf)
     if a.variance == "data":
         n_zero = int(np.sum(np.asarray(obs["raw"]) <= 0))
@@ -55,7 +74,8 @@ def cmd_simulate(a):
              "SKYRATIO": cfg.sky_ratio, "SKYPIX": float(cfg.sky_per_pixel), "R_E": cfg.source.r_e,
              "R_C": cfg.source.r_c, "SOURCE": cfg.source.kind, "SUPERSMP": cfg.supersample,
              "VARMODEL": a.variance, "SEED": a.seed, "LENSFLUX": cfg.lens_flux}
-    write_fits(a.out, obs["image"], obs["variance"], cfg.grid.pixscale, truth=truth, psf=fit_psf)
+    write_fits(a.out, obs["image"], obs["variance"], cfg.grid.pixscale, truth=truth, psf=fit_psf, wcs=wcs,
+               epoch=epoch)
     print(f"wrote {a.out}: {cfg.grid.nx}x{cfg.grid.ny} pixels of {cfg.grid.pixscale}\", theta_E={cfg.theta_e}\", "
           f"lens at ({cfg.lens_pix[0]:g}, {cfg.lens_pix[1]:g}) pix, {cfg.photons:.3g} galaxy photons, "
           f"sky {cfg.sky_per_pixel:.1f}/pixel" + (f", lens light {cfg.lens_flux:.3g} photons" if cfg.lens_flux else ""),
@@ -75,7 +95,8 @@ def cmd_scan(a):
     b = basis(a, data.grid)
     method = a.method
     lens_light = None if a.lens_light == "none" else a.lens_light
-    lk = LensLikelihood(data, b, tuple(a.lens_pix), prior_sigma=a.prior_sigma, method=method, theta_e_max=hi,
+    lens_pix, lens_radec = lens_offset(a, data)
+    lk = LensLikelihood(data, b, lens_pix, prior_sigma=a.prior_sigma, method=method, theta_e_max=hi,
                         lens_light=lens_light)
     thetas = np.linspace(lo, hi, n)
     neg2lnl, chi2 = lk.scan(thetas, progress=not a.no_progress)
@@ -103,7 +124,8 @@ def cmd_scan(a):
                     "neg2lnl": best.neg2lnl, "chi2": best.chi2, "dof": best.dof,
                     "sigma_laplace": best.sigma_laplace, "reduced_chi2": best.reduced_chi2,
                     "at_grid_edge": best.at_edge, "lens_flux": flux, "lens_flux_err": flux_err},
-           "lens_pix": list(lk.lens_pix), "beta": b.beta, "nmax": b.n_max, "basis": b.kind,
+           "lens_pix": list(lk.lens_pix), "lens_radec": None if lens_radec is None else list(lens_radec),
+           "beta": b.beta, "nmax": b.n_max, "basis": b.kind,
            "method": method, "psf": None if psf is None else psf.name, "lens_light": a.lens_light,
            "bias_check": check, "warnings": problems}
     for p in problems:
@@ -284,13 +306,21 @@ def add_parsers(sub, fmt):
     s.add_argument("--lens-flux", type=nonneg_float, default=0.0,
                    help="photons from the lens itself: a point source at the lens, through the PSF "
                         "(default: %(default)s, a dark lens)")
+    s.add_argument("--radec", nargs=2, default=None, metavar=("RA", "DEC"),
+                   help="write a celestial WCS (TAN, ICRS): the sky position of the central pixel, sexagesimal or "
+                        "decimal degrees (default: no WCS)")
+    s.add_argument("--pa-deg", type=finite_float, default=0.0,
+                   help="with --radec: position angle of the +y axis east of north [deg] (default: %(default)s, "
+                        "north up, east left)")
+    s.add_argument("--date-obs", default=None,
+                   help="observation date written as DATE-OBS/MJD-OBS (ISO, UTC, e.g. 2026-05-04T03:00:00) "
+                        "(default: none)")
     s.add_argument("--out", required=True, help="output FITS path")
     s.set_defaults(func=cmd_simulate)
 
     s = sub.add_parser("scan", help="-2 ln L(theta_E) on a grid + best fit for a FITS image", formatter_class=fmt)
     s.add_argument("image", help="FITS with IMAGE, VARIANCE (and optional MASK) extensions and PIXSCALE")
-    s.add_argument("--lens-pix", type=finite_float, nargs=2, required=True, metavar=("X", "Y"),
-                   help="lens offset from the central pixel [pixels]")
+    add_lens_position_args(s)
     s.add_argument("--grid", type=positive_float, nargs=3, required=True, metavar=("LO", "HI", "N"),
                    help="theta_E grid: LO, HI [arcsec] and the number of points N (an integer >= 2)")
     add_basis_args(s)

@@ -259,3 +259,32 @@ def psf_from_args(a, pixscale, data_psf=None):
     if preset is not None:
         return preset(pixscale / a.psf_oversample)
     return data_psf
+
+
+# --------------------------------------------------------------------------- lens position
+def add_lens_position_args(p, what="lens offset from the central pixel [pixels]"):
+    """``--lens-pix X Y`` or ``--lens-radec RA DEC`` (one of them, required)."""
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--lens-pix", type=finite_float, nargs=2, metavar=("X", "Y"), help=what)
+    g.add_argument("--lens-radec", nargs=2, metavar=("RA", "DEC"),
+                   help="the lens's sky position instead (ICRS; sexagesimal 12:34:56.7 -01:02:03 or decimal degrees), "
+                        "converted through the image's celestial WCS")
+
+
+def lens_offset(a, data):
+    """The lens offset [pixels from the central pixel] from ``--lens-pix`` or, through the
+    exposure's WCS, ``--lens-radec`` (said on stderr); ``(offset, (ra_deg, dec_deg) or None)``."""
+    from ..sky import offset_to_radec, parse_radec
+
+    if getattr(a, "lens_radec", None) is None:
+        px, py = (float(v) for v in a.lens_pix)
+        radec = None
+        if data.wcs is not None:
+            c = offset_to_radec(data.wcs, data.image.shape, px, py)
+            radec = (float(c.ra.deg), float(c.dec.deg))
+        return (px, py), radec
+    coord = parse_radec(*a.lens_radec)
+    px, py = data.lens_offset(coord)
+    print(f"lens at RA, Dec = {coord.to_string('hmsdms', precision=3)}: ({px:.3f}, {py:.3f}) pixels from the central "
+          "pixel", file=sys.stderr)
+    return (px, py), (float(coord.ra.deg), float(coord.dec.deg))
