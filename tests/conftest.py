@@ -1,4 +1,5 @@
 import os
+import tempfile
 from pathlib import Path
 
 # The suite compiles ~2000 XLA programs and runs most of them for milliseconds: LLVM at -O0
@@ -15,12 +16,11 @@ import pytest  # noqa: E402
 import nsmass  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
-# No persistent compilation cache in tests: writing every program to disk cost ~10 % more
-# CPU than the notebook kernels and CLI calls gained from reading it back (A/B on
-# test_marginal+test_lens+test_hermite: 41.6 vs 38.4 s; on the notebooks 156 vs 135 s).
-# "off" is inherited by the notebook kernels and by the CLI's own enable_compilation_cache,
-# so no run reads or writes a user's ~/.cache or depends on what an earlier one left behind.
-os.environ[nsmass.CACHE_ENV] = "off"
+# one persistent compilation cache for this test session, shared with the notebook kernels
+# and CLI calls it starts (they inherit the variable): identical programs compile once.
+# Fresh per session, so no run depends on what an earlier one left behind.
+os.environ[nsmass.CACHE_ENV] = tempfile.mkdtemp(prefix="nsmass-jax-cache-")
+nsmass.enable_compilation_cache()
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 
