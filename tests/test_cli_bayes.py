@@ -30,7 +30,8 @@ def telescope_image(tmp_path_factory):
     """Through a telescope: a Gaussian PSF (stored in the file's PSF extension, which
     ``sample`` and ``scan`` then use) and 10^4 photons of light from the lens."""
     out = tmp_path_factory.mktemp("cli") / "tmt.fits"
-    assert main(SIM + ["--psf-preset", "gaussian", "--psf-fwhm", "0.008", "--lens-flux", "1e4", "--out", str(out)]) == 0
+    assert main(SIM + ["--psf-preset", "gaussian", "--psf-fwhm", "0.008", "--lens-flux", "1e4", "--radec", "150.1",
+                       "2.2", "--pa-deg", "20", "--date-obs", "2026-05-04T03:00:00", "--out", str(out)]) == 0
     return out
 
 
@@ -57,6 +58,14 @@ def test_sample_writes_the_contract_and_summarize_reads_it(telescope_image, tmp_
     assert spec["lens"]["sigma_pix"] == 0.2
     assert spec["lens_light"] == "point" and spec["psf"].startswith("gaussian")
     assert "pixels from the central pixel" in p.attrs["units"] and "lens_flux photons" in p.attrs["units"]
+    # the frame's sky position of the lens prior and its epoch travel into the attributes
+    from nsmass.io import read_fits
+    from nsmass.sky import offset_to_radec
+
+    want = offset_to_radec(read_fits(image).wcs, (21, 21), 2.5, -2.5)
+    ra, dec = (float(v) for v in p.attrs["nsmass_lens_radec_deg"].split())
+    assert (ra, dec) == pytest.approx((want.ra.deg, want.dec.deg), abs=1e-9)
+    assert p.attrs["nsmass_epoch_utc"] == "2026-05-04T03:00:00.000"
     # the posterior theta_E and flux agree with the analytic best fit of the same image (the
     # same PSF, from the file) at the prior lens position; freeing the lens (0.2 pix) can only
     # widen theta_E (up to the MC error of 2 x 150 draws)

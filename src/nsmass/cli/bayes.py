@@ -30,7 +30,7 @@ def _distance_prior(a):
     return DistancePrior.gaussian(a.distance_pc, a.distance_err_pc)
 
 
-def _spec_from_args(a, data):
+def _spec_from_args(a, data, lens_at):
     from ..model.bayes import LensModelSpec, default_coef_sigma
     from ..model.priors import LensPrior, SkyPrior, StrengthPrior
 
@@ -49,7 +49,7 @@ def _spec_from_args(a, data):
     if a.sample_sky:
         err = a.sky_err if a.sky_err is not None else max(0.01 * sky, 1.0)
         sky = SkyPrior(sky, err)
-    (lx, ly), _ = lens_offset(a, data)
+    lx, ly = lens_at
     err_arcsec = a.lens_err_mas / 1000.0 if a.lens_err_mas is not None else a.lens_err_arcsec
     if err_arcsec is not None:
         lens = LensPrior.from_arcsec(lx, ly, err_arcsec, grid.pixscale)
@@ -68,6 +68,17 @@ def _spec_from_args(a, data):
                                        lens_light=lens_light, lens_flux_sigma=flux_sigma)
 
 
+def _frame_attrs(a, data, lens_radec):
+    """NetCDF attributes of the frame: its file, and where known the lens prior's sky
+    position [deg, ICRS] and the observation epoch [UTC]."""
+    attrs = {"nsmass_image": str(a.image)}
+    if lens_radec is not None:
+        attrs["nsmass_lens_radec_deg"] = f"{lens_radec[0]:.10f} {lens_radec[1]:.10f}"
+    if data.epoch is not None:
+        attrs["nsmass_epoch_utc"] = data.epoch.utc.isot
+    return attrs
+
+
 def cmd_sample(a):
     from ..inference.diagnostics import format_table, summarize
     from ..inference.nuts import SamplerConfig, sample_posterior
@@ -78,7 +89,8 @@ def cmd_sample(a):
     check_output_dir(a.plots, "--plots")
     data = read_fits(a.image)
     data = data.with_psf(psf_from_args(a, data.pixscale, data.psf))  # --psf / presets, else the file's
-    spec = _spec_from_args(a, data)
+    lens_at, lens_radec = lens_offset(a, data)
+    spec = _spec_from_args(a, data, lens_at)
     counts = data.raw_counts(float(spec.sky) if spec.sky_known else float(spec.sky.mean))
     cfg = SamplerConfig(chains=a.chains, warmup=a.warmup, samples=a.samples, seed=a.seed,
                         target_accept=a.target_accept, max_tree_depth=a.max_tree_depth, mass_matrix=a.mass_matrix,
@@ -89,7 +101,7 @@ def cmd_sample(a):
     res = sample_posterior(spec, counts, model=a.model, config=cfg,
                            variance=data.variance if a.model == "collapsed" else None)
     idata = to_inference_data(res, ppc_draws=a.ppc_draws, seed=a.seed + 1,
-                              extra_attrs={"nsmass_image": str(a.image)})
+                              extra_attrs=_frame_attrs(a, data, lens_radec))
     save_netcdf(idata, a.out)
     rows, warns = summarize(idata)
     print(format_table(rows))
