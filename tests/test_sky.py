@@ -178,3 +178,32 @@ def test_date_obs_and_mjd_obs_must_agree(tmp_path):
     h["MJD-OBS"] = 61200.0
     with pytest.raises(InputError, match="more than a day apart"):
         frame_epoch(h, "x")
+
+
+def test_proper_motion_and_parallax_against_the_textbook_formulae():
+    """``propagate``: 5 years of proper motion against the linear tangent-plane motion
+    (second-order terms < 1 uas here), and the annual parallax displacement against the
+    parallax factors (Green, Spherical Astronomy 1985, eq. 11.19): Delta alpha cos delta =
+    pi (X sin a - Y cos a), Delta delta = pi (X cos a sin d + Y sin a sin d - Z cos d), with
+    the Earth's barycentric position (X, Y, Z) [au] at the epoch."""
+    from astropy.coordinates import get_body_barycentric
+
+    from nsmass.sky import propagate
+
+    t0, t1 = Time(55000.0, format="mjd", scale="tdb"), Time("2026-05-04T03:00:00", scale="utc")
+    years = (t1.tdb - t0).to_value(u.yr)
+    ref = SkyCoord(RA0 * u.deg, DEC0 * u.deg)
+    moved = propagate(RA0, DEC0, 50.0, -80.0, t0, t1)
+    dra, ddec = ref.spherical_offsets_to(moved)
+    np.testing.assert_allclose([dra.to_value(u.mas), ddec.to_value(u.mas)], [50.0 * years, -80.0 * years], atol=1e-3)
+    # parallax 5 mas (200 pc), no proper motion: the displacement from the distant direction
+    seen = propagate(RA0, DEC0, 0.0, 0.0, t0, t1, parallax_mas=5.0)
+    dra, ddec = propagate(RA0, DEC0, 0.0, 0.0, t0, t1).spherical_offsets_to(seen)
+    X, Y, Z = get_body_barycentric("earth", t1).xyz.to_value(u.au)
+    a, d = math.radians(RA0), math.radians(DEC0)
+    want = 5.0 * np.array([X * math.sin(a) - Y * math.cos(a),
+                           X * math.cos(a) * math.sin(d) + Y * math.sin(a) * math.sin(d) - Z * math.cos(d)])
+    np.testing.assert_allclose([dra.to_value(u.mas), ddec.to_value(u.mas)], want, atol=1e-4)
+    assert np.hypot(*want) > 2.0  # the displacement is a real one at this epoch
+    with pytest.raises(InputError, match="parallax"):
+        propagate(RA0, DEC0, 0.0, 0.0, t0, t1, parallax_mas=-1.0)

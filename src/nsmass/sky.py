@@ -18,7 +18,7 @@ import numpy as np
 from .errors import InputError
 
 __all__ = ["frame_wcs", "wcs_pixscale", "wcs_rotation", "frame_epoch", "parse_radec", "radec_to_offset",
-           "offset_to_radec", "simple_wcs", "SQUARE_TOL"]
+           "offset_to_radec", "simple_wcs", "propagate", "SQUARE_TOL"]
 
 SQUARE_TOL = 1e-3  # relative difference of the two pixel scales tolerated as "square"
 _WCS_KEYS = ("CTYPE1", "CTYPE2", "CRVAL1", "CRVAL2", "CD1_1", "PC1_1", "CDELT1")
@@ -156,3 +156,41 @@ def simple_wcs(shape, pixscale, ra_deg, dec_deg, pa_deg=0.0):
     w.wcs.cd = np.array([[-s * math.cos(t), s * math.sin(t)], [s * math.sin(t), s * math.cos(t)]])
     w.wcs.radesys = "ICRS"
     return w
+
+
+def propagate(ra_deg, dec_deg, pmra_mas_yr, pmdec_mas_yr, ref_epoch, epoch, parallax_mas=None):
+    """The apparent ICRS position at ``epoch`` of a source at ``(ra_deg, dec_deg)`` at
+    ``ref_epoch`` (both astropy ``Time``; e.g. a pulsar's timing ``POSEPOCH``) moving with
+    proper motion ``(pmra = mu_alpha cos delta, pmdec)`` [mas/yr]: astropy's
+    ``SkyCoord.apply_space_motion`` (rigorous space motion).  With ``parallax_mas`` the
+    annual parallax displacement is added -- the direction seen from the Earth's
+    barycentric position at ``epoch`` (no aberration: frames are registered on the sky, so
+    aberration is common to galaxy and lens)."""
+    from astropy import units as u
+    from astropy.coordinates import CartesianRepresentation, SkyCoord, get_body_barycentric
+
+    for name, v in (("RA", ra_deg), ("Dec", dec_deg), ("pmra", pmra_mas_yr), ("pmdec", pmdec_mas_yr)):
+        if not np.isfinite(v):
+            raise InputError(f"the source's {name} must be finite, got {v!r}")
+    far = parallax_mas is None
+    if not far and not (np.isfinite(parallax_mas) and parallax_mas > 0):
+        raise InputError(f"a parallax must be finite and > 0 mas, got {parallax_mas!r}")
+    # without a parallax the barycentric direction is returned; its distance only sets the
+    # (tiny) perspective terms -- 1 kpc keeps the implied tangential speed physical for ERFA
+    dist = (1000.0 * u.pc) if far else (1000.0 / parallax_mas) * u.pc
+    c = SkyCoord(ra=ra_deg * u.deg, dec=dec_deg * u.deg, pm_ra_cosdec=pmra_mas_yr * u.mas / u.yr,
+                 pm_dec=pmdec_mas_yr * u.mas / u.yr, distance=dist, radial_velocity=0 * u.km / u.s,
+                 obstime=ref_epoch, frame="icrs")
+    moved = c.apply_space_motion(new_obstime=epoch)
+    if far:
+        return SkyCoord(ra=moved.ra, dec=moved.dec, frame="icrs")
+    earth = get_body_barycentric("earth", epoch)
+    seen = moved.cartesian.without_differentials() - CartesianRepresentation(earth.xyz.to(u.pc))
+    return _radec(seen)
+
+
+def _radec(cart):
+    from astropy.coordinates import SkyCoord, UnitSphericalRepresentation
+
+    sph = cart.represent_as(UnitSphericalRepresentation)
+    return SkyCoord(ra=sph.lon, dec=sph.lat, frame="icrs")
