@@ -210,7 +210,7 @@ def read_fits(path):
         image = _data(hdul, "IMAGE", path)
         variance = _data(hdul, "VARIANCE", path)
         mask = _data(hdul, "MASK", path) != 0 if "MASK" in names else None
-        from .sky import frame_epoch, frame_wcs, wcs_pixscale
+        from .sky import SQUARE_TOL, frame_epoch, frame_wcs, wcs_pixscale
 
         head, prim = hdul["IMAGE"].header, hdul[0].header
         wcs = frame_wcs(head, f"{path}[IMAGE]")
@@ -219,9 +219,11 @@ def read_fits(path):
         if pixscale is None and wcs is None:
             raise InputError(f"{path} has no PIXSCALE keyword (arcsec per pixel) in the IMAGE or primary header "
                              "and no celestial WCS")
-        if pixscale is None:  # the scale from the WCS (square pixels required)
-            pixscale = wcs_pixscale(wcs, f"{path}[IMAGE]")
-        pixscale = _pixscale(pixscale, path)
+        wcs_scale = None if wcs is None else wcs_pixscale(wcs, f"{path}[IMAGE]")  # square pixels required
+        pixscale = _pixscale(wcs_scale if pixscale is None else pixscale, path)
+        if wcs_scale is not None and abs(wcs_scale - pixscale) > SQUARE_TOL * pixscale:
+            raise InputError(f"{path}: PIXSCALE = {pixscale:.6g}\" disagrees with the WCS's pixel scale "
+                             f"{wcs_scale:.6g}\": fix one of them")
         meta = {k: hdul[0].header[k] for k in TRUTH_KEYS if k in hdul[0].header}
         psf = psf_from_hdu(hdul["PSF"], pixscale, f"{path}[PSF]") if "PSF" in names else None
     if image.ndim != 2:
@@ -229,14 +231,7 @@ def read_fits(path):
     sky = meta.get("SKYPIX")
     if sky is not None:
         sky = _header_number(sky, "SKYPIX", str(path))
-    if wcs is not None:
-        wcs_pixscale(wcs, f"{path}[IMAGE]")  # square pixels, named by file
-    try:
-        return Exposure(image, variance, pixscale, mask=mask, meta=meta, psf=psf, sky=sky, wcs=wcs, epoch=epoch)
-    except InputError as exc:
-        if wcs is not None and "disagrees with the WCS" in str(exc):
-            raise InputError(f"{path}: {exc}") from None
-        raise
+    return Exposure(image, variance, pixscale, mask=mask, meta=meta, psf=psf, sky=sky, wcs=wcs, epoch=epoch)
 
 
 def psf_from_hdu(hdu, pixscale, where):

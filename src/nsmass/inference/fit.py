@@ -309,17 +309,17 @@ class LensLikelihood:
         self._check(r.rcond)
         return r
 
-    def amplitudes(self, theta_e):
-        """Best-fit linear amplitudes at ``theta_E`` and their covariance (conditional on
-        theta_E): ``(a_hat (K[+1],), C (K[+1], K[+1]))``; with lens light the last entry
-        is the lens's flux [photons].  One dense evaluation, on either path."""
-        t = float(self._check_theta(theta_e)[0])
+    def _dense_design(self, t):
+        """The dense model design ``L`` (N_pix, K[+1]) at ``theta_E = t``, numpy (memory checked)."""
         require_memory(likelihood_bytes(self.grid, self.basis, "direct")
                        + (0 if self.instrument is None else self.basis.size * self.instrument.bytes_per_column()),
                        f"the dense design of {self.n_linear} amplitudes on {self.grid.npix} pixels",
                        "lower n_max or fit a smaller field", self._budget)
-        L = _direct_design(self.grid, self.basis, self.zx, self.zy, self.instrument, self.lens_light)(jnp.asarray(t))
-        L = np.asarray(L)
+        design = _direct_design(self.grid, self.basis, self.zx, self.zy, self.instrument, self.lens_light)
+        return np.asarray(design(jnp.asarray(t)))
+
+    def _amplitudes_of(self, L):
+        """``(a_hat, C)`` of the data given a dense design ``L``."""
         w, d = np.asarray(self._w).ravel(), np.asarray(self._d).ravel()
         A = L.T @ (L * w[:, None])
         if self.prior is not None:
@@ -327,6 +327,12 @@ class LensLikelihood:
         sc = 1.0 / np.sqrt(np.where(np.diag(A) > 0, np.diag(A), 1.0))
         C = np.linalg.inv(A * sc[:, None] * sc[None, :]) * sc[:, None] * sc[None, :]
         return C @ (L.T @ (w * d)), C
+
+    def amplitudes(self, theta_e):
+        """Best-fit linear amplitudes at ``theta_E`` and their covariance (conditional on
+        theta_E): ``(a_hat (K[+1],), C (K[+1], K[+1]))``; with lens light the last entry
+        is the lens's flux [photons].  One dense evaluation, on either path."""
+        return self._amplitudes_of(self._dense_design(float(self._check_theta(theta_e)[0])))
 
     def lens_flux(self, theta_e, sigma_theta=None):
         """``(flux, error)`` of the lens's own light [photons] at ``theta_E``, the shapelet
@@ -382,10 +388,8 @@ class LensLikelihood:
         the truth it is a lower estimate when the bias falls with theta_E, as it does there."""
         from dataclasses import replace
 
-        t = float(self._check_theta(theta_e)[0])
-        a, _ = self.amplitudes(t)
-        design = _direct_design(self.grid, self.basis, self.zx, self.zy, self.instrument, self.lens_light)
-        model = (np.asarray(design(jnp.asarray(t))) @ a).reshape(self.grid.shape)
+        L = self._dense_design(float(self._check_theta(theta_e)[0]))
+        model = (L @ self._amplitudes_of(L)[0]).reshape(self.grid.shape)  # one dense build serves both
         data = replace(self.data, image=model)
         twin = LensLikelihood(data, self.basis, self.lens_pix, prior_sigma=self.prior_sigma, method=self.method,
                               theta_e_max=max(self.theta_e_max, hi), order=self.order, eps_max=self.eps_max,
