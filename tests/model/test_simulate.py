@@ -84,8 +84,8 @@ def test_sersic_bn_series_for_traced_n(n):
 def test_bad_config():
     with pytest.raises(InputError, match="theta_E"):
         SimulationConfig(theta_e=0.0)
-    with pytest.raises(InputError, match="outside"):
-        SimulationConfig(lens_pix=(40.0, 0.5))
+    with pytest.raises(InputError, match="pixel centre"):
+        SimulationConfig(lens_pix=(3.0, 0.0))
     with pytest.raises(InputError, match="R_e"):
         SourceProfile(r_e=-1)
 

@@ -306,6 +306,9 @@ def add_parsers(sub, fmt):
     s.add_argument("--lens-flux", type=nonneg_float, default=0.0,
                    help="photons from the lens itself: a point source at the lens, through the PSF "
                         "(default: %(default)s, a dark lens)")
+    s.add_argument("--lens-off-frame", action="store_true",
+                   help="allow a lens outside the field (an epoch in which the pulsar has left it: an unlensed "
+                        "image of the galaxy, to fit jointly with lensed ones) (default: refused)")
     s.add_argument("--radec", nargs=2, default=None, metavar=("RA", "DEC"),
                    help="write a celestial WCS (TAN, ICRS): the sky position of the central pixel, sexagesimal or "
                         "decimal degrees (default: no WCS)")

@@ -162,7 +162,11 @@ def sim_config(a):
     from ..model.grid import PixelGrid
     from ..model.simulate import SimulationConfig, SourceProfile
 
+    from ..model.grid import validate_lens
+
     grid = PixelGrid(a.npix, a.npix, a.pixscale)
+    if not getattr(a, "lens_off_frame", False):  # a lens off the frame is deliberate (one epoch of several)
+        validate_lens(grid, a.lens_pix)
     r_c = 2 * a.pixscale if a.r_c is None else a.r_c
     return SimulationConfig(theta_e=a.theta_e, lens_pix=tuple(a.lens_pix), grid=grid,
                             source=SourceProfile(a.profile, r_e=a.r_e, r_c=r_c, n=a.sersic_n, q=a.axis_ratio),

@@ -19,11 +19,11 @@ from ..memory import memory_budget, require_memory
 from ..model.design import design_bytes, telescope_design
 from ..model.grid import validate_lens
 from ..model.shapelets import ShapeletBasis
-from .expansion import expansion_marginal, expansion_terms, near_pixels, near_radius
-from .marginal import check_conditioning, marginal_likelihood
+from .expansion import expansion_marginal, expansion_normal, expansion_terms, in_range, near_pixels, near_radius
+from .marginal import check_conditioning, marginal_likelihood, normal_equations
 from .optimize import minimise_scalar
 
-__all__ = ["LensLikelihood", "FitResult", "memory_budget", "validate_lens", "prior_precision", "likelihood_bytes",
+__all__ = ["LensLikelihood", "ThetaFit", "FitResult", "memory_budget", "validate_lens", "prior_precision", "likelihood_bytes",
            "near_count"]
 
 METHODS = ("fast", "direct")
@@ -142,6 +142,39 @@ def _psf_fast_core(basis, lens_light):
         terms, t, zx, zy, basis=basis, prior_precision=prior, lens_light=lens_light))
 
 
+# ``(theta_E, *args) -> (A, P, d^T W d)``: the normal equations of one build, with the
+# same arguments as its core (the prior among them is not used: a joint fit applies one
+# prior to the shared coefficients).  Not jitted alone: they are traced inside a joint
+# core (:mod:`~nsmass.inference.joint`).  NaN ``d^T W d`` beyond the fast path's range.
+@lru_cache(maxsize=32)
+def _fast_normal(basis):
+    def normal(t, terms, zx, zy, prior):
+        A, P = expansion_normal(terms, t, zx, zy, basis)
+        return A, P, jnp.where(in_range(terms, t), terms.dWd, jnp.nan)
+
+    return normal
+
+
+@lru_cache(maxsize=32)
+def _direct_normal(grid, basis, zx, zy, instrument, lens_light):
+    def normal(t, d, w, prior):
+        A, P = normal_equations(telescope_design(grid, basis, zx, zy, t, instrument, lens_light), d, w)
+        return A, P, jnp.sum(w * d * d)
+
+    return normal
+
+
+@lru_cache(maxsize=32)
+def _psf_fast_normal(basis, lens_light):
+    from .expansion_psf import psf_expansion_normal
+
+    def normal(t, terms, zx, zy, prior):
+        A, P = psf_expansion_normal(terms, t, zx, zy, basis=basis, lens_light=lens_light)
+        return A, P, jnp.where(in_range(terms, t), terms.dWd, jnp.nan)
+
+    return normal
+
+
 @partial(jax.jit, static_argnames=("core",))
 def _value(core, args, t):
     return core(t, *args).neg2lnl
@@ -177,17 +210,120 @@ def _instrument(instrument, data):
     return None if trivial else instrument
 
 
-class LensLikelihood:
+def solve_dense(A, P, prior=None):
+    """``(a_hat, C)``: posterior mean and covariance of the amplitudes from the normal
+    equations ``A``, ``P`` (numpy; ``prior`` the diagonal precision or None), Jacobi-scaled."""
+    if prior is not None:
+        A = A + np.diag(np.asarray(prior))
+    sc = 1.0 / np.sqrt(np.where(np.diag(A) > 0, np.diag(A), 1.0))
+    C = np.linalg.inv(A * sc[:, None] * sc[None, :]) * sc[:, None] * sc[None, :]
+    return C @ P, C
+
+
+class ThetaFit:
+    """What every theta_E likelihood offers on top of its compiled ``_core(t, *_args)``:
+    checked evaluation, scans, the best fit and its errors.  Subclasses set ``_core``,
+    ``_args``, ``_fn``, ``_f``, ``dof`` and define ``_ensure_range`` and ``_check``."""
+
+    @staticmethod
+    def _check_theta(theta):
+        t = np.atleast_1d(np.asarray(theta, float))
+        if not np.all(np.isfinite(t) & (t > 0)):
+            raise InputError(f"theta_E must be > 0 arcsec, got {theta!r}")
+        return t
+
+    @property
+    def neg2lnl_fn(self):
+        """``theta_E -> -2 ln L`` (jitted, differentiable) for the current build.
+
+        Valid for ``theta_E <= theta_e_max`` (fast path): beyond it the function returns
+        NaN, never an inaccurate number -- call :meth:`evaluate`/:meth:`scan` (which
+        rebuild) or build with a larger ``theta_e_max``."""
+        return self._f
+
+    def evaluate(self, theta_e):
+        """:class:`~nsmass.inference.marginal.MarginalResult` at one theta_E (checked)."""
+        t = float(self._check_theta(theta_e)[0])
+        self._ensure_range(t)
+        r = self._fn(jnp.asarray(t))
+        self._check(r.rcond)
+        return r
+
+    def scan(self, thetas, progress=False, chunk=16):
+        """``(neg2lnl, chi2)`` arrays over a theta_E grid (in chunks of ``chunk`` points,
+        with a progress bar if ``progress``)."""
+        from tqdm.auto import tqdm
+
+        t = self._check_theta(thetas)
+        self._ensure_range(float(t.max()))
+        chunk = max(1, min(int(chunk), t.size))
+        run = lambda ts: _scan(self._core, self._args, ts)  # noqa: E731
+        n2, c2, rc = [], [], []
+        with tqdm(total=t.size, disable=not progress, desc="scan", unit="theta_E") as bar:
+            for i in range(0, t.size, chunk):
+                part = t[i:i + chunk]
+                pad = np.concatenate([part, np.full(chunk - part.size, part[-1])])  # one compiled shape
+                res = run(jnp.asarray(pad))
+                n2.append(np.asarray(res.neg2lnl)[: part.size])
+                c2.append(np.asarray(res.chi2)[: part.size])
+                rc.append(np.asarray(res.rcond)[: part.size])
+                bar.update(part.size)
+        self._check(np.concatenate(rc))
+        return np.concatenate(n2), np.concatenate(c2)
+
+    def best_fit(self, lo, hi, n_grid=24, n_newton=6):
+        """Best theta_E in ``[lo, hi]`` by grid + autodiff Newton; errors from the
+        Delta(-2 ln L) = 1 crossings (``err_minus``/``err_plus``) and the curvature."""
+        lo, hi = (float(v) for v in self._check_theta([lo, hi]))
+        if not hi > lo:
+            raise InputError(f"theta_E range must have hi > lo, got [{lo}, {hi}]")
+        self._ensure_range(hi)
+        t, fmin, h = _minimise(self._core, self._args, lo, hi, n_grid=int(n_grid), n_newton=int(n_newton))
+        t, fmin, h = float(t), float(fmin), float(h)
+        res = self.evaluate(t)
+        sigma = float(np.sqrt(2.0 / h)) if h > 0 else float("nan")
+
+        def g(x):
+            return float(self._f(jnp.asarray(x))) - fmin - 1.0
+
+        def crossing(direction):
+            step = sigma if np.isfinite(sigma) else 0.1 * (hi - lo)
+            a = t
+            for k in range(1, 41):
+                b = t + direction * k * step
+                if direction < 0 and b <= 0:
+                    b = 1e-6 * t
+                    # Delta(-2 ln L) < 1 all the way to theta_E ~ 0: the lower error reaches zero
+                    return t - brentq(g, b, a, xtol=1e-3 * step) if g(b) > 0 else t
+                if direction > 0:  # headroom: one rebuild serves several steps
+                    self._ensure_range(b, grow=1.5)
+                if g(b) > 0:
+                    # the crossing to 0.1 % of the step (~sigma): errors are quoted to 2 digits
+                    return abs(brentq(g, min(a, b), max(a, b), xtol=1e-3 * step) - t)
+                a = b
+            return float("nan")
+
+        # on the upper edge the minimum lies beyond the range: no upper crossing to look for
+        # (searching would rebuild the fast path for ever larger theta_E to no purpose)
+        upper_edge = t >= hi - 1e-3 * (hi - lo)
+        err_plus = float("nan") if upper_edge else crossing(+1)
+        return FitResult(t, crossing(-1), err_plus, sigma, float(res.neg2lnl), float(res.chi2), self.dof, lo, hi)
+
+
+class LensLikelihood(ThetaFit):
     """-2 ln L(theta_E) of an :class:`~nsmass.data.ImageData` for a point lens at
     ``lens_pix`` (pixels from the central pixel), shapelet coefficients marginalised.
 
     ``method="fast"`` (default): exact rows near the lens + far-field series, valid for
     ``theta_E <= theta_e_max`` (rebuilt automatically if asked beyond);
     ``"direct"``: the dense ``N_pix x K`` design matrix at every theta_E.
+    ``outside=True`` accepts a lens off the frame (one frame of several,
+    :class:`~nsmass.inference.joint.JointLikelihood`).
     """
 
     def __init__(self, data, basis, lens_pix, *, prior_sigma=None, method="fast", theta_e_max=0.02,
-                 order=DEFAULT_ORDER, eps_max=DEFAULT_EPS, budget=None, instrument=None, lens_light=None):
+                 order=DEFAULT_ORDER, eps_max=DEFAULT_EPS, budget=None, instrument=None, lens_light=None,
+                 outside=False):
         if method not in METHODS:
             raise InputError(f"method must be one of {METHODS}, got {method!r}")
         lens_light = None if lens_light in (None, "none") else lens_light
@@ -199,7 +335,8 @@ class LensLikelihood:
         self.data = data
         self.basis = basis
         self.grid = data.grid
-        self.lens_pix = validate_lens(self.grid, lens_pix)
+        self.lens_pix = validate_lens(self.grid, lens_pix, inside=not outside)
+        self.outside = bool(outside)
         self.zx, self.zy = self.grid.pix_to_arcsec(*self.lens_pix)
         self.prior_sigma = prior_sigma
         self.prior = prior_precision(prior_sigma, basis)
@@ -253,6 +390,7 @@ class LensLikelihood:
         if self.method == "direct":
             # data enter as arguments: likelihoods of the same geometry share one compiled program
             self._core = _direct_core(self.grid, basis, zx, zy, self.instrument, self.lens_light)
+            self._normal = _direct_normal(self.grid, basis, zx, zy, self.instrument, self.lens_light)
             self._args = (d, w, prior)
         elif self._through_instrument:
             from ..model.instrument import Instrument
@@ -262,6 +400,7 @@ class LensLikelihood:
                 self.instrument or Instrument(self.grid), basis, zx, zy, order=self.order,
                 theta_max=self.theta_e_max, eps_max=self.eps_max, lens_light=self.lens_light)
             self._core = _psf_fast_core(basis, self.lens_light)
+            self._normal = _psf_fast_normal(basis, self.lens_light)
             self._args = (self.terms_fn(self._d, self._w), zx, zy, prior)
         else:
             r = near_radius(self.theta_e_max, basis.beta, basis.n_max, self.eps_max, pixscale=self.grid.pixscale)
@@ -269,6 +408,7 @@ class LensLikelihood:
             terms = expansion_terms(self._d, self._w, zx, zy, grid=self.grid, basis=basis, order=self.order,
                                     near_idx=self.near_idx, theta_max=self.theta_e_max)
             self._core = _fast_core(basis)
+            self._normal = _fast_normal(basis)
             self._args = (terms, zx, zy, prior)
         core, args = self._core, self._args
         self._fn = lambda t: core(t, *args)
@@ -284,31 +424,7 @@ class LensLikelihood:
         check_conditioning(rcond, beta=self.basis.beta, n_max=self.basis.n_max, pixscale=self.grid.pixscale,
                            field=max(self.grid.field))
 
-    @staticmethod
-    def _check_theta(theta):
-        t = np.atleast_1d(np.asarray(theta, float))
-        if not np.all(np.isfinite(t) & (t > 0)):
-            raise InputError(f"theta_E must be > 0 arcsec, got {theta!r}")
-        return t
-
     # ------------------------------------------------------------------ public
-    @property
-    def neg2lnl_fn(self):
-        """``theta_E -> -2 ln L`` (jitted, differentiable) for the current build.
-
-        Valid for ``theta_E <= theta_e_max`` (fast path): beyond it the function returns
-        NaN, never an inaccurate number -- call :meth:`evaluate`/:meth:`scan` (which
-        rebuild) or build with a larger ``theta_e_max``."""
-        return self._f
-
-    def evaluate(self, theta_e):
-        """:class:`~nsmass.inference.marginal.MarginalResult` at one theta_E (checked)."""
-        t = float(self._check_theta(theta_e)[0])
-        self._ensure_range(t)
-        r = self._fn(jnp.asarray(t))
-        self._check(r.rcond)
-        return r
-
     def _dense_design(self, t):
         """The dense model design ``L`` (N_pix, K[+1]) at ``theta_E = t``, numpy (memory checked)."""
         require_memory(likelihood_bytes(self.grid, self.basis, "direct")
@@ -318,15 +434,15 @@ class LensLikelihood:
         design = _direct_design(self.grid, self.basis, self.zx, self.zy, self.instrument, self.lens_light)
         return np.asarray(design(jnp.asarray(t)))
 
+    def _dense_normal(self, L):
+        """``(A, P) = (L^T W L, L^T W d)`` of this exposure for a dense design ``L`` (numpy, no prior)."""
+        w, d = np.asarray(self._w).ravel(), np.asarray(self._d).ravel()
+        return L.T @ (L * w[:, None]), L.T @ (w * d)
+
     def _amplitudes_of(self, L):
         """``(a_hat, C)`` of the data given a dense design ``L``."""
-        w, d = np.asarray(self._w).ravel(), np.asarray(self._d).ravel()
-        A = L.T @ (L * w[:, None])
-        if self.prior is not None:
-            A = A + np.diag(np.asarray(self.prior))
-        sc = 1.0 / np.sqrt(np.where(np.diag(A) > 0, np.diag(A), 1.0))
-        C = np.linalg.inv(A * sc[:, None] * sc[None, :]) * sc[:, None] * sc[None, :]
-        return C @ (L.T @ (w * d)), C
+        A, P = self._dense_normal(L)
+        return solve_dense(A, P, self.prior)
 
     def amplitudes(self, theta_e):
         """Best-fit linear amplitudes at ``theta_E`` and their covariance (conditional on
@@ -352,27 +468,16 @@ class LensLikelihood:
             var += float(slope) ** 2 * sigma_theta**2
         return float(a[-1]), math.sqrt(var)
 
-    def scan(self, thetas, progress=False, chunk=16):
-        """``(neg2lnl, chi2)`` arrays over a theta_E grid (in chunks of ``chunk`` points,
-        with a progress bar if ``progress``)."""
-        from tqdm.auto import tqdm
+    def _twin(self, image, theta_e_max=None):
+        """This likelihood for another ``image``: the same basis, lens, operator, weights,
+        mask, prior and path."""
+        from dataclasses import replace
 
-        t = self._check_theta(thetas)
-        self._ensure_range(float(t.max()))
-        chunk = max(1, min(int(chunk), t.size))
-        run = lambda ts: _scan(self._core, self._args, ts)  # noqa: E731
-        n2, c2, rc = [], [], []
-        with tqdm(total=t.size, disable=not progress, desc="scan", unit="theta_E") as bar:
-            for i in range(0, t.size, chunk):
-                part = t[i:i + chunk]
-                pad = np.concatenate([part, np.full(chunk - part.size, part[-1])])  # one compiled shape
-                res = run(jnp.asarray(pad))
-                n2.append(np.asarray(res.neg2lnl)[: part.size])
-                c2.append(np.asarray(res.chi2)[: part.size])
-                rc.append(np.asarray(res.rcond)[: part.size])
-                bar.update(part.size)
-        self._check(np.concatenate(rc))
-        return np.concatenate(n2), np.concatenate(c2)
+        return LensLikelihood(replace(self.data, image=image), self.basis, self.lens_pix,
+                              prior_sigma=self.prior_sigma, method=self.method,
+                              theta_e_max=theta_e_max or self.theta_e_max, order=self.order, eps_max=self.eps_max,
+                              budget=self._budget, instrument=self.instrument, lens_light=self.lens_light,
+                              outside=self.outside)
 
     def noise_free_refit(self, theta_e, lo, hi):
         """Best fit (a :class:`FitResult`) of the noise-free image of this likelihood's own
@@ -386,50 +491,7 @@ class LensLikelihood:
         Through a PSF that blurs the lensing signal it grows to a sizeable part of sigma
         (docs/reproduction/telescope.md).  Evaluated at the biased best fit rather than at
         the truth it is a lower estimate when the bias falls with theta_E, as it does there."""
-        from dataclasses import replace
-
         L = self._dense_design(float(self._check_theta(theta_e)[0]))
         model = (L @ self._amplitudes_of(L)[0]).reshape(self.grid.shape)  # one dense build serves both
-        data = replace(self.data, image=model)
-        twin = LensLikelihood(data, self.basis, self.lens_pix, prior_sigma=self.prior_sigma, method=self.method,
-                              theta_e_max=max(self.theta_e_max, hi), order=self.order, eps_max=self.eps_max,
-                              budget=self._budget, instrument=self.instrument, lens_light=self.lens_light)
+        twin = self._twin(model, max(self.theta_e_max, hi))
         return twin.best_fit(lo, hi)
-
-    def best_fit(self, lo, hi, n_grid=24, n_newton=6):
-        """Best theta_E in ``[lo, hi]`` by grid + autodiff Newton; errors from the
-        Delta(-2 ln L) = 1 crossings (``err_minus``/``err_plus``) and the curvature."""
-        lo, hi = (float(v) for v in self._check_theta([lo, hi]))
-        if not hi > lo:
-            raise InputError(f"theta_E range must have hi > lo, got [{lo}, {hi}]")
-        self._ensure_range(hi)
-        t, fmin, h = _minimise(self._core, self._args, lo, hi, n_grid=int(n_grid), n_newton=int(n_newton))
-        t, fmin, h = float(t), float(fmin), float(h)
-        res = self.evaluate(t)
-        sigma = float(np.sqrt(2.0 / h)) if h > 0 else float("nan")
-
-        def g(x):
-            return float(self._f(jnp.asarray(x))) - fmin - 1.0
-
-        def crossing(direction):
-            step = sigma if np.isfinite(sigma) else 0.1 * (hi - lo)
-            a = t
-            for k in range(1, 41):
-                b = t + direction * k * step
-                if direction < 0 and b <= 0:
-                    b = 1e-6 * t
-                    # Delta(-2 ln L) < 1 all the way to theta_E ~ 0: the lower error reaches zero
-                    return t - brentq(g, b, a, xtol=1e-3 * step) if g(b) > 0 else t
-                if direction > 0:  # headroom: one rebuild serves several steps
-                    self._ensure_range(b, grow=1.5)
-                if g(b) > 0:
-                    # the crossing to 0.1 % of the step (~sigma): errors are quoted to 2 digits
-                    return abs(brentq(g, min(a, b), max(a, b), xtol=1e-3 * step) - t)
-                a = b
-            return float("nan")
-
-        # on the upper edge the minimum lies beyond the range: no upper crossing to look for
-        # (searching would rebuild the fast path for ever larger theta_E to no purpose)
-        upper_edge = t >= hi - 1e-3 * (hi - lo)
-        err_plus = float("nan") if upper_edge else crossing(+1)
-        return FitResult(t, crossing(-1), err_plus, sigma, float(res.neg2lnl), float(res.chi2), self.dof, lo, hi)

@@ -90,13 +90,14 @@ class PixelGrid:
         return float(np.hypot(px - i, py - j))
 
 
-def validate_lens(grid, lens_pix, tol_pix=1e-6):
-    """Lens offset (pixels from the central pixel) must be inside the field and not on
-    a pixel centre (where the point-mass deflection is singular)."""
+def validate_lens(grid, lens_pix, tol_pix=1e-6, inside=True):
+    """Lens offset (pixels from the central pixel) must be inside the field (unless
+    ``inside=False``: one of several frames, in which the lens may lie off the frame) and
+    not on a pixel centre (where the point-mass deflection is singular)."""
     px, py = (float(v) for v in lens_pix)
     if not (np.isfinite(px) and np.isfinite(py)):
         raise InputError(f"lens position must be finite, got ({px}, {py}) pixels")
-    if not grid.contains(px, py):
+    if inside and not grid.contains(px, py):
         cx, cy = grid.centre
         raise InputError(
             f"lens at ({px:g}, {py:g}) pixels is outside the {grid.nx}x{grid.ny} field "

@@ -83,8 +83,10 @@ class SimulationConfig:
             raise InputError(f"lens flux must be finite and >= 0 photons, got {self.lens_flux}")
         if int(self.supersample) != self.supersample or self.supersample < 1:
             raise InputError(f"supersample must be an integer >= 1, got {self.supersample}")
-        # the fit refuses a lens on a pixel centre (singular deflection): never write such a file
-        validate_lens(self.grid, self.lens_pix)
+        # the fit refuses a lens on a pixel centre (singular deflection): never write such a file.
+        # A lens off the frame is allowed: one epoch of several, in which the pulsar has left
+        # the field (the CLI asks for --lens-off-frame to guard against a typo)
+        validate_lens(self.grid, self.lens_pix, inside=False)
 
     def memory_bytes(self):
         """Peak bytes of :func:`mean_counts`: ~12 float64 arrays over the sub-pixels."""
