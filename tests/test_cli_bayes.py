@@ -66,6 +66,7 @@ def test_sample_writes_the_contract_and_summarize_reads_it(telescope_image, tmp_
     ra, dec = (float(v) for v in p.attrs["nsmass_lens_radec_deg"].split())
     assert (ra, dec) == pytest.approx((want.ra.deg, want.dec.deg), abs=1e-9)
     assert p.attrs["nsmass_epoch_utc"] == "2026-05-04T03:00:00.000"
+    assert p.attrs["nsmass_distance_prior"] == "parallax 6.25 +- 0.3 mas (command line)"
     # the posterior theta_E and flux agree with the analytic best fit of the same image (the
     # same PSF, from the file) at the prior lens position; freeing the lens (0.2 pix) can only
     # widen theta_E (up to the MC error of 2 x 150 draws)

@@ -160,7 +160,7 @@ def test_scan_with_the_lens_radec_is_the_scan_at_its_pixels(tmp_path, capsys):
     assert by_sky["best"]["theta_e"] == pytest.approx(by_pix["best"]["theta_e"], rel=1e-6)
     # outside the frame, and a frame without a WCS: exit 2 with the reason
     assert main(["scan", str(path), "--lens-radec", f"{ra + 0.01:.6f}", f"{dec:.6f}"] + FIT) == 2
-    assert "outside the 21x21 frame" in capsys.readouterr().err
+    assert "outside the 21x21 field" in capsys.readouterr().err
     plain = tmp_path / "plain.fits"
     assert main(SIM + ["--out", str(plain)]) == 0
     capsys.readouterr()

@@ -48,6 +48,7 @@ TRUTH_KEYS = {
     "VARMODEL": ("variance: data = raw counts, model = expected counts", ""),
     "SEED": ("random seed", ""),
     "LENSFLUX": ("photons from the lens itself (a point source)", "count"),
+    "FILTER": ("band / filter of the observation", ""),
 }
 
 
@@ -224,7 +225,9 @@ def read_fits(path):
         if wcs_scale is not None and abs(wcs_scale - pixscale) > SQUARE_TOL * pixscale:
             raise InputError(f"{path}: PIXSCALE = {pixscale:.6g}\" disagrees with the WCS's pixel scale "
                              f"{wcs_scale:.6g}\": fix one of them")
-        meta = {k: hdul[0].header[k] for k in TRUTH_KEYS if k in hdul[0].header}
+        meta = {k: prim[k] for k in TRUTH_KEYS if k in prim}
+        if "FILTER" in head:  # where real frames keep it
+            meta["FILTER"] = head["FILTER"]
         psf = psf_from_hdu(hdul["PSF"], pixscale, f"{path}[PSF]") if "PSF" in names else None
     if image.ndim != 2:
         raise InputError(f"IMAGE in {path} must be 2-D, got shape {image.shape}")

@@ -14,7 +14,23 @@ from .options import (add_lens_position_args, add_psf_args, add_sampler_args, ba
 __all__ = ["add_parsers"]
 
 
-def _distance_prior(a):
+def _distance_prior(a, lens=None):
+    """``(DistancePrior, where it came from)``: the command line's --parallax-mas or
+    --distance-pc, else the lens ephemeris's parallax or DM distance (``--pulsar``)."""
+    if a.parallax_mas is None and a.distance_pc is None:
+        got = lens.distance_prior() if hasattr(lens, "distance_prior") else None
+        if got is None:
+            raise InputError("a distance prior is needed: give --distance-pc (with --distance-err-pc) or "
+                             "--parallax-mas (with --parallax-err-mas)"
+                             + (f"; {lens.label} has neither a parallax nor a DM distance in the catalogue"
+                                if hasattr(lens, "label") else ""))
+        return got
+    prior = _distance_prior_from_flags(a)
+    unit = "mas" if prior.kind == "parallax" else ("(fractional)" if prior.kind == "lognormal" else "pc")
+    return prior, f"{prior.kind} {prior.value:g} +- {prior.error:g} {unit} (command line)"
+
+
+def _distance_prior_from_flags(a):
     from ..model.priors import DistancePrior
 
     if a.parallax_mas is not None:
@@ -30,7 +46,7 @@ def _distance_prior(a):
     return DistancePrior.gaussian(a.distance_pc, a.distance_err_pc)
 
 
-def _spec_from_args(a, data, lens_at):
+def _spec_from_args(a, data, lens_at, lens_err_mas=None, distance=None):
     from ..model.bayes import LensModelSpec, default_coef_sigma
     from ..model.priors import LensPrior, SkyPrior, StrengthPrior
 
@@ -51,6 +67,8 @@ def _spec_from_args(a, data, lens_at):
         sky = SkyPrior(sky, err)
     lx, ly = lens_at
     err_arcsec = a.lens_err_mas / 1000.0 if a.lens_err_mas is not None else a.lens_err_arcsec
+    if lens_err_mas is not None:  # an ephemeris: its errors at this epoch (+) the frame tie (+) --lens-err-*
+        err_arcsec = max(lens_err_mas) / 1000.0
     if err_arcsec is not None:
         lens = LensPrior.from_arcsec(lx, ly, err_arcsec, grid.pixscale)
     else:
@@ -63,9 +81,19 @@ def _spec_from_args(a, data, lens_at):
     lens_light = None if a.lens_light == "none" else a.lens_light
     # the lens's flux: a weakly informative Normal(0, total counts of the image) [photons]
     flux_sigma = float(np.sum(np.abs(data.clean_image))) if lens_light else None
-    return LensModelSpec.from_exposure(data, shapelets, coef_sigma, lens, strength, _distance_prior(a), sky=sky,
+    return LensModelSpec.from_exposure(data, shapelets, coef_sigma, lens, strength, distance, sky=sky,
                                        source_distance_pc=a.source_distance_pc, likelihood=a.likelihood,
                                        lens_light=lens_light, lens_flux_sigma=flux_sigma)
+
+
+def _lens_err(a, geo):
+    """An ephemeris's position error at the frame's epoch [mas], the user's --lens-err-* added
+    in quadrature (the WCS's own registration error); None without an ephemeris."""
+    if geo.lens_err_mas is None:
+        return None
+    extra = a.lens_err_mas if a.lens_err_mas is not None else (
+        1e3 * a.lens_err_arcsec if a.lens_err_arcsec is not None else 0.0)
+    return tuple(float(np.hypot(e, extra)) for e in geo.lens_err_mas)
 
 
 def _frame_attrs(a, data, lens_radec):
@@ -89,8 +117,10 @@ def cmd_sample(a):
     check_output_dir(a.plots, "--plots")
     data = read_fits(a.image)
     data = data.with_psf(psf_from_args(a, data.pixscale, data.psf))  # --psf / presets, else the file's
-    lens_at, lens_radec = lens_offset(a, data)
-    spec = _spec_from_args(a, data, lens_at)
+    lens_at, lens_radec, geo, lens = lens_offset(a, data, a.image)
+    distance, distance_from = _distance_prior(a, lens)
+    print(f"distance prior: {distance_from}", file=sys.stderr)
+    spec = _spec_from_args(a, data, lens_at, _lens_err(a, geo), distance)
     counts = data.raw_counts(float(spec.sky) if spec.sky_known else float(spec.sky.mean))
     cfg = SamplerConfig(chains=a.chains, warmup=a.warmup, samples=a.samples, seed=a.seed,
                         target_accept=a.target_accept, max_tree_depth=a.max_tree_depth, mass_matrix=a.mass_matrix,
@@ -100,8 +130,11 @@ def cmd_sample(a):
           file=sys.stderr)
     res = sample_posterior(spec, counts, model=a.model, config=cfg,
                            variance=data.variance if a.model == "collapsed" else None)
-    idata = to_inference_data(res, ppc_draws=a.ppc_draws, seed=a.seed + 1,
-                              extra_attrs=_frame_attrs(a, data, lens_radec))
+    attrs = _frame_attrs(a, data, lens_radec)
+    attrs["nsmass_distance_prior"] = distance_from
+    if hasattr(lens, "to_attrs"):
+        attrs["nsmass_lens_ephemeris"] = json.dumps(lens.to_attrs())
+    idata = to_inference_data(res, ppc_draws=a.ppc_draws, seed=a.seed + 1, extra_attrs=attrs)
     save_netcdf(idata, a.out)
     rows, warns = summarize(idata)
     print(format_table(rows))
@@ -188,14 +221,14 @@ def add_parsers(sub, fmt):
     s = sub.add_parser("sample", help="NUTS posterior of theta_E, mass, distance and lens position (NetCDF)",
                        formatter_class=fmt)
     s.add_argument("image", help="FITS with IMAGE, VARIANCE (optional MASK) and PIXSCALE")
-    add_lens_position_args(s, "lens prior centre, offset from the central pixel [pixels]")
+    add_lens_position_args(s, "lens prior centre, offset from the central pixel [pixels]", parallax=False)
     s.add_argument("--lens-err-pix", type=nonneg_float, default=0.0,
                    help="astrometric 1-sigma of the lens position [pixels]; 0 = fixed (default: %(default)s)")
     s.add_argument("--lens-err-arcsec", type=nonneg_float, default=None,
                    help="the same in arcsec (overrides --lens-err-pix) (default: none)")
     s.add_argument("--lens-err-mas", type=nonneg_float, default=None,
                    help="the same in mas (overrides --lens-err-pix and --lens-err-arcsec) (default: none)")
-    g = s.add_mutually_exclusive_group(required=True)
+    g = s.add_mutually_exclusive_group(required=False)
     g.add_argument("--distance-pc", type=finite_float, help="lens distance [pc] (with --distance-err-pc)")
     g.add_argument("--parallax-mas", type=finite_float, help="lens parallax [mas] (with --parallax-err-mas)")
     s.add_argument("--distance-err-pc", type=finite_float, default=None,

@@ -10,8 +10,8 @@ import numpy as np
 from .. import __version__
 from ..errors import InputError, NsmassError
 from .options import (PAPER, add_basis_args, add_lens_position_args, add_psf_args, add_sim_args, basis,
-                      check_output_dir, check_output_file, finite_float, grid_spec, lens_offset, nonneg_float,
-                      positive_float, positive_int, print_json, psf_from_args, psf_preset, seed_int, sim_config, warn)
+                      check_output_dir, check_output_file, finite_float, grid_spec, lens_geometry, lens_offset,
+                      nonneg_float, positive_float, positive_int, print_json, psf_from_args, psf_preset, seed_int, sim_config, warn)
 
 
 class Interrupted(NsmassError):
@@ -74,6 +74,8 @@ def cmd_simulate(a):
              "SKYRATIO": cfg.sky_ratio, "SKYPIX": float(cfg.sky_per_pixel), "R_E": cfg.source.r_e,
              "R_C": cfg.source.r_c, "SOURCE": cfg.source.kind, "SUPERSMP": cfg.supersample,
              "VARMODEL": a.variance, "SEED": a.seed, "LENSFLUX": cfg.lens_flux}
+    if a.filter is not None:
+        truth["FILTER"] = a.filter
     write_fits(a.out, obs["image"], obs["variance"], cfg.grid.pixscale, truth=truth, psf=fit_psf, wcs=wcs,
                epoch=epoch)
     print(f"wrote {a.out}: {cfg.grid.nx}x{cfg.grid.ny} pixels of {cfg.grid.pixscale}\", theta_E={cfg.theta_e}\", "
@@ -83,26 +85,58 @@ def cmd_simulate(a):
 
 
 # --------------------------------------------------------------------------- scan
+def _frame_psfs(a, frames, names):
+    """Each frame with the PSF the fit uses: ``--psf``/preset for all (refused across bands),
+    else the frame's own PSF extension."""
+    if getattr(a, "psf", None) or getattr(a, "psf_preset", None):
+        bands = {n: f.meta.get("FILTER") for n, f in zip(names, frames) if f.meta.get("FILTER") is not None}
+        if len(set(bands.values())) > 1:
+            raise InputError("one --psf for frames of different bands (" + ", ".join(f"{n}: {b}" for n, b in
+                             bands.items()) + "): give each frame its own PSF extension instead")
+    return [f.with_psf(psf_from_args(a, f.pixscale, f.psf)) for f in frames]
+
+
 def cmd_scan(a):
     from ..inference.fit import LensLikelihood
+    from ..inference.joint import JointLikelihood
     from ..io import read_fits
 
     lo, hi, n = grid_spec(a.grid)
     check_output_file(a.plot, "--plot")
-    data = read_fits(a.image)
-    data = data.with_psf(psf_from_args(a, data.pixscale, data.psf))  # --psf / presets, else the file's
-    psf = data.psf
-    b = basis(a, data.grid)
+    names = [str(p) for p in a.image]
+    frames = _frame_psfs(a, [read_fits(p) for p in a.image], names)
+    b = basis(a, frames[0].grid)
     method = a.method
     lens_light = None if a.lens_light == "none" else a.lens_light
-    lens_pix, lens_radec = lens_offset(a, data)
-    lk = LensLikelihood(data, b, lens_pix, prior_sigma=a.prior_sigma, method=method, theta_e_max=hi,
-                        lens_light=lens_light)
+    several = len(frames) > 1
+    if several:
+        geo, lens = lens_geometry(a, frames, names)
+        lk = JointLikelihood.from_exposures(frames, b, [g.lens_pix for g in geo],
+                                            source_offsets=[g.source_offset for g in geo], lens_light=lens_light,
+                                            prior_sigma=a.prior_sigma, method=method, theta_e_max=hi)
+    else:
+        _, _, g, lens = lens_offset(a, frames[0], names[0])
+        geo = [g]
+        lk = LensLikelihood(frames[0], b, g.lens_pix, prior_sigma=a.prior_sigma, method=method, theta_e_max=hi,
+                            lens_light=lens_light)
     thetas = np.linspace(lo, hi, n)
     neg2lnl, chi2 = lk.scan(thetas, progress=not a.no_progress)
     best = lk.best_fit(lo, hi)
     problems = best.problems()
-    flux, flux_err = (None, None) if lens_light is None else lk.lens_flux(best.theta_e, best.sigma_laplace)
+    fluxes = []
+    for k, g in enumerate(geo):
+        if lens_light is None or not g.on_frame:
+            fluxes.append((None, None))
+        elif several:
+            fluxes.append(lk.lens_flux(best.theta_e, k, best.sigma_laplace))
+        else:
+            fluxes.append(lk.lens_flux(best.theta_e, best.sigma_laplace))
+    flux, flux_err = fluxes[0]
+    for name, g, f in zip(names, geo, frames):
+        if g.on_frame and g.lens_err_mas is not None and max(g.lens_err_mas) > 0.1 * 1e3 * f.pixscale:
+            problems.append(f"{name}: the lens position is uncertain by ({g.lens_err_mas[0]:.2g}, "
+                            f"{g.lens_err_mas[1]:.2g}) mas = {max(g.lens_err_mas) / (1e3 * f.pixscale):.2g} pixels, "
+                            "which the scan (lens fixed) does not include: use nsmass sample, which samples it")
     check = None
     if a.bias_check and np.isfinite(best.theta_e):
         refit = lk.noise_free_refit(best.theta_e, lo, hi)
@@ -119,21 +153,27 @@ def cmd_scan(a):
     if i_min in (0, n - 1) and not best.at_edge:
         problems.append(f"the scanned curve is lowest at its end point theta_E = {thetas[i_min]:.6g}\": "
                         "the grid may not contain the minimum")
+    psf = frames[0].psf
     out = {"theta_e": thetas.tolist(), "neg2lnl": neg2lnl.tolist(), "chi2": chi2.tolist(),
            "best": {"theta_e": best.theta_e, "err_minus": best.err_minus, "err_plus": best.err_plus,
                     "neg2lnl": best.neg2lnl, "chi2": best.chi2, "dof": best.dof,
                     "sigma_laplace": best.sigma_laplace, "reduced_chi2": best.reduced_chi2,
                     "at_grid_edge": best.at_edge, "lens_flux": flux, "lens_flux_err": flux_err},
-           "lens_pix": list(lk.lens_pix), "lens_radec": None if lens_radec is None else list(lens_radec),
+           "lens_pix": list(geo[0].lens_pix), "lens_radec": None if geo[0].lens_radec is None else list(geo[0].lens_radec),
            "beta": b.beta, "nmax": b.n_max, "basis": b.kind,
            "method": method, "psf": None if psf is None else psf.name, "lens_light": a.lens_light,
-           "bias_check": check, "warnings": problems}
+           "bias_check": check,
+           "frames": [{"image": name, **g.to_dict(), "psf": None if f.psf is None else f.psf.name,
+                       "lens_flux": fl[0], "lens_flux_err": fl[1]}
+                      for name, g, f, fl in zip(names, geo, frames, fluxes)],
+           "lens": lens.to_attrs() if hasattr(lens, "to_attrs") else None,
+           "warnings": problems}
     for p in problems:
         warn("scan", p)
     if a.plot:
         from ..plots import plot_chi2_curve
 
-        truth = data.meta.get("TRUE_TE")
+        truth = frames[0].meta.get("TRUE_TE")
         plot_chi2_curve(thetas, neg2lnl, chi2, lk.dof, a.plot, theta_true=truth, best=best.theta_e)
     if a.json:
         print_json(out)
@@ -143,9 +183,12 @@ def cmd_scan(a):
             print(f"{t:16.6f} {v:14.3f} {c:14.3f} {c / lk.dof:9.4f}")
         print(f"best theta_E = {best.theta_e:.6f} -{best.err_minus:.6f} +{best.err_plus:.6f} arcsec "
               f"(curvature sigma {best.sigma_laplace:.6f}); chi2 = {best.chi2:.1f}, dof = {best.dof}, "
-              f"chi2/dof = {best.reduced_chi2:.4f}" + ("  [AT THE GRID EDGE]" if best.at_edge else ""))
-        if flux is not None:
-            print(f"lens light: {flux:.1f} +- {flux_err:.1f} photons (theta_E's error included)")
+              f"chi2/dof = {best.reduced_chi2:.4f}" + ("  [AT THE GRID EDGE]" if best.at_edge else "")
+              + (f"; {len(frames)} frames fitted together" if several else ""))
+        for name, (fx, fe) in zip(names, fluxes):
+            if fx is not None:
+                print(f"lens light{f' in {name}' if several else ''}: {fx:.1f} +- {fe:.1f} photons "
+                      "(theta_E's error included)")
         if check is not None:
             print(f"bias check: the noise-free best-fit model refits at theta_E = {check['theta_e_refit']:.6f} "
                   f"({check['bias']:+.6f} arcsec)")
@@ -306,6 +349,7 @@ def add_parsers(sub, fmt):
     s.add_argument("--lens-flux", type=nonneg_float, default=0.0,
                    help="photons from the lens itself: a point source at the lens, through the PSF "
                         "(default: %(default)s, a dark lens)")
+    s.add_argument("--filter", default=None, help="band written as FILTER (e.g. J) (default: none)")
     s.add_argument("--lens-off-frame", action="store_true",
                    help="allow a lens outside the field (an epoch in which the pulsar has left it: an unlensed "
                         "image of the galaxy, to fit jointly with lensed ones) (default: refused)")
@@ -321,8 +365,12 @@ def add_parsers(sub, fmt):
     s.add_argument("--out", required=True, help="output FITS path")
     s.set_defaults(func=cmd_simulate)
 
-    s = sub.add_parser("scan", help="-2 ln L(theta_E) on a grid + best fit for a FITS image", formatter_class=fmt)
-    s.add_argument("image", help="FITS with IMAGE, VARIANCE (and optional MASK) extensions and PIXSCALE")
+    s = sub.add_parser("scan", help="-2 ln L(theta_E) on a grid + best fit for one or several FITS frames of a galaxy",
+                       formatter_class=fmt)
+    s.add_argument("image", nargs="+",
+                   help="FITS with IMAGE, VARIANCE (and optional MASK) extensions and PIXSCALE; several frames of "
+                        "the same galaxy (epochs) are fitted together: one theta_E, shared shapelet coefficients, "
+                        "each frame with its own lens position, PSF, variance and mask")
     add_lens_position_args(s)
     s.add_argument("--grid", type=positive_float, nargs=3, required=True, metavar=("LO", "HI", "N"),
                    help="theta_E grid: LO, HI [arcsec] and the number of points N (an integer >= 2)")

@@ -266,29 +266,103 @@ def psf_from_args(a, pixscale, data_psf=None):
 
 
 # --------------------------------------------------------------------------- lens position
-def add_lens_position_args(p, what="lens offset from the central pixel [pixels]"):
-    """``--lens-pix X Y`` or ``--lens-radec RA DEC`` (one of them, required)."""
+def add_lens_position_args(p, what="lens offset from the central pixel [pixels]", parallax=True):
+    """Where the lens is: ``--lens-pix X Y`` (once for every frame, or once per frame),
+    ``--lens-radec RA DEC`` (with ``--pm-mas-yr``/``--pos-epoch`` for a moving lens) or
+    ``--pulsar NAME`` (the ATNF catalogue: ``--psrcat DB``); one of them is required."""
     g = p.add_mutually_exclusive_group(required=True)
-    g.add_argument("--lens-pix", type=finite_float, nargs=2, metavar=("X", "Y"), help=what)
+    g.add_argument("--lens-pix", type=finite_float, nargs=2, action="append", metavar=("X", "Y"),
+                   help=what + "; repeat it once per frame for several frames (default: none)")
     g.add_argument("--lens-radec", nargs=2, metavar=("RA", "DEC"),
                    help="the lens's sky position instead (ICRS; sexagesimal 12:34:56.7 -01:02:03 or decimal degrees), "
-                        "converted through the image's celestial WCS")
+                        "converted through each frame's celestial WCS (default: none)")
+    g.add_argument("--pulsar", default=None, metavar="NAME",
+                   help="the lens is this pulsar (J or B name): position, proper motion, parallax, their errors and "
+                        "the DM distance from the ATNF catalogue (--psrcat), propagated to each frame's date "
+                        "(default: none)")
+    p.add_argument("--psrcat", default=None, metavar="DB",
+                   help="a local psrcat.db for --pulsar (default: online through psrqpy)")
+    p.add_argument("--pm-mas-yr", type=finite_float, nargs=2, default=None, metavar=("PMRA", "PMDEC"),
+                   help="with --lens-radec: proper motion [mas/yr] (mu_alpha cos delta, mu_delta) (default: none, "
+                        "the lens does not move)")
+    p.add_argument("--pos-epoch", default=None,
+                   help="with --pm-mas-yr: the epoch of --lens-radec (MJD, TDB, or an ISO date) (default: none)")
+    if parallax:
+        p.add_argument("--parallax-mas", type=finite_float, default=None,
+                       help="with --pm-mas-yr: the lens's parallax [mas], for its annual displacement (default: none)")
+    p.add_argument("--frame-tie-mas", type=nonneg_float, default=None,
+                   help="radio-to-optical frame-tie error added to a catalogue position [mas] (default: 1, see "
+                        "docs/conventions.md)")
 
 
-def lens_offset(a, data):
-    """The lens offset [pixels from the central pixel] from ``--lens-pix`` or, through the
-    exposure's WCS, ``--lens-radec`` (said on stderr); ``(offset, (ra_deg, dec_deg) or None)``."""
-    from ..sky import offset_to_radec, parse_radec
+def _epoch(text, flag):
+    from astropy.time import Time
 
-    if getattr(a, "lens_radec", None) is None:
-        px, py = (float(v) for v in a.lens_pix)
-        radec = None
-        if data.wcs is not None:
-            c = offset_to_radec(data.wcs, data.image.shape, px, py)
-            radec = (float(c.ra.deg), float(c.dec.deg))
-        return (px, py), radec
+    try:
+        v = float(text)
+    except ValueError:
+        v = None
+    try:
+        return Time(v, format="mjd", scale="tdb") if v is not None else Time(str(text), scale="utc")
+    except ValueError:
+        raise InputError(f"{flag} {text!r} is neither an MJD nor an ISO date (YYYY-MM-DD[Thh:mm:ss])") from None
+
+
+def lens_spec(a):
+    """What ``frames_geometry`` takes from the lens flags: pixel offsets, a fixed
+    ``SkyCoord`` or a :class:`~nsmass.ephemeris.LensEphemeris`."""
+    from ..ephemeris import LensEphemeris, from_psrcat
+    from ..sky import parse_radec
+
+    pm = getattr(a, "pm_mas_yr", None)
+    px = getattr(a, "parallax_mas", None)
+    if getattr(a, "pulsar", None):
+        if pm is not None or a.pos_epoch is not None:
+            raise InputError("--pulsar takes the proper motion and its epoch from the catalogue: drop --pm-mas-yr "
+                             "and --pos-epoch")
+        eph = from_psrcat(a.pulsar, a.psrcat)
+        print(f"lens: PSR {eph.name} from {eph.origin}: RA, Dec = {eph.ra_deg:.7f}, {eph.dec_deg:.7f} deg at MJD "
+              f"{'?' if eph.ref_epoch is None else f'{eph.ref_epoch.mjd:.1f}'}, proper motion ({eph.pmra:g}, "
+              f"{eph.pmdec:g}) mas/yr" + (f", parallax {eph.parallax_mas:g} mas" if eph.parallax_mas else ""),
+              file=sys.stderr)
+        return eph
+    if a.psrcat is not None:
+        raise InputError("--psrcat is the catalogue for --pulsar NAME")
+    if a.lens_radec is None:
+        if pm is not None or a.pos_epoch is not None:
+            raise InputError("--pm-mas-yr and --pos-epoch move a sky position: give --lens-radec (or --pulsar)")
+        return [tuple(p) for p in a.lens_pix]
     coord = parse_radec(*a.lens_radec)
-    px, py = data.lens_offset(coord)
-    print(f"lens at RA, Dec = {coord.to_string('hmsdms', precision=3)}: ({px:.3f}, {py:.3f}) pixels from the central "
-          "pixel", file=sys.stderr)
-    return (px, py), (float(coord.ra.deg), float(coord.dec.deg))
+    if pm is None:  # (a parallax alone, without a proper motion, is a distance, not a motion)
+        if a.pos_epoch is not None:
+            raise InputError("--pos-epoch is the epoch of a moving lens: give --pm-mas-yr too")
+        return coord
+    if a.pos_epoch is None:
+        raise InputError("a moving lens needs --pos-epoch, the epoch of --lens-radec")
+    pmra, pmdec = pm
+    return LensEphemeris(float(coord.ra.deg), float(coord.dec.deg), pmra=float(pmra), pmdec=float(pmdec),
+                         ref_epoch=_epoch(a.pos_epoch, "--pos-epoch"), parallax_mas=px or None)
+
+
+def lens_geometry(a, exposures, names, extra_err_mas=0.0):
+    """Each frame's :class:`~nsmass.epochs.FrameGeometry` from the lens flags (said on stderr)
+    and the lens spec (an ephemeris carries the distance)."""
+    from ..epochs import frames_geometry
+
+    lens = lens_spec(a)
+    geo = frames_geometry(exposures, lens, names=names, frame_tie_mas=a.frame_tie_mas, extra_err_mas=extra_err_mas)
+    if not isinstance(lens, list) or len(exposures) > 1:
+        for name, g in zip(names, geo):
+            err = "" if g.lens_err_mas is None else f" +- ({g.lens_err_mas[0]:.2g}, {g.lens_err_mas[1]:.2g}) mas"
+            where = "" if g.lens_radec is None else f"RA, Dec = {g.lens_radec[0]:.7f}, {g.lens_radec[1]:.7f} deg{err}: "
+            state = "" if g.on_frame else " -- off the frame: an unlensed image of the galaxy"
+            print(f"{name}: lens at {where}({g.lens_pix[0]:.3f}, {g.lens_pix[1]:.3f}) pixels from the central pixel"
+                  + state, file=sys.stderr)
+    return geo, lens
+
+
+def lens_offset(a, data, name="the image"):
+    """One frame: ``(lens offset [pixels], (ra_deg, dec_deg) or None, FrameGeometry, lens spec)``."""
+    geo, lens = lens_geometry(a, [data], [name])
+    g = geo[0]  # (on the frame: frames_geometry refuses a lone frame without the lens)
+    return g.lens_pix, g.lens_radec, g, lens

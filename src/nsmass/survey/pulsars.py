@@ -17,7 +17,7 @@ from astropy import units as u
 
 from ..errors import InputError
 
-__all__ = ["load_pulsars", "pulsar_table", "PARAMS"]
+__all__ = ["load_pulsars", "read_psrcat", "pulsar_table", "PARAMS"]
 
 PARAMS = ["PSRJ", "RAJ", "DECJ", "PMRA", "PMDEC", "POSEPOCH", "DIST", "ASSOC"]
 
@@ -64,24 +64,31 @@ def pulsar_table(raw):
     return out
 
 
-def load_pulsars(psrcat=None):
-    """The ATNF catalogue: from ``psrcat`` (a local psrcat.db path) or online via psrqpy."""
+def read_psrcat(psrcat, params=PARAMS):
+    """The raw psrqpy table of ``params`` from a local ``psrcat.db`` file (checked)."""
     from psrqpy import QueryATNF
 
+    path = Path(psrcat)
+    if not path.exists():
+        raise InputError(f"no psrcat database at {path}")
+    try:
+        with warnings.catch_warnings():
+            # psrqpy 1.3 calls a pandas API that pandas 3 deprecates; not ours to fix
+            warnings.filterwarnings("ignore", message=".*inplace keyword.*")
+            raw = QueryATNF(params=list(params), loadfromdb=str(path)).table
+    except Exception as exc:  # psrqpy raises bare Exceptions on bad files
+        raise InputError(f"{path} could not be read as a psrcat database: {exc}") from exc
+    if len(raw) == 0 or "PSRJ" not in raw.colnames:
+        raise InputError(f"{path} could not be read as a psrcat database: no pulsars found")
+    return raw
+
+
+def load_pulsars(psrcat=None):
+    """The ATNF catalogue: from ``psrcat`` (a local psrcat.db path) or online via psrqpy."""
     if psrcat is not None:
-        path = Path(psrcat)
-        if not path.exists():
-            raise InputError(f"no psrcat database at {path}")
-        try:
-            with warnings.catch_warnings():
-                # psrqpy 1.3 calls a pandas API that pandas 3 deprecates; not ours to fix
-                warnings.filterwarnings("ignore", message=".*inplace keyword.*")
-                q = QueryATNF(params=PARAMS, loadfromdb=str(path))
-                raw = q.table
-        except Exception as exc:  # psrqpy raises bare Exceptions on bad files
-            raise InputError(f"{path} could not be read as a psrcat database: {exc}") from exc
-        if len(raw) == 0 or "PSRJ" not in raw.colnames:
-            raise InputError(f"{path} could not be read as a psrcat database: no pulsars found")
+        raw = read_psrcat(psrcat)
     else:  # pragma: no cover - needs the network
+        from psrqpy import QueryATNF
+
         raw = QueryATNF(params=PARAMS).table
     return pulsar_table(raw)

@@ -1,0 +1,188 @@
+"""The lens's astrometry: where a moving pulsar is in each frame, how well that is known,
+and what its timing says about its distance.
+
+A :class:`LensEphemeris` holds a position at a reference epoch (a pulsar's ``POSEPOCH``),
+the proper motion, the parallax and their errors, from the command line
+(``--lens-radec`` with ``--pm-mas-yr``), the ATNF catalogue (:func:`from_psrcat`) or a
+timing ``.par`` file.  :meth:`LensEphemeris.position` propagates it to a frame's epoch
+with astropy (:func:`nsmass.sky.propagate`: rigorous space motion plus the annual
+parallax); :meth:`LensEphemeris.error_mas` is the position's uncertainty there: the
+timing errors of the position and proper motion (``sigma_pos (+) sigma_mu |t - t_0|``)
+combined in quadrature with the radio-to-optical frame tie.
+
+The frame tie (default :data:`FRAME_TIE_MAS` = 1 mas, ``--frame-tie-mas``): a timing
+position is in the frame of the solar-system ephemeris used for the timing (DE4xx),
+whose orientation relative to the ICRF is known to a few tenths of a mas, while the
+image's WCS is tied to Gaia (Gaia-CRF3, aligned with ICRF3 to ~0.02 mas); pulsars with
+both timing and VLBI positions differ by up to about a mas.  1 mas covers that; the
+registration of the frame's own WCS to Gaia stars (often a few mas on a small AO field)
+is the user's to add with ``--lens-err-mas``.
+"""
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from .errors import InputError
+
+__all__ = ["LensEphemeris", "FRAME_TIE_MAS", "YMW16_SIGMA_LN", "from_psrcat"]
+
+FRAME_TIE_MAS = 1.0
+# YMW16 (Yao, Manchester & Wang 2017): "95% of predicted Galactic pulsar distances will have
+# a relative error of less than a factor of 0.9" -> 2 sigma of ln D ~ ln(1.9): sigma_ln = 0.32
+YMW16_SIGMA_LN = 0.32
+
+
+def _opt(v):
+    """A finite float, or None (masked, missing or NaN)."""
+    if v is None or np.ma.is_masked(v):
+        return None
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return None
+    return f if math.isfinite(f) else None
+
+
+@dataclass(frozen=True)
+class LensEphemeris:
+    """Astrometry of the lens.  Angles in deg (position) and mas (errors, parallax), proper
+    motion in mas/yr (``pmra`` = mu_alpha cos delta), ``ref_epoch`` an astropy ``Time``;
+    errors 0 where unknown.  ``dist_dm_kpc``: the catalogue's dispersion-measure distance
+    (YMW16 in psrcat >= 1.55); ``origin`` says where the numbers came from."""
+
+    ra_deg: float
+    dec_deg: float
+    pmra: float = 0.0
+    pmdec: float = 0.0
+    ref_epoch: object = None
+    parallax_mas: float = None
+    ra_err_mas: float = 0.0
+    dec_err_mas: float = 0.0
+    pmra_err: float = 0.0
+    pmdec_err: float = 0.0
+    parallax_err_mas: float = None
+    dm: float = None
+    dist_dm_kpc: float = None
+    name: str = None
+    origin: str = "command line"
+
+    def __post_init__(self):
+        for k in ("ra_deg", "dec_deg", "pmra", "pmdec", "ra_err_mas", "dec_err_mas", "pmra_err", "pmdec_err"):
+            v = getattr(self, k)
+            if not (isinstance(v, (int, float)) and math.isfinite(v)):
+                raise InputError(f"the lens ephemeris's {k} must be a finite number, got {v!r}")
+        if self.moving and self.ref_epoch is None:
+            raise InputError("a moving lens (proper motion or parallax) needs the epoch of its position "
+                             "(POSEPOCH, or --pos-epoch)")
+
+    @property
+    def moving(self):
+        return bool(self.pmra or self.pmdec or self.parallax_mas)
+
+    @property
+    def label(self):
+        return self.name or "the lens"
+
+    def position(self, epoch):
+        """ICRS ``SkyCoord`` at ``epoch`` (astropy ``Time``; may be None for a lens that does not move)."""
+        from astropy.coordinates import SkyCoord
+
+        if not self.moving:
+            return SkyCoord(self.ra_deg, self.dec_deg, unit="deg", frame="icrs")
+        if epoch is None:
+            raise InputError(f"{self.label} moves ({self.pmra:g}, {self.pmdec:g}) mas/yr: each frame needs its "
+                             "observation date (DATE-OBS or MJD-OBS in the header) to place it")
+        from .sky import propagate
+
+        return propagate(self.ra_deg, self.dec_deg, self.pmra, self.pmdec, self.ref_epoch, epoch,
+                         parallax_mas=self.parallax_mas)
+
+    def error_mas(self, epoch, frame_tie_mas=FRAME_TIE_MAS):
+        """``(sigma_x, sigma_y)`` [mas] of the position at ``epoch`` (alpha cos delta, delta):
+        position and proper-motion errors carried to the epoch, with the frame tie, in quadrature."""
+        dt = 0.0 if epoch is None or self.ref_epoch is None else abs((epoch - self.ref_epoch).to_value("yr"))
+        sx = math.hypot(math.hypot(self.ra_err_mas, self.pmra_err * dt), frame_tie_mas)
+        sy = math.hypot(math.hypot(self.dec_err_mas, self.pmdec_err * dt), frame_tie_mas)
+        return sx, sy
+
+    def distance_prior(self):
+        """``(DistancePrior, description)`` from the timing: the parallax where it is measured
+        (``PX`` +- error), else the dispersion-measure distance (YMW16) as a log-normal of
+        width :data:`YMW16_SIGMA_LN`; None when neither is known."""
+        from .model.priors import DistancePrior
+
+        if self.parallax_mas is not None and self.parallax_err_mas:
+            return (DistancePrior.parallax(self.parallax_mas, self.parallax_err_mas),
+                    f"parallax {self.parallax_mas:g} +- {self.parallax_err_mas:g} mas ({self.origin})")
+        if self.dist_dm_kpc is not None and self.dist_dm_kpc > 0:
+            d = 1000.0 * self.dist_dm_kpc
+            return (DistancePrior.lognormal(d, YMW16_SIGMA_LN),
+                    f"DM distance {d:.0f} pc (YMW16, {self.origin}; log-normal, sigma_ln = {YMW16_SIGMA_LN})")
+        return None
+
+    def to_attrs(self):
+        """A flat, JSON/NetCDF-friendly record."""
+        out = {"name": self.name, "origin": self.origin, "ra_deg": self.ra_deg, "dec_deg": self.dec_deg,
+               "pmra_mas_yr": self.pmra, "pmdec_mas_yr": self.pmdec,
+               "ref_epoch_mjd": None if self.ref_epoch is None else float(self.ref_epoch.tdb.mjd),
+               "parallax_mas": self.parallax_mas, "parallax_err_mas": self.parallax_err_mas,
+               "ra_err_mas": self.ra_err_mas, "dec_err_mas": self.dec_err_mas,
+               "pmra_err_mas_yr": self.pmra_err, "pmdec_err_mas_yr": self.pmdec_err,
+               "dm": self.dm, "dist_dm_kpc": self.dist_dm_kpc}
+        return out
+
+
+PSRCAT_PARAMS = ["PSRJ", "PSRB", "RAJ", "DECJ", "PMRA", "PMDEC", "POSEPOCH", "PX", "DM", "DIST_DM"]
+
+
+@lru_cache(maxsize=4)
+def _catalogue(path):
+    """The catalogue's table of :data:`PSRCAT_PARAMS` (read once per file and session: psrqpy
+    parses the whole database, ~1 s)."""
+    from .survey.pulsars import read_psrcat
+
+    return read_psrcat(path, PSRCAT_PARAMS)
+
+
+def from_psrcat(name, psrcat=None):
+    """The :class:`LensEphemeris` of pulsar ``name`` (J or B name) from the ATNF catalogue:
+    a local ``psrcat.db`` (``psrcat``), else online through psrqpy.  Position errors:
+    ``RAJ_ERR`` [s of time] -> mas of alpha cos delta, ``DECJ_ERR`` [arcsec] -> mas."""
+    import warnings
+
+    from astropy.coordinates import SkyCoord
+    from astropy import units as u
+    from astropy.time import Time
+    from psrqpy import QueryATNF
+
+    t = _catalogue(str(psrcat)) if psrcat is not None else QueryATNF(params=PSRCAT_PARAMS).table
+    key = str(name).strip().upper()
+    rows = [i for i in range(len(t))
+            if str(t["PSRJ"][i]).upper() == key or ("PSRB" in t.colnames and str(t["PSRB"][i]).upper() == key)]
+    if not rows:
+        near = [str(n) for n in t["PSRJ"] if key[:5] and str(n).upper().startswith(key[:5])][:5]
+        raise InputError(f"pulsar {name!r} is not in the catalogue ({len(t)} pulsars"
+                         + (f"; similar names: {', '.join(near)}" if near else "") + ")")
+    r = t[rows[0]]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        c = SkyCoord(str(r["RAJ"]), str(r["DECJ"]), unit=(u.hourangle, u.deg), frame="icrs")
+
+    def get(k):
+        return _opt(r[k]) if k in t.colnames else None
+
+    pe = get("POSEPOCH")
+    cosd = math.cos(c.dec.rad)
+    pmra, pmdec = get("PMRA"), get("PMDEC")
+    return LensEphemeris(
+        ra_deg=float(c.ra.deg), dec_deg=float(c.dec.deg), pmra=pmra or 0.0, pmdec=pmdec or 0.0,
+        ref_epoch=None if pe is None else Time(pe, format="mjd", scale="tdb"),
+        parallax_mas=get("PX"), ra_err_mas=(get("RAJ_ERR") or 0.0) * 15e3 * cosd,
+        dec_err_mas=(get("DECJ_ERR") or 0.0) * 1e3, pmra_err=get("PMRA_ERR") or 0.0,
+        pmdec_err=get("PMDEC_ERR") or 0.0, parallax_err_mas=get("PX_ERR"), dm=get("DM"),
+        dist_dm_kpc=get("DIST_DM"), name=str(r["PSRJ"]),
+        origin="ATNF psrcat" + (f" ({psrcat})" if psrcat is not None else ", online"))
+

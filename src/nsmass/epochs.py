@@ -1,0 +1,160 @@
+"""Several frames of one galaxy: where the galaxy and the lens fall in each.
+
+The galaxy is fixed on the sky.  With a celestial WCS in every frame its position in
+frame ``k`` is the sky position of the reference point (by default frame 1's central
+pixel) seen through frame ``k``'s WCS; without WCSs the frames are taken as registered
+(the galaxy at each central pixel), which needs equal pixel scales.  The shapelet axes
+are the frames' pixel axes, so the frames must share one orientation (rotate/resample
+first otherwise).
+
+The lens is placed per frame from pixel offsets (one for all frames, or one each) or from
+a :class:`~nsmass.ephemeris.LensEphemeris` propagated to each frame's epoch.  A frame in
+which the lens lies off the field is an unlensed image of the galaxy; a lens off every
+frame is refused.
+"""
+
+import math
+from dataclasses import dataclass
+
+from .errors import InputError
+
+__all__ = ["FrameGeometry", "frames_geometry", "ROTATION_TOL_PIX"]
+
+# frames' orientations must agree to this many pixels at the field's edge
+ROTATION_TOL_PIX = 0.05
+
+
+@dataclass(frozen=True)
+class FrameGeometry:
+    """One frame: the lens's offset ``lens_pix`` [pixels from the central pixel] and whether
+    it lies on the frame, the galaxy's offset ``source_offset`` [arcsec], the lens's sky
+    position ``lens_radec`` [deg] (None without a WCS) and its uncertainty
+    ``lens_err_mas`` (alpha cos delta, delta; None when not known)."""
+
+    lens_pix: tuple
+    on_frame: bool
+    source_offset: tuple = (0.0, 0.0)
+    lens_radec: tuple = None
+    lens_err_mas: tuple = None
+    epoch: object = None
+
+    def to_dict(self):
+        return {"lens_pix": list(self.lens_pix), "lens_on_frame": self.on_frame,
+                "source_offset_arcsec": list(self.source_offset),
+                "lens_radec": None if self.lens_radec is None else list(self.lens_radec),
+                "lens_err_mas": None if self.lens_err_mas is None else list(self.lens_err_mas),
+                "epoch_utc": None if self.epoch is None else self.epoch.utc.isot}
+
+
+def _names(names, n):
+    return list(names) if names is not None else [f"frame {i + 1}" for i in range(n)]
+
+
+def _check_frames(exposures, names):
+    """Same WCS status, same orientation (with WCSs), same pixel scale (without)."""
+    from .sky import wcs_rotation
+
+    has = [e.wcs is not None for e in exposures]
+    if any(has) and not all(has):
+        raise InputError(f"{names[has.index(False)]} has no celestial WCS while {names[has.index(True)]} has one: "
+                         "place all frames on the sky, or none (then they are taken as registered)")
+    if not all(has):
+        ps = {round(e.pixscale, 12) for e in exposures}
+        if len(ps) > 1:
+            raise InputError("frames with different pixel scales (" + ", ".join(f"{e.pixscale:g}\"" for e in exposures)
+                             + ") need a celestial WCS each, to place the galaxy in every frame")
+        return
+    pa0, mir0 = wcs_rotation(exposures[0].wcs)
+    for e, name in zip(exposures[1:], names[1:]):
+        pa, mir = wcs_rotation(e.wcs)
+        if mir != mir0:
+            raise InputError(f"{name} is mirrored relative to {names[0]} (east and west swapped): flip it first")
+        dpa = (pa - pa0 + 180.0) % 360.0 - 180.0
+        edge = 0.5 * max(e.image.shape) * math.radians(abs(dpa))
+        if edge > ROTATION_TOL_PIX:
+            raise InputError(f"{name} is rotated by {dpa:+.3f} deg relative to {names[0]} ({edge:.2f} pixels at the "
+                             f"field's edge, > {ROTATION_TOL_PIX}): the shared shapelets are aligned with the pixel "
+                             "axes; resample the frames to one orientation first")
+
+
+def frames_geometry(exposures, lens, *, names=None, source_radec=None, frame_tie_mas=None, extra_err_mas=0.0):
+    """:class:`FrameGeometry` of each exposure.
+
+    ``lens``: a :class:`~nsmass.ephemeris.LensEphemeris`, an astropy ``SkyCoord`` (a lens
+    that does not move), or pixel offsets -- one ``(x, y)`` for every frame or a list with
+    one per frame.  ``source_radec``: the galaxy's sky position (``SkyCoord``; default the
+    first frame's central pixel).  ``frame_tie_mas`` (default
+    :data:`~nsmass.ephemeris.FRAME_TIE_MAS`) and ``extra_err_mas`` (the WCS's own error)
+    add in quadrature to an ephemeris's errors."""
+    from .ephemeris import FRAME_TIE_MAS, LensEphemeris
+    from .sky import offset_to_radec, radec_to_offset
+
+    exposures = list(exposures)
+    if not exposures:
+        raise InputError("no frames given")
+    names = _names(names, len(exposures))
+    _check_frames(exposures, names)
+    with_wcs = exposures[0].wcs is not None
+    tie = FRAME_TIE_MAS if frame_tie_mas is None else float(frame_tie_mas)
+
+    if source_radec is not None and not with_wcs:
+        raise InputError("a sky position for the galaxy needs a celestial WCS in the frames")
+    if with_wcs:
+        ref = source_radec or offset_to_radec(exposures[0].wcs, exposures[0].image.shape, 0.0, 0.0)
+        offsets = []
+        for e in exposures:
+            sx, sy = radec_to_offset(e.wcs, e.image.shape, ref)
+            offsets.append((sx * e.pixscale, sy * e.pixscale))
+    else:
+        offsets = [(0.0, 0.0)] * len(exposures)
+
+    # the lens in each frame
+    if isinstance(lens, LensEphemeris) or hasattr(lens, "ra"):
+        if not with_wcs:
+            raise InputError("a sky position for the lens needs a celestial WCS in the image header "
+                             "(CTYPE/CRVAL/CD keywords): give the lens offset in pixels instead")
+        coords, errs = [], []
+        for e, name in zip(exposures, names):
+            if isinstance(lens, LensEphemeris):
+                if lens.moving and e.epoch is None:
+                    raise InputError(f"{name} has no observation date (DATE-OBS or MJD-OBS), which is needed to "
+                                     f"place {lens.label}, moving at ({lens.pmra:g}, {lens.pmdec:g}) mas/yr")
+                coords.append(lens.position(e.epoch))
+                sx, sy = lens.error_mas(e.epoch, tie)
+                errs.append((math.hypot(sx, extra_err_mas), math.hypot(sy, extra_err_mas)))
+            else:
+                coords.append(lens)
+                errs.append(None)
+        pix = [radec_to_offset(e.wcs, e.image.shape, c) for e, c in zip(exposures, coords)]
+        radec = [(float(c.ra.deg), float(c.dec.deg)) for c in coords]
+    else:
+        pts = [tuple(float(v) for v in p) for p in lens] if _is_list_of_pairs(lens) else [tuple(float(v) for v in lens)]
+        if len(pts) == 1:
+            pts = pts * len(exposures)
+        if len(pts) != len(exposures):
+            raise InputError(f"{len(exposures)} frames need one lens position for all or one each, got {len(pts)}")
+        pix = pts
+        radec = []
+        for e, p in zip(exposures, pts):
+            c = None if e.wcs is None else offset_to_radec(e.wcs, e.image.shape, *p)
+            radec.append(None if c is None else (float(c.ra.deg), float(c.dec.deg)))
+        errs = [None] * len(exposures)
+
+    out = [FrameGeometry(tuple(p), e.grid.contains(*p), tuple(o), r, err, e.epoch)
+           for e, p, o, r, err in zip(exposures, pix, offsets, radec, errs)]
+    if len(out) == 1 and not out[0].on_frame:
+        ny, nx = exposures[0].image.shape
+        x, y = out[0].lens_pix
+        raise InputError(f"the lens falls at ({x:.2f}, {y:.2f}) pixels from the central pixel, outside the {nx}x{ny} "
+                         "field")
+    if not any(g.on_frame for g in out):
+        where = "; ".join(f"{n}: ({g.lens_pix[0]:.1f}, {g.lens_pix[1]:.1f}) px" for n, g in zip(names, out))
+        raise InputError(f"the lens falls outside every frame ({where}): there is no lensed image to fit")
+    return out
+
+
+def _is_list_of_pairs(v):
+    try:
+        return len(v) > 0 and all(hasattr(p, "__len__") and len(p) == 2 for p in v)
+    except TypeError:
+        return False

@@ -1,0 +1,164 @@
+"""Several epochs of one galaxy from the command line: `scan A.fits B.fits` with a moving lens
+(issue 10, points 2-3), its JSON `frames`, and the bad inputs it refuses."""
+
+import json
+import math
+
+import astropy.units as u
+import numpy as np
+import pytest
+from astropy.io import fits
+
+from nsmass.cli import main
+from nsmass.sky import offset_to_radec
+
+TINY = ["--npix", "21", "--photons", "2e6", "--theta-e", "0.006"]
+FIT = ["--grid", "0.002", "0.012", "6", "--nmax", "5", "--beta", "0.015", "--json", "--no-progress"]
+RADEC = ["150.1", "2.2"]
+PM = (-30.0, 20.0)  # mas/yr: (mu_alpha cos delta, mu_delta)
+T1, T2 = "2026-01-10T00:00:00", "2026-09-10T00:00:00"
+
+
+def _sim(path, lens, date, seed, extra=()):
+    argv = ["simulate", "--lens-pix", f"{lens[0]!r}", f"{lens[1]!r}", "--seed", str(seed), "--out", str(path),
+            "--radec", *RADEC, "--date-obs", date] + TINY + list(extra)
+    assert main(argv) == 0, argv
+
+
+@pytest.fixture(scope="module")
+def epochs(tmp_path_factory):
+    """Epoch 1: the lens at (2.5, -2.5) px; epoch 2, 243 days later: where the proper motion
+    takes it, by hand (north up, east left, 4-mas pixels: x = -alpha cos delta, y = delta)."""
+    d = tmp_path_factory.mktemp("epochs")
+    a, b = d / "a.fits", d / "b.fits"
+    _sim(a, (2.5, -2.5), T1, 1)
+    with fits.open(a) as h:
+        from astropy.wcs import WCS
+
+        c = offset_to_radec(WCS(h["IMAGE"].header), (21, 21), 2.5, -2.5)
+    dt = (243.0) / 365.25
+    lens2 = (2.5 - PM[0] * dt / 4.0, -2.5 + PM[1] * dt / 4.0)
+    _sim(b, lens2, T2, 2)
+    return a, b, (repr(float(c.ra.deg)), repr(float(c.dec.deg))), lens2
+
+
+def _scan(capsys, argv):
+    assert main(argv) == 0, capsys.readouterr().err
+    cap = capsys.readouterr()
+    return json.loads(cap.out), cap.err
+
+
+def test_two_epochs_with_a_moving_lens(epochs, capsys):
+    a, b, (ra, dec), lens2 = epochs
+    moving = ["--lens-radec", ra, dec, "--pm-mas-yr", *(repr(v) for v in PM), "--pos-epoch", T1]
+    joint, err = _scan(capsys, ["scan", str(a), str(b)] + moving + FIT)
+    # the proper motion puts the lens where it was simulated, to 0.01 px (linear motion over 8 months)
+    assert [f["image"] for f in joint["frames"]] == [str(a), str(b)]
+    np.testing.assert_allclose(joint["frames"][0]["lens_pix"], [2.5, -2.5], atol=1e-3)
+    np.testing.assert_allclose(joint["frames"][1]["lens_pix"], lens2, atol=1e-2)
+    assert joint["frames"][1]["epoch_utc"].startswith("2026-09-10")
+    assert joint["lens"]["pmra_mas_yr"] == PM[0] and "frame 2" not in err and str(b) in err
+    # the joint fit at those pixels is the library's; it is tighter than either epoch alone
+    by_pix, _ = _scan(capsys, ["scan", str(a), str(b), "--lens-pix", "2.5", "-2.5",
+                               "--lens-pix", repr(lens2[0]), repr(lens2[1])] + FIT)
+    assert joint["best"]["theta_e"] == pytest.approx(by_pix["best"]["theta_e"], rel=1e-4)
+    singles = [_scan(capsys, ["scan", str(p), "--lens-pix", repr(z[0]), repr(z[1])] + FIT)[0]
+               for p, z in ((a, (2.5, -2.5)), (b, lens2))]
+    assert joint["best"]["sigma_laplace"] < min(s["best"]["sigma_laplace"] for s in singles)
+    info = sum(1 / s["best"]["sigma_laplace"] ** 2 for s in singles)
+    assert 1 / joint["best"]["sigma_laplace"] ** 2 >= 0.95 * info
+    assert joint["best"]["dof"] == 2 * 441 - (36 + 1)
+    assert abs(joint["best"]["theta_e"] - 0.006) < 4 * joint["best"]["sigma_laplace"] + 0.0007
+
+
+def test_an_epoch_with_the_lens_off_the_frame(epochs, tmp_path, capsys):
+    a, _, (ra, dec), _ = epochs
+    off = tmp_path / "off.fits"
+    assert main(["simulate", "--lens-pix", "40.5", "0.5", "--out", str(off), "--radec", *RADEC, "--date-obs", T2]
+                + TINY) == 2  # a typo guard ...
+    assert "outside" in capsys.readouterr().err
+    _sim(off, (40.5, 0.5), T2, 3, ["--lens-off-frame"])  # ... unless it is meant
+    capsys.readouterr()
+    res, err = _scan(capsys, ["scan", str(a), str(off), "--lens-pix", "2.5", "-2.5", "--lens-pix", "40.5", "0.5"] + FIT)
+    assert [f["lens_on_frame"] for f in res["frames"]] == [True, False]
+    assert "off the frame" in err
+    single, _ = _scan(capsys, ["scan", str(a), "--lens-pix", "2.5", "-2.5"] + FIT)
+    assert res["best"]["sigma_laplace"] < single["best"]["sigma_laplace"]
+
+
+def test_bad_epoch_input_is_refused(epochs, tmp_path, capsys):
+    a, b, (ra, dec), _ = epochs
+    moving = ["--lens-radec", ra, dec, "--pm-mas-yr", "-30", "20", "--pos-epoch", T1]
+    # a moving lens needs every frame's date
+    undated = tmp_path / "undated.fits"
+    assert main(["simulate", "--lens-pix", "2.5", "-2.5", "--out", str(undated), "--radec", *RADEC] + TINY) == 0
+    capsys.readouterr()
+    assert main(["scan", str(a), str(undated)] + moving + FIT) == 2
+    assert "no observation date" in capsys.readouterr().err
+    # frames without a WCS at different pixel scales cannot be registered
+    p1, p2 = tmp_path / "p1.fits", tmp_path / "p2.fits"
+    assert main(["simulate", "--out", str(p1)] + TINY) == 0
+    assert main(["simulate", "--out", str(p2), "--pixscale", "0.005"] + TINY) == 0
+    capsys.readouterr()
+    assert main(["scan", str(p1), str(p2), "--lens-pix", "2.5", "-2.5"] + FIT) == 2
+    assert "different pixel scales" in capsys.readouterr().err
+    # a WCS in one frame and not the other
+    assert main(["scan", str(a), str(p1), "--lens-pix", "2.5", "-2.5"] + FIT) == 2
+    assert "no celestial WCS" in capsys.readouterr().err
+    # rotated frames
+    rot = tmp_path / "rot.fits"
+    assert main(["simulate", "--out", str(rot), "--radec", *RADEC, "--pa-deg", "5"] + TINY) == 0
+    capsys.readouterr()
+    assert main(["scan", str(a), str(rot), "--lens-pix", "2.5", "-2.5"] + FIT) == 2
+    assert "rotated by" in capsys.readouterr().err
+    # the lens outside every frame; the wrong number of positions; --pm without a sky position
+    assert main(["scan", str(a), str(b), "--lens-pix", "40.5", "0.5"] + FIT) == 2
+    assert "outside every frame" in capsys.readouterr().err
+    assert main(["scan", str(a), str(b), "--lens-pix", "2.5", "-2.5", "--lens-pix", "1.5", "1.5",
+                 "--lens-pix", "0.5", "0.5"] + FIT) == 2
+    assert "one lens position for all or one each" in capsys.readouterr().err
+    assert main(["scan", str(a), "--lens-pix", "2.5", "-2.5", "--pm-mas-yr", "1", "1"] + FIT) == 2
+    assert "give --lens-radec" in capsys.readouterr().err
+    assert main(["scan", str(a), "--lens-radec", ra, dec, "--pm-mas-yr", "1", "1"] + FIT) == 2
+    assert "--pos-epoch" in capsys.readouterr().err
+    # one PSF for frames of different bands
+    j, k = tmp_path / "j.fits", tmp_path / "k.fits"
+    _sim(j, (2.5, -2.5), T1, 4, ["--filter", "J"])
+    _sim(k, (2.5, -2.5), T2, 5, ["--filter", "K"])
+    psf = tmp_path / "psf.fits"
+    y, x = np.mgrid[-7:8, -7:8]
+    hdu = fits.PrimaryHDU(np.exp(-0.5 * (x * x + y * y) / 1.5**2))
+    hdu.header["PSFSCALE"] = 0.002
+    hdu.writeto(psf)
+    capsys.readouterr()
+    assert main(["scan", str(j), str(k), "--lens-pix", "2.5", "-2.5", "--psf", str(psf)] + FIT) == 2
+    assert "different bands" in capsys.readouterr().err
+
+
+def test_the_pulsar_from_the_catalogue_places_the_lens(shared_dir, tmp_path, capsys):
+    """--pulsar J0437-4715 --psrcat: a frame centred 10 mas east and 10 mas north of where
+    the catalogue puts the pulsar on the frame's date sees it at (+2.5, -2.5) px."""
+    from astropy.time import Time
+
+    from nsmass.ephemeris import from_psrcat
+
+    db = shared_dir / "data" / "psrcat" / "psrcat-1.59.db"
+    eph = from_psrcat("J0437-4715", db)
+    t = Time(T1, scale="utc")
+    c = eph.position(t)
+    centre = c.spherical_offsets_by(10 * u.mas, 10 * u.mas)  # east, north
+    path = tmp_path / "psr.fits"
+    assert main(["simulate", "--lens-pix", "2.5", "-2.5", "--out", str(path), "--radec", repr(float(centre.ra.deg)),
+                 repr(float(centre.dec.deg)), "--date-obs", T1] + TINY) == 0
+    capsys.readouterr()
+    res, err = _scan(capsys, ["scan", str(path), "--pulsar", "J0437-4715", "--psrcat", str(db)] + FIT)
+    np.testing.assert_allclose(res["frames"][0]["lens_pix"], [2.5, -2.5], atol=0.01)
+    assert res["lens"]["name"] == "J0437-4715" and "psrcat" in res["lens"]["origin"]
+    # timing errors at the frame's epoch (6 uas + 2 uas/yr x 18 yr) (+) the 1-mas frame tie = 0.25 px,
+    # which the fixed-lens scan says it leaves out
+    ex, ey = res["frames"][0]["lens_err_mas"]
+    assert 1.0 <= ex < 1.01 and 1.0 <= ey < 1.01
+    assert any("0.25 pixels" in w and "nsmass sample" in w for w in res["warnings"])
+    assert main(["scan", str(path), "--pulsar", "J9999+9999", "--psrcat", str(db)] + FIT) == 2
+    assert "not in the catalogue" in capsys.readouterr().err
+    assert math.isfinite(res["best"]["theta_e"])
