@@ -162,3 +162,39 @@ def test_the_pulsar_from_the_catalogue_places_the_lens(shared_dir, tmp_path, cap
     assert main(["scan", str(path), "--pulsar", "J9999+9999", "--psrcat", str(db)] + FIT) == 2
     assert "not in the catalogue" in capsys.readouterr().err
     assert math.isfinite(res["best"]["theta_e"])
+
+
+def test_reproduce_epochs_quick_realisations_are_the_documented_draws(tmp_path, capsys):
+    """Realisation i, frame k is Poisson(model + sky) with fold_in(fold_in(PRNGKey(seed), i), k),
+    the model from the simulator's own J-band route: refit realisation 0 of the lensed +
+    unlensed configuration independently (simulate + JointLikelihood through the J PSF)."""
+    import jax
+
+    from nsmass.data import Exposure
+    from nsmass.epochs_study import _j_band, epoch_frames
+    from nsmass.inference.joint import JointLikelihood
+    from nsmass.model.instrument import Instrument
+    from nsmass.model.simulate import SourceProfile, simulate
+    from nsmass.reproduce import QUICK
+
+    out = tmp_path / "ep"
+    assert main(["reproduce", "epochs", "--quick", "--realizations", "1", "--batch", "1", "--sources", "paper",
+                 "--configs", "unlensed", "--seed", "3", "--out", str(out), "--no-progress"]) == 0
+    assert "one lensed + one unlensed frame" in capsys.readouterr().out
+    res = json.loads((out / "epochs.json").read_text())
+    row = res["rows"][0]
+    assert row["config"] == "unlensed" and row["n"] == 1 and (out / "epochs.png").exists()
+    assert [f["photons"] for f in row["frames"]] == [1.75e6, 1.75e6]
+    frames = epoch_frames("unlensed", SourceProfile(), quick=True)
+    key = jax.random.fold_in(jax.random.PRNGKey(3), 0)
+    ex = [Exposure.from_observation(simulate(cfg, jax.random.fold_in(key, k), psf=_j_band))
+          .with_psf(_j_band(cfg.grid.pixscale / 2)) for k, cfg in enumerate(frames)]
+    assert all(Instrument(e.grid, e.psf).supersample == 2 for e in ex)
+    jl = JointLikelihood.from_exposures(ex, QUICK["basis"], [f.lens_pix for f in frames], theta_e_max=0.02)
+    fit = jl.best_fit(0.002, 0.02)
+    assert row["best"][0] == pytest.approx(fit.theta_e, abs=0.01 * fit.sigma_laplace)
+    # a rerun finds the campaign done and does not refit it
+    assert main(["reproduce", "epochs", "--quick", "--realizations", "1", "--sources", "paper", "--configs",
+                 "unlensed", "--seed", "3", "--out", str(out), "--no-progress"]) == 0
+    assert main(["reproduce", "epochs", "--quick", "--configs", "mu200", "--out", str(out)]) == 2
+    assert "unknown --configs mu200" in capsys.readouterr().err

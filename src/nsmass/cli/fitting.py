@@ -314,6 +314,22 @@ def cmd_reproduce(a):
                       batch=a.batch, progress=not a.no_progress, method=a.method)
         print((Path(a.out) / "telescope.md").read_text())
         return
+    if a.what == "epochs":
+        from ..epochs_study import CONFIGS, SOURCES, run_epochs
+
+        configs = a.configs or list(CONFIGS)
+        unknown = [c for c in configs if c not in CONFIGS]
+        if unknown:
+            raise InputError(f"unknown --configs {', '.join(unknown)}: choose from {', '.join(CONFIGS)}")
+        sources = a.sources or list(SOURCES)
+        bad = [s for s in sources if s not in SOURCES]
+        if bad:
+            raise InputError(f"unknown --sources {', '.join(bad)}: choose from {', '.join(SOURCES)}")
+        shared = Path(__file__).resolve().parents[3].parent / "shared"
+        run_epochs(a.out, n=a.realizations, seed=a.seed, quick=a.quick, sources=sources, configs=configs,
+                   shared=a.shared or shared, batch=a.batch, progress=not a.no_progress)
+        print((Path(a.out) / "epochs.md").read_text())
+        return
     if a.what == "readings":
         run_readings(a.out, n=a.realizations, seed=a.seed, progress=not a.no_progress)
         print((Path(a.out) / "readings.md").read_text())
@@ -425,10 +441,12 @@ def add_parsers(sub, fmt):
     s.set_defaults(func=cmd_beta)
 
     s = sub.add_parser("reproduce", help="reproduce the paper's results", formatter_class=fmt)
-    s.add_argument("what", choices=("table1", "readings", "telescope"),
+    s.add_argument("what", choices=("table1", "readings", "telescope", "epochs"),
                    help="table1: Table 1 + Fig. 1 + Fig. 2; readings: the Fig. 1 case's MC error and chi^2 under "
                         "the plausible readings of the paper's text; telescope: Table 1 through the 30-m PSFs "
-                        "(J, J Strehl 0.4, K Strehl 0.7) and the bias of an ignored or mis-sized PSF")
+                        "(J, J Strehl 0.4, K Strehl 0.7) and the bias of an ignored or mis-sized PSF; epochs: "
+                        "one epoch vs two (mu = 50, 100 mas/yr) vs lensed + unlensed at equal exposure, through J "
+                        "(docs/reproduction/epochs.md)")
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--realizations", type=positive_int, default=300, help="per case (default: %(default)s)")
     s.add_argument("--seed", type=seed_int, default=0, help="random seed (default: %(default)s)")
@@ -441,8 +459,13 @@ def add_parsers(sub, fmt):
     s.add_argument("--cases", type=positive_int, nargs="+", default=None, metavar="K",
                    help="table1/telescope: Table 1 rows to run, 1..4 (default: all)")
     s.add_argument("--configs", nargs="+", default=None, metavar="NAME",
-                   help="telescope: configurations, of none J J_S0.4 K_S0.7 J_ignored J_wide5 J_narrow5 "
-                        "(default: all)")
+                   help="telescope: configurations, of none J J_S0.4 K_S0.7 J_ignored J_wide5 J_narrow5; "
+                        "epochs: of one half mu50 mu100 unlensed (default: all)")
+    s.add_argument("--sources", nargs="+", default=None, metavar="NAME",
+                   help="epochs: paper (the cored de Vaucouleurs galaxy) and/or aegis (a real HST galaxy from "
+                        "../shared/data/galaxies) (default: both)")
+    s.add_argument("--shared", default=None,
+                   help="epochs: the shared data folder holding data/galaxies (default: ../shared of the checkout)")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_reproduce)
 
