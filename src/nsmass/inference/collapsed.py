@@ -86,11 +86,12 @@ class CollapsedLikelihood:
         self.fast = spec.lens.fixed
         if self.fast and (inst is not None or light is not None):
             self._lk = LensLikelihood(data, spec.basis, (spec.lens.x, spec.lens.y), prior_sigma=spec.coef_sigma,
-                                      theta_e_max=self.theta_max, budget=budget, instrument=inst, lens_light=light)
+                                      theta_e_max=self.theta_max, budget=budget, instrument=inst, lens_light=light,
+                                      outside=spec.lens_off_frame)
             fn, normal = self._psf_fast(counts_c, w)
         elif self.fast:
             self._lk = LensLikelihood(data, spec.basis, (spec.lens.x, spec.lens.y), prior_sigma=spec.coef_sigma,
-                                      theta_e_max=self.theta_max, budget=budget)
+                                      theta_e_max=self.theta_max, budget=budget, outside=spec.lens_off_frame)
             lk = self._lk
             t_counts = expansion_terms(counts_c, w, lk.zx, lk.zy, grid=lk.grid, basis=spec.basis, order=lk.order,
                                        near_idx=lk.near_idx, theta_max=lk.theta_e_max)
@@ -109,7 +110,8 @@ class CollapsedLikelihood:
                 return expansion_marginal(at_sky(sky), theta_e, lk.zx, lk.zy, basis, prior)
 
             def normal(theta_e, zx, zy, sky):
-                return expansion_normal(at_sky(sky), theta_e, lk.zx, lk.zy, basis)
+                T = at_sky(sky)
+                return expansion_normal(T, theta_e, lk.zx, lk.zy, basis) + (T.dWd,)
         else:
             good = np.flatnonzero(~data.mask.ravel())
             need = design_bytes(spec.grid.npix, spec.basis.size)
@@ -125,13 +127,15 @@ class CollapsedLikelihood:
                 return marginal_likelihood(L, n_g - sky, w_g, prior)
 
             def normal(theta_e, zx, zy, sky):
+                d = n_g - sky
                 return normal_equations(telescope_design(spec.grid, basis, zx, zy, theta_e, inst, light)[good],
-                                        n_g - sky, w_g)
+                                        d, w_g) + (jnp.sum(w_g * d * d),)
 
         # jitted: called on its own (tests, the predictive) it is one program, not ~100
         # op-by-op dispatches; inside NUTS it is inlined into the sampler's program
         self._fn = jax.jit(fn)
-        self._normal = normal
+        self._normal3 = normal  # (A, P, d^T W d): what a joint fit of several frames sums
+        self._normal = lambda *a: normal(*a)[:2]
 
     def _psf_fast(self, counts_c, w):
         """Fixed lens through the telescope: the convolved series of the counts and of a
@@ -152,7 +156,8 @@ class CollapsedLikelihood:
                                           lens_light=light)
 
         def normal(theta_e, zx, zy, sky):
-            return psf_expansion_normal(at_sky(sky), theta_e, lk.zx, lk.zy, basis=basis, lens_light=light)
+            T = at_sky(sky)
+            return psf_expansion_normal(T, theta_e, lk.zx, lk.zy, basis=basis, lens_light=light) + (T.dWd,)
 
         return fn, normal
 

@@ -127,6 +127,25 @@ def _model_and_kwargs(spec, counts, model, variance=None, fit=None):
     return collapsed_lens_model, {"spec": spec, "likelihood": lk}, lk
 
 
+def strength_values(spec, theta):
+    """Starting values of the strength and distance sites for a theta_E [arcsec]."""
+    st = spec.strength
+    values = {}
+    if st.param == "theta_e":
+        values["theta_e"] = theta
+    if spec.distance is not None:
+        dp = spec.distance
+        if dp.kind == "parallax":
+            values["parallax"] = float(dp.value)
+        else:
+            values["distance"] = float(dp.value)
+        if st.param == "mass":
+            d = dp.median_pc
+            m = (theta / float(theta_e_from_mass_jax(1.0, d, spec.source_distance_pc))) ** 2
+            values["mass"] = float(np.clip(m, st.lo * 1.01 + 1e-12, st.hi * 0.99))
+    return values
+
+
 def initial_values(spec, counts, variance=None, model="full"):
     """Analytic starting point: theta_E maximising the marginal likelihood at the prior
     lens position and sky, and (full model) the coefficients' linear solution there."""
@@ -142,19 +161,7 @@ def initial_values(spec, counts, variance=None, model="full"):
     lo = max(st.lo, 1e-3 * t_hi) if st.param == "theta_e" else 1e-3 * t_hi
     fit = lk.best_fit(lo, t_hi * 0.999)
     theta = float(np.clip(fit.theta_e, lo * 1.01 + 1e-12, t_hi * 0.99))
-    values = {}
-    if st.param == "theta_e":
-        values["theta_e"] = theta
-    if spec.distance is not None:
-        dp = spec.distance
-        if dp.kind == "parallax":
-            values["parallax"] = float(dp.value)
-        else:
-            values["distance"] = float(dp.value)
-        if st.param == "mass":
-            d = dp.median_pc
-            m = (theta / float(theta_e_from_mass_jax(1.0, d, spec.source_distance_pc))) ** 2
-            values["mass"] = float(np.clip(m, st.lo * 1.01 + 1e-12, st.hi * 0.99))
+    values = strength_values(spec, theta)
     if not spec.lens.fixed:
         values["lens_x"], values["lens_y"] = _off_centre(spec)
     if not spec.sky_known:
@@ -259,24 +266,57 @@ def find_map(model_fn, model_kwargs, init, *, max_iter=30):
     return unravel(jnp.asarray(q)), H, order, pot, constrain
 
 
-def sample_posterior(spec, counts, *, model="full", config=SamplerConfig(), variance=None):
-    """Run NUTS.  ``counts``: raw counts (image + sky), ``(ny, nx)``."""
-    if model not in MODELS:
-        raise InputError(f"model must be one of {MODELS}, got {model!r}")
+def run_nuts(pot, constrain, z_map, H, config, forward=False):
+    """NUTS on a compiled potential from the MAP ``z_map`` (Laplace mass matrix ``H^-1`` by
+    default); ``forward``: forward-mode gradients (few parameters, a Cholesky inside).
+    Returns ``(cov, mcmc, n_warmup_steps, split_time, t_start, t_end)``."""
+    cov = None
+    common = dict(potential_fn=pot, target_accept_prob=config.target_accept, max_tree_depth=config.max_tree_depth,
+                  forward_mode_differentiation=forward)
+    if config.mass_matrix == "laplace":
+        cov = np.linalg.inv(H)
+        cov = 0.5 * (cov + cov.T)
+        kernel = NUTS(dense_mass=True, inverse_mass_matrix=jnp.asarray(cov), adapt_mass_matrix=False, **common)
+    else:
+        kernel = NUTS(dense_mass=config.mass_matrix == "dense", **common)
+    # NUTS samples the compiled potential; postprocess_fn maps its draws to the model's sites
+    mcmc = MCMC(kernel, num_warmup=config.warmup, num_samples=config.samples, num_chains=config.chains,
+                chain_method="sequential", progress_bar=config.progress, postprocess_fn=constrain)
+    key = jax.random.PRNGKey(config.seed)
+    n = config.chains
+    start = z_map if n == 1 else jax.tree.map(lambda v: jnp.broadcast_to(v, (n,) + jnp.shape(v)), z_map)
+    t1 = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="There are not enough devices")
+        n_warm, split = _run_chains(mcmc, key, start, config)
+    return cov, mcmc, n_warm, split, t1, time.perf_counter()
+
+
+def check_counts(spec, counts, model, what="the image"):
+    """The raw counts of one frame, checked against its spec and model (memory included);
+    rounded to integers for the Poisson likelihood."""
     counts = np.asarray(counts, float)
     if counts.shape != spec.grid.shape:
-        raise InputError(f"counts shape {counts.shape} does not match the grid {spec.grid.shape}")
+        raise InputError(f"counts shape {counts.shape} of {what} does not match the grid {spec.grid.shape}")
     require_memory(sampler_bytes(spec, model), f"the {model} model with {spec.basis.size} shapelets on "
                                               f"{spec.grid.npix} pixels", "lower n_max or fit a smaller field")
     good = np.ones(counts.shape, bool) if spec.mask is None else ~np.asarray(spec.mask, bool)
     if not np.all(np.isfinite(counts[good])):
-        raise InputError("the image has non-finite unmasked pixels: mask them")
+        raise InputError(f"{what} has non-finite unmasked pixels: mask them")
     if model == "full" and spec.likelihood == "poisson":
         if np.any(counts[good] < 0) or np.max(np.abs(counts[good] - np.round(counts[good]))) > 1e-6:
             raise InputError(
                 "the Poisson likelihood needs raw photon counts (image + sky >= 0, integer): give the sky that was "
                 "subtracted (--sky / SKYPIX), or use --likelihood gaussian / --model collapsed for calibrated images")
         counts = np.where(good, np.round(counts), 0.0)
+    return counts
+
+
+def sample_posterior(spec, counts, *, model="full", config=SamplerConfig(), variance=None):
+    """Run NUTS.  ``counts``: raw counts (image + sky), ``(ny, nx)``."""
+    if model not in MODELS:
+        raise InputError(f"model must be one of {MODELS}, got {model!r}")
+    counts = check_counts(spec, counts, model)
     wall = {}
     t0 = time.perf_counter()
     init, fit = initial_values(spec, counts, variance, model)
@@ -288,29 +328,7 @@ def sample_posterior(spec, counts, *, model="full", config=SamplerConfig(), vari
         if spec.grid.distance_to_nearest_centre(float(map_values["lens_x"]), float(map_values["lens_y"])) < 1e-3:
             notes.append("the MAP lens position is within 1e-3 pixel of a pixel centre")
     wall["map_s"] = time.perf_counter() - t0
-    cov = None
-    # few non-linear parameters and a Cholesky inside: forward mode is ~1.5x cheaper
-    fwd = model == "collapsed"
-    common = dict(potential_fn=pot, target_accept_prob=config.target_accept, max_tree_depth=config.max_tree_depth,
-                  forward_mode_differentiation=fwd)
-    if config.mass_matrix == "laplace":
-        cov = np.linalg.inv(H)
-        cov = 0.5 * (cov + cov.T)
-        kernel = NUTS(dense_mass=True, inverse_mass_matrix=jnp.asarray(cov), adapt_mass_matrix=False, **common)
-    else:
-        kernel = NUTS(dense_mass=config.mass_matrix == "dense", **common)
-    chain_method = "sequential"
-    # NUTS samples the compiled potential; postprocess_fn maps its draws to the model's sites
-    mcmc = MCMC(kernel, num_warmup=config.warmup, num_samples=config.samples, num_chains=config.chains,
-                chain_method=chain_method, progress_bar=config.progress, postprocess_fn=constrain)
-    key = jax.random.PRNGKey(config.seed)
-    n = config.chains
-    start = z_map if n == 1 else jax.tree.map(lambda v: jnp.broadcast_to(v, (n,) + jnp.shape(v)), z_map)
-    t1 = time.perf_counter()
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message="There are not enough devices")
-        n_warm, split = _run_chains(mcmc, key, start, config)
-    t3 = time.perf_counter()
+    cov, mcmc, n_warm, split, t1, t3 = run_nuts(pot, constrain, z_map, H, config, forward=model == "collapsed")
     # compilation included; one loop runs both phases, so they are timed together
     wall.update({"warmup_s": split - t1, "sampling_s": t3 - split} if split else {"chains_s": t3 - t1})
     if lk is not None and lk.theta_max < strength_range(spec):

@@ -35,7 +35,8 @@ from .image import lensed_image
 from .priors import DistancePrior, LensPrior, SkyPrior, StrengthPrior, mass_from_theta_e_jax, theta_e_from_mass_jax
 from .shapelets import ShapeletBasis
 
-__all__ = ["LensModelSpec", "lens_model", "sample_lens_parameters", "default_coef_sigma", "RATE_FLOOR"]
+__all__ = ["LensModelSpec", "lens_model", "sample_lens_parameters", "sample_strength", "frame_image", "observe",
+           "default_coef_sigma", "RATE_FLOOR"]
 
 RATE_FLOOR = 1e-6  # counts per pixel
 LIKELIHOODS = ("poisson", "gaussian")
@@ -75,6 +76,8 @@ class LensModelSpec:
     instrument: object = None
     lens_light: str = None
     lens_flux_sigma: float = None
+    # one frame of several (nsmass.model.frames): the lens may lie off this frame
+    lens_off_frame: bool = False
 
     def __post_init__(self):
         if not isinstance(self.basis, ShapeletBasis):
@@ -82,7 +85,7 @@ class LensModelSpec:
         s = np.asarray(self.coef_sigma, float)
         if s.shape not in ((), (self.basis.size,)) or not np.all(np.isfinite(s) & (s > 0)):
             raise InputError(f"coefficient prior sigma must be finite and > 0 (scalar or {self.basis.size} values)")
-        self.lens.validate(self.grid)
+        self.lens.validate(self.grid, inside=not self.lens_off_frame)
         if self.strength.param == "mass" and self.distance is None:
             raise InputError("the mass parametrisation needs a distance prior (theta_E is derived from M and D_L)")
         if self.source_distance_pc is not None:
@@ -167,22 +170,28 @@ class LensModelSpec:
         }
 
 
-def sample_lens_parameters(spec):
-    """The non-linear sites (shared by the full and the collapsed model).
-
-    Returns ``theta_e`` [arcsec], ``zx``, ``zy`` [arcsec] and ``sky`` [counts/pixel];
-    records ``mass``/``distance`` (with a distance prior) and ``lens_x``/``lens_y``.
-    """
+def sample_strength(spec):
+    """``theta_e`` [arcsec] from the strength (and distance) prior; records ``mass`` and
+    ``distance`` with a distance prior."""
     d_s = spec.source_distance_pc
     if spec.strength.param == "theta_e":
         theta_e = numpyro.sample("theta_e", spec.strength.distribution())
         if spec.distance is not None:
             d_l = spec.distance.sample()
             numpyro.deterministic("mass", mass_from_theta_e_jax(theta_e, d_l, d_s))
-    else:
-        mass = numpyro.sample("mass", spec.strength.distribution())
-        d_l = spec.distance.sample()
-        theta_e = numpyro.deterministic("theta_e", theta_e_from_mass_jax(mass, d_l, d_s))
+        return theta_e
+    mass = numpyro.sample("mass", spec.strength.distribution())
+    d_l = spec.distance.sample()
+    return numpyro.deterministic("theta_e", theta_e_from_mass_jax(mass, d_l, d_s))
+
+
+def sample_lens_parameters(spec):
+    """The non-linear sites (shared by the full and the collapsed model).
+
+    Returns ``theta_e`` [arcsec], ``zx``, ``zy`` [arcsec] and ``sky`` [counts/pixel];
+    records ``mass``/``distance`` (with a distance prior) and ``lens_x``/``lens_y``.
+    """
+    theta_e = sample_strength(spec)
     lens_x, lens_y = spec.lens.sample()
     sky = spec.sky.sample() if not spec.sky_known else float(spec.sky)
     ps = spec.grid.pixscale
@@ -193,12 +202,10 @@ def _good(spec):
     return None if spec.mask is None else jnp.asarray(~np.asarray(spec.mask, bool))
 
 
-def lens_model(spec, data=None):
-    """NumPyro model; ``data``: raw counts (image + sky) ``(ny, nx)`` or None to simulate."""
+def frame_image(spec, coef, zx, zy, theta_e, flux=None):
+    """The model image of one frame [counts/pixel]: the lensed shapelets through the frame's
+    instrument (pixel centres without one), plus ``flux`` x the PSF at the lens."""
     basis, grid = spec.basis, spec.grid
-    sigma = jnp.broadcast_to(jnp.asarray(spec.coef_sigma, float), (basis.size,))
-    coef = numpyro.sample("coef", dist.Normal(0.0, sigma).to_event(1))
-    theta_e, zx, zy, sky = sample_lens_parameters(spec)
     inst = spec.instrument
     if inst is None:
         x, y = (jnp.asarray(v) for v in grid.coordinates())
@@ -206,13 +213,16 @@ def lens_model(spec, data=None):
     else:  # sky on the instrument's padded sub-pixels -> PSF -> pixel response
         x, y = (jnp.asarray(v) for v in inst.sub_coordinates())
         mu = inst.apply(lensed_image(x, y, basis, coef, zx, zy, theta_e))
-    if spec.lens_light is not None:
+    if flux is not None:
         from .instrument import Instrument
 
-        flux = numpyro.sample("lens_flux", dist.Normal(0.0, float(spec.lens_flux_sigma)))
         mu = mu + flux * (inst or Instrument(grid)).point_source(zx, zy)
-    if spec.keep_image:
-        numpyro.deterministic("model_image", mu)
+    return mu
+
+
+def observe(spec, mu, sky, data, name="counts"):
+    """The counts site of one frame: Poisson(mu + sky) (or Normal with the variance map),
+    masked pixels excluded."""
     if spec.likelihood == "poisson":
         obs_dist = dist.Poisson(jnp.maximum(mu + sky, RATE_FLOOR))
     else:
@@ -222,4 +232,18 @@ def lens_model(spec, data=None):
         obs_dist = obs_dist.mask(good)
         if data is not None:
             data = jnp.where(good, jnp.asarray(data, float), 0.0)
-    return numpyro.sample("counts", obs_dist.to_event(2), obs=None if data is None else jnp.asarray(data, float))
+    return numpyro.sample(name, obs_dist.to_event(2), obs=None if data is None else jnp.asarray(data, float))
+
+
+def lens_model(spec, data=None):
+    """NumPyro model; ``data``: raw counts (image + sky) ``(ny, nx)`` or None to simulate."""
+    sigma = jnp.broadcast_to(jnp.asarray(spec.coef_sigma, float), (spec.basis.size,))
+    coef = numpyro.sample("coef", dist.Normal(0.0, sigma).to_event(1))
+    theta_e, zx, zy, sky = sample_lens_parameters(spec)
+    flux = None
+    if spec.lens_light is not None:
+        flux = numpyro.sample("lens_flux", dist.Normal(0.0, float(spec.lens_flux_sigma)))
+    mu = frame_image(spec, coef, zx, zy, theta_e, flux)
+    if spec.keep_image:
+        numpyro.deterministic("model_image", mu)
+    return observe(spec, mu, sky, data)

@@ -143,9 +143,13 @@ class LensPrior:
     def fixed(self):
         return self.sigma_pix == 0
 
-    def validate(self, grid):
-        """Centre inside the field (else :class:`InputError`); a fixed lens must not sit
-        on a pixel centre, where the point-mass deflection is singular."""
+    def validate(self, grid, inside=True):
+        """Centre inside the field (else :class:`InputError`; ``inside=False``: one frame of
+        several, in which the lens may lie off the field); a fixed lens must not sit on a
+        pixel centre, where the point-mass deflection is singular."""
+        if not inside and not grid.contains(self.x, self.y):
+            validate_lens(grid, (self.x, self.y), inside=False)
+            return self
         if self.fixed:
             validate_lens(grid, (self.x, self.y))
         elif not grid.contains(self.x, self.y):
