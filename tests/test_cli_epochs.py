@@ -198,3 +198,29 @@ def test_reproduce_epochs_quick_realisations_are_the_documented_draws(tmp_path, 
                  "unlensed", "--seed", "3", "--out", str(out), "--no-progress"]) == 0
     assert main(["reproduce", "epochs", "--quick", "--configs", "mu200", "--out", str(out)]) == 2
     assert "unknown --configs mu200" in capsys.readouterr().err
+
+
+def test_sample_two_epochs_from_the_command_line(epochs, tmp_path, capsys):
+    """`sample A B` (collapsed, lens fixed in each frame): theta_E's posterior is the joint
+    scan's curve (mean within 0.5 sd of its best fit, sd within 20 % of its curvature error);
+    the NetCDF carries both frames' geometry and the lens positions with a frame dimension."""
+    import arviz as az
+
+    a, b, _, lens2 = epochs
+    lens = ["--lens-pix", "2.5", "-2.5", "--lens-pix", repr(lens2[0]), repr(lens2[1])]
+    post = tmp_path / "post.nc"
+    assert main(["sample", str(a), str(b)] + lens + ["--distance-pc", "200", "--distance-err-pc", "20",
+                 "--model", "collapsed", "--nmax", "5", "--beta", "0.015", "--warmup", "100", "--samples", "200",
+                 "--chains", "2", "--no-progress", "--out", str(post)]) == 0
+    out = capsys.readouterr().out
+    assert "lens_x[2]" in out and "2 frames" in out
+    scan, _ = _scan(capsys, ["scan", str(a), str(b)] + lens + FIT)
+    idata = az.from_netcdf(post)
+    p = idata.posterior
+    assert p["lens_x"].dims == ("chain", "draw", "frame")
+    geo = json.loads(p.attrs["nsmass_frames_geometry"])
+    assert [g["epoch_utc"][:10] for g in geo] == ["2026-01-10", "2026-09-10"]
+    assert p.attrs["nsmass_distance_prior"] == "gaussian 200 +- 20 pc (command line)"
+    t = p["theta_e"].values.ravel()
+    assert abs(t.mean() - scan["best"]["theta_e"]) < 0.5 * t.std()
+    assert t.std() == pytest.approx(scan["best"]["sigma_laplace"], rel=0.2)

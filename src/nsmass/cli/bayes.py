@@ -46,12 +46,15 @@ def _distance_prior_from_flags(a):
     return DistancePrior.gaussian(a.distance_pc, a.distance_err_pc)
 
 
-def _spec_from_args(a, data, lens_at, lens_err_mas=None, distance=None):
+def _spec_from_args(a, data, lens_at, lens_err_mas=None, distance=None, shapelets=None, coef_sigma=None,
+                    off_frame=False):
+    """One frame's LensModelSpec from the flags (``shapelets``/``coef_sigma``: the shared
+    ones of several frames; ``off_frame``: the lens lies off this frame)."""
     from ..model.bayes import LensModelSpec, default_coef_sigma
     from ..model.priors import LensPrior, SkyPrior, StrengthPrior
 
     grid = data.grid
-    shapelets = basis(a, grid)
+    shapelets = basis(a, grid) if shapelets is None else shapelets
     if a.sky is not None:
         sky = float(a.sky)
     elif data.sky is not None:
@@ -77,13 +80,15 @@ def _spec_from_args(a, data, lens_at, lens_err_mas=None, distance=None):
         strength = StrengthPrior("theta_e", 0.0, a.theta_e_max)
     else:
         strength = StrengthPrior.mass(*a.mass_range)
-    coef_sigma = a.coef_sigma if a.coef_sigma is not None else default_coef_sigma(data.clean_image, grid.pixscale)
-    lens_light = None if a.lens_light == "none" else a.lens_light
+    if coef_sigma is None:
+        coef_sigma = a.coef_sigma if a.coef_sigma is not None else default_coef_sigma(data.clean_image, grid.pixscale)
+    lens_light = None if a.lens_light == "none" or off_frame else a.lens_light
     # the lens's flux: a weakly informative Normal(0, total counts of the image) [photons]
     flux_sigma = float(np.sum(np.abs(data.clean_image))) if lens_light else None
     return LensModelSpec.from_exposure(data, shapelets, coef_sigma, lens, strength, distance, sky=sky,
                                        source_distance_pc=a.source_distance_pc, likelihood=a.likelihood,
-                                       lens_light=lens_light, lens_flux_sigma=flux_sigma)
+                                       lens_light=lens_light, lens_flux_sigma=flux_sigma).replace(
+        lens_off_frame=off_frame)
 
 
 def _lens_err(a, geo):
@@ -99,7 +104,7 @@ def _lens_err(a, geo):
 def _frame_attrs(a, data, lens_radec):
     """NetCDF attributes of the frame: its file, and where known the lens prior's sky
     position [deg, ICRS] and the observation epoch [UTC]."""
-    attrs = {"nsmass_image": str(a.image)}
+    attrs = {"nsmass_image": str(a.image[0])}
     if lens_radec is not None:
         attrs["nsmass_lens_radec_deg"] = f"{lens_radec[0]:.10f} {lens_radec[1]:.10f}"
     if data.epoch is not None:
@@ -115,9 +120,11 @@ def cmd_sample(a):
 
     check_output_file(a.out)
     check_output_dir(a.plots, "--plots")
-    data = read_fits(a.image)
+    if len(a.image) > 1:
+        return _sample_frames(a)
+    data = read_fits(a.image[0])
     data = data.with_psf(psf_from_args(a, data.pixscale, data.psf))  # --psf / presets, else the file's
-    lens_at, lens_radec, geo, lens = lens_offset(a, data, a.image)
+    lens_at, lens_radec, geo, lens = lens_offset(a, data, a.image[0])
     distance, distance_from = _distance_prior(a, lens)
     print(f"distance prior: {distance_from}", file=sys.stderr)
     spec = _spec_from_args(a, data, lens_at, _lens_err(a, geo), distance)
@@ -146,6 +153,59 @@ def cmd_sample(a):
 
         paths = posterior_figures(idata, a.plots)
         print("plots: " + ", ".join(paths.values()))
+
+
+def _sample_frames(a):
+    """``sample A.fits B.fits ...``: one theta_E and galaxy, a lens position per frame."""
+    from ..inference.diagnostics import format_table, summarize
+    from ..inference.frames_nuts import frames_inference_data, sample_frames
+    from ..inference.nuts import SamplerConfig
+    from ..inference.posterior import save_netcdf
+    from ..io import read_fits
+    from ..model.bayes import default_coef_sigma
+    from .fitting import _frame_psfs
+    from .options import lens_geometry
+
+    if a.sample_sky:
+        raise InputError("--sample-sky is not supported with several frames: each frame's sky must be known")
+    names = [str(p) for p in a.image]
+    frames = _frame_psfs(a, [read_fits(p) for p in a.image], names)
+    extra = a.lens_err_mas if a.lens_err_mas is not None else (
+        1e3 * a.lens_err_arcsec if a.lens_err_arcsec is not None else 0.0)
+    geo, lens = lens_geometry(a, frames, names, extra_err_mas=0.0)
+    distance, distance_from = _distance_prior(a, lens)
+    print(f"distance prior: {distance_from}", file=sys.stderr)
+    b0 = basis(a, frames[0].grid)
+    sigma = a.coef_sigma if a.coef_sigma is not None else default_coef_sigma(frames[0].clean_image,
+                                                                            frames[0].pixscale)
+    from dataclasses import replace
+
+    specs = []
+    for f, g in zip(frames, geo):
+        b = replace(b0, cx=b0.cx + g.source_offset[0], cy=b0.cy + g.source_offset[1])
+        err = None if g.lens_err_mas is None else tuple(float(np.hypot(e, extra)) for e in g.lens_err_mas)
+        specs.append(_spec_from_args(a, f, g.lens_pix, err, distance, shapelets=b, coef_sigma=sigma,
+                                     off_frame=not g.on_frame))
+    counts = [f.raw_counts(float(s.sky)) for f, s in zip(frames, specs)]
+    cfg = SamplerConfig(chains=a.chains, warmup=a.warmup, samples=a.samples, seed=a.seed,
+                        target_accept=a.target_accept, max_tree_depth=a.max_tree_depth, mass_matrix=a.mass_matrix,
+                        progress=not a.no_progress)
+    print(f"nsmass sample: {a.model} model over {len(frames)} frames, {b0.size} {b0.kind} shapelets "
+          f"(beta={b0.beta:g}\", n_max={b0.n_max}), {cfg.chains} chains x ({cfg.warmup} warmup + {cfg.samples} draws)",
+          file=sys.stderr)
+    res = sample_frames(specs, counts, model=a.model, config=cfg,
+                        variances=[f.variance for f in frames] if a.model == "collapsed" else None)
+    attrs = {"nsmass_images": json.dumps(names), "nsmass_distance_prior": distance_from,
+             "nsmass_frames_geometry": json.dumps([g.to_dict() for g in geo])}
+    if hasattr(lens, "to_attrs"):
+        attrs["nsmass_lens_ephemeris"] = json.dumps(lens.to_attrs())
+    idata = frames_inference_data(res, extra_attrs=attrs)
+    save_netcdf(idata, a.out)
+    rows, warns = summarize(idata)
+    print(format_table(rows))
+    for w in warns:
+        print(f"WARNING: {w}")
+    print(f"posterior: {a.out} ({len(frames)} frames; no posterior predictive for several frames yet)")
 
 
 def cmd_summarize(a):
@@ -220,7 +280,9 @@ def cmd_compare(a):
 def add_parsers(sub, fmt):
     s = sub.add_parser("sample", help="NUTS posterior of theta_E, mass, distance and lens position (NetCDF)",
                        formatter_class=fmt)
-    s.add_argument("image", help="FITS with IMAGE, VARIANCE (optional MASK) and PIXSCALE")
+    s.add_argument("image", nargs="+",
+                   help="FITS with IMAGE, VARIANCE (optional MASK) and PIXSCALE; several frames of one galaxy are "
+                        "sampled together (shared coefficients and theta_E, one lens position per frame)")
     add_lens_position_args(s, "lens prior centre, offset from the central pixel [pixels]", parallax=False)
     s.add_argument("--lens-err-pix", type=nonneg_float, default=0.0,
                    help="astrometric 1-sigma of the lens position [pixels]; 0 = fixed (default: %(default)s)")

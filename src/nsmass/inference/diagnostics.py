@@ -57,12 +57,27 @@ def fixed_by_model(idata):
     if not raw:
         return set()
     spec = json.loads(raw)
+    frames = spec if isinstance(spec, list) else [spec]  # several frames: one spec each
     fixed = set()
-    if float(spec.get("lens", {}).get("sigma_pix", 1.0)) == 0.0:
+    if all(float(f.get("lens", {}).get("sigma_pix", 1.0)) == 0.0 for f in frames):
         fixed |= {"lens_x", "lens_y"}
-    if not isinstance(spec.get("sky"), dict):
+    if not any(isinstance(f.get("sky"), dict) for f in frames):
         fixed.add("sky")
     return fixed
+
+
+def _variables(post, names):
+    """``(label, name, values (chain, draw), dataset)`` per summarised scalar: a variable with
+    one more dimension (e.g. ``lens_x`` over frames) gives one row per entry, ``lens_x[1]``..."""
+    for name in names:
+        da = post[name]
+        if da.ndim == 2:
+            yield name, name, np.asarray(da.values, float), post[[name]]
+        elif da.ndim == 3 and da.shape[2] <= 16:
+            dim = da.dims[2]
+            for i in range(da.shape[2]):
+                sub = post[[name]].isel({dim: i})
+                yield f"{name}[{i + 1}]", name, np.asarray(sub[name].values, float), sub
 
 
 def summarize(idata, var_names=None):
@@ -72,26 +87,22 @@ def summarize(idata, var_names=None):
     n_chains = post.sizes["chain"]
     declared = fixed_by_model(idata)
     rows, warn = {}, []
-    for name in names:
-        x = np.asarray(post[name].values, float)
-        if x.ndim != 2:
-            continue
-        if name in declared or np.ptp(x) == 0:
+    for name, base, x, ds in _variables(post, names):
+        if base in declared or np.ptp(x) == 0:
             rows[name] = {c: float("nan") for c in COLUMNS} | {"mean": float(x.flat[0]), "sd": float(np.std(x)),
-                                                             "fixed": name in declared}
-            if name not in declared:
+                                                             "fixed": base in declared}
+            if base not in declared:
                 warn.append(f"{name} is sampled but never changed in {x.size} draws: the chains are stuck "
                             "(raise --warmup, check the step size and the priors); nothing here is a posterior")
             continue
-        ds = post[[name]]
         row = {"mean": float(x.mean()), "sd": float(x.std(ddof=1))}
         row["hdi_2.5%"], row["hdi_97.5%"] = _interval(x, 0.95)
         row["hdi_16%"], row["hdi_84%"] = _interval(x, 0.68)
-        row["mcse_mean"] = float(az.mcse(ds, method="mean")[name])
+        row["mcse_mean"] = float(az.mcse(ds, method="mean")[base])
         row["mcse_sd"] = _mcse_sd(x)
-        row["ess_bulk"] = float(az.ess(ds, method="bulk")[name])
-        row["ess_tail"] = float(az.ess(ds, method="tail")[name])
-        row["r_hat"] = float(az.rhat(ds)[name]) if n_chains > 1 else float("nan")
+        row["ess_bulk"] = float(az.ess(ds, method="bulk")[base])
+        row["ess_tail"] = float(az.ess(ds, method="tail")[base])
+        row["r_hat"] = float(az.rhat(ds)[base]) if n_chains > 1 else float("nan")
         row["fixed"] = False
         rows[name] = row
     warn.extend(convergence_warnings(idata, rows))

@@ -10,7 +10,6 @@ a ``frame`` dimension), the sampler statistics and each frame's counts.
 
 import time
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import numpyro
