@@ -3,6 +3,7 @@
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 from astropy.table import Table
 
@@ -97,3 +98,45 @@ def test_forecast_carries_the_lens_light(capsys):
     out = json.loads(capsys.readouterr().out)
     assert out["lens_light"] == "point" and out["lens_flux_true"] == 2e4 and out["psf"].startswith("airy")
     assert abs(out["bias_standard_errors"]) < 3, out
+
+
+def test_pairs_feed_forecast(tmp_path, capsys, shared_dir):
+    """A pairs table (the columns nsmass pairs writes) into forecast --pairs: J0437-4715's
+    parallax 6.37 +- 0.09 mas gives D = 157 pc and theta_E = sqrt(4 G M / (c^2 D)) for
+    1.4 Msun (by hand with astropy's constants); a pair passing outside the box and a pulsar
+    without a distance get a reason, not a number."""
+    import astropy.constants as const
+    import astropy.units as u
+
+    db = shared_dir / "data" / "psrcat" / "psrcat-1.59.db"
+    pairs = tmp_path / "pairs.ecsv"
+    Table({"pulsar": ["J0437-4715", "J0437-4715", "J0002+6216"], "galaxy": ["g1", "g2", "g3"],
+           "status": ["promising", "existing", "promising"], "sep_now": [1.0, 2.0, 1.0],
+           "sep_min": [0.012, 2.0, 0.01], "t_closest": [12.0, 0.0, 5.0], "epoch_closest": [2038.0, 2026.0, 2031.0],
+           "mag": [18.0, 18.0, 18.0]}).write(pairs, format="ascii.ecsv")
+    out = tmp_path / "forecast.ecsv"
+    assert main(["forecast", "--pairs", str(pairs), "--psrcat", str(db), "--hours", "2", "--box", "0.084",
+                 "--nmax", "5", "--beta", "0.02", "--realizations", "3", "--json", "--no-progress",
+                 "--out", str(out)]) == 0
+    rows = json.loads(capsys.readouterr().out)["pairs"]
+    d = 1000 / 6.37
+    theta = float(np.sqrt(4 * const.G * 1.4 * const.M_sun / (const.c**2 * d * u.pc)).decompose() * u.rad.to(u.arcsec))
+    r = rows[0]
+    assert r["distance_pc"] == pytest.approx(d, rel=1e-12) and r["distance_rel_err"] == pytest.approx(0.09 / 6.37)
+    assert r["theta_e_expected"] == pytest.approx(theta, rel=1e-6) and r["epoch_closest"] == 2038.0
+    assert np.hypot(*r["lens_pix"]) == pytest.approx(0.012 / 0.004, rel=1e-12)
+    f = r["forecast"]
+    assert f["n"] == 3 and f["theta_e_true"] == r["theta_e_expected"] and f["mag_j"] == 18.0
+    assert f["mass_rel_err"] == pytest.approx(np.hypot(2 * f["theta_rel_err"], 0.09 / 6.37), rel=1e-12)
+    assert rows[1]["forecast"] is None and "outside" in rows[1]["reason"]
+    assert rows[2]["forecast"] is None and "neither a parallax nor a DM distance" in rows[2]["reason"]
+    back = Table.read(out, format="ascii.ecsv")
+    assert list(back["pulsar"]) == ["J0437-4715", "J0437-4715", "J0002+6216"]
+    assert back["mass_rel_err"][0] == pytest.approx(f["mass_rel_err"])
+    # bad tables
+    bad = tmp_path / "bad.ecsv"
+    Table({"pulsar": ["J0437-4715"]}).write(bad, format="ascii.ecsv")
+    assert main(["forecast", "--pairs", str(bad), "--hours", "2"]) == 2
+    assert "lacks the column(s) galaxy" in capsys.readouterr().err
+    assert main(["forecast", "--hours", "2"]) == 2
+    assert "needs --mag-j" in capsys.readouterr().err

@@ -94,8 +94,10 @@ def cmd_swept_area(a):
             print(f"{k:>22}: {v}")
 
 
-def _exptime_args(p):
-    p.add_argument("--mag-j", type=finite_float, required=True, help="galaxy total J magnitude [mag]")
+def _exptime_args(p, mag_required=True):
+    p.add_argument("--mag-j", type=finite_float, required=mag_required, default=None,
+                   help="galaxy total J magnitude [mag]" + ("" if mag_required else
+                                                            " (with --pairs: for rows without a mag column)"))
     p.add_argument("--telescope", default="tmt", help="preset: tmt, elt, gmt, keck, jwst (default: %(default)s)")
     p.add_argument("--diameter", type=positive_float, default=None, help="override the diameter [m] (default: preset's)")
     p.add_argument("--obscuration", type=nonneg_float, default=None,
@@ -109,11 +111,11 @@ def _exptime_args(p):
                    help="sky surface brightness [J mag/arcsec^2] (paper, Mauna Kea: %(default)s)")
 
 
-def _exptime(a):
+def _exptime(a, mag_j=None):
     from ..survey.exptime import box_fraction, get_telescope, sky_ratio
 
     tel = get_telescope(a.telescope, diameter_m=a.diameter, obscuration=a.obscuration, throughput=a.throughput)
-    return tel, box_fraction(a.box), sky_ratio(a.mag_j, a.sky_mag, a.box)
+    return tel, box_fraction(a.box), sky_ratio(a.mag_j if mag_j is None else mag_j, a.sky_mag, a.box)
 
 
 def cmd_exptime(a):
@@ -133,7 +135,8 @@ def cmd_exptime(a):
         print(f"simulate it: nsmass simulate {out['simulate_args']} --theta-e 0.005 --out sim.fits")
 
 
-def cmd_forecast(a):
+def _forecast_one(a, theta_e, lens_pix, mag_j, distance_frac_err, desc="forecast"):
+    """One MC forecast campaign: the JSON-able result and its warnings."""
     from ..inference.montecarlo import CampaignSpec, run_campaign
     from ..model.grid import PixelGrid
     from ..model.shapelets import ShapeletBasis
@@ -141,40 +144,160 @@ def cmd_forecast(a):
     from ..survey.exptime import photons_in_time
     from .fitting import campaign_checks, run_with_interrupt, telescope
 
-    if a.distance_frac_err < 0:
-        raise InputError(f"--distance-frac-err must be >= 0, got {a.distance_frac_err}")
-    tel, f, ratio = _exptime(a)
+    tel, f, ratio = _exptime(a, mag_j)
     npix = int(round(a.box / a.pixscale))
     npix += 1 - npix % 2
-    photons = photons_in_time(a.mag_j, a.hours * 3600, tel, box_arcsec=a.box)
-    cfg = SimulationConfig(theta_e=a.theta_e, lens_pix=tuple(a.lens_pix), grid=PixelGrid(npix, npix, a.pixscale),
+    photons = photons_in_time(mag_j, a.hours * 3600, tel, box_arcsec=a.box)
+    cfg = SimulationConfig(theta_e=theta_e, lens_pix=tuple(lens_pix), grid=PixelGrid(npix, npix, a.pixscale),
                            photons=photons, sky_ratio=ratio, lens_flux=a.lens_flux)
     cfg, fit_psf, sim_psf = telescope(a, cfg)
     lens_light = None if a.lens_light == "none" else a.lens_light
-    lo, hi = 0.5 * a.theta_e, 1.5 * a.theta_e
+    lo, hi = 0.5 * theta_e, 1.5 * theta_e
     method = "fast"
     spec = CampaignSpec(sim=cfg, basis=ShapeletBasis(a.beta, a.nmax), bracket=(lo, hi), variance="data",
                         seed=a.seed, method=method, psf=fit_psf, sim_psf=sim_psf, lens_light=lens_light)
-    res = run_with_interrupt(lambda: run_campaign(spec, a.realizations, progress=not a.no_progress, desc="forecast"),
+    res = run_with_interrupt(lambda: run_campaign(spec, a.realizations, progress=not a.no_progress, desc=desc),
                              a.realizations, None)
     s = res.summary()
-    checks, warns = campaign_checks(res, a.theta_e, lo, hi)
-    theta_rel = 0.5 * (s["err_minus"] + s["err_plus"]) / a.theta_e
-    mass_rel = float(np.hypot(2 * theta_rel, a.distance_frac_err))  # M ∝ theta_E^2 D_L
-    for w in warns:
-        warn("forecast", w)
-    out = {**s, "photons": photons, "sky_ratio": ratio, "hours": a.hours, "telescope": tel.name,
-           "theta_e_true": a.theta_e, "frac_error": theta_rel, "theta_rel_err": theta_rel,
-           "distance_rel_err": a.distance_frac_err, "mass_rel_err": mass_rel, **checks, "method": method,
+    checks, warns = campaign_checks(res, theta_e, lo, hi)
+    theta_rel = 0.5 * (s["err_minus"] + s["err_plus"]) / theta_e
+    mass_rel = float(np.hypot(2 * theta_rel, distance_frac_err))  # M ∝ theta_E^2 D_L
+    out = {**s, "photons": photons, "sky_ratio": ratio, "hours": a.hours, "telescope": tel.name, "mag_j": mag_j,
+           "theta_e_true": theta_e, "frac_error": theta_rel, "theta_rel_err": theta_rel,
+           "distance_rel_err": distance_frac_err, "mass_rel_err": mass_rel, **checks, "method": method,
            "psf": None if fit_psf is None else fit_psf.name, "lens_light": a.lens_light,
            "lens_flux_true": a.lens_flux, "warnings": warns}
+    return out, warns
+
+
+def cmd_forecast(a):
+    if a.distance_frac_err < 0:
+        raise InputError(f"--distance-frac-err must be >= 0, got {a.distance_frac_err}")
+    if a.pairs is not None:
+        return _forecast_pairs(a)
+    if a.mag_j is None:
+        raise InputError("forecast needs --mag-j (the galaxy's J magnitude), or --pairs TABLE")
+    out, warns = _forecast_one(a, a.theta_e, a.lens_pix, a.mag_j, a.distance_frac_err)
+    for w in warns:
+        warn("forecast", w)
     if a.json:
         print_json(out)
     else:
-        print(f"{a.hours} h on {tel.name} at J = {a.mag_j}: {photons:.3g} galaxy photons in the box, sky {ratio:.2f}x; "
-              f"theta_E = {s['median']:.5f} -{s['err_minus']:.5f} +{s['err_plus']:.5f} arcsec "
-              f"({100 * theta_rel:.1f} %); mass {100 * mass_rel:.1f} % with a {100 * a.distance_frac_err:.0f} % "
-              f"distance; {s['n']} realisations" + ("  [UNRELIABLE: see the warnings]" if warns else ""))
+        tel_name, photons, ratio = out["telescope"], out["photons"], out["sky_ratio"]
+        print(f"{a.hours} h on {tel_name} at J = {a.mag_j}: {photons:.3g} galaxy photons in the box, sky {ratio:.2f}x; "
+              f"theta_E = {out['median']:.5f} -{out['err_minus']:.5f} +{out['err_plus']:.5f} arcsec "
+              f"({100 * out['theta_rel_err']:.1f} %); mass {100 * out['mass_rel_err']:.1f} % with a "
+              f"{100 * a.distance_frac_err:.0f} % distance; {out['n']} realisations"
+              + ("  [UNRELIABLE: see the warnings]" if warns else ""))
+
+
+PAIR_COLUMNS = ("pulsar", "galaxy", "status", "sep_min", "epoch_closest")
+
+
+def _read_pairs(path):
+    from astropy.table import Table
+
+    try:
+        t = Table.read(path, format="ascii.ecsv")
+    except FileNotFoundError:
+        raise InputError(f"no such pairs table: {path}") from None
+    except Exception as exc:  # astropy raises many kinds on a malformed table
+        raise InputError(f"{path} is not an ECSV pairs table written by nsmass pairs: {exc}") from None
+    missing = [c for c in PAIR_COLUMNS if c not in t.colnames]
+    if missing:
+        raise InputError(f"{path} lacks the column(s) {', '.join(missing)} of an nsmass pairs table")
+    if len(t) == 0:
+        raise InputError(f"{path} has no pairs")
+    return t
+
+
+def _pair_geometry(b_arcsec, pixscale, npix):
+    """Lens offset [pixels] at an impact parameter ``b`` [arcsec]: |z| = b, half a pixel off
+    the row of pixel centres (never on one); None when it falls outside the box."""
+    r = b_arcsec / pixscale
+    if r > npix // 2 - 1:
+        return None
+    y = 0.5
+    x = float(np.sqrt(max(r * r - y * y, 0.0)))
+    return (x, y)
+
+
+def _forecast_pairs(a):
+    """For every pair of a ``pairs`` table: closest approach, the expected theta_E from the
+    pulsar's distance (psrcat parallax or DM) and --mass, and the forecast mass precision."""
+    from astropy.table import Table
+
+    from ..ephemeris import from_psrcat
+    from ..io import atomic_write_text
+    from ..units import theta_e_from_mass
+
+    t = _read_pairs(a.pairs)
+    check_output_file(a.out, "--out")
+    npix = int(round(a.box / a.pixscale))
+    npix += 1 - npix % 2
+    rows = []
+    for r in t:
+        name, gal = str(r["pulsar"]), str(r["galaxy"])
+        b = float(r["sep_min"])
+        row = {"pulsar": name, "galaxy": gal, "status": str(r["status"]), "sep_min_arcsec": b,
+               "epoch_closest": float(r["epoch_closest"]), "distance_pc": None, "distance_source": None,
+               "distance_rel_err": None, "theta_e_expected": None, "lens_pix": None, "forecast": None, "reason": None}
+        rows.append(row)
+        try:
+            eph = from_psrcat(name, a.psrcat)
+        except InputError as exc:
+            row["reason"] = str(exc)
+            continue
+        got = eph.distance_prior()
+        if got is None:
+            row["reason"] = f"{name} has neither a parallax nor a DM distance in the catalogue"
+            continue
+        dp, why = got
+        if dp.kind == "parallax":
+            d, frac = 1000.0 / dp.value, dp.error / dp.value
+        else:
+            d, frac = dp.value, dp.error
+        theta = float(theta_e_from_mass(a.mass, d))
+        row.update(distance_pc=d, distance_source=why, distance_rel_err=frac, theta_e_expected=theta)
+        z = _pair_geometry(b, a.pixscale, npix)
+        mag = float(r["mag"]) if "mag" in t.colnames and np.isfinite(float(r["mag"])) else a.mag_j
+        if z is None:
+            row["reason"] = (f"the closest approach ({b:.3g}\") lies outside the {a.box:g}\" analysis box: the lensing "
+                             "signal there is not what this forecast models")
+            continue
+        if mag is None:
+            row["reason"] = "no galaxy magnitude (a mag column in the table, or --mag-j)"
+            continue
+        row["lens_pix"] = list(z)
+        print(f"{name} x {gal}: closest approach {b:.3g}\" at {row['epoch_closest']:.1f}, D = {d:.0f} pc "
+              f"({why}), theta_E = {1e3 * theta:.2f} mas for {a.mass:g} Msun", file=sys.stderr)
+        out, warns = _forecast_one(a, theta, z, mag, frac, desc=f"{name}")
+        row["forecast"] = out
+        for w in warns:
+            warn("forecast", f"{name} x {gal}: {w}")
+    if a.out:
+        tab = Table(rows=[{k: (v if v is not None else np.nan) for k, v in
+                           {"pulsar": r["pulsar"], "galaxy": r["galaxy"], "status": r["status"],
+                            "epoch_closest": r["epoch_closest"], "sep_min": r["sep_min_arcsec"],
+                            "distance_pc": r["distance_pc"], "theta_e_expected": r["theta_e_expected"],
+                            "theta_rel_err": r["forecast"]["theta_rel_err"] if r["forecast"] else None,
+                            "mass_rel_err": r["forecast"]["mass_rel_err"] if r["forecast"] else None}.items()}
+                          for r in rows])
+        buf = io.StringIO()
+        tab.write(buf, format="ascii.ecsv")
+        atomic_write_text(a.out, buf.getvalue())
+    if a.json:
+        print_json({"pairs": rows, "mass": a.mass, "hours": a.hours})
+        return
+    head = ("pulsar", "galaxy", "closest", 'b["]', "D[pc]", "theta_E[mas]", "sigma_M/M")
+    print(f"{head[0]:>12} {head[1]:>10} {head[2]:>8} {head[3]:>7} {head[4]:>7} {head[5]:>12} {head[6]:>9}")
+    for r in rows:
+        f = r["forecast"]
+        print(f"{r['pulsar']:>12} {r['galaxy']:>10} {r['epoch_closest']:8.1f} {r['sep_min_arcsec']:7.3f} "
+              f"{'-' if r['distance_pc'] is None else format(r['distance_pc'], '7.0f'):>7} "
+              f"{'-' if r['theta_e_expected'] is None else format(1e3 * r['theta_e_expected'], '12.2f'):>12} "
+              f"{'-' if f is None else format(f['mass_rel_err'], '9.1%'):>9}"
+              + ("" if r["reason"] is None else f"  ({r['reason']})"))
 
 
 def add_parsers(sub, fmt):
@@ -220,9 +343,16 @@ def add_parsers(sub, fmt):
     s.add_argument("--json", action="store_true", help="JSON on stdout")
     s.set_defaults(func=cmd_exptime)
 
-    s = sub.add_parser("forecast", help="MC theta_E and mass error for a galaxy magnitude and an exposure time",
-                       formatter_class=fmt)
-    _exptime_args(s)
+    s = sub.add_parser("forecast", help="MC theta_E and mass error for a galaxy magnitude and an exposure time, "
+                                        "or for every pair of an nsmass pairs table", formatter_class=fmt)
+    _exptime_args(s, mag_required=False)
+    s.add_argument("--pairs", default=None, metavar="TABLE",
+                   help="an ECSV table from nsmass pairs: for each pair, the closest approach, theta_E expected from "
+                        "the pulsar's catalogue distance (parallax, else DM) and --mass, and the forecast mass "
+                        "precision at that impact parameter (default: one configuration from the flags)")
+    s.add_argument("--psrcat", default=None, help="with --pairs: local psrcat.db (default: psrqpy online)")
+    s.add_argument("--mass", type=positive_float, default=1.4, help="with --pairs: the assumed mass [Msun]")
+    s.add_argument("--out", default=None, help="with --pairs: write the forecast table (ECSV) here (default: none)")
     s.add_argument("--hours", type=positive_float, required=True, help="exposure [h]")
     s.add_argument("--theta-e", type=positive_float, default=0.005, help="true theta_E [arcsec] (default: %(default)s)")
     s.add_argument("--lens-pix", type=finite_float, nargs=2, default=(2.5, -2.5), metavar=("X", "Y"),
