@@ -159,6 +159,14 @@ def test_the_pulsar_from_the_catalogue_places_the_lens(shared_dir, tmp_path, cap
     ex, ey = res["frames"][0]["lens_err_mas"]
     assert 1.0 <= ex < 1.01 and 1.0 <= ey < 1.01
     assert any("0.25 pixels" in w and "nsmass sample" in w for w in res["warnings"])
+    # the same pulsar from a timing solution read by PINT lands on the same pixel
+    par = tmp_path / "j0437.par"
+    par.write_text("PSRJ J0437-4715\nRAJ 04:37:15.8961737 1 0.0000006\nDECJ -47:15:09.110714 1 0.000007\n"
+                   "PMRA 121.4385 1 0.002\nPMDEC -71.4754 1 0.002\nPX 6.37 1 0.09\nPOSEPOCH 54500\n"
+                   "PEPOCH 54500\nF0 173.6879458121843 1\nUNITS TDB\n")
+    by_par, _ = _scan(capsys, ["scan", str(path), "--par", str(par)] + FIT)
+    np.testing.assert_allclose(by_par["frames"][0]["lens_pix"], res["frames"][0]["lens_pix"], atol=1e-6)
+    assert "PINT" in by_par["lens"]["origin"]
     assert main(["scan", str(path), "--pulsar", "J9999+9999", "--psrcat", str(db)] + FIT) == 2
     assert "not in the catalogue" in capsys.readouterr().err
     assert math.isfinite(res["best"]["theta_e"])

@@ -77,3 +77,53 @@ def test_a_moving_lens_needs_its_epochs():
         e.position(None)
     still = LensEphemeris(150.0, 2.0)
     assert still.position(None).ra.deg == 150.0 and still.error_mas(None) == (FRAME_TIE_MAS, FRAME_TIE_MAS)
+
+
+J0437_PAR = """PSRJ           J0437-4715
+RAJ            04:37:15.8961737  1  0.0000006
+DECJ           -47:15:09.110714  1  0.000007
+PMRA           121.4385          1  0.002
+PMDEC          -71.4754          1  0.002
+PX             6.37              1  0.09
+POSEPOCH       54500
+PEPOCH         54500
+F0             173.6879458121843 1
+DM             2.64476
+UNITS          TDB
+"""
+
+
+def test_par_file_read_by_pint_equals_the_catalogue_and_pint_propagates_as_we_do(db, tmp_path):
+    """A .par with psrcat's J0437-4715 numbers: PINT's reading = from_psrcat's, and PINT's own
+    propagation to 2026 (coords_as_ICRS, proper motion only) = nsmass.sky.propagate without
+    the parallax, to 1 uas."""
+    from dataclasses import replace
+
+    from pint.models import get_model
+
+    par = tmp_path / "j0437.par"
+    par.write_text(J0437_PAR)
+    from nsmass.ephemeris import from_par
+
+    e, c = from_par(par), from_psrcat("J0437-4715", db)
+    for k in ("ra_deg", "dec_deg", "pmra", "pmdec", "parallax_mas", "parallax_err_mas", "pmra_err", "dm"):
+        assert getattr(e, k) == pytest.approx(getattr(c, k), rel=1e-12), k
+    assert e.ra_err_mas == pytest.approx(c.ra_err_mas, rel=1e-9) and e.ref_epoch.mjd == 54500.0
+    assert e.distance_prior()[0].value == 6.37 and "PINT" in e.origin
+    t = Time("2026-01-10T00:00:00", scale="utc")
+    ours = replace(e, parallax_mas=None).position(t)
+    pint_c = get_model(str(par)).coords_as_ICRS(epoch=t.tdb.mjd)
+    assert ours.separation(pint_c).to_value("uas") < 1.0
+    # the parallax displacement is on top: up to ~6 mas at 157 pc
+    assert 0.1 < e.position(t).separation(ours).to_value("mas") < 6.4
+
+
+def test_par_file_without_a_position_is_refused(tmp_path):
+    from nsmass.ephemeris import from_par
+
+    bad = tmp_path / "nopos.par"
+    bad.write_text("PSRJ J0000+0000\nF0 1.0 1\nPEPOCH 54500\n")
+    with pytest.raises(InputError, match="has no position"):
+        from_par(bad)
+    with pytest.raises(InputError, match="no such timing solution"):
+        from_par(tmp_path / "missing.par")

@@ -4,7 +4,8 @@ and what its timing says about its distance.
 A :class:`LensEphemeris` holds a position at a reference epoch (a pulsar's ``POSEPOCH``),
 the proper motion, the parallax and their errors, from the command line
 (``--lens-radec`` with ``--pm-mas-yr``), the ATNF catalogue (:func:`from_psrcat`) or a
-timing ``.par`` file.  :meth:`LensEphemeris.position` propagates it to a frame's epoch
+timing ``.par`` file read by PINT (:func:`from_par`; ecliptic solutions converted to ICRS
+by PINT).  :meth:`LensEphemeris.position` propagates it to a frame's epoch
 with astropy (:func:`nsmass.sky.propagate`: rigorous space motion plus the annual
 parallax); :meth:`LensEphemeris.error_mas` is the position's uncertainty there: the
 timing errors of the position and proper motion (``sigma_pos (+) sigma_mu |t - t_0|``)
@@ -27,7 +28,7 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["LensEphemeris", "FRAME_TIE_MAS", "YMW16_SIGMA_LN", "from_psrcat"]
+__all__ = ["LensEphemeris", "FRAME_TIE_MAS", "YMW16_SIGMA_LN", "from_psrcat", "from_par"]
 
 FRAME_TIE_MAS = 1.0
 # YMW16 (Yao, Manchester & Wang 2017): "95% of predicted Galactic pulsar distances will have
@@ -186,3 +187,60 @@ def from_psrcat(name, psrcat=None):
         dist_dm_kpc=get("DIST_DM"), name=str(r["PSRJ"]),
         origin="ATNF psrcat" + (f" ({psrcat})" if psrcat is not None else ", online"))
 
+
+
+def from_par(path):
+    """The :class:`LensEphemeris` of a pulsar timing solution (a ``.par`` file) read with
+    PINT: ``RAJ``/``DECJ`` (or ``ELONG``/``ELAT``, converted to ICRS by PINT), ``PMRA``/
+    ``PMDEC``, ``PX``, ``POSEPOCH`` (else ``PEPOCH``), ``DM`` and their uncertainties."""
+    from pathlib import Path
+
+    from astropy.time import Time
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"no such timing solution (.par file): {path}")
+    try:
+        import pint.logging
+
+        pint.logging.setup(level="ERROR")
+        from pint.models import get_model
+    except ImportError:  # pragma: no cover - the timing extra is in the lock
+        raise InputError("reading a .par file needs PINT (pip install 'nsmass[timing]')") from None
+    try:
+        m = get_model(str(path))
+    except Exception as exc:  # PINT raises many kinds on a malformed file
+        raise InputError(f"{path} could not be read as a timing solution by PINT: {exc}") from None
+    if "AstrometryEcliptic" in m.components:
+        m = m.as_ICRS()
+    if "AstrometryEquatorial" not in m.components or m.RAJ.quantity is None or m.DECJ.quantity is None:
+        raise InputError(f"{path} has no position (RAJ/DECJ or ELONG/ELAT): it cannot place the lens")
+
+    def val(name, unit):
+        p = getattr(m, name, None)
+        return None if p is None or p.quantity is None else float(p.quantity.to_value(unit))
+
+    def err(name, unit):
+        p = getattr(m, name, None)
+        return 0.0 if p is None or p.uncertainty is None else float(p.uncertainty.to_value(unit))
+
+    import astropy.units as u
+
+    dec = m.DECJ.quantity
+    cosd = math.cos(float(dec.to_value(u.rad)))
+    epoch = None
+    for key in ("POSEPOCH", "PEPOCH"):
+        p = getattr(m, key, None)
+        if p is not None and p.quantity is not None:
+            epoch = Time(p.quantity).tdb  # PINT gives epochs as Time
+            break
+    name = getattr(m, "PSR", None)
+    return LensEphemeris(
+        ra_deg=float(m.RAJ.quantity.to_value(u.deg)), dec_deg=float(dec.to_value(u.deg)),
+        pmra=val("PMRA", u.mas / u.yr) or 0.0, pmdec=val("PMDEC", u.mas / u.yr) or 0.0,
+        ref_epoch=epoch,
+        parallax_mas=val("PX", u.mas) or None,
+        ra_err_mas=err("RAJ", u.hourangle) * 15 * 3.6e6 * cosd, dec_err_mas=err("DECJ", u.deg) * 3.6e6,
+        pmra_err=err("PMRA", u.mas / u.yr), pmdec_err=err("PMDEC", u.mas / u.yr),
+        parallax_err_mas=err("PX", u.mas) or None, dm=val("DM", u.pc / u.cm**3),
+        name=None if name is None or name.value is None else str(name.value), origin=f"timing solution {path.name} (PINT)")

@@ -280,6 +280,9 @@ def add_lens_position_args(p, what="lens offset from the central pixel [pixels]"
                    help="the lens is this pulsar (J or B name): position, proper motion, parallax, their errors and "
                         "the DM distance from the ATNF catalogue (--psrcat), propagated to each frame's date "
                         "(default: none)")
+    g.add_argument("--par", default=None, metavar="FILE",
+                   help="the lens is the pulsar of this timing solution (.par, read with PINT): its position, "
+                        "proper motion, parallax and their errors, propagated to each frame's date (default: none)")
     p.add_argument("--psrcat", default=None, metavar="DB",
                    help="a local psrcat.db for --pulsar (default: online through psrqpy)")
     p.add_argument("--pm-mas-yr", type=finite_float, nargs=2, default=None, metavar=("PMRA", "PMDEC"),
@@ -316,6 +319,17 @@ def lens_spec(a):
 
     pm = getattr(a, "pm_mas_yr", None)
     px = getattr(a, "parallax_mas", None)
+    if getattr(a, "par", None):
+        from ..ephemeris import from_par
+
+        if pm is not None or a.pos_epoch is not None:
+            raise InputError("--par takes the proper motion and its epoch from the timing solution: drop "
+                             "--pm-mas-yr and --pos-epoch")
+        eph = from_par(a.par)
+        print(f"lens: {eph.label} from {eph.origin}: RA, Dec = {eph.ra_deg:.7f}, {eph.dec_deg:.7f} deg, proper "
+              f"motion ({eph.pmra:g}, {eph.pmdec:g}) mas/yr" + (f", parallax {eph.parallax_mas:g} mas"
+                                                               if eph.parallax_mas else ""), file=sys.stderr)
+        return eph
     if getattr(a, "pulsar", None):
         if pm is not None or a.pos_epoch is not None:
             raise InputError("--pulsar takes the proper motion and its epoch from the catalogue: drop --pm-mas-yr "
