@@ -1,0 +1,86 @@
+"""The price of a free lens position (issue 10, "Speed"): one value and one gradient of the
+log density, paper set-up (71x71, square n_max = 21 = 484 shapelets, theta_E = 0.005",
+sky known, no PSF), for
+
+* the collapsed model with the lens fixed (the far-field expansion, a few ms),
+* the collapsed model with the lens free (the dense design at every call),
+* the full model's potential (484 coefficients sampled), lens fixed and free.
+
+Gradients as the samplers take them: forward mode for the collapsed model (few
+parameters, a Cholesky inside), reverse mode for the full model.  Median of repeated
+calls after compilation.
+
+Run:  .venv/bin/python benchmarks/bench_free_lens.py [--out benchmarks/results/free_lens.json]
+"""
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from nsmass.inference.collapsed import CollapsedLikelihood  # noqa: E402
+from nsmass.model import ShapeletBasis  # noqa: E402
+from nsmass.model.bayes import LensModelSpec, default_coef_sigma, lens_model  # noqa: E402
+from nsmass.model.priors import LensPrior, StrengthPrior  # noqa: E402
+from nsmass.model.simulate import SimulationConfig, simulate  # noqa: E402
+
+
+def median_time(fn, repeat=7):
+    jax.block_until_ready(fn())
+    ts = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts))
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", default=None)
+    a = ap.parse_args()
+    cfg = SimulationConfig()
+    obs = simulate(cfg, 1)
+    raw, sky = np.asarray(obs["raw"], float), float(obs["sky"])
+    basis = ShapeletBasis(0.03, 21)
+    sigma = default_coef_sigma(np.asarray(obs["image"]), cfg.grid.pixscale)
+    out = {"machine": platform.platform(), "jax": jax.__version__, "npix": cfg.grid.npix, "shapelets": basis.size}
+    p = jnp.array([0.005, 2.5 * 0.004, -2.5 * 0.004])
+    for name, sig in (("fixed", 0.0), ("free", 0.25)):
+        spec = LensModelSpec(cfg.grid, basis, sigma, LensPrior(2.5, -2.5, sig), StrengthPrior("theta_e", 0, 0.02),
+                             sky=sky)
+        lk = CollapsedLikelihood(spec, raw, theta_max=0.008)
+        f = jax.jit(lambda q, lk=lk: lk.log_likelihood(q[0], q[1], q[2], sky))
+        g = jax.jit(jax.jacfwd(lambda q, lk=lk: lk.log_likelihood(q[0], q[1], q[2], sky)))
+        out[f"collapsed_{name}_value_s"] = median_time(lambda: f(p))
+        out[f"collapsed_{name}_grad_s"] = median_time(lambda: g(p))
+        # the full model's log density in its own parameters (coefficients + theta_E [+ lens])
+        from numpyro.infer.util import log_density
+
+        coef = jnp.zeros(basis.size) + 1.0
+        params = {"coef": coef, "theta_e": jnp.asarray(0.005)}
+        if sig > 0:
+            params.update(lens_x=jnp.asarray(2.5), lens_y=jnp.asarray(-2.5))
+        data = jnp.asarray(np.round(raw))
+        lp = jax.jit(lambda q, spec=spec: log_density(lens_model, (), {"spec": spec.replace(keep_image=False),
+                                                                        "data": data}, q)[0])
+        gl = jax.jit(jax.grad(lambda q, spec=spec: log_density(lens_model, (), {"spec": spec.replace(keep_image=False),
+                                                                                  "data": data}, q)[0]))
+        out[f"full_{name}_value_s"] = median_time(lambda: lp(params))
+        out[f"full_{name}_grad_s"] = median_time(lambda: gl(params))
+    out["free_over_fixed_collapsed_grad"] = out["collapsed_free_grad_s"] / out["collapsed_fixed_grad_s"]
+    print(json.dumps(out, indent=2))
+    if a.out:
+        Path(a.out).write_text(json.dumps(out, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
