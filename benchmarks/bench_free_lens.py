@@ -3,7 +3,9 @@ log density, paper set-up (71x71, square n_max = 21 = 484 shapelets, theta_E = 0
 sky known, no PSF), for
 
 * the collapsed model with the lens fixed (the far-field expansion, a few ms),
-* the collapsed model with the lens free (the dense design at every call),
+* the collapsed model with the lens free: the far-field series Taylor-expanded in the lens
+  offset (``nsmass.inference.expansion_free``, the default) and the dense design at every
+  call (``dense_free=True``, the path before it),
 * the full model's potential (484 coefficients sampled), lens fixed and free.
 
 Gradients as the samplers take them: forward mode for the collapsed model (few
@@ -46,6 +48,9 @@ def median_time(fn, repeat=7):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default=None)
+    ap.add_argument("--nuts", action="store_true",
+                    help="also time NUTS (1 chain x (200 + 200), lens prior 0.01 pixel as in issue 10) for the collapsed "
+                         "model with a free lens and the full model")
     a = ap.parse_args()
     cfg = SimulationConfig()
     obs = simulate(cfg, 1)
@@ -62,6 +67,13 @@ def main():
         g = jax.jit(jax.jacfwd(lambda q, lk=lk: lk.log_likelihood(q[0], q[1], q[2], sky)))
         out[f"collapsed_{name}_value_s"] = median_time(lambda: f(p))
         out[f"collapsed_{name}_grad_s"] = median_time(lambda: g(p))
+        if sig > 0:
+            dense = CollapsedLikelihood(spec, raw, theta_max=0.008, dense_free=True)
+            fd = jax.jit(lambda q: dense.log_likelihood(q[0], q[1], q[2], sky))
+            gd = jax.jit(jax.jacfwd(lambda q: dense.log_likelihood(q[0], q[1], q[2], sky)))
+            out["collapsed_free_dense_value_s"] = median_time(lambda: fd(p))
+            out["collapsed_free_dense_grad_s"] = median_time(lambda: gd(p))
+            out["free_value_abs_diff"] = float(abs(f(p) - fd(p)))
         # the full model's log density in its own parameters (coefficients + theta_E [+ lens])
         from numpyro.infer.util import log_density
 
@@ -77,6 +89,20 @@ def main():
         out[f"full_{name}_value_s"] = median_time(lambda: lp(params))
         out[f"full_{name}_grad_s"] = median_time(lambda: gl(params))
     out["free_over_fixed_collapsed_grad"] = out["collapsed_free_grad_s"] / out["collapsed_fixed_grad_s"]
+    out["dense_over_series_free_grad"] = out["collapsed_free_dense_grad_s"] / out["collapsed_free_grad_s"]
+    if a.nuts:
+        from nsmass.inference.nuts import SamplerConfig, sample_posterior
+
+        spec = LensModelSpec(cfg.grid, basis, sigma, LensPrior(2.5, -2.5, 0.01), StrengthPrior("theta_e", 0, 0.02),
+                             sky=sky)
+        conf = SamplerConfig(chains=1, warmup=200, samples=200, progress=False)
+        for model in ("collapsed", "full"):
+            t0 = time.perf_counter()
+            res = sample_posterior(spec, np.round(raw) if model == "full" else raw, model=model, config=conf)
+            out[f"nuts_{model}_free_wall_s"] = time.perf_counter() - t0
+            out[f"nuts_{model}_free_grad_evals"] = int(np.sum(res.grad_evals_warmup) + np.sum(res.grad_evals_sampling))
+            th = res.samples()["theta_e"]
+            out[f"nuts_{model}_free_theta"] = [float(th.mean()), float(th.std())]
     print(json.dumps(out, indent=2))
     if a.out:
         Path(a.out).write_text(json.dumps(out, indent=2) + "\n")

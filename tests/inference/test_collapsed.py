@@ -65,7 +65,7 @@ def test_sampled_sky_enters_the_fast_path_exactly(obs):
         assert float(lp) == pytest.approx(-0.5 * (got + data_constant(var)) + prior, rel=1e-12)
 
 
-def test_free_lens_uses_the_dense_path_and_matches(obs):
+def test_free_lens_matches_the_direct_marginal(obs):
     counts, var = np.asarray(obs.raw), np.asarray(obs.variance)
     sky = float(obs.sky)
     spec = LensModelSpec(GRID, BASIS, SIGMA, LensPrior(2.5, -2.5, 0.5), StrengthPrior(),

@@ -122,3 +122,30 @@ def test_ill_conditioned_basis_is_reported():
         check_conditioning(1e-14)
     with pytest.raises(IllConditionedError, match="not positive definite"):
         check_conditioning(np.nan)
+
+
+def test_closed_form_derivative_of_the_marginal_equals_autodiff_of_the_cholesky():
+    """marginal_neg2lnl's rule d(-2lnL) = d(d'Wd) - 2 a'dP + a'dA a + tr(C dA) against JAX
+    differentiating solve_normal's Cholesky: value, forward and reverse gradients, second
+    derivative; with and without a prior."""
+    import jax
+    import jax.numpy as jnp
+
+    from nsmass.inference.marginal import marginal_neg2lnl, solve_normal
+
+    rng = np.random.default_rng(0)
+    K, N = 12, 60
+    L0, L1 = jnp.asarray(rng.normal(size=(N, K))), jnp.asarray(rng.normal(size=(N, K)))
+    d, w = jnp.asarray(rng.normal(size=N)), jnp.asarray(rng.uniform(0.5, 2.0, N))
+
+    def parts(t):
+        L = L0 + t * L1
+        return L.T @ (L * w[:, None]), L.T @ (w * d * (1 + t)), jnp.sum(w * d * d) * (1 + t) ** 2
+
+    for prior in (jnp.full(K, 0.1), None):
+        ref = lambda t: solve_normal(*parts(t), prior).neg2lnl  # noqa: E731
+        new = lambda t: marginal_neg2lnl(*parts(t), prior)[0]  # noqa: E731
+        assert float(new(0.3)) == pytest.approx(float(ref(0.3)), rel=1e-13)
+        assert float(jax.jacfwd(new)(0.3)) == pytest.approx(float(jax.jacfwd(ref)(0.3)), rel=1e-10)
+        assert float(jax.grad(new)(0.3)) == pytest.approx(float(jax.grad(ref)(0.3)), rel=1e-10)
+        assert float(jax.jacfwd(jax.jacfwd(new))(0.3)) == pytest.approx(float(jax.hessian(ref)(0.3)), rel=1e-8)

@@ -77,9 +77,54 @@ def test_collapsed_likelihood_guards_its_range_and_drops_the_cap_with_a_free_len
     fit = FitResult(0.006, 2e-4, 2e-4, 2e-4, 0.0, 0.0, 1)
     _, _, capped = _model_and_kwargs(fixed, counts, "collapsed", data.variance, fit)
     assert capped.theta_max == pytest.approx(0.006 + 12 * 2e-4)
+    # a free lens: its Taylor-expanded series gets twice the headroom (its posterior can be
+    # wider); through a PSF it takes the dense path, which has no range limit, and no cap
     free = fixed.replace(lens=LensPrior(2.5, -2.5, 0.3))
-    _, _, uncapped = _model_and_kwargs(free, counts, "collapsed", data.variance, fit)
-    assert uncapped.theta_max == strength_range(free) == 0.02
+    _, _, wider = _model_and_kwargs(free, counts, "collapsed", data.variance, fit)
+    assert wider.theta_max == pytest.approx(0.006 + 2 * 12 * 2e-4)
+    from nsmass.model.instrument import Instrument
+    from nsmass.model.psf import PSF
+
+    blurred = free.replace(instrument=Instrument(GRID, PSF.gaussian(0.008, 0.002)))
+    _, _, uncapped = _model_and_kwargs(blurred, counts, "collapsed", data.variance, fit)
+    assert uncapped.theta_max == strength_range(blurred) == 0.02
+
+
+def test_free_lens_series_equals_the_dense_path():
+    """The free-lens collapsed likelihood (far-field tables Taylor-expanded to 4th order in
+    the lens offset) against the dense design at lens positions across its whole allowed
+    disc (6 prior sd = 0.6 pixel), three theta_E and a sky offset: |Delta(-2 ln L)| < 2e-3
+    (measured 4.5e-4 on 31x31 pixels, 81 shapelets); beyond the disc the density is zero."""
+    from nsmass.model.design import telescope_design
+    from nsmass.inference.marginal import normal_equations, solve_normal
+
+    grid, basis = PixelGrid(31, 31, 0.004), ShapeletBasis(0.02, 8)
+    cfg = SimulationConfig(theta_e=0.006, lens_pix=(2.5, -2.5), grid=grid, photons=3e6)
+    obs = simulate(cfg, 1)
+    counts, sky = np.asarray(obs["raw"], float), float(obs["sky"])
+    spec = LensModelSpec(grid, basis, 1e4, LensPrior(2.5, -2.5, 0.1), StrengthPrior("theta_e", 0.0, 0.02), sky=sky)
+    lk = CollapsedLikelihood(spec, counts, theta_max=0.009)
+    assert lk.delta_max == pytest.approx(0.6 * 0.004)
+    w = jnp.asarray(1.0 / np.maximum(counts, 1.0).ravel())
+    prior = lk.prior
+
+    @jax.jit
+    def dense(t, zx, zy, s):
+        d = jnp.asarray(counts.ravel()) - s
+        A, P = normal_equations(telescope_design(grid, basis, zx, zy, t), d, w)
+        return solve_normal(A, P, jnp.sum(w * d * d), prior).neg2lnl
+
+    fast = jax.jit(lambda t, zx, zy, s: lk(t, zx, zy, s).neg2lnl)
+    z0 = np.array(grid.pix_to_arcsec(2.5, -2.5))
+    worst = 0.0
+    for t in (0.004, 0.006, 0.0085):
+        for ang in (0.3, 2.0, 4.1):
+            for r in (0.0, 0.5, 1.0):
+                zx, zy = z0 + r * lk.delta_max * np.array([np.cos(ang), np.sin(ang)])
+                worst = max(worst, abs(float(fast(t, zx, zy, sky + 3.0)) - float(dense(t, zx, zy, sky + 3.0))))
+    assert worst < 2e-3
+    zx, zy = z0 + 1.01 * lk.delta_max * np.array([1.0, 0.0])
+    assert float(lk.log_likelihood(0.006, zx, zy, sky)) == -np.inf
 
 
 def test_curvature_probe_stays_inside_the_bracket():

@@ -14,8 +14,12 @@ Two evaluation paths, chosen automatically:
 * lens position fixed: the fast far-field expansion of the foundation (a few ms), with
   the sky, if sampled, entering through ``P(sky) = P[counts] - sky P[1]`` (the
   projection series is linear in the data);
-* lens position sampled: the dense design matrix at every step (``N_pix x K`` per
-  gradient: slow for the paper's 484 shapelets; the full model is then the faster one).
+* lens position sampled, no telescope: the far-field series Taylor-expanded in the lens
+  offset (:mod:`~nsmass.inference.expansion_free`; 40 ms per gradient at the paper's size
+  vs 453 ms for the dense design, ``benchmarks/bench_free_lens.py``), the lens held within
+  6 prior sd of the prior centre;
+* lens position sampled through a PSF or with the lens's light: the dense design matrix at
+  every step (``N_pix x K`` per gradient: slow for the paper's 484 shapelets).
 """
 
 import jax
@@ -30,9 +34,19 @@ from ..model.bayes import sample_lens_parameters
 from ..model.design import design_bytes, telescope_design
 from .expansion import expansion_marginal, expansion_normal, expansion_terms, projection_series
 from .fit import LensLikelihood, prior_precision
-from .marginal import data_constant, gaussian_amplitudes, marginal_likelihood, normal_equations
+from .marginal import (data_constant, gaussian_amplitudes, marginal_likelihood, marginal_neg2lnl, normal_equations,
+                       solve_normal)
 
-__all__ = ["CollapsedLikelihood", "collapsed_lens_model", "strength_range"]
+__all__ = ["CollapsedLikelihood", "collapsed_lens_model", "strength_range", "free_lens_fast", "LENS_TRUNC_SIGMAS"]
+
+# a free lens is held within this many prior sd of the prior centre on the fast path (the
+# prior's mass beyond 6 sd in 2-D is exp(-18) ~ 1.5e-8)
+LENS_TRUNC_SIGMAS = 6.0
+
+
+def free_lens_fast(spec):
+    """Whether a free lens takes the Taylor-expanded series (no PSF, no lens light yet)."""
+    return not spec.lens.fixed and spec.instrument is None and spec.lens_light is None
 
 
 def strength_range(spec, q=5.0):
@@ -65,7 +79,7 @@ class CollapsedLikelihood:
     it the density is zero, a truncation at a likelihood ratio below ``e^-70``.
     """
 
-    def __init__(self, spec, counts, variance=None, *, theta_max=None, budget=None):
+    def __init__(self, spec, counts, variance=None, *, theta_max=None, budget=None, dense_free=False):
         counts = np.asarray(counts, float)
         if counts.shape != spec.grid.shape:
             raise InputError(f"counts shape {counts.shape} does not match the grid {spec.grid.shape}")
@@ -112,6 +126,8 @@ class CollapsedLikelihood:
             def normal(theta_e, zx, zy, sky):
                 T = at_sky(sky)
                 return expansion_normal(T, theta_e, lk.zx, lk.zy, basis) + (T.dWd,)
+        elif free_lens_fast(spec) and not dense_free:  # dense_free: the dense path (benchmarks, checks)
+            fn, normal = self._free_fast(counts_c, w, budget)
         else:
             good = np.flatnonzero(~data.mask.ravel())
             need = design_bytes(spec.grid.npix, spec.basis.size)
@@ -136,6 +152,35 @@ class CollapsedLikelihood:
         self._fn = jax.jit(fn)
         self._normal3 = normal  # (A, P, d^T W d): what a joint fit of several frames sums
         self._normal = lambda *a: normal(*a)[:2]
+
+    def _free_fast(self, counts_c, w, budget):
+        """Free lens, no telescope: the far-field series Taylor-expanded in the lens offset
+        (:mod:`~nsmass.inference.expansion_free`), the lens held within
+        :data:`LENS_TRUNC_SIGMAS` prior sd of the prior centre."""
+        from .expansion import near_radius
+        from .expansion_free import free_lens_bytes, free_lens_normal, free_lens_terms
+        from .fit import DEFAULT_EPS, DEFAULT_ORDER
+
+        spec = self.spec
+        g, basis, prior = spec.grid, spec.basis, self.prior
+        ps = g.pixscale
+        self.delta_max = LENS_TRUNC_SIGMAS * spec.lens.sigma_pix * ps
+        r = (near_radius(self.theta_max, basis.beta, basis.n_max, DEFAULT_EPS, pixscale=ps) + self.delta_max) / ps
+        n_near = int(min(g.npix, np.pi * (r + 1) ** 2))
+        require_memory(free_lens_bytes(g, basis, DEFAULT_ORDER, 4, n_near),
+                       f"the collapsed model's free-lens series ({basis.size} shapelets, {n_near} near pixels)",
+                       "lower n_max, narrow the lens prior or use --model full", budget)
+        terms = free_lens_terms(counts_c, w, g.pix_to_arcsec(spec.lens.x, spec.lens.y), grid=g, basis=basis,
+                                order=DEFAULT_ORDER, theta_max=self.theta_max, delta_max=self.delta_max)
+
+        def normal(theta_e, zx, zy, sky):
+            return free_lens_normal(terms, theta_e, zx, zy, sky, basis)
+
+        def fn(theta_e, zx, zy, sky):
+            A, P, dWd = normal(theta_e, zx, zy, sky)
+            return solve_normal(A, P, dWd, prior)
+
+        return fn, normal
 
     def _psf_fast(self, counts_c, w):
         """Fixed lens through the telescope: the convolved series of the counts and of a
@@ -192,10 +237,13 @@ class CollapsedLikelihood:
         return jax.lax.map(jax.jit(one), (theta_e, zx, zy, sky, keys))
 
     def log_likelihood(self, theta_e, zx, zy, sky):
-        """Normalised ``ln p(data | theta)``; ``-inf`` beyond the validated theta_E range."""
-        r = self._fn(theta_e, zx, zy, sky)
-        ll = -0.5 * (r.neg2lnl + self.constant)
-        ok = (theta_e <= self.theta_max * (1 + 1e-9)) & jnp.isfinite(r.rcond)
+        """Normalised ``ln p(data | theta)``; ``-inf`` beyond the validated theta_E range.
+        Differentiated by :func:`~nsmass.inference.marginal.marginal_neg2lnl`'s rule (one
+        inverse for all tangents)."""
+        A, P, dWd = self._normal3(theta_e, zx, zy, sky)
+        neg2lnl, rcond = marginal_neg2lnl(A, P, dWd, self.prior)
+        ll = -0.5 * (neg2lnl + self.constant)
+        ok = (theta_e <= self.theta_max * (1 + 1e-9)) & jnp.isfinite(rcond) & jnp.isfinite(neg2lnl)
         return jnp.where(ok, ll, -jnp.inf)
 
 

@@ -118,6 +118,18 @@ def _geometry(zx, zy, grid, basis, order, near_idx):
     return fx, fy, dx / safe_r2, dy / safe_r2, far
 
 
+def compact_index(basis):
+    """``(g1, g2)``: where entry ``(k, l)`` of a (K, K) normal matrix sits in the compact
+    ``(T, T)`` form over symmetric 1-D index pairs ``n <= m`` (:func:`normal_series_compact`)."""
+    nm = basis.n_max
+    iu, ju = np.triu_indices(nm + 1)
+    pos = np.zeros((nm + 1, nm + 1), dtype=int)
+    pos[iu, ju] = np.arange(iu.size)
+    pos[ju, iu] = np.arange(iu.size)
+    n1, n2 = basis.indices
+    return pos[n1[:, None], n1[None, :]], pos[n2[:, None], n2[None, :]]
+
+
 def normal_series(w, zx, zy, *, grid, basis, order, near_idx):
     """``H`` (M+1, K, K): far-field ``L^T W L`` as a power series in theta_E^2.
     Depends on the weights only, so a fixed variance map needs it once.
@@ -125,18 +137,19 @@ def normal_series(w, zx, zy, *, grid, basis, order, near_idx):
     ``Ex_p[n, m]`` is symmetric in (n, m), so only the ``n <= m`` pairs are contracted
     (a quarter of the products), then scattered back to the full (K, K) matrices.
     """
+    g1, g2 = compact_index(basis)
+    return normal_series_compact(w, zx, zy, grid=grid, basis=basis, order=order, near_idx=near_idx)[:, g1, g2]
+
+
+def normal_series_compact(w, zx, zy, *, grid, basis, order, near_idx):
+    """:func:`normal_series` before the scatter to (K, K): ``(M+1, T, T)`` over the
+    symmetric 1-D index pairs (``T = (n+1)(n+2)/2``); index it with :func:`compact_index`."""
     fx, fy, vx, vy, far = _geometry(zx, zy, grid, basis, order, near_idx)
     nm = basis.n_max
     iu, ju = np.triu_indices(nm + 1)
-    pos = np.zeros((nm + 1, nm + 1), dtype=int)
-    pos[iu, ju] = np.arange(iu.size)
-    pos[ju, iu] = np.arange(iu.size)
     Ex = _pair_factors(fx, order, iu, ju)  # (M+1, T, nx)
     Ey = _pair_factors(fy, order, iu, ju)  # (M+1, T, ny)
     wf = jnp.where(far, w, 0.0)
-    n1, n2 = basis.indices
-    g1 = pos[n1[:, None], n1[None, :]]
-    g2 = pos[n2[:, None], n2[None, :]]
     p, q, m, _ = _order_pairs(order)
     # all (p, q) with p + q <= M at once: W vx^p vy^q contracted with Ex_p and Ey_q
     Wpq = wf[None] * vx[None] ** p[:, None, None] * vy[None] ** q[:, None, None]  # (pairs, ny, nx)
@@ -144,7 +157,7 @@ def normal_series(w, zx, zy, *, grid, basis, order, near_idx):
     G = jnp.einsum("ktx,kxu->ktu", Ex[p], tmp)  # (pairs, T, T)
     G = jax.ops.segment_sum(G, jnp.asarray(m), num_segments=order + 1)
     sign = jnp.asarray((-1.0) ** np.arange(order + 1), G.dtype)[:, None, None]
-    return sign * G[:, g1, g2]
+    return sign * G
 
 
 def projection_series(d, w, zx, zy, *, grid, basis, order, near_idx):

@@ -21,7 +21,7 @@ from ..model.bayes import sample_strength
 from .collapsed import CollapsedLikelihood, strength_range
 from .fit import LensLikelihood, prior_precision
 from .joint import JointLikelihood, joint_normal
-from .marginal import solve_normal
+from .marginal import marginal_neg2lnl, solve_normal
 from .nuts import MODELS, SampleResult, SamplerConfig, check_counts, find_map, run_nuts, strength_values
 
 __all__ = ["FramesCollapsedLikelihood", "frames_collapsed_model", "sample_frames", "frames_inference_data",
@@ -56,9 +56,11 @@ class FramesCollapsedLikelihood:
         return solve_normal(A, P, dWd, self.prior)
 
     def log_likelihood(self, theta_e, lens_x, lens_y):
-        r = self.marginal(theta_e, lens_x, lens_y)
-        ll = -0.5 * (r.neg2lnl + self.constant)
-        ok = (theta_e <= self.theta_max * (1 + 1e-9)) & jnp.isfinite(r.rcond)
+        parts = [f._normal3(theta_e, lens_x[k] * ps, lens_y[k] * ps, sky)
+                 for k, (f, ps, sky) in enumerate(zip(self.frames, self.pixscales, self.skies))]
+        neg2lnl, rcond = marginal_neg2lnl(*joint_normal(parts, self.K, self.flags), self.prior)
+        ll = -0.5 * (neg2lnl + self.constant)
+        ok = (theta_e <= self.theta_max * (1 + 1e-9)) & jnp.isfinite(rcond)
         return jnp.where(ok, ll, -jnp.inf)
 
 
@@ -120,7 +122,16 @@ def sample_frames(specs, counts, *, model="collapsed", config=SamplerConfig(), v
             init["lens_flux"] = a[specs[0].basis.size:]
         model_fn, kwargs = frames_lens_model, {"specs": specs, "data": [jnp.asarray(c) for c in counts]}
     else:
-        lk = FramesCollapsedLikelihood(specs, counts, variances)
+        from .collapsed import free_lens_fast
+        from .nuts import THETA_CAP_SIGMAS
+
+        # as for one frame: the fast paths' cost bounded by a cap on theta_E (twice the
+        # headroom with a free lens); through a PSF a free lens is dense and uncapped
+        cap = None
+        if np.isfinite(fit.sigma_laplace) and all(s.lens.fixed or free_lens_fast(s) for s in specs):
+            width = THETA_CAP_SIGMAS * max(fit.sigma_laplace, fit.err_plus)
+            cap = fit.theta_e + width * (1.0 if all(s.lens.fixed for s in specs) else 2.0)
+        lk = FramesCollapsedLikelihood(specs, counts, variances, theta_max=cap)
         model_fn, kwargs = frames_collapsed_model, {"specs": specs, "likelihood": lk}
     z_map, H, order, pot, constrain = find_map(model_fn, kwargs, init)
     map_values = {k: np.asarray(v) for k, v in constrain(z_map).items()}
@@ -129,7 +140,10 @@ def sample_frames(specs, counts, *, model="collapsed", config=SamplerConfig(), v
     wall.update({"warmup_s": split - t1, "sampling_s": t3 - split} if split else {"chains_s": t3 - t1})
     notes = []
     if lk is not None and lk.theta_max < strength_range(specs[0]):
-        notes.append("collapsed model: theta_E capped at the frames' validated range")
+        th = np.asarray(mcmc.get_samples()["theta_e"])
+        if np.mean(th > lk.theta_max - 0.25 * (lk.theta_max - fit.theta_e)) > 0.001:
+            notes.append(f"collapsed model: draws reach the theta_E cap {lk.theta_max:.5g}\" of its fast path: "
+                         "rerun with --model full")
     n_samp = np.asarray(mcmc.get_extra_fields(group_by_chain=True)["num_steps"]).reshape(config.chains, -1).sum(1)
     res = SampleResult(mcmc, model, specs, counts, config, map_values, cov, order, n_warm, n_samp, wall, lk, notes)
     res.joint_fit = fit

@@ -46,6 +46,7 @@ from ..errors import IllConditionedError
 __all__ = [
     "MarginalResult",
     "solve_normal",
+    "marginal_neg2lnl",
     "marginal_likelihood",
     "normal_equations",
     "gaussian_amplitudes",
@@ -99,6 +100,43 @@ def solve_normal(A, P, dWd, prior_precision=None):
     else:
         chi2 = dWd - pcp
     return MarginalResult(dWd - pcp + logdet, chi2, logdet, coef, rcond)
+
+
+@jax.custom_jvp
+def marginal_neg2lnl(A, P, dWd, prior_precision=None):
+    """``(neg2lnl, rcond)`` of :func:`solve_normal`, with a derivative rule that samplers
+    can afford: ``d(-2 ln L) = d(d^T W d) - 2 a^T dP + a^T dA a + tr(C dA)`` (``a = C P``,
+    ``C = (A + Lambda)^-1``), so each tangent costs two K x K contractions on top of one
+    inverse shared by all tangents -- not the triangular solves of a differentiated
+    Cholesky per tangent (the collapsed models' forward-mode gradients)."""
+    r = solve_normal(A, P, dWd, prior_precision)
+    return r.neg2lnl, r.rcond
+
+
+@marginal_neg2lnl.defjvp
+def _marginal_neg2lnl_jvp(primals, tangents):
+    A, P, dWd, prior = primals
+    dA, dP, ddWd = tangents[:3]
+    if prior is not None:
+        lam = jnp.broadcast_to(jnp.asarray(prior, A.dtype), P.shape)
+        At = A + jnp.diag(lam)
+        prior_logdet = jnp.sum(jnp.log(jnp.where(lam > 0, lam, 1.0)))
+    else:
+        At, prior_logdet = A, 0.0
+    # one Jacobi-scaled Cholesky serves the value, the condition estimate and the inverse
+    diag = jnp.diagonal(At)
+    ok_diag = diag > 0
+    sdiag = jnp.where(ok_diag, diag, 1.0)
+    sc = 1.0 / jnp.sqrt(sdiag)
+    c = jnp.linalg.cholesky(At * sc[:, None] * sc[None, :])
+    cd = jnp.diagonal(c)
+    rcond = jnp.where(jnp.all(ok_diag) & jnp.all(jnp.isfinite(cd)), (jnp.min(cd) / jnp.max(cd)) ** 2, jnp.nan)
+    Cs = jax.scipy.linalg.cho_solve((c, True), jnp.eye(P.shape[0], dtype=A.dtype))
+    C = sc[:, None] * Cs * sc[None, :]
+    a = C @ P
+    neg2lnl = dWd - jnp.dot(P, a) + 2.0 * jnp.sum(jnp.log(cd)) + jnp.sum(jnp.log(sdiag)) - prior_logdet
+    d = ddWd - 2.0 * jnp.dot(a, dP) + jnp.dot(a, dA @ a) + jnp.sum(C * dA)
+    return (neg2lnl, rcond), (d, jnp.zeros_like(rcond))
 
 
 def gaussian_amplitudes(A, P, prior_precision, key):

@@ -118,11 +118,18 @@ def sampler_bytes(spec, model):
 def _model_and_kwargs(spec, counts, model, variance=None, fit=None):
     if model == "full":
         return lens_model, {"spec": spec.replace(keep_image=False), "data": jnp.asarray(counts)}, None
+    from .collapsed import free_lens_fast
+
     theta_max = None
-    # the cap (best fit + 12 sigma of the fixed-lens fit) only bounds the fast path's cost;
-    # with a free lens the posterior can be wider and the dense path has no range limit
-    if spec.lens.fixed and fit is not None and np.isfinite(fit.sigma_laplace):
-        theta_max = fit.theta_e + THETA_CAP_SIGMAS * max(fit.sigma_laplace, fit.err_plus)
+    # the cap (best fit + 12 sigma of the fixed-lens fit) only bounds the fast paths' cost;
+    # a free lens can widen theta_E's posterior, so its series gets twice that headroom (and
+    # the draws are checked against the cap below); the dense path has no range limit
+    if fit is not None and np.isfinite(fit.sigma_laplace):
+        width = THETA_CAP_SIGMAS * max(fit.sigma_laplace, fit.err_plus)
+        if spec.lens.fixed:
+            theta_max = fit.theta_e + width
+        elif free_lens_fast(spec):
+            theta_max = fit.theta_e + 2.0 * width
     lk = CollapsedLikelihood(spec, counts, variance, theta_max=theta_max)
     return collapsed_lens_model, {"spec": spec, "likelihood": lk}, lk
 
