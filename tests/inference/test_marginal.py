@@ -145,7 +145,8 @@ def test_closed_form_derivative_of_the_marginal_equals_autodiff_of_the_cholesky(
     for prior in (jnp.full(K, 0.1), None):
         ref = lambda t: solve_normal(*parts(t), prior).neg2lnl  # noqa: E731
         new = lambda t: marginal_neg2lnl(*parts(t), prior)[0]  # noqa: E731
-        assert float(new(0.3)) == pytest.approx(float(ref(0.3)), rel=1e-13)
-        assert float(jax.jacfwd(new)(0.3)) == pytest.approx(float(jax.jacfwd(ref)(0.3)), rel=1e-10)
-        assert float(jax.grad(new)(0.3)) == pytest.approx(float(jax.grad(ref)(0.3)), rel=1e-10)
-        assert float(jax.jacfwd(jax.jacfwd(new))(0.3)) == pytest.approx(float(jax.hessian(ref)(0.3)), rel=1e-8)
+        # each side one compiled program (op by op, the small derivatives cost ~10 s to dispatch)
+        got = jax.jit(lambda t: (new(t), jax.jacfwd(new)(t), jax.grad(new)(t), jax.jacfwd(jax.jacfwd(new))(t)))(0.3)
+        want = jax.jit(lambda t: (ref(t), jax.jacfwd(ref)(t), jax.grad(ref)(t), jax.hessian(ref)(t)))(0.3)
+        for g, w_, rel in zip(got, want, (1e-13, 1e-10, 1e-10, 1e-8)):
+            assert float(g) == pytest.approx(float(w_), rel=rel)
