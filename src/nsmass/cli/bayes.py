@@ -91,6 +91,26 @@ def _spec_from_args(a, data, lens_at, lens_err_mas=None, distance=None, shapelet
         lens_off_frame=off_frame)
 
 
+def _sampler_config(a):
+    from ..inference.nuts import SamplerConfig
+
+    return SamplerConfig(chains=a.chains, warmup=a.warmup, samples=a.samples, seed=a.seed,
+                         target_accept=a.target_accept, max_tree_depth=a.max_tree_depth, mass_matrix=a.mass_matrix,
+                         progress=not a.no_progress)
+
+
+def _save_and_report(idata, out):
+    """Write the posterior atomically, then print its summary table and warnings."""
+    from ..inference.diagnostics import format_table, summarize
+    from ..inference.posterior import save_netcdf
+
+    save_netcdf(idata, out)
+    rows, warns = summarize(idata)
+    print(format_table(rows))
+    for w in warns:
+        print(f"WARNING: {w}")
+
+
 def _lens_err(a, geo):
     """An ephemeris's position error at the frame's epoch [mas], the user's --lens-err-* added
     in quadrature (the WCS's own registration error); None without an ephemeris."""
@@ -113,9 +133,8 @@ def _frame_attrs(a, data, lens_radec):
 
 
 def cmd_sample(a):
-    from ..inference.diagnostics import format_table, summarize
-    from ..inference.nuts import SamplerConfig, sample_posterior
-    from ..inference.posterior import save_netcdf, to_inference_data
+    from ..inference.nuts import sample_posterior
+    from ..inference.posterior import to_inference_data
     from ..io import read_fits
 
     check_output_file(a.out)
@@ -129,9 +148,7 @@ def cmd_sample(a):
     print(f"distance prior: {distance_from}", file=sys.stderr)
     spec = _spec_from_args(a, data, lens_at, _lens_err(a, geo), distance)
     counts = data.raw_counts(float(spec.sky) if spec.sky_known else float(spec.sky.mean))
-    cfg = SamplerConfig(chains=a.chains, warmup=a.warmup, samples=a.samples, seed=a.seed,
-                        target_accept=a.target_accept, max_tree_depth=a.max_tree_depth, mass_matrix=a.mass_matrix,
-                        progress=not a.no_progress)
+    cfg = _sampler_config(a)
     print(f"nsmass sample: {a.model} model, {spec.basis.size} {spec.basis.kind} shapelets (beta={spec.basis.beta:g}\", "
           f"n_max={spec.basis.n_max}), {cfg.chains} chains x ({cfg.warmup} warmup + {cfg.samples} draws)",
           file=sys.stderr)
@@ -142,11 +159,7 @@ def cmd_sample(a):
     if hasattr(lens, "to_attrs"):
         attrs["nsmass_lens_ephemeris"] = json.dumps(lens.to_attrs())
     idata = to_inference_data(res, ppc_draws=a.ppc_draws, seed=a.seed + 1, extra_attrs=attrs)
-    save_netcdf(idata, a.out)
-    rows, warns = summarize(idata)
-    print(format_table(rows))
-    for w in warns:
-        print(f"WARNING: {w}")
+    _save_and_report(idata, a.out)
     print(f"posterior: {a.out}")
     if a.plots:
         from ..posterior_plots import posterior_figures
@@ -157,10 +170,7 @@ def cmd_sample(a):
 
 def _sample_frames(a):
     """``sample A.fits B.fits ...``: one theta_E and galaxy, a lens position per frame."""
-    from ..inference.diagnostics import format_table, summarize
     from ..inference.frames_nuts import frames_inference_data, sample_frames
-    from ..inference.nuts import SamplerConfig
-    from ..inference.posterior import save_netcdf
     from ..io import read_fits
     from ..model.bayes import default_coef_sigma
     from .fitting import _frame_psfs
@@ -187,9 +197,7 @@ def _sample_frames(a):
         specs.append(_spec_from_args(a, f, g.lens_pix, err, distance, shapelets=b, coef_sigma=sigma,
                                      off_frame=not g.on_frame))
     counts = [f.raw_counts(float(s.sky)) for f, s in zip(frames, specs)]
-    cfg = SamplerConfig(chains=a.chains, warmup=a.warmup, samples=a.samples, seed=a.seed,
-                        target_accept=a.target_accept, max_tree_depth=a.max_tree_depth, mass_matrix=a.mass_matrix,
-                        progress=not a.no_progress)
+    cfg = _sampler_config(a)
     print(f"nsmass sample: {a.model} model over {len(frames)} frames, {b0.size} {b0.kind} shapelets "
           f"(beta={b0.beta:g}\", n_max={b0.n_max}), {cfg.chains} chains x ({cfg.warmup} warmup + {cfg.samples} draws)",
           file=sys.stderr)
@@ -200,11 +208,7 @@ def _sample_frames(a):
     if hasattr(lens, "to_attrs"):
         attrs["nsmass_lens_ephemeris"] = json.dumps(lens.to_attrs())
     idata = frames_inference_data(res, extra_attrs=attrs)
-    save_netcdf(idata, a.out)
-    rows, warns = summarize(idata)
-    print(format_table(rows))
-    for w in warns:
-        print(f"WARNING: {w}")
+    _save_and_report(idata, a.out)
     print(f"posterior: {a.out} ({len(frames)} frames; no posterior predictive for several frames yet)")
 
 

@@ -210,6 +210,19 @@ def _instrument(instrument, data):
     return None if trivial else instrument
 
 
+def amplitude_with_theta_error(amplitudes, j, theta_e, sigma_theta=None):
+    """``(value, error)`` of linear amplitude ``j`` of ``amplitudes(theta_E) -> (a, C)``: the
+    conditional error ``sqrt(C_jj)`` plus, given theta_E's error, ``(da_j/dtheta_E)^2
+    sigma_theta^2`` (the slope by central differences)."""
+    a, C = amplitudes(theta_e)
+    var = float(C[j, j])
+    if sigma_theta is not None and math.isfinite(sigma_theta) and sigma_theta > 0:
+        h = min(0.5 * sigma_theta, 0.5 * theta_e)
+        slope = (amplitudes(theta_e + h)[0][j] - amplitudes(theta_e - h)[0][j]) / (2 * h)
+        var += float(slope) ** 2 * sigma_theta**2
+    return float(a[j]), math.sqrt(var)
+
+
 def solve_dense(A, P, prior=None):
     """``(a_hat, C)``: posterior mean and covariance of the amplitudes from the normal
     equations ``A``, ``P`` (numpy; ``prior`` the diagonal precision or None), Jacobi-scaled."""
@@ -460,13 +473,7 @@ class LensLikelihood(ThetaFit):
         Gaussian marginal of the joint (theta_E, flux) posterior."""
         if self.lens_light is None:
             raise InputError("this likelihood has no lens light: build it with lens_light='point'")
-        a, C = self.amplitudes(theta_e)
-        var = float(C[-1, -1])
-        if sigma_theta is not None and math.isfinite(sigma_theta) and sigma_theta > 0:
-            h = min(0.5 * sigma_theta, 0.5 * theta_e)
-            slope = (self.amplitudes(theta_e + h)[0][-1] - self.amplitudes(theta_e - h)[0][-1]) / (2 * h)
-            var += float(slope) ** 2 * sigma_theta**2
-        return float(a[-1]), math.sqrt(var)
+        return amplitude_with_theta_error(self.amplitudes, -1, theta_e, sigma_theta)
 
     def _twin(self, image, theta_e_max=None):
         """This likelihood for another ``image``: the same basis, lens, operator, weights,

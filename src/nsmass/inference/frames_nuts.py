@@ -47,20 +47,22 @@ class FramesCollapsedLikelihood:
         self.skies = [float(s.sky) for s in specs]
         self.pixscales = [s.grid.pixscale for s in specs]
 
+    def _normal(self, theta_e, lens_x, lens_y):
+        parts = [f._normal3(theta_e, lens_x[k] * ps, lens_y[k] * ps, sky)
+                 for k, (f, ps, sky) in enumerate(zip(self.frames, self.pixscales, self.skies))]
+        return joint_normal(parts, self.K, self.flags)
+
     def marginal(self, theta_e, lens_x, lens_y):
         """:class:`~nsmass.inference.marginal.MarginalResult` at ``theta_E`` [arcsec] and the lens
         positions [pixels, one per frame]."""
-        parts = [f._normal3(theta_e, lens_x[k] * ps, lens_y[k] * ps, sky)
-                 for k, (f, ps, sky) in enumerate(zip(self.frames, self.pixscales, self.skies))]
-        A, P, dWd = joint_normal(parts, self.K, self.flags)
-        return solve_normal(A, P, dWd, self.prior)
+        return solve_normal(*self._normal(theta_e, lens_x, lens_y), self.prior)
 
     def log_likelihood(self, theta_e, lens_x, lens_y):
-        parts = [f._normal3(theta_e, lens_x[k] * ps, lens_y[k] * ps, sky)
-                 for k, (f, ps, sky) in enumerate(zip(self.frames, self.pixscales, self.skies))]
-        neg2lnl, rcond = marginal_neg2lnl(*joint_normal(parts, self.K, self.flags), self.prior)
+        """Normalised ``ln p(frames | theta)``; ``-inf`` beyond a fast path's theta_E range or a
+        free lens beyond its allowed disc (as :meth:`CollapsedLikelihood.log_likelihood`)."""
+        neg2lnl, rcond = marginal_neg2lnl(*self._normal(theta_e, lens_x, lens_y), self.prior)
         ll = -0.5 * (neg2lnl + self.constant)
-        ok = (theta_e <= self.theta_max * (1 + 1e-9)) & jnp.isfinite(rcond)
+        ok = (theta_e <= self.theta_max * (1 + 1e-9)) & jnp.isfinite(rcond) & jnp.isfinite(neg2lnl)
         return jnp.where(ok, ll, -jnp.inf)
 
 

@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..errors import InputError
-from .fit import LensLikelihood, ThetaFit, prior_precision, solve_dense
+from .fit import LensLikelihood, ThetaFit, amplitude_with_theta_error, prior_precision, solve_dense
 from .marginal import check_conditioning, solve_normal
 
 __all__ = ["JointLikelihood", "joint_normal"]
@@ -181,14 +181,7 @@ class JointLikelihood(ThetaFit):
         the error as :meth:`LensLikelihood.lens_flux` (theta_E's error carried in if given)."""
         if not self.flags[frame]:
             raise InputError(f"frame {frame + 1} has no lens light amplitude")
-        j = self.K + sum(self.flags[:frame])
-        a, C = self.amplitudes(theta_e)
-        var = float(C[j, j])
-        if sigma_theta is not None and np.isfinite(sigma_theta) and sigma_theta > 0:
-            h = min(0.5 * sigma_theta, 0.5 * theta_e)
-            slope = (self.amplitudes(theta_e + h)[0][j] - self.amplitudes(theta_e - h)[0][j]) / (2 * h)
-            var += float(slope) ** 2 * sigma_theta**2
-        return float(a[j]), float(np.sqrt(var))
+        return amplitude_with_theta_error(self.amplitudes, self.K + sum(self.flags[:frame]), theta_e, sigma_theta)
 
     def noise_free_refit(self, theta_e, lo, hi):
         """Best fit of the noise-free frames of the joint best model at ``theta_E`` (see
