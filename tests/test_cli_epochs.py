@@ -232,3 +232,33 @@ def test_sample_two_epochs_from_the_command_line(epochs, tmp_path, capsys):
     t = p["theta_e"].values.ravel()
     assert abs(t.mean() - scan["best"]["theta_e"]) < 0.5 * t.std()
     assert t.std() == pytest.approx(scan["best"]["sigma_laplace"], rel=0.2)
+
+
+def test_sample_ties_the_lens_positions_and_samples_registration_offsets(epochs, tmp_path, capsys):
+    """`sample A B --lens-radec --pm-mas-yr ... --registration-err-mas`: the lens prior of the
+    two frames is one covariance -- for a position known exactly at POSEPOCH, the common
+    frame tie (1 mas) plus each frame's own --lens-err-mas (0.5 mas), by hand
+    (tie^2 + own^2 [same frame]) / (4 mas)^2 -- stored with the posterior, and frame 2's
+    registration offset is sampled (dimension ``frame_reg``)."""
+    import arviz as az
+
+    a, b, radec, _ = epochs
+    post = tmp_path / "tied.nc"
+    argv = ["sample", str(a), str(b), "--lens-radec", *radec, "--pm-mas-yr", *map(str, PM), "--pos-epoch", T1,
+            "--frame-tie-mas", "1", "--lens-err-mas", "0.5", "--registration-err-mas", "2", "--distance-pc", "200",
+            "--distance-err-pc", "20", "--model", "full", "--nmax", "3", "--beta", "0.015", "--warmup", "30",
+            "--samples", "30", "--chains", "1", "--no-progress", "--ppc-draws", "0", "--out", str(post)]
+    assert main(argv) == 0, capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "tied by its timing errors" in err and "registration: frames 2..2" in err
+    p = az.from_netcdf(post).posterior
+    prior = json.loads(p.attrs["nsmass_frames_prior"])
+    same, other = (1.0 + 0.25) / 16.0, 1.0 / 16.0
+    want = np.array([[same, other, 0, 0], [other, same, 0, 0], [0, 0, same, other], [0, 0, other, same]])
+    np.testing.assert_allclose(prior["lens_cov"], want, rtol=1e-5, atol=1e-7)  # (finite differences through the WCS)
+    assert prior["registration_sigma_pix"] == [0.5] and prior["registration_moves_lens"] is True
+    assert p["reg_x"].dims == ("chain", "draw", "frame_reg") and p["lens_x"].dims == ("chain", "draw", "frame")
+    # one frame has nothing to register against
+    assert main(["sample", str(a), "--lens-pix", "2.5", "-2.5", "--registration-err-mas", "2", "--out",
+                 str(tmp_path / "x.nc")]) == 2
+    assert "needs several frames" in capsys.readouterr().err

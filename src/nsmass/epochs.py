@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 from .errors import InputError
 
-__all__ = ["FrameGeometry", "frames_geometry", "ROTATION_TOL_PIX"]
+__all__ = ["FrameGeometry", "frames_geometry", "lens_covariance", "ROTATION_TOL_PIX"]
 
 # frames' orientations must agree to this many pixels at the field's edge
 ROTATION_TOL_PIX = 0.05
@@ -158,3 +158,69 @@ def _is_list_of_pairs(v):
         return len(v) > 0 and all(hasattr(p, "__len__") and len(p) == 2 for p in v)
     except TypeError:
         return False
+
+
+def _lens_pixels(exposures, eph, shifts):
+    """The lens's pixel offsets in every frame, ``(2F,)`` ordered ``(x_1..x_F, y_1..y_F)``,
+    for the ephemeris moved by ``shifts`` = (d alpha* [mas], d delta [mas], d pmra, d pmdec
+    [mas/yr], d parallax [mas]) at its reference epoch."""
+    from dataclasses import replace
+
+    from .sky import radec_to_offset
+
+    da, dd, dpa, dpd, dpx = shifts
+    cosd = math.cos(math.radians(eph.dec_deg))
+    e = replace(eph, ra_deg=eph.ra_deg + da / 3.6e6 / cosd, dec_deg=eph.dec_deg + dd / 3.6e6,
+                pmra=eph.pmra + dpa, pmdec=eph.pmdec + dpd,
+                parallax_mas=None if eph.parallax_mas is None else eph.parallax_mas + dpx)
+    pix = [radec_to_offset(x.wcs, x.image.shape, e.position(x.epoch)) for x in exposures]
+    return [p[0] for p in pix] + [p[1] for p in pix]
+
+
+def lens_covariance(exposures, ephemeris, *, frame_tie_mas=None, frame_err_mas=0.0):
+    """Covariance ``(2F, 2F)`` [pixels^2] of the lens's positions in ``F`` frames, ordered
+    ``(x_1..x_F, y_1..y_F)``: what ties the frames' lens positions together through the
+    proper motion.
+
+    The timing solution's errors -- position at the reference epoch, proper motion,
+    parallax -- are each one number for all frames, so they move the lens in every frame
+    together: ``sum_k sigma_k^2 J_k J_k^T``, with ``J_k`` the derivative of all frames'
+    pixel positions with respect to parameter ``k`` (central differences through the same
+    propagation and WCS that place the lens; exact for these linear maps to ~1e-9).  The
+    radio-to-optical frame tie (``frame_tie_mas``, default
+    :data:`~nsmass.ephemeris.FRAME_TIE_MAS`) is one offset of the timing frame and is
+    common to all frames too; ``frame_err_mas``, each frame's own WCS registration (the
+    CLI's ``--lens-err-mas``), is independent from frame to frame.  Its diagonal is the
+    per-frame ``lens_err_mas`` of :func:`frames_geometry` in quadrature with the parallax
+    error's (usually negligible) displacement, converted to pixels."""
+    import numpy as np
+
+    from .ephemeris import FRAME_TIE_MAS
+
+    exposures = list(exposures)
+    if any(x.wcs is None for x in exposures):
+        raise InputError("tying the lens positions by the proper motion needs a celestial WCS in every frame")
+    if ephemeris.moving and any(x.epoch is None for x in exposures):
+        raise InputError("tying the lens positions by the proper motion needs each frame's observation date")
+    tie = FRAME_TIE_MAS if frame_tie_mas is None else float(frame_tie_mas)
+    e = ephemeris
+    sig = [e.ra_err_mas, e.dec_err_mas, e.pmra_err, e.pmdec_err,
+           (e.parallax_err_mas or 0.0) if e.parallax_mas is not None else 0.0]
+    steps = [1.0, 1.0, 1.0, 1.0, 0.0 if e.parallax_mas is None else 0.25 * e.parallax_mas]
+    F = len(exposures)
+    J = np.zeros((5, 2 * F))
+    for k, h in enumerate(steps):
+        if h == 0.0 or (sig[k] == 0.0 and k > 1):
+            continue
+        d = np.zeros(5)
+        d[k] = h
+        J[k] = (np.asarray(_lens_pixels(exposures, e, d)) - np.asarray(_lens_pixels(exposures, e, -d))) / (2 * h)
+    common = np.asarray(sig) ** 2
+    common[:2] += tie**2
+    cov = (J.T * common) @ J
+    if frame_err_mas:
+        for f in range(F):  # each frame's own registration: the position Jacobian of that frame only
+            idx = [f, F + f]
+            Jf = J[:2][:, idx]
+            cov[np.ix_(idx, idx)] += float(frame_err_mas) ** 2 * (Jf.T @ Jf)
+    return 0.5 * (cov + cov.T)

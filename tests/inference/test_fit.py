@@ -38,7 +38,7 @@ def test_refregier_rule_paper_value():
     assert refregier_beta(0.004, 0.284, sig=1) == 0.03  # the paper's "beta = 0.03''"
 
 
-def _evidence_numpy(data, beta, n_max, lens_pix, theta_e):
+def _evidence_numpy(data, beta, n_max, lens_pix, theta_e, cond=False):
     """-2 ln L at one beta (flat coefficient prior), up to a beta-independent constant, in
     plain numpy: the lens equation, orthonormal Hermite functions by their recurrence, a
     dense normal matrix -- none of nsmass's design, shapelet or marginal code."""
@@ -58,21 +58,28 @@ def _evidence_numpy(data, beta, n_max, lens_pix, theta_e):
     hx, hy = herm(px / beta), herm(py / beta)
     L = (hx[:, None, :] * hy[None, :, :]).reshape(-1, x.size).T / beta  # orthonormal on the plane
     w, d = data.weights.ravel(), data.clean_image.ravel()
-    c = np.linalg.cholesky(L.T @ (L * w[:, None]))
+    A = L.T @ (L * w[:, None])
+    c = np.linalg.cholesky(A)
     u = np.linalg.solve(c, L.T @ (w * d))
-    return float(np.sum(w * d * d) - u @ u + 2 * np.sum(np.log(np.diag(c))))
+    value = float(np.sum(w * d * d) - u @ u + 2 * np.sum(np.log(np.diag(c))))
+    # cond: also the condition number of A, which bounds how far two correct solves in
+    # double precision can disagree
+    return (value, float(np.linalg.cond(A))) if cond else value
 
 
 def test_evidence_beta_is_the_scan_maximum():
     data, cfg = noise_free(0.005)
     best, tried = evidence_beta(data, cfg.lens_pix, 0.005, n_max=8, bounds=(0.01, 0.05), xatol=1e-3)
     assert len(tried) >= 5
-    # every tried value is the numpy evidence plus one beta-independent constant: to 1e-6
-    # where the normal matrix is well conditioned; towards the upper bound (81 functions
-    # wider than the 0.12" field: an ill-conditioned normal matrix) the two solves agree to 0.1
-    b = np.array([b for b, _ in tried])
-    off = np.array([v - _evidence_numpy(data, bb, 8, cfg.lens_pix, 0.005) for bb, v in tried])
-    assert np.all(np.abs(off[b < 0.035] - off[0]) < 1e-6) and np.all(np.abs(off - off[0]) < 0.1), off
+    # every tried value is the numpy evidence plus one beta-independent constant, to what
+    # double precision allows: a backward-stable Cholesky perturbs A by ~ K eps |A|, which
+    # moves ln det A by up to K kappa(A) eps -- 1e-14 where A is well conditioned, ~1 at the
+    # upper bound (81 functions wider than the 0.12" field: kappa ~ 1e14)
+    ref = [_evidence_numpy(data, bb, 8, cfg.lens_pix, 0.005, cond=True) for bb, _ in tried]
+    off = np.array([v - r[0] for (_, v), r in zip(tried, ref)])
+    bound = np.array([81 * r[1] * np.finfo(float).eps + 1e-9 for r in ref])
+    assert np.all(np.abs(off - off[0]) < bound + bound[0]), np.c_[off - off[0], bound]
+    assert np.all(np.abs(off[np.array([b for b, _ in tried]) < 0.035] - off[0]) < 1e-6)
     # and the answer is at least as good as a fine grid of the numpy evidence
     grid = [_evidence_numpy(data, b, 8, cfg.lens_pix, 0.005) for b in np.geomspace(0.01, 0.05, 41)]
     assert _evidence_numpy(data, best, 8, cfg.lens_pix, 0.005) <= min(grid) + 0.5

@@ -141,6 +141,8 @@ def cmd_sample(a):
     check_output_dir(a.plots, "--plots")
     if len(a.image) > 1:
         return _sample_frames(a)
+    if a.registration_err_mas:
+        raise InputError("--registration-err-mas needs several frames (frame 1 is the reference)")
     data = read_fits(a.image[0])
     data = data.with_psf(psf_from_args(a, data.pixscale, data.psf))  # --psf / presets, else the file's
     lens_at, lens_radec, geo, lens = lens_offset(a, data, a.image[0])
@@ -166,6 +168,30 @@ def cmd_sample(a):
 
         paths = posterior_figures(idata, a.plots)
         print("plots: " + ", ".join(paths.values()))
+
+
+def _frames_prior(a, frames, lens, extra_mas):
+    """The frames' joint prior: with a pulsar ephemeris the lens positions tied by its
+    timing errors (:func:`nsmass.epochs.lens_covariance`; ``extra_mas``, each frame's own
+    WCS error, independent); the registration offsets of ``--registration-err-mas``."""
+    from ..ephemeris import LensEphemeris
+    from ..epochs import lens_covariance
+    from ..model.frames import FramesPrior
+
+    cov = None
+    if isinstance(lens, LensEphemeris):
+        cov = lens_covariance(frames, lens, frame_tie_mas=a.frame_tie_mas, frame_err_mas=extra_mas)
+        F = len(frames)
+        corr = cov[0, 1] / np.sqrt(cov[0, 0] * cov[1, 1]) if cov[0, 0] * cov[1, 1] > 0 else 0.0
+        print(f"lens prior: {lens.label}'s positions in the {F} frames tied by its timing errors (correlation of "
+              f"x in frames 1 and 2: {corr:.2f})", file=sys.stderr)
+    reg = a.registration_err_mas
+    reg_pix = tuple(reg / (1e3 * f.pixscale) for f in frames[1:])
+    moves = lens is not None and (isinstance(lens, LensEphemeris) or hasattr(lens, "ra"))
+    if reg:
+        print(f"registration: frames 2..{len(frames)} offset from frame 1 with prior sd {reg:g} mas per axis"
+              + (" (the lens, placed from the sky, moves with its frame)" if moves else ""), file=sys.stderr)
+    return FramesPrior(lens_cov=cov, registration_sigma_pix=reg_pix if reg else 0.0, registration_moves_lens=moves)
 
 
 def _sample_frames(a):
@@ -197,11 +223,12 @@ def _sample_frames(a):
         specs.append(_spec_from_args(a, f, g.lens_pix, err, distance, shapelets=b, coef_sigma=sigma,
                                      off_frame=not g.on_frame))
     counts = [f.raw_counts(float(s.sky)) for f, s in zip(frames, specs)]
+    prior = _frames_prior(a, frames, lens, extra)
     cfg = _sampler_config(a)
     print(f"nsmass sample: {a.model} model over {len(frames)} frames, {b0.size} {b0.kind} shapelets "
           f"(beta={b0.beta:g}\", n_max={b0.n_max}), {cfg.chains} chains x ({cfg.warmup} warmup + {cfg.samples} draws)",
           file=sys.stderr)
-    res = sample_frames(specs, counts, model=a.model, config=cfg,
+    res = sample_frames(specs, counts, model=a.model, config=cfg, prior=prior,
                         variances=[f.variance for f in frames] if a.model == "collapsed" else None)
     attrs = {"nsmass_images": json.dumps(names), "nsmass_distance_prior": distance_from,
              "nsmass_frames_geometry": json.dumps([g.to_dict() for g in geo])}
@@ -294,6 +321,10 @@ def add_parsers(sub, fmt):
                    help="the same in arcsec (overrides --lens-err-pix) (default: none)")
     s.add_argument("--lens-err-mas", type=nonneg_float, default=None,
                    help="the same in mas (overrides --lens-err-pix and --lens-err-arcsec) (default: none)")
+    s.add_argument("--registration-err-mas", type=nonneg_float, default=0.0,
+                   help="several frames: sample each frame's registration offset relative to frame 1 (the galaxy, "
+                        "and a lens placed from the sky, move with it), prior sd per axis [mas]; 0 = the frames' "
+                        "WCSs/registration taken as exact (default: %(default)s)")
     g = s.add_mutually_exclusive_group(required=False)
     g.add_argument("--distance-pc", type=finite_float, help="lens distance [pc] (with --distance-err-pc)")
     g.add_argument("--parallax-mas", type=finite_float, help="lens parallax [mas] (with --parallax-err-mas)")

@@ -77,9 +77,14 @@ class CollapsedLikelihood:
     The cost of the fast path grows as ``theta_max^4`` (its exact near-field disc), so
     :func:`~nsmass.inference.nuts.sample_posterior` passes ``best fit + 12 sigma``; beyond
     it the density is zero, a truncation at a likelihood ratio below ``e^-70``.
+
+    ``source_shift=True``: the galaxy may move from the basis centre (a frame's sampled
+    registration offset, :mod:`nsmass.model.frames`): the dense design, whose normal
+    equations then take the shift [arcsec] as a fifth argument.
     """
 
-    def __init__(self, spec, counts, variance=None, *, theta_max=None, budget=None, dense_free=False):
+    def __init__(self, spec, counts, variance=None, *, theta_max=None, budget=None, dense_free=False,
+                 source_shift=False):
         counts = np.asarray(counts, float)
         if counts.shape != spec.grid.shape:
             raise InputError(f"counts shape {counts.shape} does not match the grid {spec.grid.shape}")
@@ -97,7 +102,7 @@ class CollapsedLikelihood:
         self.theta_max = strength_range(spec) if theta_max is None else min(float(theta_max), strength_range(spec))
         counts_c = jnp.asarray(np.where(data.mask, 0.0, counts))
         w = jnp.asarray(data.weights)
-        self.fast = spec.lens.fixed
+        self.fast = spec.lens.fixed and not source_shift
         if self.fast and (inst is not None or light is not None):
             self._lk = LensLikelihood(data, spec.basis, (spec.lens.x, spec.lens.y), prior_sigma=spec.coef_sigma,
                                       theta_e_max=self.theta_max, budget=budget, instrument=inst, lens_light=light,
@@ -126,7 +131,7 @@ class CollapsedLikelihood:
             def normal(theta_e, zx, zy, sky):
                 T = at_sky(sky)
                 return expansion_normal(T, theta_e, lk.zx, lk.zy, basis) + (T.dWd,)
-        elif free_lens_fast(spec) and not dense_free:  # dense_free: the dense path (benchmarks, checks)
+        elif free_lens_fast(spec) and not dense_free and not source_shift:  # dense_free: benchmarks, checks
             fn, normal = self._free_fast(counts_c, w, budget)
         else:
             good = np.flatnonzero(~data.mask.ravel())
@@ -138,13 +143,13 @@ class CollapsedLikelihood:
             n_g, w_g = counts_c.ravel()[good], w.ravel()[good]
             basis, prior = spec.basis, self.prior
 
-            def fn(theta_e, zx, zy, sky):
-                L = telescope_design(spec.grid, basis, zx, zy, theta_e, inst, light)[good]
+            def fn(theta_e, zx, zy, sky, shift=(0.0, 0.0)):
+                L = telescope_design(spec.grid, basis, zx, zy, theta_e, inst, light, shift)[good]
                 return marginal_likelihood(L, n_g - sky, w_g, prior)
 
-            def normal(theta_e, zx, zy, sky):
+            def normal(theta_e, zx, zy, sky, shift=(0.0, 0.0)):
                 d = n_g - sky
-                return normal_equations(telescope_design(spec.grid, basis, zx, zy, theta_e, inst, light)[good],
+                return normal_equations(telescope_design(spec.grid, basis, zx, zy, theta_e, inst, light, shift)[good],
                                         d, w_g) + (jnp.sum(w_g * d * d),)
 
         # jitted: called on its own (tests, the predictive) it is one program, not ~100

@@ -28,7 +28,7 @@ import numpy as np
 
 __all__ = ["summarize", "SUMMARY_VARS", "convergence_warnings"]
 
-SUMMARY_VARS = ("theta_e", "mass", "distance", "lens_x", "lens_y", "parallax", "sky", "lens_flux")
+SUMMARY_VARS = ("theta_e", "mass", "distance", "lens_x", "lens_y", "reg_x", "reg_y", "parallax", "sky", "lens_flux")
 COLUMNS = ("mean", "sd", "hdi_2.5%", "hdi_16%", "hdi_84%", "hdi_97.5%", "mcse_mean", "mcse_sd", "ess_bulk",
            "ess_tail", "r_hat")
 RHAT_MAX = 1.01

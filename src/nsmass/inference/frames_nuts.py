@@ -10,6 +10,7 @@ a ``frame`` dimension), the sampler statistics and each frame's counts.
 
 import time
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import numpyro
@@ -24,8 +25,11 @@ from .joint import JointLikelihood, joint_normal
 from .marginal import marginal_neg2lnl, solve_normal
 from .nuts import MODELS, SampleResult, SamplerConfig, check_counts, find_map, run_nuts, strength_values
 
+# N_pix x K up to which a free lens's dense design is cheaper than building its series
+SMALL_DENSE = 250_000
+
 __all__ = ["FramesCollapsedLikelihood", "frames_collapsed_model", "sample_frames", "frames_inference_data",
-           "joint_start"]
+           "joint_start", "registration_start"]
 
 
 class FramesCollapsedLikelihood:
@@ -33,9 +37,13 @@ class FramesCollapsedLikelihood:
     frame's lens flux) marginalised: each frame's :class:`CollapsedLikelihood` gives its
     normal equations, they are summed and solved once with the coefficient prior."""
 
-    def __init__(self, specs, counts, variances=None, *, theta_max=None):
+    def __init__(self, specs, counts, variances=None, *, theta_max=None, registration=False, dense_free=False):
         variances = [None] * len(specs) if variances is None else list(variances)
-        self.frames = [CollapsedLikelihood(s, c, v, theta_max=theta_max) for s, c, v in zip(specs, counts, variances)]
+        # with registration offsets frames 2..F take the dense design (their galaxy moves)
+        self.registration = bool(registration)
+        self.frames = [CollapsedLikelihood(s, c, v, theta_max=theta_max, source_shift=self.registration and k > 0,
+                                           dense_free=dense_free)
+                       for k, (s, c, v) in enumerate(zip(specs, counts, variances))]
         s0 = specs[0]
         self.K = s0.basis.size
         self.flags = tuple(s.lens_light is not None for s in specs)
@@ -47,30 +55,36 @@ class FramesCollapsedLikelihood:
         self.skies = [float(s.sky) for s in specs]
         self.pixscales = [s.grid.pixscale for s in specs]
 
-    def _normal(self, theta_e, lens_x, lens_y):
-        parts = [f._normal3(theta_e, lens_x[k] * ps, lens_y[k] * ps, sky)
-                 for k, (f, ps, sky) in enumerate(zip(self.frames, self.pixscales, self.skies))]
+    def _normal(self, theta_e, lens_x, lens_y, reg_x=None, reg_y=None):
+        parts = []
+        for k, (f, ps, sky) in enumerate(zip(self.frames, self.pixscales, self.skies)):
+            args = (theta_e, lens_x[k] * ps, lens_y[k] * ps, sky)
+            if self.registration and k > 0:
+                args = args + ((reg_x[k] * ps, reg_y[k] * ps),)
+            parts.append(f._normal3(*args))
         return joint_normal(parts, self.K, self.flags)
 
-    def marginal(self, theta_e, lens_x, lens_y):
-        """:class:`~nsmass.inference.marginal.MarginalResult` at ``theta_E`` [arcsec] and the lens
-        positions [pixels, one per frame]."""
-        return solve_normal(*self._normal(theta_e, lens_x, lens_y), self.prior)
+    def marginal(self, theta_e, lens_x, lens_y, reg_x=None, reg_y=None):
+        """:class:`~nsmass.inference.marginal.MarginalResult` at ``theta_E`` [arcsec], the lens
+        positions and (with registration) the frames' registration offsets [pixels, one per
+        frame, frame 1's 0]."""
+        return solve_normal(*self._normal(theta_e, lens_x, lens_y, reg_x, reg_y), self.prior)
 
-    def log_likelihood(self, theta_e, lens_x, lens_y):
+    def log_likelihood(self, theta_e, lens_x, lens_y, reg_x=None, reg_y=None):
         """Normalised ``ln p(frames | theta)``; ``-inf`` beyond a fast path's theta_E range or a
         free lens beyond its allowed disc (as :meth:`CollapsedLikelihood.log_likelihood`)."""
-        neg2lnl, rcond = marginal_neg2lnl(*self._normal(theta_e, lens_x, lens_y), self.prior)
+        neg2lnl, rcond = marginal_neg2lnl(*self._normal(theta_e, lens_x, lens_y, reg_x, reg_y), self.prior)
         ll = -0.5 * (neg2lnl + self.constant)
         ok = (theta_e <= self.theta_max * (1 + 1e-9)) & jnp.isfinite(rcond) & jnp.isfinite(neg2lnl)
         return jnp.where(ok, ll, -jnp.inf)
 
 
-def frames_collapsed_model(specs, likelihood):
-    """NumPyro model over the shared theta_E (mass, distance) and the frames' lens positions."""
+def frames_collapsed_model(specs, likelihood, prior=None):
+    """NumPyro model over the shared theta_E (mass, distance), the frames' lens positions and
+    (with a registration prior) registration offsets."""
     theta_e = sample_strength(specs[0])
-    lens_x, lens_y = sample_frame_lenses(specs)
-    numpyro.factor("marginal_likelihood", likelihood.log_likelihood(theta_e, lens_x, lens_y))
+    lens_x, lens_y, reg_x, reg_y = sample_frame_lenses(specs, prior)
+    numpyro.factor("marginal_likelihood", likelihood.log_likelihood(theta_e, lens_x, lens_y, reg_x, reg_y))
 
 
 def _exposures(specs, counts, variances):
@@ -100,8 +114,63 @@ def joint_start(specs, counts, variances=None):
     return jl, jl.best_fit(lo, t_hi * 0.999), lo, t_hi
 
 
-def sample_frames(specs, counts, *, model="collapsed", config=SamplerConfig(), variances=None):
-    """NUTS over several frames (``counts``: a list of raw counts, one per frame)."""
+def _lens_at(specs, prior, rx, ry):
+    """The lens positions [pixels] at the prior centres, moved with the frames' registration
+    offsets where the prior says the lens moves with its frame."""
+    m = 1.0 if prior.registration_moves_lens else 0.0
+    return (np.array([s.lens.x for s in specs]) + m * rx, np.array([s.lens.y for s in specs]) + m * ry)
+
+
+def registration_start(lk, specs, prior, theta, lo, hi):
+    """A start for sampling with registration offsets: ``(theta_E, reg_x, reg_y)`` [arcsec,
+    pixels (frame 1's 0)].  Each frame's offset from the best of a 13 x 13 grid over +-3
+    prior sd of the joint marginal (the other frames held registered), refined twice on
+    grids 4x finer (to 1/32 of a prior sd), then theta_E by a bounded 1-D search at those
+    offsets; the MAP's Newton steps polish all of them.  Sequential evaluations
+    (``lax.map``): one design matrix at a time in memory."""
+    from scipy.optimize import minimize_scalar
+
+    F = len(specs)
+    sig = np.broadcast_to(np.asarray(prior.registration_sigma_pix, float), (F - 1,))
+    rx, ry = np.zeros(F), np.zeros(F)
+
+    @jax.jit
+    def grid_ll(t, rxs, rys):
+        def one(r):
+            lx, ly = _lens_at(specs, prior, 0.0, 0.0)
+            m = 1.0 if prior.registration_moves_lens else 0.0
+            return lk.log_likelihood(t, lx + m * r[0], ly + m * r[1], r[0], r[1])
+        return jax.lax.map(one, (rxs, rys))
+
+    offs = np.arange(-6, 7)
+    for k in range(1, F):
+        cx, cy, step = 0.0, 0.0, 0.5 * sig[k - 1]
+        for _ in range(3):
+            gx, gy = np.meshgrid(cx + step * offs, cy + step * offs)
+            rxs, rys = np.tile(rx, (gx.size, 1)), np.tile(ry, (gx.size, 1))
+            rxs[:, k], rys[:, k] = gx.ravel(), gy.ravel()
+            ll = np.asarray(grid_ll(theta, jnp.asarray(rxs), jnp.asarray(rys)))
+            if not np.any(np.isfinite(ll)):
+                raise InputError(f"frame {k + 1}: no registration offset within 3 prior sd gives a finite likelihood")
+            j = int(np.nanargmax(np.where(np.isfinite(ll), ll, -np.inf)))
+            cx, cy, step = float(gx.ravel()[j]), float(gy.ravel()[j]), step / 4
+        rx[k], ry[k] = cx, cy
+    lx, ly = _lens_at(specs, prior, rx, ry)
+    f = jax.jit(lambda t: -lk.log_likelihood(t, lx, ly, rx, ry))
+    r = minimize_scalar(lambda t: float(f(t)), bounds=(lo, hi * 0.999), method="bounded",
+                        options={"xatol": 1e-4 * theta})
+    return float(r.x), rx, ry
+
+
+def sample_frames(specs, counts, *, model="collapsed", config=SamplerConfig(), variances=None, prior=None):
+    """NUTS over several frames (``counts``: a list of raw counts, one per frame); ``prior``: a
+    :class:`~nsmass.model.frames.FramesPrior` (the lens positions' joint covariance, the
+    registration offsets), default independent lens positions and no registration offsets."""
+    from ..model.frames import FramesPrior
+
+    prior = FramesPrior() if prior is None else prior
+    if prior.registration and len(specs) < 2:
+        raise InputError("registration offsets need at least two frames (frame 1 is the reference)")
     if model not in MODELS:
         raise InputError(f"model must be one of {MODELS}, got {model!r}")
     specs = check_frame_specs(specs)
@@ -113,28 +182,43 @@ def sample_frames(specs, counts, *, model="collapsed", config=SamplerConfig(), v
     jl, fit, lo, t_hi = joint_start(specs, counts, variances)
     theta = float(np.clip(fit.theta_e, lo * 1.01 + 1e-12, t_hi * 0.99))
     init = strength_values(specs[0], theta)
-    if any(not s.lens.fixed for s in specs):
+    if any(not s.lens.fixed for s in specs) or prior.lens_cov is not None:
         init["lens_x_std"] = np.zeros(len(specs))
         init["lens_y_std"] = np.zeros(len(specs))
     lk = None
+    if prior.registration:  # the joint fit held the frames registered: search the offsets first
+        # (for the full model's start a small problem skips the free-lens series: its table
+        # build costs more than ~500 dense evaluations there)
+        small = max(s.grid.npix * s.basis.size for s in specs) <= SMALL_DENSE
+        lk = FramesCollapsedLikelihood(specs, counts, variances, registration=True,
+                                       dense_free=model == "full" and small)
+        theta, rx, ry = registration_start(lk, specs, prior, theta, lo, t_hi)
+        init = strength_values(specs[0], theta) | {k: v for k, v in init.items() if k.startswith("lens_")}
+        sig = np.broadcast_to(np.asarray(prior.registration_sigma_pix, float), (len(specs) - 1,))
+        init["reg_x_std"], init["reg_y_std"] = rx[1:] / sig, ry[1:] / sig
     if model == "full":
-        a = np.asarray(jl.evaluate(theta).coef)
+        a = np.asarray(jl.evaluate(theta).coef if lk is None else
+                       jax.jit(lk.marginal)(theta, *_lens_at(specs, prior, rx, ry), rx, ry).coef)
         init["coef"] = a[: specs[0].basis.size]
         if any(jl.flags):
             init["lens_flux"] = a[specs[0].basis.size:]
-        model_fn, kwargs = frames_lens_model, {"specs": specs, "data": [jnp.asarray(c) for c in counts]}
+        model_fn, kwargs = frames_lens_model, {"specs": specs, "data": [jnp.asarray(c) for c in counts],
+                                               "prior": prior}
     else:
         from .collapsed import free_lens_fast
         from .nuts import THETA_CAP_SIGMAS
 
         # as for one frame: the fast paths' cost bounded by a cap on theta_E (twice the
         # headroom with a free lens); through a PSF a free lens is dense and uncapped
-        cap = None
-        if np.isfinite(fit.sigma_laplace) and all(s.lens.fixed or free_lens_fast(s) for s in specs):
+        cap = None  # (with registration offsets none: the registered joint fit is no guide to theta_E)
+        if lk is None and np.isfinite(fit.sigma_laplace) and all(s.lens.fixed or free_lens_fast(s) for s in specs):
             width = THETA_CAP_SIGMAS * max(fit.sigma_laplace, fit.err_plus)
             cap = fit.theta_e + width * (1.0 if all(s.lens.fixed for s in specs) else 2.0)
-        lk = FramesCollapsedLikelihood(specs, counts, variances, theta_max=cap)
-        model_fn, kwargs = frames_collapsed_model, {"specs": specs, "likelihood": lk}
+        if lk is None:
+            lk = FramesCollapsedLikelihood(specs, counts, variances, theta_max=cap)
+        elif variances is not None:  # the start used raw-count variances; sample with the given ones
+            lk = FramesCollapsedLikelihood(specs, counts, variances, registration=True)
+        model_fn, kwargs = frames_collapsed_model, {"specs": specs, "likelihood": lk, "prior": prior}
     z_map, H, order, pot, constrain = find_map(model_fn, kwargs, init)
     map_values = {k: np.asarray(v) for k, v in constrain(z_map).items()}
     wall["map_s"] = time.perf_counter() - t0
@@ -149,6 +233,7 @@ def sample_frames(specs, counts, *, model="collapsed", config=SamplerConfig(), v
     n_samp = np.asarray(mcmc.get_extra_fields(group_by_chain=True)["num_steps"]).reshape(config.chains, -1).sum(1)
     res = SampleResult(mcmc, model, specs, counts, config, map_values, cov, order, n_warm, n_samp, wall, lk, notes)
     res.joint_fit = fit
+    res.frames_prior = prior
     return res
 
 
@@ -171,7 +256,8 @@ def frames_inference_data(result, extra_attrs=None):
     stats = {_STATS[k]: v for k, v in ef.items() if k in _STATS}
     stats["tree_depth"] = tree_depth(ef["num_steps"])
     stats["lp"] = -ef["potential_energy"]
-    dims = {"lens_x": ["frame"], "lens_y": ["frame"], "coef": ["shapelet"], "lens_flux": ["frame_with_light"]}
+    dims = {"lens_x": ["frame"], "lens_y": ["frame"], "coef": ["shapelet"], "lens_flux": ["frame_with_light"],
+            "reg_x": ["frame_reg"], "reg_y": ["frame_reg"]}
     observed = {f"counts_{k + 1}": np.asarray(c) for k, c in enumerate(result.counts)}
     for k in range(len(result.counts)):
         dims[f"counts_{k + 1}"] = [f"y_{k + 1}", f"x_{k + 1}"]
@@ -181,8 +267,9 @@ def frames_inference_data(result, extra_attrs=None):
              "nsmass_spec": json.dumps([s.to_dict() for s in result.spec]),
              "nsmass_sampler": json.dumps(result.config.to_dict()),
              "nsmass_wall_s": json.dumps(result.wall_s),
+             "nsmass_frames_prior": json.dumps(result.frames_prior.to_dict()),
              "units": "theta_e arcsec; mass Msun; distance pc; parallax mas; lens_x/lens_y pixels from each frame's "
-                      "central pixel; counts photons per pixel"}
+                      "central pixel; reg_x/reg_y pixels (frames 2.. relative to frame 1); counts photons per pixel"}
     attrs.update(extra_attrs or {})
     for name in idata.groups():
         idata[name].attrs.update(attrs)

@@ -202,17 +202,18 @@ def _good(spec):
     return None if spec.mask is None else jnp.asarray(~np.asarray(spec.mask, bool))
 
 
-def frame_image(spec, coef, zx, zy, theta_e, flux=None):
+def frame_image(spec, coef, zx, zy, theta_e, flux=None, source_shift=(0.0, 0.0)):
     """The model image of one frame [counts/pixel]: the lensed shapelets through the frame's
-    instrument (pixel centres without one), plus ``flux`` x the PSF at the lens."""
+    instrument (pixel centres without one), plus ``flux`` x the PSF at the lens.
+    ``source_shift`` [arcsec]: the galaxy moved from the basis centre (a registration offset)."""
     basis, grid = spec.basis, spec.grid
     inst = spec.instrument
     if inst is None:
         x, y = (jnp.asarray(v) for v in grid.coordinates())
-        mu = lensed_image(x, y, basis, coef, zx, zy, theta_e)
+        mu = lensed_image(x, y, basis, coef, zx, zy, theta_e, source_shift)
     else:  # sky on the instrument's padded sub-pixels -> PSF -> pixel response
         x, y = (jnp.asarray(v) for v in inst.sub_coordinates())
-        mu = inst.apply(lensed_image(x, y, basis, coef, zx, zy, theta_e))
+        mu = inst.apply(lensed_image(x, y, basis, coef, zx, zy, theta_e, source_shift))
     if flux is not None:
         from .instrument import Instrument
 

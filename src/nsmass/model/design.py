@@ -13,29 +13,32 @@ from .core.shapelets import shapelet_basis
 __all__ = ["lensed_design", "telescope_design", "design_bytes"]
 
 
-def lensed_design(x, y, basis, zx, zy, theta_e):
+def lensed_design(x, y, basis, zx, zy, theta_e, source_shift=(0.0, 0.0)):
     """Design matrix at image-plane points ``x``, ``y`` (any shape S, arcsec).
 
     ``basis`` is a :class:`~nsmass.model.shapelets.ShapeletBasis`; returns ``S + (K,)``.
     A point exactly on the lens gets a zero row (its source point is at infinity).
+    ``source_shift`` [arcsec, traceable] moves the galaxy from the basis centre.
     """
     px, py, at_lens = deflect(x, y, zx, zy, theta_e * theta_e)
     n1, n2 = basis.indices
-    b = shapelet_basis(px - basis.cx, py - basis.cy, basis.beta, n1, n2, basis.n_max)
+    b = shapelet_basis(px - basis.cx - source_shift[0], py - basis.cy - source_shift[1], basis.beta, n1, n2,
+                       basis.n_max)
     return jnp.where(at_lens[..., None], 0.0, b)
 
 
-def telescope_design(grid, basis, zx, zy, theta_e, instrument=None, lens_light=None):
+def telescope_design(grid, basis, zx, zy, theta_e, instrument=None, lens_light=None, source_shift=(0.0, 0.0)):
     """The model design through the telescope, ``(N_pix, K [+1])``, traceable in the lens
     position and theta_E: the lensed basis sampled on the instrument's padded sub-pixels
     and sent through its PSF and pixel response (pixel centres without one); with
-    ``lens_light="point"`` a last column, the image of a unit-flux point at the lens."""
+    ``lens_light="point"`` a last column, the image of a unit-flux point at the lens.
+    ``source_shift`` [arcsec]: the galaxy moved from the basis centre (a registration offset)."""
     if instrument is None:
         x, y = (jnp.asarray(v.ravel()) for v in grid.coordinates())
-        L = lensed_design(x, y, basis, zx, zy, theta_e)
+        L = lensed_design(x, y, basis, zx, zy, theta_e, source_shift)
     else:
         xs, ys = (jnp.asarray(v.ravel()) for v in instrument.sub_coordinates())
-        Ls = lensed_design(xs, ys, basis, zx, zy, theta_e)
+        Ls = lensed_design(xs, ys, basis, zx, zy, theta_e, source_shift)
         L = instrument.apply(Ls.T.reshape((basis.size,) + instrument.sub_shape)).reshape(basis.size, -1).T
     if lens_light is None:
         return L

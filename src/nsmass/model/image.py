@@ -27,14 +27,17 @@ def coefficient_table(coef, basis):
     return table.at[..., n1, n2].set(coef)
 
 
-def lensed_image(x, y, basis, coef, zx, zy, theta_e):
+def lensed_image(x, y, basis, coef, zx, zy, theta_e, source_shift=(0.0, 0.0)):
     """Lensed surface brightness ``L(theta_E, z) @ coef`` at points ``x``, ``y`` (arcsec).
 
     Same result as ``lensed_design(x, y, basis, zx, zy, theta_e) @ coef`` (a point
     exactly on the lens gives 0), differentiable in every argument but ``basis``.
+    ``source_shift`` [arcsec] moves the galaxy from the basis centre (traceable: a frame's
+    registration offset).
     """
     px, py, at_lens = deflect(x, y, zx, zy, theta_e * theta_e)
-    fx, fy = shapelet_factors(px - basis.cx, py - basis.cy, basis.beta, basis.n_max)
+    fx, fy = shapelet_factors(px - basis.cx - source_shift[0], py - basis.cy - source_shift[1], basis.beta,
+                              basis.n_max)
     table = coefficient_table(coef, basis)
     img = jnp.einsum("n...,nm,m...->...", fx[0], table, fy[0])
     return jnp.where(at_lens, 0.0, img)
