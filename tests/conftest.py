@@ -3,11 +3,14 @@ import tempfile
 from pathlib import Path
 
 # The suite compiles ~2000 XLA programs and runs most of them for milliseconds: LLVM at -O0
-# compiles them ~35 % faster (IEEE arithmetic either way -- XLA:CPU never enables fast-math
-# unless asked -- so the numbers are the same).  Set before JAX creates its CPU client;
-# inherited by the notebook kernels.  A user's own XLA_FLAGS level wins.
+# compiles them ~35 % faster, and JAX's jax_disable_most_optimizations (-O0 plus no
+# expensive LLVM passes) takes another 15-25 % of the suite's CPU off (IEEE arithmetic
+# either way -- XLA:CPU never enables fast-math unless asked -- so the numbers are the same).
+# Set before JAX is imported and creates its CPU client; inherited by the notebook kernels.
+# A user's own XLA_FLAGS level or JAX_DISABLE_MOST_OPTIMIZATIONS wins.
 if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
