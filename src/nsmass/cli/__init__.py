@@ -8,7 +8,7 @@ was kept.
 Modules: :mod:`.options` (shared flags, argument types, output checks),
 :mod:`.fitting` (simulate, scan, mc, beta, reproduce, demo), :mod:`.survey` (pairs,
 swept-area, exptime, forecast), :mod:`.bayes` (sample, summarize, compare),
-:mod:`.calibration` (epsf).
+:mod:`.calibration` (epsf), :mod:`.grid` (grid).
 """
 
 import argparse
@@ -16,7 +16,7 @@ import sys
 
 from .. import __version__, enable_compilation_cache, enable_x64
 from ..errors import NsmassError
-from . import bayes, calibration, fitting, survey
+from . import bayes, calibration, fitting, grid, survey
 from .options import HelpFormatter
 
 __all__ = ["main", "build_parser"]
@@ -32,6 +32,7 @@ def build_parser():
     survey.add_parsers(sub, HelpFormatter)
     bayes.add_parsers(sub, HelpFormatter)
     calibration.add_parsers(sub, HelpFormatter)
+    grid.add_parsers(sub, HelpFormatter)
     return p
 
 

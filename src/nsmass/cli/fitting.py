@@ -242,8 +242,16 @@ def cmd_mc(a):
     spec = CampaignSpec(sim=cfg, basis=ShapeletBasis(beta, a.nmax, a.basis), bracket=(lo, hi),
                         variance=a.variance, method=method, seed=a.seed, prior_sigma=a.prior_sigma,
                         psf=fit_psf, sim_psf=sim_psf, lens_light=None if a.lens_light == "none" else a.lens_light)
-    res = run_with_interrupt(lambda: run_campaign(spec, a.realizations, checkpoint=a.checkpoint, batch=a.batch,
-                                                  progress=not a.no_progress), a.realizations, a.checkpoint)
+    if a.scheduler:
+        from ..grid.run import dask_client
+
+        with dask_client(a.scheduler) as client:
+            res = run_with_interrupt(lambda: run_campaign(spec, a.realizations, checkpoint=a.checkpoint,
+                                                          batch=a.batch, progress=not a.no_progress, client=client),
+                                     a.realizations, a.checkpoint)
+    else:
+        res = run_with_interrupt(lambda: run_campaign(spec, a.realizations, checkpoint=a.checkpoint, batch=a.batch,
+                                                      progress=not a.no_progress), a.realizations, a.checkpoint)
     s = res.summary()
     checks, warns = campaign_checks(res, cfg.theta_e, lo, hi)
     for w in warns:
@@ -416,6 +424,9 @@ def add_parsers(sub, fmt):
     s.add_argument("--checkpoint", default=None,
                    help="checkpoint .npz: resume a killed run without repeats (default: none)")
     s.add_argument("--batch", type=positive_int, default=8, help="realisations per compiled batch (default: %(default)s)")
+    s.add_argument("--scheduler", default=None,
+                   help="run the batches on this Dask scheduler (tcp://host:8786) as tasks; same numbers as "
+                        "serially (default: in this process)")
     add_psf_args(s, presets=True)
     s.add_argument("--lens-flux", type=nonneg_float, default=0.0,
                    help="photons from the lens itself in the simulated images (default: %(default)s, a dark lens)")

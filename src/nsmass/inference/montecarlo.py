@@ -43,7 +43,7 @@ from .fit import DEFAULT_EPS, DEFAULT_ORDER, likelihood_bytes, near_count, prior
 from .marginal import check_conditioning, marginal_likelihood
 from .optimize import OPTIMISER_CONSTANTS, minimise_parabolic
 
-__all__ = ["CampaignSpec", "CampaignResult", "run_campaign", "summarise", "campaign_bytes", "ZeroCountError",
+__all__ = ["CampaignSpec", "CampaignResult", "run_campaign", "campaign_realisations", "campaign_task", "summarise", "campaign_bytes", "ZeroCountError",
            "checkpoint_count"]
 
 
@@ -374,8 +374,51 @@ def _save_checkpoint(path, spec, done):
     atomic_write_bytes(path, buf.getvalue())
 
 
-def run_campaign(spec, n, *, checkpoint=None, batch=8, progress=True, desc=None):
-    """Run (or resume) ``n`` realisations of ``spec``; returns a :class:`CampaignResult`."""
+def campaign_realisations(spec, idx, batch):
+    """Realisations ``idx`` (at most ``batch`` of them) of ``spec``: ``(theta_hat, -2 ln L at
+    it, curvature)`` arrays.  One compiled batch of constant shape ``batch`` (padded), so the
+    numbers of realisation ``i`` do not depend on which others share its batch, nor on the
+    process that computes it (``nsmass grid`` on Dask workers)."""
+    idx = [int(i) for i in idx]
+    if not 1 <= len(idx) <= batch:
+        raise InputError(f"a batch holds 1 to {batch} realisations, got {len(idx)}")
+    fn = _make_batch_fn(spec)
+    base = jax.random.PRNGKey(spec.seed)
+    pad = idx + [idx[-1]] * (batch - len(idx))  # constant batch shape: one compilation
+    keys = jnp.stack([jax.random.fold_in(base, i) for i in pad])
+    t, f, h, rc, nz = (np.asarray(a)[: len(idx)] for a in fn(keys))
+    if np.any(nz > 0):
+        k = int(np.argmax(nz > 0))
+        raise ZeroCountError(
+            f"realisation {idx[k]} has {int(nz[k])} zero-count pixel(s): with sigma^2 = raw counts (the "
+            "paper's variance) they get an infinite weight. Use --variance model (sigma^2 = expected "
+            "counts), or more photons / sky")
+    check_conditioning(rc, beta=spec.basis.beta, n_max=spec.basis.n_max, pixscale=spec.sim.grid.pixscale,
+                       field=max(spec.sim.grid.field))
+    return t, f, h
+
+
+_TASK_SPECS = {}  # a Dask worker's last campaign, by digest (a new unpickled spec per task would recompile)
+
+
+def campaign_task(spec, idx, batch):
+    """:func:`campaign_realisations` as a Dask task: float64, the compilation cache, and one
+    campaign object kept per worker process so that its compiled batch is reused."""
+    from .. import enable_compilation_cache
+
+    jax.config.update("jax_enable_x64", True)
+    enable_compilation_cache()
+    d = spec.digest()
+    if d not in _TASK_SPECS:
+        _TASK_SPECS.clear()
+        _TASK_SPECS[d] = spec
+    return campaign_realisations(_TASK_SPECS[d], idx, batch)
+
+
+def run_campaign(spec, n, *, checkpoint=None, batch=8, progress=True, desc=None, client=None):
+    """Run (or resume) ``n`` realisations of ``spec``; returns a :class:`CampaignResult`.
+    ``client``: a ``distributed.Client``; the batches then run as its tasks (retried if a
+    worker dies), results and checkpoints gathered here, the numbers the same as serially."""
     n = int(n)
     if n < 1:
         raise InputError(f"number of realisations must be >= 1, got {n}")
@@ -388,23 +431,17 @@ def run_campaign(spec, n, *, checkpoint=None, batch=8, progress=True, desc=None)
         require_memory(campaign_bytes(spec), f"a campaign with {spec.basis.size} shapelets on "
                                              f"{spec.sim.grid.npix} pixels ({spec.method} path, variance "
                                              f"{spec.variance})", "lower n_max, the field or grid_points")
-    base = jax.random.PRNGKey(spec.seed)
-    fn = _make_batch_fn(spec) if todo else None
     bar = tqdm(total=n, initial=n - len(todo), disable=not progress, desc=desc or "realisations", unit="fit")
     try:
-        for start in range(0, len(todo), batch):
-            idx = todo[start:start + batch]
-            pad = idx + [idx[-1]] * (batch - len(idx))  # constant batch shape: one compilation
-            keys = jnp.stack([jax.random.fold_in(base, i) for i in pad])
-            t, f, h, rc, nz = (np.asarray(a)[: len(idx)] for a in fn(keys))
-            if np.any(nz > 0):
-                k = int(np.argmax(nz > 0))
-                raise ZeroCountError(
-                    f"realisation {idx[k]} has {int(nz[k])} zero-count pixel(s): with sigma^2 = raw counts (the "
-                    "paper's variance) they get an infinite weight. Use --variance model (sigma^2 = expected "
-                    "counts), or more photons / sky")
-            check_conditioning(rc, beta=spec.basis.beta, n_max=spec.basis.n_max, pixscale=spec.sim.grid.pixscale,
-                               field=max(spec.sim.grid.field))
+        chunks = [todo[start:start + batch] for start in range(0, len(todo), batch)]
+        if client is not None:
+            from distributed import as_completed
+
+            futs = {client.submit(campaign_task, spec, idx, batch, pure=False, retries=3): idx for idx in chunks}
+            results = ((futs[fut], fut.result()) for fut in as_completed(futs))
+        else:
+            results = ((idx, campaign_realisations(spec, idx, batch)) for idx in chunks)
+        for idx, (t, f, h) in results:
             for i, ti, fi, hi_ in zip(idx, t, f, h):
                 done[i] = (float(ti), float(fi), float(hi_))
             if checkpoint:

@@ -1,0 +1,220 @@
+"""A forecast grid: the product of campaign axes, read from a TOML file.
+
+::
+
+    realizations = 100          # noise realisations per configuration
+    seed = 0                    # realisation i of every configuration: fold_in(PRNGKey(seed), i)
+    chunk = 8                   # realisations per task (one compiled batch)
+    distance_rel_err = 0.1      # optional: sigma_D / D, for sigma_M / M = (2 sigma_theta/theta) (+) sigma_D/D
+
+    [grid]                      # the axes (lists); every combination is one configuration
+    theta_e = [0.004, 0.006, 0.01]       # arcsec
+    lens_pix = [[2.5, -2.5], [5.5, -5.5]] # lens offset from the galaxy (the central pixel) [pixels]
+    psf = ["none", "J"]                   # none, J, J_S0.4, K_S0.7 (nsmass reproduce telescope's presets)
+    photons = [3.5e6]                     # galaxy photons in the field
+    sky_ratio = [12.5]                    # sky photons / galaxy photons
+
+    [image]                     # fixed for the whole grid
+    npix = 31                   # pixels per side
+    pixscale = 0.004            # arcsec
+    beta = 0.02                 # shapelet scale [arcsec]
+    nmax = 8                    # shapelet order per axis
+    bracket = [0.2, 2.0]        # theta_E search range, in units of the configuration's theta_E
+    variance = "data"           # "data" (sigma^2 = raw counts, the paper's) or "model"
+
+Unknown keys and bad values are refused with the key named.
+"""
+
+import hashlib
+import itertools
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..errors import InputError
+
+__all__ = ["GridSpec", "GridPoint", "read_grid_spec", "PSF_PRESETS"]
+
+PSF_PRESETS = ("none", "J", "J_S0.4", "K_S0.7")
+TOP_KEYS = {"realizations", "seed", "chunk", "distance_rel_err", "grid", "image"}
+AXES = {"theta_e", "lens_pix", "psf", "photons", "sky_ratio"}
+IMAGE_KEYS = {"npix", "pixscale", "beta", "nmax", "bracket", "variance"}
+DEFAULT_AXES = {"lens_pix": [[2.5, -2.5]], "psf": ["none"], "photons": [3.5e6], "sky_ratio": [12.5]}
+DEFAULT_IMAGE = {"npix": 31, "pixscale": 0.004, "beta": 0.02, "nmax": 8, "bracket": [0.2, 2.0], "variance": "data"}
+
+
+def _number(v, key, positive=True, integer=False):
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise InputError(f"grid spec: {key} must be a finite number, got {v!r}")
+    if integer and int(v) != v:
+        raise InputError(f"grid spec: {key} must be an integer, got {v!r}")
+    if positive and not v > 0:
+        raise InputError(f"grid spec: {key} must be > 0, got {v!r}")
+    return int(v) if integer else float(v)
+
+
+@dataclass(frozen=True)
+class GridPoint:
+    """One configuration of the grid (the axes' values)."""
+
+    theta_e: float
+    lens_pix: tuple
+    psf: str
+    photons: float
+    sky_ratio: float
+
+    def to_dict(self):
+        return {"theta_e": self.theta_e, "lens_pix": list(self.lens_pix), "psf": self.psf, "photons": self.photons,
+                "sky_ratio": self.sky_ratio}
+
+
+@dataclass(frozen=True)
+class GridSpec:
+    """A parsed grid: the axes, the fixed image/basis settings and the run settings."""
+
+    axes: dict
+    image: dict = field(default_factory=lambda: dict(DEFAULT_IMAGE))
+    realizations: int = 100
+    seed: int = 0
+    chunk: int = 8
+    distance_rel_err: float = None
+
+    def points(self):
+        """Every configuration, in a fixed order (the axes' product, theta_E fastest last)."""
+        a = self.axes
+        return [GridPoint(t, tuple(z), p, n, s) for p, n, s, z, t in
+                itertools.product(a["psf"], a["photons"], a["sky_ratio"], a["lens_pix"], a["theta_e"])]
+
+    def campaign(self, point):
+        """The :class:`~nsmass.inference.montecarlo.CampaignSpec` of one configuration: the
+        simulator's own route (5x5 sub-pixels through a PSF), the fit with the PSF sampled at
+        half the pixel -- as ``nsmass reproduce telescope``."""
+        from ..inference.montecarlo import CampaignSpec
+        from ..model.grid import PixelGrid
+        from ..model.shapelets import ShapeletBasis
+        from ..model.simulate import SimulationConfig
+        from ..telescope import CONFIGS
+
+        im = self.image
+        grid = PixelGrid(im["npix"], im["npix"], im["pixscale"])
+        sim_psf, fit_psf = (None, None) if point.psf == "none" else CONFIGS[point.psf][:2]
+        sim = SimulationConfig(theta_e=point.theta_e, lens_pix=point.lens_pix, grid=grid, photons=point.photons,
+                               sky_ratio=point.sky_ratio, supersample=5 if sim_psf is not None else 1)
+        lo, hi = im["bracket"]
+        return CampaignSpec(sim=sim, basis=ShapeletBasis(im["beta"], im["nmax"]),
+                            bracket=(lo * point.theta_e, hi * point.theta_e), variance=im["variance"], seed=self.seed,
+                            psf=None if fit_psf is None else fit_psf(grid.pixscale / 2), sim_psf=sim_psf)
+
+    def to_dict(self):
+        return {"axes": {k: [list(v) if isinstance(v, tuple) else v for v in vals] for k, vals in self.axes.items()},
+                "image": self.image, "realizations": self.realizations, "seed": self.seed, "chunk": self.chunk,
+                "distance_rel_err": self.distance_rel_err}
+
+    def digest(self):
+        """Identity of the grid's configurations (not of ``realizations``: a grid may be
+        extended to more realisations in the same folder)."""
+        d = self.to_dict()
+        d.pop("realizations")
+        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _table(raw, name, known):
+    """``raw`` must be a TOML table whose keys are all ``known``."""
+    if not isinstance(raw, dict):
+        raise InputError(f"grid spec: [{name}] must be a table")
+    unknown = set(raw) - known
+    if unknown:
+        raise InputError(f"grid spec: unknown key(s) in [{name}]: {', '.join(sorted(unknown))} "
+                         f"(known: {', '.join(sorted(known))})")
+
+
+def _parse_axes(raw):
+    _table(raw, "grid", AXES)
+    if "theta_e" not in raw:
+        raise InputError("grid spec: [grid] needs theta_e (a list of Einstein radii in arcsec)")
+    axes = {}
+    for k in sorted(AXES):
+        vals = raw.get(k, DEFAULT_AXES.get(k))
+        if not isinstance(vals, list) or not vals:
+            raise InputError(f"grid spec: grid.{k} must be a non-empty list, got {vals!r}")
+        out = []
+        for i, v in enumerate(vals):
+            key = f"grid.{k}[{i}]"
+            if k == "psf":
+                if v not in PSF_PRESETS:
+                    raise InputError(f"grid spec: {key} = {v!r} is not a PSF preset ({', '.join(PSF_PRESETS)})")
+                out.append(v)
+            elif k == "lens_pix":
+                if not (isinstance(v, list) and len(v) == 2):
+                    raise InputError(f"grid spec: {key} must be an [x, y] pair of pixels, got {v!r}")
+                out.append(tuple(_number(c, key, positive=False) for c in v))
+            else:
+                out.append(_number(v, key, positive=k != "sky_ratio"))
+                if k == "sky_ratio" and out[-1] < 0:
+                    raise InputError(f"grid spec: {key} must be >= 0, got {v!r}")
+        if len(set(out)) != len(out):
+            raise InputError(f"grid spec: grid.{k} repeats a value")
+        axes[k] = out
+    return axes
+
+
+def _parse_image(raw):
+    _table(raw, "image", IMAGE_KEYS)
+    im = dict(DEFAULT_IMAGE, **raw)
+    im["npix"] = _number(im["npix"], "image.npix", integer=True)
+    im["nmax"] = _number(im["nmax"], "image.nmax", positive=False, integer=True)
+    if im["nmax"] < 0:
+        raise InputError(f"grid spec: image.nmax must be >= 0, got {im['nmax']}")
+    im["pixscale"] = _number(im["pixscale"], "image.pixscale")
+    im["beta"] = _number(im["beta"], "image.beta")
+    b = im["bracket"]
+    if not (isinstance(b, list) and len(b) == 2):
+        raise InputError(f"grid spec: image.bracket must be [lo, hi] in units of theta_E, got {b!r}")
+    lo, hi = (_number(v, "image.bracket") for v in b)
+    if not lo < 1.0 < hi:
+        raise InputError(f"grid spec: image.bracket must hold theta_E: lo < 1 < hi, got {b!r}")
+    im["bracket"] = [lo, hi]
+    if im["variance"] not in ("data", "model"):
+        raise InputError(f"grid spec: image.variance must be 'data' or 'model', got {im['variance']!r}")
+    return im
+
+
+def read_grid_spec(path):
+    """Parse and check a grid TOML file; returns a :class:`GridSpec`."""
+    import tomllib
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"no such grid spec: {path}")
+    try:
+        raw = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path} is not valid TOML: {exc}") from None
+    return parse_grid_spec(raw, str(path))
+
+
+def parse_grid_spec(raw, where="grid spec"):
+    unknown = set(raw) - TOP_KEYS
+    if unknown:
+        raise InputError(f"grid spec: unknown key(s) {', '.join(sorted(unknown))} in {where} "
+                         f"(known: {', '.join(sorted(TOP_KEYS))})")
+    if "grid" not in raw:
+        raise InputError(f"{where} has no [grid] table of axes")
+    axes = _parse_axes(raw["grid"])
+    image = _parse_image(raw.get("image", {}))
+    n = _number(raw.get("realizations", 100), "realizations", integer=True)
+    chunk = _number(raw.get("chunk", 8), "chunk", integer=True)
+    seed = _number(raw.get("seed", 0), "seed", positive=False, integer=True)
+    if not 0 <= seed < 2**32:
+        raise InputError(f"grid spec: seed must be in [0, 2^32), got {seed}")
+    dre = raw.get("distance_rel_err")
+    if dre is not None:
+        dre = _number(dre, "distance_rel_err")
+    spec = GridSpec(axes, image, n, seed, chunk, dre)
+    for p in spec.points():  # every configuration must be a valid campaign (lens off a pixel centre, in the field)
+        try:
+            spec.campaign(p)
+        except InputError as exc:
+            raise InputError(f"grid spec: configuration {p.to_dict()}: {exc}") from None
+    return spec

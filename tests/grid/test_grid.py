@@ -1,0 +1,201 @@
+"""Forecast grids on Dask (issue 11): ``nsmass grid`` on an embedded LocalCluster of 2
+workers and on a real ``dask scheduler`` with two ``dask worker`` processes started here on
+127.0.0.1 equals the serial run -- and the plain ``run_campaign`` of each configuration -- bit
+for bit; a rerun computes only the missing chunks; ``mc --scheduler`` gives the same numbers;
+bad specs, another grid's folder and an unreachable scheduler stop with exit 2."""
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nsmass.cli import main
+from nsmass.grid import ResultStore, read_grid_spec
+from nsmass.inference.montecarlo import run_campaign
+
+SPEC = """realizations = 4
+chunk = 2
+seed = 3
+[grid]
+theta_e = [0.006, 0.01]
+lens_pix = [[2.5, -2.5]]
+[image]
+npix = 15
+beta = 0.015
+nmax = 3
+"""
+BIN = Path(sys.executable).parent
+
+
+@pytest.fixture(scope="module")
+def spec_file(tmp_path_factory):
+    p = tmp_path_factory.mktemp("grid") / "spec.toml"
+    p.write_text(SPEC)
+    return p
+
+
+@pytest.fixture(scope="module")
+def dask_cluster(tmp_path_factory):
+    """``dask scheduler`` and two ``dask worker`` processes on 127.0.0.1 (their own CLI)."""
+    d = tmp_path_factory.mktemp("dask")
+    sf = d / "scheduler.json"
+    env = dict(os.environ)
+    common = dict(cwd=d, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    procs = [subprocess.Popen([str(BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port", "0",
+                               "--no-dashboard", "--scheduler-file", str(sf)], **common)]
+    for _ in range(60):
+        if sf.exists() and sf.stat().st_size > 0:
+            break
+        time.sleep(0.5)
+    address = json.loads(sf.read_text())["address"]
+    for _ in range(2):
+        procs.append(subprocess.Popen([str(BIN / "dask"), "worker", address, "--nworkers", "1", "--nthreads", "1",
+                                       "--host", "127.0.0.1", "--no-dashboard"], **common))
+    from distributed import Client
+
+    with Client(address, timeout="30s") as c:
+        c.wait_for_workers(2, timeout=60)
+    yield address
+    for p in procs[::-1]:
+        p.terminate()
+    for p in procs:
+        p.wait(timeout=30)
+
+
+def _stored(out, spec_file):
+    grid = read_grid_spec(spec_file)
+    store = ResultStore(out, grid)
+    return {grid.campaign(p).digest(): store.read(grid.campaign(p).digest()) for p in grid.points()}, grid
+
+
+def _grid(capsys, spec_file, out, *extra):
+    assert main(["grid", str(spec_file), "--out", str(out), "--no-progress", *extra]) == 0, capsys.readouterr().err
+    capsys.readouterr()
+    return json.loads((Path(out) / "run.json").read_text())
+
+
+def test_grid_on_dask_equals_the_serial_run_bit_for_bit(spec_file, dask_cluster, tmp_path, capsys):
+    serial = _grid(capsys, spec_file, tmp_path / "serial", "--serial")
+    assert (serial["tasks"], serial["skipped"]) == (4, 0)
+    ref, grid = _stored(tmp_path / "serial", spec_file)
+    # the serial grid is run_campaign of each configuration, realisation by realisation
+    for p in grid.points():
+        spec = grid.campaign(p)
+        res = run_campaign(spec, grid.realizations, batch=grid.chunk, progress=False)
+        idx, best, f, h = ref[spec.digest()]
+        np.testing.assert_array_equal(idx, np.arange(4))
+        np.testing.assert_array_equal(best, res.best)
+        np.testing.assert_array_equal(h, res.curvature)
+    local = _grid(capsys, spec_file, tmp_path / "local", "--workers", "2")
+    remote = _grid(capsys, spec_file, tmp_path / "remote", "--scheduler", dask_cluster)
+    for run, name in ((local, "local"), (remote, "remote")):
+        got, _ = _stored(tmp_path / name, spec_file)
+        assert run["tasks"] == 4 and len(run["worker_pids"]) == 2  # both workers took tasks
+        assert run["compiles"] <= 2 * len(grid.points())  # once per worker and configuration at most
+        for k in ref:
+            for a, b in zip(ref[k], got[k]):
+                np.testing.assert_array_equal(a, b)
+    table = (tmp_path / "local" / "summary.csv").read_text().splitlines()
+    assert table[0].startswith("config,theta_e,lens_x") and len(table) == 3
+    assert (tmp_path / "local" / "map.png").stat().st_size > 0
+
+
+def test_a_rerun_computes_only_the_missing_chunks(spec_file, tmp_path, capsys):
+    out = tmp_path / "g"
+    _grid(capsys, spec_file, out, "--serial")
+    before, grid = _stored(out, spec_file)
+    chunks = sorted((out / "results").rglob("*.parquet"))
+    assert len(chunks) == 4
+    chunks[1].unlink()
+    again = _grid(capsys, spec_file, out, "--serial")
+    assert (again["tasks"], again["skipped"]) == (1, 3)
+    after, _ = _stored(out, spec_file)
+    for k in before:
+        for a, b in zip(before[k], after[k]):
+            np.testing.assert_array_equal(a, b)
+    assert _grid(capsys, spec_file, out, "--serial")["tasks"] == 0
+
+
+def test_mc_on_a_scheduler_gives_the_serial_numbers(dask_cluster, capsys):
+    argv = ["mc", "--theta-e", "0.006", "--npix", "15", "--nmax", "3", "--beta", "0.015", "--realizations", "5",
+            "--batch", "2", "--seed", "4", "--json", "--no-progress"]
+    assert main(argv) == 0
+    serial = json.loads(capsys.readouterr().out)
+    assert main(argv + ["--scheduler", dask_cluster]) == 0
+    assert json.loads(capsys.readouterr().out)["best"] == serial["best"]
+
+
+@pytest.mark.parametrize("text, message", [
+    (SPEC.replace("chunk = 2", "chunks = 2"), "unknown key(s) chunks"),
+    (SPEC.replace("[grid]", "[grid]\nwavelength = [1.2]"), "unknown key(s) in [grid]: wavelength"),
+    (SPEC.replace("nmax = 3", "n_max = 3"), "unknown key(s) in [image]: n_max"),
+    (SPEC.replace("theta_e = [0.006, 0.01]", "theta_e = [0.006, -0.01]"), "grid.theta_e[1] must be > 0"),
+    (SPEC.replace("lens_pix = [[2.5, -2.5]]", "lens_pix = [[2.0, -2.0]]"), "pixel centre"),
+    (SPEC.replace("[grid]", "[grid]\npsf = ['H']"), "grid.psf[0] = 'H' is not a PSF preset"),
+    (SPEC.replace("realizations = 4", "realizations = 2.5"), "realizations must be an integer"),
+    ("[grid\n", "is not valid TOML"),
+])
+def test_bad_grid_specs_name_the_key(tmp_path, capsys, text, message):
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    assert main(["grid", str(p), "--out", str(tmp_path / "out"), "--serial"]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_another_grids_folder_and_an_unreachable_scheduler_are_refused(spec_file, tmp_path, capsys):
+    out = tmp_path / "g"
+    _grid(capsys, spec_file, out, "--serial")
+    other = tmp_path / "other.toml"
+    other.write_text(SPEC.replace("seed = 3", "seed = 4"))
+    assert main(["grid", str(other), "--out", str(out), "--serial"]) == 2
+    assert "results of a different grid" in capsys.readouterr().err
+    t0 = time.perf_counter()
+    assert main(["grid", str(spec_file), "--out", str(tmp_path / "h"), "--scheduler", "tcp://127.0.0.1:9"]) == 2
+    assert "could not reach the Dask scheduler" in capsys.readouterr().err
+    assert time.perf_counter() - t0 < 40  # the 10-s time-out, not a hang
+
+
+def test_a_worker_killed_mid_run_loses_nothing(spec_file, dask_cluster, tmp_path, capsys):
+    """A third worker (no nanny: its PID is the worker) joins; once it holds grid tasks it is
+    killed (SIGKILL).  The scheduler reassigns its tasks: every realisation is stored once,
+    equal to the serial run."""
+    import signal
+    import threading
+
+    from distributed import Client
+
+    more = tmp_path / "more.toml"
+    more.write_text(SPEC.replace("realizations = 4", "realizations = 16"))
+    w3 = subprocess.Popen([str(BIN / "dask"), "worker", dask_cluster, "--nworkers", "1", "--nthreads", "1",
+                           "--no-nanny", "--host", "127.0.0.1", "--no-dashboard"], env=dict(os.environ),
+                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    killed = {}
+    with Client(dask_cluster, timeout="30s") as c:
+        c.wait_for_workers(3, timeout=60)
+        addr = next(w for w, pid in c.run(os.getpid).items() if pid == w3.pid)
+        rc = {}
+        t = threading.Thread(target=lambda: rc.setdefault("rc", main(["grid", str(more), "--out", str(tmp_path / "k"),
+                                                                       "--scheduler", dask_cluster, "--no-progress"])))
+        t.start()
+        for _ in range(600):
+            if c.processing().get(addr):
+                killed["tasks"] = len(c.processing()[addr])
+                os.kill(w3.pid, signal.SIGKILL)
+                break
+            time.sleep(0.05)
+        t.join(timeout=300)
+    w3.wait(timeout=30)
+    assert killed.get("tasks", 0) >= 1 and rc["rc"] == 0
+    capsys.readouterr()
+    got, grid = _stored(tmp_path / "k", more)
+    _grid(capsys, more, tmp_path / "s", "--serial")
+    ref, _ = _stored(tmp_path / "s", more)
+    for k in ref:
+        np.testing.assert_array_equal(got[k][0], np.arange(16))
+        for a, b in zip(ref[k], got[k]):
+            np.testing.assert_array_equal(a, b)
