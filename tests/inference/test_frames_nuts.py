@@ -96,10 +96,20 @@ def test_two_frame_nuts_is_the_joint_quadrature_posterior(problem, model):
     assert t.std() < 0.9 * min(s[1] for s in single)
     # the joint analytic curvature agrees with the posterior width (theta_E is near-Gaussian)
     assert res.joint_fit.sigma_laplace == pytest.approx(sd, rel=0.1)
-    idata = frames_inference_data(res)
+    idata = frames_inference_data(res, ppc_draws=40)
     assert idata.posterior["lens_x"].dims == ("chain", "draw", "frame")
     np.testing.assert_allclose(idata.posterior["lens_x"].values[0, 0], [1.5, -2.5])
     assert set(idata.observed_data.data_vars) == {"counts_1", "counts_2"}
+    # the posterior predictive of each frame: its mean model image is the true noise-free image
+    # within the posterior's own spread (9 coefficients from 289 pixels: ~0.2 sigma rms), and
+    # its replicated counts scatter about the model with the frame's variance
+    coef = np.array([300.0, 20.0, -40.0, 15.0, 30.0, -10.0, -60.0, 5.0, 25.0])
+    for k, ((counts, var), z) in enumerate(zip(frames, LENS), 1):
+        mu = np.asarray(idata.posterior_predictive[f"model_image_{k}"]).reshape(-1, GRID.npix)
+        rep = np.asarray(idata.posterior_predictive[f"counts_{k}"]).reshape(-1, GRID.npix)
+        truth = _design(THETA, z) @ coef
+        assert np.sqrt(np.mean(((mu.mean(0) - truth) / np.sqrt(var.ravel())) ** 2)) < 0.35
+        assert np.mean((rep - mu - SKY) ** 2 / var.ravel()) == pytest.approx(1.0, abs=0.1)
     assert int(idata.sample_stats["diverging"].sum()) == 0
 
 

@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from nsmass.errors import InputError
 from nsmass.inference.diagnostics import summarize
 from nsmass.inference.nuts import SamplerConfig, sample_posterior
 from nsmass.inference.posterior import to_inference_data
@@ -181,3 +182,23 @@ def test_collapsed_nuts_through_a_psf_with_lens_light_recovers_theta(psf_problem
     flux = idata.posterior["lens_flux"]
     assert flux.shape == res.samples()["theta_e"].shape
     _check(flux.values, exact["flux_mean"], exact["flux_sd"])
+
+
+def test_vectorized_chains_recover_the_quadrature_posterior(problem):
+    """Chains in one vmapped program (the GPU's route) sample the same posterior; parallel
+    chains without the devices for them say so and run one after another."""
+    from nsmass.inference.nuts import run_nuts
+
+    spec, counts, var, exact = problem
+    cfg = SamplerConfig(chains=2, warmup=150, samples=300, seed=8, progress=False, chain_method="vectorized")
+    res = sample_posterior(spec, counts, model="full", config=cfg)
+    assert res.mcmc.chain_method == "vectorized" and res.samples()["theta_e"].shape == (2, 300)
+    _check(res.samples()["theta_e"], exact["theta_mean"], exact["theta_sd"])
+    # (a one-dimensional Gaussian potential: the fallback, not the model, is under test)
+    few = SamplerConfig(chains=jax.local_device_count() + 1, warmup=5, samples=5, seed=8, progress=False,
+                        chain_method="parallel")
+    with pytest.warns(UserWarning, match="parallel chains need"):
+        _, mcmc, *_ = run_nuts(lambda z: 0.5 * jnp.sum(z["x"] ** 2), lambda z: z, {"x": jnp.zeros(1)}, np.eye(1), few)
+    assert mcmc.chain_method == "sequential" and mcmc.get_samples()["x"].shape == (few.chains * 5, 1)
+    with pytest.raises(InputError, match="chain method"):
+        SamplerConfig(chain_method="threads")

@@ -96,7 +96,17 @@ def _sampler_config(a):
 
     return SamplerConfig(chains=a.chains, warmup=a.warmup, samples=a.samples, seed=a.seed,
                          target_accept=a.target_accept, max_tree_depth=a.max_tree_depth, mass_matrix=a.mass_matrix,
-                         progress=not a.no_progress)
+                         progress=not a.no_progress, chain_method=a.chain_method)
+
+
+def _host_devices(a):
+    """``--chain-method parallel``: one CPU device per chain (sharing the cores), made before
+    JAX starts (a process that has already computed keeps its devices: the chains then run
+    one after another, with a warning)."""
+    if a.chain_method == "parallel":
+        from ..inference.nuts import set_host_devices
+
+        set_host_devices(a.chains)
 
 
 def _save_and_report(idata, out):
@@ -139,6 +149,7 @@ def cmd_sample(a):
 
     check_output_file(a.out)
     check_output_dir(a.plots, "--plots")
+    _host_devices(a)
     if len(a.image) > 1:
         return _sample_frames(a)
     if a.registration_err_mas:
@@ -234,9 +245,9 @@ def _sample_frames(a):
              "nsmass_frames_geometry": json.dumps([g.to_dict() for g in geo])}
     if hasattr(lens, "to_attrs"):
         attrs["nsmass_lens_ephemeris"] = json.dumps(lens.to_attrs())
-    idata = frames_inference_data(res, extra_attrs=attrs)
+    idata = frames_inference_data(res, extra_attrs=attrs, ppc_draws=a.ppc_draws, seed=a.seed + 1)
     _save_and_report(idata, a.out)
-    print(f"posterior: {a.out} ({len(frames)} frames; no posterior predictive for several frames yet)")
+    print(f"posterior: {a.out} ({len(frames)} frames)")
 
 
 def cmd_summarize(a):
@@ -268,6 +279,8 @@ def cmd_summarize(a):
 def cmd_compare(a):
     from pathlib import Path
 
+    _host_devices(a)
+
     from ..inference.comparison import (DISTANCE_SCENARIOS, TABLE1_CASES, compare_case, comparison_markdown,
                                         mass_budget, plot_comparison)
     from ..inference.nuts import SamplerConfig
@@ -286,7 +299,7 @@ def cmd_compare(a):
     grid = PixelGrid(a.npix, a.npix, a.pixscale)
     basis = ShapeletBasis(a.beta, a.nmax)
     sampler = SamplerConfig(chains=a.chains, warmup=a.warmup, samples=a.samples, seed=a.seed,
-                            progress=not a.no_progress)
+                            progress=not a.no_progress, chain_method=a.chain_method)
     results, budgets = [], []
     for c in cases:
         print(f"case theta_E={c['theta_e']}\", lens {c['lens_pix']} ...", file=sys.stderr)

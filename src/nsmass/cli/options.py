@@ -180,6 +180,9 @@ def add_sampler_args(p, seed_help="random seed, 0 to 2^32-1"):
     p.add_argument("--warmup", type=nonneg_int, default=1000, help="warmup steps per chain (default: %(default)s)")
     p.add_argument("--samples", type=positive_int, default=1000, help="draws per chain (default: %(default)s)")
     p.add_argument("--seed", type=seed_int, default=0, help=seed_help + " (default: %(default)s)")
+    p.add_argument("--chain-method", choices=("sequential", "vectorized", "parallel"), default="sequential",
+                   help="chains one after another, all in one vmapped program (a GPU's route), or one per device "
+                        "(on CPU: one per core, made at start-up) (default: %(default)s)")
 
 
 def add_basis_args(p, method=True, prior=True):

@@ -29,7 +29,7 @@ from .nuts import MODELS, SampleResult, SamplerConfig, check_counts, find_map, r
 SMALL_DENSE = 250_000
 
 __all__ = ["FramesCollapsedLikelihood", "frames_collapsed_model", "sample_frames", "frames_inference_data",
-           "joint_start", "registration_start"]
+           "frames_posterior_predictive", "joint_start", "registration_start"]
 
 
 class FramesCollapsedLikelihood:
@@ -237,12 +237,79 @@ def sample_frames(specs, counts, *, model="collapsed", config=SamplerConfig(), v
     return res
 
 
-def frames_inference_data(result, extra_attrs=None):
+def frames_posterior_predictive(result, ppc_draws=200, seed=1):
+    """Replicated counts and model images of every frame at posterior draws:
+    ``{"counts_k", "model_image_k"}`` arrays ``(chain, draw, ny_k, nx_k)`` and the draw index.
+    Full model: the model run forward at the draws.  Collapsed model: the shared
+    coefficients (and lens fluxes) drawn from their joint Gaussian conditional given each
+    draw's theta_E, lens positions and registration offsets (all frames' normal equations
+    summed), each frame's image from its own design, its noise from its own likelihood."""
+    from numpyro.infer import Predictive
+
+    from ..model.bayes import RATE_FLOOR
+    from ..model.design import telescope_design
+    from ..model.frames import frames_lens_model
+    from .marginal import gaussian_amplitudes
+    from .posterior import _thin_index, _weights
+
+    samples = result.samples()
+    chains, n_draws = next(iter(samples.values())).shape[:2]
+    idx = _thin_index(n_draws, np.ceil(ppc_draws / chains))
+    flat = {k: v[:, idx].reshape((-1,) + v.shape[2:]) for k, v in samples.items()}
+    specs, prior, F = result.spec, result.frames_prior, len(result.spec)
+    key = jax.random.PRNGKey(seed)
+    if result.model == "full":
+        sites = [f"counts_{k + 1}" for k in range(F)] + [f"model_image_{k + 1}" for k in range(F)]
+        pred = Predictive(frames_lens_model, posterior_samples=flat, return_sites=sites)
+        out = {k: np.asarray(v) for k, v in pred(key, specs=specs, data=None, prior=prior, images=True).items()}
+    else:
+        lk, K = result.likelihood, specs[0].basis.size
+        n = flat["theta_e"].shape[0]
+        zeros = np.zeros((n, F))
+        lx, ly = flat["lens_x"], flat["lens_y"]
+        rx = np.concatenate([np.zeros((n, 1)), flat["reg_x"]], 1) if "reg_x" in flat else zeros
+        ry = np.concatenate([np.zeros((n, 1)), flat["reg_y"]], 1) if "reg_y" in flat else zeros
+        ws = [jnp.asarray(_weights(s, f.variance).ravel()) for s, f in zip(specs, lk.frames)]
+
+        def one(a):
+            t, x, y, u, v, k = a
+            keys = jax.random.split(k, F + 1)
+            _, amp = gaussian_amplitudes(*lk._normal(t, x, y, u, v)[:2], lk.prior, keys[0])
+            reps, mus, j = [], [], K
+            for f, s in enumerate(specs):
+                ps = s.grid.pixscale
+                L = telescope_design(s.grid, s.basis, x[f] * ps, y[f] * ps, t, s.instrument, s.lens_light,
+                                     (u[f] * ps, v[f] * ps))
+                a_f = amp[:K]
+                if s.lens_light is not None:
+                    a_f = jnp.concatenate([a_f, amp[j:j + 1]])
+                    j += 1
+                mu = L @ a_f
+                sky, w = float(s.sky), ws[f]
+                if s.likelihood == "poisson":
+                    rep = jax.random.poisson(keys[f + 1], jnp.maximum(mu + sky, RATE_FLOOR)).astype(mu.dtype)
+                else:
+                    rep = mu + sky + jnp.sqrt(1.0 / jnp.where(w > 0, w, 1.0)) * jax.random.normal(keys[f + 1],
+                                                                                              mu.shape, mu.dtype)
+                reps.append(rep.reshape(s.grid.shape))
+                mus.append(mu.reshape(s.grid.shape))
+            return tuple(reps), tuple(mus)
+
+        args = tuple(jnp.asarray(v) for v in (flat["theta_e"], lx, ly, rx, ry)) + (jax.random.split(key, n),)
+        reps, mus = jax.lax.map(jax.jit(one), args)
+        out = {f"counts_{f + 1}": np.asarray(reps[f]) for f in range(F)}
+        out.update({f"model_image_{f + 1}": np.asarray(mus[f]) for f in range(F)})
+    out = {k: v.reshape((chains, idx.size) + v.shape[1:]) for k, v in out.items()}
+    return out, idx
+
+
+def frames_inference_data(result, extra_attrs=None, ppc_draws=0, seed=1):
     """ArviZ ``InferenceData`` of :func:`sample_frames`: ``posterior`` (``theta_e``, ``mass``,
     ``distance``, ``parallax``, ``lens_x``/``lens_y`` with dim ``frame``, ``coef`` with dim
     ``shapelet`` for the full model, ``lens_flux`` with dim ``frame_with_light``),
-    ``sample_stats`` and ``observed_data`` (``counts_1``, ``counts_2``, ...).  No posterior
-    predictive for several frames yet."""
+    ``sample_stats``, ``observed_data`` (``counts_1``, ``counts_2``, ...) and, with
+    ``ppc_draws``, ``posterior_predictive`` (``counts_k``, ``model_image_k`` at that many
+    draws, :func:`frames_posterior_predictive`)."""
     import json
 
     import arviz as az
@@ -261,8 +328,16 @@ def frames_inference_data(result, extra_attrs=None):
     observed = {f"counts_{k + 1}": np.asarray(c) for k, c in enumerate(result.counts)}
     for k in range(len(result.counts)):
         dims[f"counts_{k + 1}"] = [f"y_{k + 1}", f"x_{k + 1}"]
-    idata = az.from_dict(posterior=post, sample_stats=stats, observed_data=observed,
-                         dims={k: v for k, v in dims.items() if k in post or k in observed})
+    groups = dict(posterior=post, sample_stats=stats, observed_data=observed)
+    if ppc_draws:
+        ppc, idx = frames_posterior_predictive(result, ppc_draws, seed)
+        groups["posterior_predictive"] = ppc
+        for k in range(len(result.counts)):
+            dims[f"model_image_{k + 1}"] = [f"y_{k + 1}", f"x_{k + 1}"]
+    idata = az.from_dict(**groups, dims={k: v for k, v in dims.items()
+                                         if k in post or k in observed or k in groups.get("posterior_predictive", {})})
+    if ppc_draws:  # the predictive is at a thinned subset of the draws
+        idata.posterior_predictive = idata.posterior_predictive.assign_coords(draw=idx)
     attrs = {"nsmass_version": __version__, "nsmass_model": result.model, "nsmass_frames": len(result.spec),
              "nsmass_spec": json.dumps([s.to_dict() for s in result.spec]),
              "nsmass_sampler": json.dumps(result.config.to_dict()),

@@ -39,6 +39,7 @@ __all__ = ["SamplerConfig", "SampleResult", "sample_posterior", "find_map", "ini
            "MASS_MATRICES"]
 
 MODELS = ("full", "collapsed")
+CHAIN_METHODS = ("sequential", "vectorized", "parallel")
 MASS_MATRICES = ("laplace", "diagonal", "dense")
 THETA_CAP_SIGMAS = 12.0  # collapsed fast path: built up to best fit + 12 sigma
 EXTRA_FIELDS = ("num_steps", "diverging", "energy", "accept_prob", "potential_energy", "adapt_state.step_size")
@@ -54,8 +55,14 @@ class SamplerConfig:
     max_tree_depth: int = 10
     mass_matrix: str = "laplace"
     progress: bool = True
+    # "sequential": chains one after another; "vectorized": all chains in one vmapped program
+    # (one device: a GPU's route); "parallel": one chain per device (on CPU, host devices
+    # made by nsmass.inference.nuts.set_host_devices before JAX starts)
+    chain_method: str = "sequential"
 
     def __post_init__(self):
+        if self.chain_method not in CHAIN_METHODS:
+            raise InputError(f"chain method must be one of {CHAIN_METHODS}, got {self.chain_method!r}")
         for name in ("chains", "warmup", "samples"):
             v = getattr(self, name)
             if int(v) != v or v < (1 if name != "warmup" else 0):
@@ -287,8 +294,14 @@ def run_nuts(pot, constrain, z_map, H, config, forward=False):
     else:
         kernel = NUTS(dense_mass=config.mass_matrix == "dense", **common)
     # NUTS samples the compiled potential; postprocess_fn maps its draws to the model's sites
+    method = config.chain_method
+    if method == "parallel" and jax.local_device_count() < config.chains:
+        warnings.warn(f"parallel chains need {config.chains} devices, JAX has {jax.local_device_count()}: the chains "
+                      "run one after another (on CPU start a fresh process with --chain-method parallel, or call "
+                      "nsmass.inference.nuts.set_host_devices before JAX starts)", stacklevel=2)
+        method = "sequential"
     mcmc = MCMC(kernel, num_warmup=config.warmup, num_samples=config.samples, num_chains=config.chains,
-                chain_method="sequential", progress_bar=config.progress, postprocess_fn=constrain)
+                chain_method=method, progress_bar=config.progress and method == "sequential", postprocess_fn=constrain)
     key = jax.random.PRNGKey(config.seed)
     n = config.chains
     start = z_map if n == 1 else jax.tree.map(lambda v: jnp.broadcast_to(v, (n,) + jnp.shape(v)), z_map)
@@ -297,6 +310,17 @@ def run_nuts(pot, constrain, z_map, H, config, forward=False):
         warnings.filterwarnings("ignore", message="There are not enough devices")
         n_warm, split = _run_chains(mcmc, key, start, config)
     return cov, mcmc, n_warm, split, t1, time.perf_counter()
+
+
+def set_host_devices(n):
+    """Make ``n`` CPU devices for parallel chains; only effective before JAX has started
+    (its first computation).  Returns the number of devices JAX then has."""
+    import os
+
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_force_host_platform_device_count" not in flags:
+        os.environ["XLA_FLAGS"] = (flags + f" --xla_force_host_platform_device_count={int(n)}").strip()
+    return jax.local_device_count()
 
 
 def check_counts(spec, counts, model, what="the image"):
@@ -360,7 +384,8 @@ def _run_chains(mcmc, key, start, config):
     ended where the phases ran apart (else None)."""
     W, S, n = config.warmup, config.samples, config.chains
     if W == 0:
-        _compiled_init(mcmc, key, start, config)
+        if mcmc.chain_method == "sequential":
+            _compiled_init(mcmc, key, start, config)
         t = time.perf_counter()
         mcmc.run(key, init_params=start, extra_fields=EXTRA_FIELDS)
         return np.zeros(n), t
@@ -370,7 +395,8 @@ def _run_chains(mcmc, key, start, config):
         t2 = time.perf_counter()
         mcmc.run(mcmc.post_warmup_state.rng_key, extra_fields=EXTRA_FIELDS)
         return n_warm, t2
-    _compiled_init(mcmc, key, start, config)
+    if mcmc.chain_method == "sequential":
+        _compiled_init(mcmc, key, start, config)
     mcmc._set_collection_params(0, W + S, W + S, None)
     mcmc.run(key, init_params=start, extra_fields=EXTRA_FIELDS)
     states = mcmc._states  # (chains, W + S, ...)

@@ -156,10 +156,10 @@ def sample_frame_lenses(specs, prior=None):
     return numpyro.deterministic("lens_x", cx + d[:F]), numpyro.deterministic("lens_y", cy + d[F:]), rx, ry
 
 
-def frames_lens_model(specs, data=None, prior=None):
+def frames_lens_model(specs, data=None, prior=None, images=False):
     """The full model of several frames; ``data``: a list of raw counts per frame, or None;
     ``prior``: a :class:`FramesPrior` (default: independent lens positions, no registration
-    offsets)."""
+    offsets); ``images``: record each frame's model image (``model_image_1``, ...)."""
     s0 = specs[0]
     sigma = jnp.broadcast_to(jnp.asarray(s0.coef_sigma, float), (s0.basis.size,))
     coef = numpyro.sample("coef", dist.Normal(0.0, sigma).to_event(1))
@@ -176,4 +176,6 @@ def frames_lens_model(specs, data=None, prior=None):
         ps = s.grid.pixscale
         mu = frame_image(s, coef, lens_x[k] * ps, lens_y[k] * ps, theta_e, flux.get(k),
                          source_shift=(reg_x[k] * ps, reg_y[k] * ps))
+        if images:
+            numpyro.deterministic(f"model_image_{k + 1}", mu)
         observe(s, mu, float(s.sky), None if data is None else data[k], f"counts_{k + 1}")
