@@ -199,3 +199,22 @@ def test_a_worker_killed_mid_run_loses_nothing(spec_file, dask_cluster, tmp_path
         np.testing.assert_array_equal(got[k][0], np.arange(16))
         for a, b in zip(ref[k], got[k]):
             np.testing.assert_array_equal(a, b)
+
+
+def test_the_basis_is_a_grid_axis(tmp_path):
+    """``nmax``/``beta`` lists in [grid] are axes (4 configurations from 2 x 2, each with its
+    own basis); given in both [grid] and [image] they are refused."""
+    from nsmass.errors import InputError
+    from nsmass.grid.spec import parse_grid_spec
+    import tomllib
+
+    raw = tomllib.loads(SPEC.replace("nmax = 3\n", "").replace("beta = 0.015\n", "")
+                        .replace("[grid]", "[grid]\nnmax = [3, 4]\nbeta = [0.015]"))
+    grid = parse_grid_spec(raw)
+    assert len(grid.points()) == 4
+    assert sorted({grid.campaign(p).basis.size for p in grid.points()}) == [16, 25]
+    assert len({grid.campaign(p).digest() for p in grid.points()}) == 4
+    with pytest.raises(InputError, match="nmax is given in both"):
+        parse_grid_spec(tomllib.loads(SPEC.replace("[grid]", "[grid]\nnmax = [3, 4]")))
+    with pytest.raises(InputError, match=r"grid.nmax\[0\] must be an integer"):
+        parse_grid_spec(tomllib.loads(SPEC.replace("nmax = 3\n", "").replace("[grid]", "[grid]\nnmax = [3.5]")))

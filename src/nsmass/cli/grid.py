@@ -34,7 +34,7 @@ def cmd_grid(a):
           f"{len(stats['worker_pids'])} process(es), {stats['wall_s']:.1f} s", file=sys.stderr)
     for r in rows:
         print(f"theta_E {r['theta_e']:g}\" lens ({r['lens_x']:g}, {r['lens_y']:g}) px, PSF {r['psf']}, "
-              f"{r['photons']:.3g} photons: sigma/theta = {100 * r['sigma_rel']:.2f} %, bias {100 * r['bias_rel']:+.2f} %"
+              f"{r['photons']:.3g} photons, beta {r['beta']:g}\" n_max {r['nmax']}: sigma/theta = {100 * r['sigma_rel']:.2f} %, bias {100 * r['bias_rel']:+.2f} %"
               f" (n = {r['n']})")
     print(f"wrote {store.out / 'summary.csv'}, " + ", ".join(str(m) for m in maps))
 
@@ -43,7 +43,8 @@ def add_parsers(sub, fmt):
     s = sub.add_parser("grid", help="forecast grid of campaign configurations on Dask (Parquet results, a map)",
                        formatter_class=fmt)
     s.add_argument("spec", help="grid specification (TOML: [grid] axes theta_e [arcsec], lens_pix [pixels], psf, "
-                                "photons, sky_ratio; [image]; realizations, seed, chunk; see nsmass.grid.spec)")
+                                "photons, sky_ratio, beta [arcsec], nmax; [image]; realizations, seed, chunk; see "
+                                "nsmass.grid.spec)")
     s.add_argument("--out", required=True, help="results folder (rerun to resume; another grid's folder is refused)")
     g = s.add_mutually_exclusive_group()
     g.add_argument("--scheduler", default=None,

@@ -13,12 +13,14 @@
     psf = ["none", "J"]                   # none, J, J_S0.4, K_S0.7 (nsmass reproduce telescope's presets)
     photons = [3.5e6]                     # galaxy photons in the field
     sky_ratio = [12.5]                    # sky photons / galaxy photons
+    beta = [0.02]                         # optional: shapelet scales [arcsec] (else [image] beta)
+    nmax = [8]                            # optional: shapelet orders per axis (else [image] nmax)
 
     [image]                     # fixed for the whole grid
     npix = 31                   # pixels per side
     pixscale = 0.004            # arcsec
-    beta = 0.02                 # shapelet scale [arcsec]
-    nmax = 8                    # shapelet order per axis
+    beta = 0.02                 # shapelet scale [arcsec], when not an axis of [grid]
+    nmax = 8                    # shapelet order per axis, when not an axis of [grid]
     bracket = [0.2, 2.0]        # theta_E search range, in units of the configuration's theta_E
     variance = "data"           # "data" (sigma^2 = raw counts, the paper's) or "model"
 
@@ -38,7 +40,7 @@ __all__ = ["GridSpec", "GridPoint", "read_grid_spec", "PSF_PRESETS"]
 
 PSF_PRESETS = ("none", "J", "J_S0.4", "K_S0.7")
 TOP_KEYS = {"realizations", "seed", "chunk", "distance_rel_err", "grid", "image"}
-AXES = {"theta_e", "lens_pix", "psf", "photons", "sky_ratio"}
+AXES = {"theta_e", "lens_pix", "psf", "photons", "sky_ratio", "beta", "nmax"}
 IMAGE_KEYS = {"npix", "pixscale", "beta", "nmax", "bracket", "variance"}
 DEFAULT_AXES = {"lens_pix": [[2.5, -2.5]], "psf": ["none"], "photons": [3.5e6], "sky_ratio": [12.5]}
 DEFAULT_IMAGE = {"npix": 31, "pixscale": 0.004, "beta": 0.02, "nmax": 8, "bracket": [0.2, 2.0], "variance": "data"}
@@ -63,10 +65,12 @@ class GridPoint:
     psf: str
     photons: float
     sky_ratio: float
+    beta: float
+    nmax: int
 
     def to_dict(self):
         return {"theta_e": self.theta_e, "lens_pix": list(self.lens_pix), "psf": self.psf, "photons": self.photons,
-                "sky_ratio": self.sky_ratio}
+                "sky_ratio": self.sky_ratio, "beta": self.beta, "nmax": self.nmax}
 
 
 @dataclass(frozen=True)
@@ -83,8 +87,9 @@ class GridSpec:
     def points(self):
         """Every configuration, in a fixed order (the axes' product, theta_E fastest last)."""
         a = self.axes
-        return [GridPoint(t, tuple(z), p, n, s) for p, n, s, z, t in
-                itertools.product(a["psf"], a["photons"], a["sky_ratio"], a["lens_pix"], a["theta_e"])]
+        return [GridPoint(t, tuple(z), p, n, s, b, m) for p, n, s, b, m, z, t in
+                itertools.product(a["psf"], a["photons"], a["sky_ratio"], a["beta"], a["nmax"], a["lens_pix"],
+                                  a["theta_e"])]
 
     def campaign(self, point):
         """The :class:`~nsmass.inference.montecarlo.CampaignSpec` of one configuration: the
@@ -102,7 +107,7 @@ class GridSpec:
         sim = SimulationConfig(theta_e=point.theta_e, lens_pix=point.lens_pix, grid=grid, photons=point.photons,
                                sky_ratio=point.sky_ratio, supersample=5 if sim_psf is not None else 1)
         lo, hi = im["bracket"]
-        return CampaignSpec(sim=sim, basis=ShapeletBasis(im["beta"], im["nmax"]),
+        return CampaignSpec(sim=sim, basis=ShapeletBasis(point.beta, point.nmax),
                             bracket=(lo * point.theta_e, hi * point.theta_e), variance=im["variance"], seed=self.seed,
                             psf=None if fit_psf is None else fit_psf(grid.pixscale / 2), sim_psf=sim_psf)
 
@@ -129,13 +134,16 @@ def _table(raw, name, known):
                          f"(known: {', '.join(sorted(known))})")
 
 
-def _parse_axes(raw):
+def _parse_axes(raw, image):
     _table(raw, "grid", AXES)
+    for k in ("beta", "nmax"):
+        if k in raw and image.get(f"_{k}_given"):
+            raise InputError(f"grid spec: {k} is given in both [grid] and [image]: give it in one")
     if "theta_e" not in raw:
         raise InputError("grid spec: [grid] needs theta_e (a list of Einstein radii in arcsec)")
     axes = {}
     for k in sorted(AXES):
-        vals = raw.get(k, DEFAULT_AXES.get(k))
+        vals = raw.get(k, [image[k]] if k in ("beta", "nmax") else DEFAULT_AXES.get(k))
         if not isinstance(vals, list) or not vals:
             raise InputError(f"grid spec: grid.{k} must be a non-empty list, got {vals!r}")
         out = []
@@ -149,6 +157,10 @@ def _parse_axes(raw):
                 if not (isinstance(v, list) and len(v) == 2):
                     raise InputError(f"grid spec: {key} must be an [x, y] pair of pixels, got {v!r}")
                 out.append(tuple(_number(c, key, positive=False) for c in v))
+            elif k == "nmax":
+                out.append(_number(v, key, positive=False, integer=True))
+                if out[-1] < 0:
+                    raise InputError(f"grid spec: {key} must be >= 0, got {v!r}")
             else:
                 out.append(_number(v, key, positive=k != "sky_ratio"))
                 if k == "sky_ratio" and out[-1] < 0:
@@ -162,6 +174,7 @@ def _parse_axes(raw):
 def _parse_image(raw):
     _table(raw, "image", IMAGE_KEYS)
     im = dict(DEFAULT_IMAGE, **raw)
+    given = {f"_{k}_given": k in raw for k in ("beta", "nmax")}
     im["npix"] = _number(im["npix"], "image.npix", integer=True)
     im["nmax"] = _number(im["nmax"], "image.nmax", positive=False, integer=True)
     if im["nmax"] < 0:
@@ -177,6 +190,7 @@ def _parse_image(raw):
     im["bracket"] = [lo, hi]
     if im["variance"] not in ("data", "model"):
         raise InputError(f"grid spec: image.variance must be 'data' or 'model', got {im['variance']!r}")
+    im.update(given)  # (dropped once the axes are read)
     return im
 
 
@@ -201,8 +215,10 @@ def parse_grid_spec(raw, where="grid spec"):
                          f"(known: {', '.join(sorted(TOP_KEYS))})")
     if "grid" not in raw:
         raise InputError(f"{where} has no [grid] table of axes")
-    axes = _parse_axes(raw["grid"])
     image = _parse_image(raw.get("image", {}))
+    axes = _parse_axes(raw["grid"], image)
+    for k in ("_beta_given", "_nmax_given"):
+        image.pop(k)
     n = _number(raw.get("realizations", 100), "realizations", integer=True)
     chunk = _number(raw.get("chunk", 8), "chunk", integer=True)
     seed = _number(raw.get("seed", 0), "seed", positive=False, integer=True)

@@ -13,7 +13,8 @@ from ..inference.montecarlo import summarise
 __all__ = ["grid_table", "write_table", "plot_map", "TABLE_COLUMNS", "TARGET"]
 
 TARGET = 0.10  # the precision users ask about: sigma/theta (or sigma_M/M) = 10 %
-TABLE_COLUMNS = ("config", "theta_e", "lens_x", "lens_y", "impact_arcsec", "psf", "photons", "sky_ratio", "n",
+TABLE_COLUMNS = ("config", "theta_e", "lens_x", "lens_y", "impact_arcsec", "psf", "photons", "sky_ratio", "beta",
+                 "nmax", "n",
                  "median", "std", "sigma_rel", "bias", "bias_rel", "bias_se", "sigma_curv", "at_bracket_edge",
                  "mass_rel")
 
@@ -28,7 +29,7 @@ def grid_table(grid, store):
         idx, best, _, h = store.read(digest, grid.realizations)
         row = {"config": digest, "theta_e": p.theta_e, "lens_x": p.lens_pix[0], "lens_y": p.lens_pix[1],
                "impact_arcsec": math.hypot(*p.lens_pix) * ps, "psf": p.psf, "photons": p.photons,
-               "sky_ratio": p.sky_ratio, "n": int(idx.size)}
+               "sky_ratio": p.sky_ratio, "beta": p.beta, "nmax": p.nmax, "n": int(idx.size)}
         if idx.size == 0:
             rows.append({**row, **{k: float("nan") for k in TABLE_COLUMNS if k not in row}})
             continue
@@ -62,14 +63,17 @@ def write_table(rows, path):
 
 def plot_map(rows, path, quantity="sigma_rel"):
     """sigma_theta/theta_E (or ``mass_rel``) against theta_E (x) and impact parameter (y),
-    one panel per (PSF, photons, sky ratio), cells labelled, the 10 % contour drawn."""
+    one panel per (PSF, photons, sky ratio, basis), cells labelled, the 10 % contour drawn."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.colors import LogNorm
 
-    panels = list(dict.fromkeys((r["psf"], r["photons"], r["sky_ratio"]) for r in rows))
+    def panel(r):
+        return r["psf"], r["photons"], r["sky_ratio"], r["beta"], r["nmax"]
+
+    panels = list(dict.fromkeys(panel(r) for r in rows))
     thetas = sorted({r["theta_e"] for r in rows})
     impacts = sorted({round(r["impact_arcsec"], 12) for r in rows})
     vals = np.array([r[quantity] for r in rows], float)
@@ -82,7 +86,7 @@ def plot_map(rows, path, quantity="sigma_rel"):
     for ax, key in zip(axes.ravel(), panels):
         z = np.full((len(impacts), len(thetas)), np.nan)
         for r in rows:
-            if (r["psf"], r["photons"], r["sky_ratio"]) == key:
+            if panel(r) == key:
                 z[impacts.index(round(r["impact_arcsec"], 12)), thetas.index(r["theta_e"])] = r[quantity]
         im = ax.pcolormesh(np.arange(len(thetas) + 1) - 0.5, np.arange(len(impacts) + 1) - 0.5, z, norm=norm,
                            cmap="viridis_r")
@@ -98,7 +102,8 @@ def plot_map(rows, path, quantity="sigma_rel"):
         ax.set_yticklabels([f"{1e3 * b:.1f}" for b in impacts])
         ax.set_xlabel("θ_E (mas)")
         ax.set_ylabel("impact parameter (mas)")
-        ax.set_title(f"PSF {key[0]}, {key[1]:.3g} photons, sky ×{key[2]:g}", fontsize=8)
+        ax.set_title(f"PSF {key[0]}, {key[1]:.3g} photons, sky ×{key[2]:g}, β {1e3 * key[3]:g} mas, n_max {key[4]}",
+                     fontsize=8)
     for ax in axes.ravel()[len(panels):]:
         ax.axis("off")
     if im is not None and norm is not None:
