@@ -27,7 +27,6 @@ from ..errors import InputError
 __all__ = ["run_grid", "run_chunk", "dask_client", "SCHEDULER_TIMEOUT_S", "worker_env"]
 
 SCHEDULER_TIMEOUT_S = 10.0
-_CACHE = {}  # this process's last campaign: (grid digest, point) -> CampaignSpec
 
 
 def worker_env():
@@ -47,22 +46,12 @@ def worker_env():
 def run_chunk(grid, point, indices):
     """One task: realisations ``indices`` of configuration ``point`` of ``grid``.  Returns
     a dict of the arrays, whether this call compiled the campaign, and its wall time."""
-    import jax
+    from ..inference.montecarlo import _make_batch_fn, campaign_task
 
-    from .. import enable_compilation_cache
-
-    jax.config.update("jax_enable_x64", True)
-    enable_compilation_cache()
-    from ..inference.montecarlo import _make_batch_fn, campaign_realisations
-
-    key = (grid.digest(), point)
-    spec = _CACHE.get(key)
-    if spec is None:  # keep one campaign per process: its compiled batch is _make_batch_fn's one entry
-        _CACHE.clear()
-        spec = _CACHE[key] = grid.campaign(point)
+    spec = grid.campaign(point)
     misses = _make_batch_fn.cache_info().misses
     t0 = time.perf_counter()
-    t, f, h = campaign_realisations(spec, indices, grid.chunk)
+    t, f, h = campaign_task(spec, indices, grid.chunk)  # (keeps this process's campaign by digest)
     return {"indices": list(indices), "theta_hat": t, "neg2lnl": f, "curvature": h,
             "compiled": _make_batch_fn.cache_info().misses > misses, "seconds": time.perf_counter() - t0,
             "pid": os.getpid()}

@@ -137,9 +137,7 @@ def registration_start(lk, specs, prior, theta, lo, hi):
     @jax.jit
     def grid_ll(t, rxs, rys):
         def one(r):
-            lx, ly = _lens_at(specs, prior, 0.0, 0.0)
-            m = 1.0 if prior.registration_moves_lens else 0.0
-            return lk.log_likelihood(t, lx + m * r[0], ly + m * r[1], r[0], r[1])
+            return lk.log_likelihood(t, *_lens_at(specs, prior, r[0], r[1]), r[0], r[1])
         return jax.lax.map(one, (rxs, rys))
 
     offs = np.arange(-6, 7)
