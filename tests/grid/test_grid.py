@@ -6,6 +6,7 @@ bad specs, another grid's folder and an unreachable scheduler stop with exit 2."
 
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -73,10 +74,12 @@ def _stored(out, spec_file):
     return {grid.campaign(p).digest(): store.read(grid.campaign(p).digest()) for p in grid.points()}, grid
 
 
-def _grid(capsys, spec_file, out, *extra):
-    assert main(["grid", str(spec_file), "--out", str(out), "--no-progress", *extra]) == 0, capsys.readouterr().err
-    capsys.readouterr()
-    return json.loads((Path(out) / "run.json").read_text())
+def _grid(capsys, spec_file, out, *extra, progress=False):
+    argv = ["grid", str(spec_file), "--out", str(out), *extra] + ([] if progress else ["--no-progress"])
+    assert main(argv) == 0, capsys.readouterr().err
+    err = capsys.readouterr().err
+    run = json.loads((Path(out) / "run.json").read_text())
+    return (run, err) if progress else run
 
 
 def test_grid_on_dask_equals_the_serial_run_bit_for_bit(spec_file, dask_cluster, tmp_path, capsys):
@@ -91,7 +94,10 @@ def test_grid_on_dask_equals_the_serial_run_bit_for_bit(spec_file, dask_cluster,
         np.testing.assert_array_equal(idx, np.arange(4))
         np.testing.assert_array_equal(best, res.best)
         np.testing.assert_array_equal(h, res.curvature)
-    local = _grid(capsys, spec_file, tmp_path / "local", "--workers", "2")
+    local, err = _grid(capsys, spec_file, tmp_path / "local", "--workers", "2", progress=True)
+    # the embedded cluster says where its dashboard is (bokeh is in the lock) and shows progress
+    assert re.search(r"local Dask cluster of 2 worker processes; dashboard: http://127\.0\.0\.1:\d+/status", err), err
+    assert "grid chunks" in err
     remote = _grid(capsys, spec_file, tmp_path / "remote", "--scheduler", dask_cluster)
     for run, name in ((local, "local"), (remote, "remote")):
         got, _ = _stored(tmp_path / name, spec_file)
@@ -218,3 +224,58 @@ def test_the_basis_is_a_grid_axis(tmp_path):
         parse_grid_spec(tomllib.loads(SPEC.replace("[grid]", "[grid]\nnmax = [3, 4]")))
     with pytest.raises(InputError, match=r"grid.nmax\[0\] must be an integer"):
         parse_grid_spec(tomllib.loads(SPEC.replace("nmax = 3\n", "").replace("[grid]", "[grid]\nnmax = [3.5]")))
+
+
+def test_a_psf_file_is_a_grid_axis(tmp_path, capsys):
+    """``psf = ["g.fits"]`` (relative to the spec): the simulator renders at the file's
+    sampling (pixscale/3, 3 x 3 sub-pixels) through it and the fit uses it; realisation 1 of
+    the grid equals an independent simulate + fit of the same draw through the same PSF
+    (to 0.02 sigma).  An edited file is another grid; missing, effective or badly sampled
+    files are refused naming the key."""
+    import jax
+
+    from nsmass.data import ImageData
+    from nsmass.errors import InputError
+    from nsmass.inference.fit import LensLikelihood
+    from nsmass.io import write_psf
+    from nsmass.model.grid import PixelGrid
+    from nsmass.model.psf import PSF
+    from nsmass.model.shapelets import ShapeletBasis
+    from nsmass.model.simulate import SimulationConfig, simulate
+
+    psf = PSF.gaussian(0.008, 0.004 / 3)
+    write_psf(tmp_path / "g.fits", psf)
+    spec = tmp_path / "spec.toml"
+    spec.write_text(SPEC.replace("theta_e = [0.006, 0.01]", 'theta_e = [0.008]\npsf = ["g.fits"]'))
+    _grid(capsys, spec, tmp_path / "out", "--serial")
+    ref, grid = _stored(tmp_path / "out", spec)
+    (point,) = grid.points()
+    camp = grid.campaign(point)
+    assert camp.sim.supersample == 3 and camp.psf is grid.psf_files["g.fits"]
+    np.testing.assert_allclose(camp.psf.kernel, psf.kernel, rtol=1e-12)  # (renormalised on reading)
+    idx, best, f, h = ref[camp.digest()]
+    cfg = SimulationConfig(theta_e=0.008, lens_pix=(2.5, -2.5), grid=PixelGrid(15, 15, 0.004), supersample=3)
+    obs = simulate(cfg, jax.random.fold_in(jax.random.PRNGKey(3), 1), psf=psf)
+    data = ImageData.from_observation(obs).with_psf(psf)
+    fit = LensLikelihood(data, ShapeletBasis(0.015, 3), (2.5, -2.5)).best_fit(0.2 * 0.008, 2.0 * 0.008)
+    assert best[1] == pytest.approx(fit.theta_e, abs=0.02 * fit.sigma_laplace)
+    # the same name, another kernel: another grid (its folder refused)
+    write_psf(tmp_path / "g.fits", PSF.gaussian(0.009, 0.004 / 3))
+    assert read_grid_spec(spec).digest() != grid.digest()
+    assert main(["grid", str(spec), "--out", str(tmp_path / "out"), "--serial", "--no-progress"]) == 2
+    assert "grid" in capsys.readouterr().err
+    from nsmass.grid.spec import parse_grid_spec
+    import tomllib
+
+    def refused(value, match, base=tmp_path):
+        raw = tomllib.loads(SPEC.replace("[grid]", f"[grid]\npsf = [{value}]"))
+        with pytest.raises(InputError, match=match):
+            parse_grid_spec(raw, base=base)
+
+    refused('"nope.fits"', r"grid.psf\[0\] = 'nope.fits' is neither a PSF preset")
+    refused('"Jband"', r"grid.psf\[0\] = 'Jband' is not a PSF preset")
+    refused("3", r"grid.psf\[0\] must be a PSF preset")
+    write_psf(tmp_path / "eff.fits", PSF(PSF.gaussian(0.008, 0.004).kernel, 0.004, "effective", "epsf"))
+    refused('"eff.fits"', r"grid.psf\[0\] = 'eff.fits' is an effective PSF")
+    write_psf(tmp_path / "odd.fits", PSF.gaussian(0.008, 0.004 / 2.5))
+    refused('"odd.fits"', r"grid.psf\[0\] = 'odd.fits'.*not the image pixel scale")

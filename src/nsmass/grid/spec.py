@@ -10,7 +10,8 @@
     [grid]                      # the axes (lists); every combination is one configuration
     theta_e = [0.004, 0.006, 0.01]       # arcsec
     lens_pix = [[2.5, -2.5], [5.5, -5.5]] # lens offset from the galaxy (the central pixel) [pixels]
-    psf = ["none", "J"]                   # none, J, J_S0.4, K_S0.7 (nsmass reproduce telescope's presets)
+    psf = ["none", "J", "ao.fits"]        # none, J, J_S0.4, K_S0.7 (nsmass reproduce telescope's presets)
+                                          # or a FITS PSF file (as --psf reads; relative to this file)
     photons = [3.5e6]                     # galaxy photons in the field
     sky_ratio = [12.5]                    # sky photons / galaxy photons
     beta = [0.02]                         # optional: shapelet scales [arcsec] (else [image] beta)
@@ -24,6 +25,13 @@
     bracket = [0.2, 2.0]        # theta_E search range, in units of the configuration's theta_E
     variance = "data"           # "data" (sigma^2 = raw counts, the paper's) or "model"
 
+A PSF file must be an optical PSF (``PSFTYPE = OPTICAL``, or its ``PSFSCALE`` finer than
+the pixel) sampled at ``pixscale / k`` for an integer ``k``: the simulator renders the
+images at that sub-pixel scale through it (its own convolution, ``k x k`` sub-pixels per
+pixel) and the fit uses the same PSF.  It is read once, on the client, and shipped to the
+workers with the grid (workers need no access to the file); the grid's identity holds the
+kernel's SHA-256, so an edited file is a different grid.
+
 Unknown keys and bad values are refused with the key named.
 """
 
@@ -33,6 +41,8 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+
+import numpy as np
 
 from ..errors import InputError
 
@@ -83,6 +93,7 @@ class GridSpec:
     seed: int = 0
     chunk: int = 8
     distance_rel_err: float = None
+    psf_files: dict = field(default_factory=dict)  # psf axis label -> the PSF read from that file
 
     def points(self):
         """Every configuration, in a fixed order (the axes' product, theta_E fastest last)."""
@@ -103,18 +114,29 @@ class GridSpec:
 
         im = self.image
         grid = PixelGrid(im["npix"], im["npix"], im["pixscale"])
-        sim_psf, fit_psf = (None, None) if point.psf == "none" else CONFIGS[point.psf][:2]
+        if point.psf in self.psf_files:  # a file: the simulator at its sampling, the fit with it as it is
+            psf = self.psf_files[point.psf]
+            sim_psf, fit_psf, sub = psf, psf, psf.oversampling(grid.pixscale)
+        else:
+            sim_psf, preset = (None, None) if point.psf == "none" else CONFIGS[point.psf][:2]
+            fit_psf = None if preset is None else preset(grid.pixscale / 2)
+            sub = 5 if sim_psf is not None else 1
         sim = SimulationConfig(theta_e=point.theta_e, lens_pix=point.lens_pix, grid=grid, photons=point.photons,
-                               sky_ratio=point.sky_ratio, supersample=5 if sim_psf is not None else 1)
+                               sky_ratio=point.sky_ratio, supersample=sub)
         lo, hi = im["bracket"]
         return CampaignSpec(sim=sim, basis=ShapeletBasis(point.beta, point.nmax),
                             bracket=(lo * point.theta_e, hi * point.theta_e), variance=im["variance"], seed=self.seed,
-                            psf=None if fit_psf is None else fit_psf(grid.pixscale / 2), sim_psf=sim_psf)
+                            psf=fit_psf, sim_psf=sim_psf)
 
     def to_dict(self):
-        return {"axes": {k: [list(v) if isinstance(v, tuple) else v for v in vals] for k, vals in self.axes.items()},
-                "image": self.image, "realizations": self.realizations, "seed": self.seed, "chunk": self.chunk,
-                "distance_rel_err": self.distance_rel_err}
+        d = {"axes": {k: [list(v) if isinstance(v, tuple) else v for v in vals] for k, vals in self.axes.items()},
+             "image": self.image, "realizations": self.realizations, "seed": self.seed, "chunk": self.chunk,
+             "distance_rel_err": self.distance_rel_err}
+        if self.psf_files:
+            d["psf_files"] = {k: {"scale": p.scale, "shape": list(p.kernel.shape),
+                                  "kernel_sha256": hashlib.sha256(np.ascontiguousarray(p.kernel).tobytes()).hexdigest()}
+                              for k, p in sorted(self.psf_files.items())}
+        return d
 
     def digest(self):
         """Identity of the grid's configurations (not of ``realizations``: a grid may be
@@ -134,7 +156,28 @@ def _table(raw, name, known):
                          f"(known: {', '.join(sorted(known))})")
 
 
-def _parse_axes(raw, image):
+def _psf_file(v, key, base, pixscale):
+    """The optical PSF read from the file ``v`` (relative to ``base``) for the grid axis ``key``."""
+    from ..io import read_psf
+
+    path = Path(v) if Path(v).is_absolute() or base is None else Path(base) / v
+    if not path.is_file():
+        raise InputError(f"grid spec: {key} = {v!r} is neither a PSF preset ({', '.join(PSF_PRESETS)}) "
+                         f"nor a PSF file (no such file: {path})")
+    try:
+        psf = read_psf(path, pixscale)
+        k = psf.oversampling(pixscale)
+    except InputError as exc:
+        raise InputError(f"grid spec: {key} = {v!r}: {exc}") from None
+    if psf.kind != "optical":
+        raise InputError(f"grid spec: {key} = {v!r} is an {psf.kind} PSF: the grid's simulator convolves at a "
+                         f"sub-pixel scale and needs an optical PSF (PSFTYPE = OPTICAL) sampled at pixscale/k")
+    if k > 8:
+        raise InputError(f"grid spec: {key} = {v!r} is sampled at pixscale/{k}: at most pixscale/8 (resample it)")
+    return psf
+
+
+def _parse_axes(raw, image, base=None, psf_files=None):
     _table(raw, "grid", AXES)
     for k in ("beta", "nmax"):
         if k in raw and image.get(f"_{k}_given"):
@@ -150,8 +193,14 @@ def _parse_axes(raw, image):
         for i, v in enumerate(vals):
             key = f"grid.{k}[{i}]"
             if k == "psf":
+                if not isinstance(v, str):
+                    raise InputError(f"grid spec: {key} must be a PSF preset ({', '.join(PSF_PRESETS)}) or a "
+                                     f"FITS file name, got {v!r}")
                 if v not in PSF_PRESETS:
-                    raise InputError(f"grid spec: {key} = {v!r} is not a PSF preset ({', '.join(PSF_PRESETS)})")
+                    if not v.lower().endswith((".fits", ".fit", ".fits.gz", ".fts")):
+                        raise InputError(f"grid spec: {key} = {v!r} is not a PSF preset ({', '.join(PSF_PRESETS)}) "
+                                         f"nor a FITS file name (.fits)")
+                    psf_files[v] = _psf_file(v, key, base, image["pixscale"])
                 out.append(v)
             elif k == "lens_pix":
                 if not (isinstance(v, list) and len(v) == 2):
@@ -205,10 +254,11 @@ def read_grid_spec(path):
         raw = tomllib.loads(path.read_text())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise InputError(f"{path} is not valid TOML: {exc}") from None
-    return parse_grid_spec(raw, str(path))
+    return parse_grid_spec(raw, str(path), base=path.parent)
 
 
-def parse_grid_spec(raw, where="grid spec"):
+def parse_grid_spec(raw, where="grid spec", base=None):
+    """Check a parsed TOML grid (``base``: the folder PSF file names are relative to)."""
     unknown = set(raw) - TOP_KEYS
     if unknown:
         raise InputError(f"grid spec: unknown key(s) {', '.join(sorted(unknown))} in {where} "
@@ -216,7 +266,8 @@ def parse_grid_spec(raw, where="grid spec"):
     if "grid" not in raw:
         raise InputError(f"{where} has no [grid] table of axes")
     image = _parse_image(raw.get("image", {}))
-    axes = _parse_axes(raw["grid"], image)
+    psf_files = {}
+    axes = _parse_axes(raw["grid"], image, base, psf_files)
     for k in ("_beta_given", "_nmax_given"):
         image.pop(k)
     n = _number(raw.get("realizations", 100), "realizations", integer=True)
@@ -227,7 +278,7 @@ def parse_grid_spec(raw, where="grid spec"):
     dre = raw.get("distance_rel_err")
     if dre is not None:
         dre = _number(dre, "distance_rel_err")
-    spec = GridSpec(axes, image, n, seed, chunk, dre)
+    spec = GridSpec(axes, image, n, seed, chunk, dre, psf_files)
     for p in spec.points():  # every configuration must be a valid campaign (lens off a pixel centre, in the field)
         try:
             spec.campaign(p)
