@@ -262,3 +262,41 @@ def test_sample_ties_the_lens_positions_and_samples_registration_offsets(epochs,
     assert main(["sample", str(a), "--lens-pix", "2.5", "-2.5", "--registration-err-mas", "2", "--out",
                  str(tmp_path / "x.nc")]) == 2
     assert "needs several frames" in capsys.readouterr().err
+
+
+def test_scan_fits_the_registration_offsets(tmp_path, capsys):
+    """`scan A B --registration-err-mas 2`: frame 2's galaxy simulated (0.9, -0.6) pixels off
+    the registration (the simulator's own analytic galaxy moved, the lens where --lens-pix
+    puts it): the fitted offset is the simulated one within 3 of its errors, theta_E with
+    the offsets fitted is within 3 sigma of the truth and closer than the registered fit,
+    and marginalising the offsets can only widen theta_E's error."""
+    import jax
+
+    from nsmass.io import write_fits
+    from nsmass.model.grid import PixelGrid
+    from nsmass.model.simulate import SimulationConfig, SourceProfile, simulate
+
+    grid, reg, lens = PixelGrid(21, 21, 0.004), (0.9, -0.6), [(2.5, -2.5), (1.5, -1.5)]
+    paths = []
+    for k, (z, off) in enumerate(zip(lens, [(0.0, 0.0), reg])):
+        cfg = SimulationConfig(theta_e=0.006, lens_pix=z, grid=grid, photons=2e6,
+                               source=SourceProfile(cx=off[0] * 0.004, cy=off[1] * 0.004))
+        obs = simulate(cfg, jax.random.PRNGKey(10 + k))
+        paths.append(tmp_path / f"f{k}.fits")
+        write_fits(paths[-1], obs["image"], obs["variance"], 0.004)
+    argv = ["scan", *map(str, paths), "--lens-pix", "2.5", "-2.5", "--lens-pix", "1.5", "-1.5", "--grid", "0.003",
+            "0.01", "5", "--nmax", "8", "--beta", "0.02", "--json", "--no-progress"]
+    res, err = _scan(capsys, argv + ["--registration-err-mas", "2"])
+    r = res["registration"]
+    assert "frame 2 offset" in err and r["sigma_pix"] == [0.5] and r["moves_lens"] is False
+    (rx, ry), (ex, ey) = r["offsets_pix"][0], r["offsets_err_pix"][0]
+    assert 0.01 < ex < 0.1 and abs(rx - reg[0]) < 3 * ex and abs(ry - reg[1]) < 3 * ey
+    best = res["best"]
+    assert abs(best["theta_e"] - 0.006) < 3 * best["sigma_laplace"]
+    assert abs(best["theta_e"] - 0.006) < abs(r["theta_e_registered"] - 0.006)
+    assert r["sigma_theta_e_marginal"] >= 0.99 * best["sigma_laplace"]
+    plain, _ = _scan(capsys, argv)
+    assert plain["registration"] is None and plain["best"]["theta_e"] == pytest.approx(r["theta_e_registered"], rel=1e-9)
+    assert main(["scan", str(paths[0]), "--lens-pix", "2.5", "-2.5", "--grid", "0.003", "0.01", "5",
+                 "--registration-err-mas", "2"]) == 2
+    assert "needs several frames" in capsys.readouterr().err

@@ -7,9 +7,9 @@ import sys
 import numpy as np
 
 from ..errors import InputError
-from .options import (add_lens_position_args, add_psf_args, add_sampler_args, basis, check_output_dir,
-                      check_output_file, finite_float, lens_offset, nonneg_float, nonneg_int, positive_float,
-                      positive_int, print_json, psf_from_args)
+from .options import (add_lens_position_args, add_psf_args, add_registration_arg, add_sampler_args, basis,
+                      check_output_dir, check_output_file, finite_float, lens_moves_with_frame, lens_offset,
+                      nonneg_float, nonneg_int, positive_float, positive_int, print_json, psf_from_args)
 
 __all__ = ["add_parsers"]
 
@@ -198,7 +198,7 @@ def _frames_prior(a, frames, lens, extra_mas):
               f"x in frames 1 and 2: {corr:.2f})", file=sys.stderr)
     reg = a.registration_err_mas
     reg_pix = tuple(reg / (1e3 * f.pixscale) for f in frames[1:])
-    moves = lens is not None and (isinstance(lens, LensEphemeris) or hasattr(lens, "ra"))
+    moves = lens_moves_with_frame(lens)
     if reg:
         print(f"registration: frames 2..{len(frames)} offset from frame 1 with prior sd {reg:g} mas per axis"
               + (" (the lens, placed from the sky, moves with its frame)" if moves else ""), file=sys.stderr)
@@ -334,10 +334,7 @@ def add_parsers(sub, fmt):
                    help="the same in arcsec (overrides --lens-err-pix) (default: none)")
     s.add_argument("--lens-err-mas", type=nonneg_float, default=None,
                    help="the same in mas (overrides --lens-err-pix and --lens-err-arcsec) (default: none)")
-    s.add_argument("--registration-err-mas", type=nonneg_float, default=0.0,
-                   help="several frames: sample each frame's registration offset relative to frame 1 (the galaxy, "
-                        "and a lens placed from the sky, move with it), prior sd per axis [mas]; 0 = the frames' "
-                        "WCSs/registration taken as exact (default: %(default)s)")
+    add_registration_arg(s, "sample")
     g = s.add_mutually_exclusive_group(required=False)
     g.add_argument("--distance-pc", type=finite_float, help="lens distance [pc] (with --distance-err-pc)")
     g.add_argument("--parallax-mas", type=finite_float, help="lens parallax [mas] (with --parallax-err-mas)")

@@ -9,8 +9,9 @@ import numpy as np
 
 from .. import __version__
 from ..errors import InputError, NsmassError
-from .options import (PAPER, add_basis_args, add_lens_position_args, add_psf_args, add_sim_args, basis,
-                      check_output_dir, check_output_file, finite_float, grid_spec, lens_geometry, lens_offset,
+from .options import (PAPER, add_basis_args, add_lens_position_args, add_psf_args, add_registration_arg, add_sim_args,
+                      basis, check_output_dir, check_output_file, finite_float, grid_spec, lens_geometry,
+                      lens_moves_with_frame, lens_offset,
                       nonneg_float, positive_float, positive_int, print_json, psf_from_args, psf_preset, seed_int, sim_config, warn)
 
 
@@ -109,11 +110,16 @@ def cmd_scan(a):
     method = a.method
     lens_light = None if a.lens_light == "none" else a.lens_light
     several = len(frames) > 1
+    registration = None
+    if a.registration_err_mas and not several:
+        raise InputError("--registration-err-mas needs several frames (frame 1 is the reference)")
     if several:
         geo, lens = lens_geometry(a, frames, names)
         lk = JointLikelihood.from_exposures(frames, b, [g.lens_pix for g in geo],
                                             source_offsets=[g.source_offset for g in geo], lens_light=lens_light,
                                             prior_sigma=a.prior_sigma, method=method, theta_e_max=hi)
+        if a.registration_err_mas:
+            lk, registration = _register(a, lk, frames, lens, lo, hi)
     else:
         _, _, g, lens = lens_offset(a, frames[0], names[0])
         geo = [g]
@@ -167,6 +173,7 @@ def cmd_scan(a):
                        "lens_flux": fl[0], "lens_flux_err": fl[1]}
                       for name, g, f, fl in zip(names, geo, frames, fluxes)],
            "lens": lens.to_attrs() if hasattr(lens, "to_attrs") else None,
+           "registration": registration,
            "warnings": problems}
     for p in problems:
         warn("scan", p)
@@ -189,9 +196,34 @@ def cmd_scan(a):
             if fx is not None:
                 print(f"lens light{f' in {name}' if several else ''}: {fx:.1f} +- {fe:.1f} photons "
                       "(theta_E's error included)")
+        if registration is not None:
+            print(f"registration: theta_E registered as given {registration['theta_e_registered']:.6f}; with the "
+                  f"offsets fitted {best.theta_e:.6f} (curvature sigma {best.sigma_laplace:.6f} given the offsets, "
+                  f"{registration['sigma_theta_e_marginal']:.6f} with them marginalised)")
         if check is not None:
             print(f"bias check: the noise-free best-fit model refits at theta_E = {check['theta_e_refit']:.6f} "
                   f"({check['bias']:+.6f} arcsec)")
+
+
+def _register(a, lk, frames, lens, lo, hi):
+    """``scan A B ... --registration-err-mas S``: frames 2..F's registration offsets fitted
+    (:func:`~nsmass.inference.joint.register_frames`); the joint fit rebuilt at them."""
+    from ..inference.joint import register_frames
+
+    moves = lens_moves_with_frame(lens)
+    sig = [a.registration_err_mas / (1e3 * f.pixscale) for f in frames[1:]]
+    before = lk.best_fit(lo, hi)
+    print(f"registration: fitting frames 2..{len(frames)}'s offsets from frame 1 (prior sd "
+          f"{a.registration_err_mas:g} mas per axis" + ("; the lens, placed from the sky, moves with its frame)"
+                                                         if moves else ")"), file=sys.stderr)
+    lk, r, info = register_frames(lk, sig, lo, hi, moves_lens=moves)
+    for k, (rk, ek) in enumerate(zip(r, info["offsets_err"]), 2):
+        print(f"registration: frame {k} offset ({rk[0]:+.4f} +- {ek[0]:.4f}, {rk[1]:+.4f} +- {ek[1]:.4f}) pixels",
+              file=sys.stderr)
+    return lk, {"sigma_mas": a.registration_err_mas, "sigma_pix": sig, "moves_lens": moves,
+                "offsets_pix": r.tolist(), "offsets_err_pix": info["offsets_err"].tolist(),
+                "theta_e_registered": before.theta_e, "sigma_laplace_registered": before.sigma_laplace,
+                "sigma_theta_e_marginal": info["sigma_theta_e"]}
 
 
 # --------------------------------------------------------------------------- mc
@@ -403,6 +435,7 @@ def add_parsers(sub, fmt):
     s.add_argument("--lens-light", choices=("none", "point"), default="none",
                    help="the lens's own light in the model: none, or a point source at the lens (PSF-shaped), "
                         "its flux marginalised with the coefficients and reported in photons (default: %(default)s)")
+    add_registration_arg(s, "fit")
     s.add_argument("--bias-check", action="store_true",
                    help="refit a noise-free image of the best-fit model (same PSF, weights, mask): the shift is the "
                         "estimator's own bias at this configuration (the marginal likelihood's Occam term), "

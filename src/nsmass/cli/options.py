@@ -361,6 +361,22 @@ def lens_spec(a):
                          ref_epoch=_epoch(a.pos_epoch, "--pos-epoch"), parallax_mas=px or None)
 
 
+def lens_moves_with_frame(lens):
+    """A lens placed from the sky (a position or an ephemeris) is placed through each
+    frame's WCS, so a registration offset of the frame moves it too; a ``--lens-pix`` lens
+    (``lens`` None) is where it was given in that frame's pixels."""
+    from ..ephemeris import LensEphemeris
+
+    return lens is not None and (isinstance(lens, LensEphemeris) or hasattr(lens, "ra"))
+
+
+def add_registration_arg(p, what):
+    p.add_argument("--registration-err-mas", type=nonneg_float, default=0.0,
+                   help=f"several frames: {what} each frame's registration offset relative to frame 1 (the galaxy, "
+                        "and a lens placed from the sky, move with it), Gaussian prior sd [mas per axis]; 0 = the "
+                        "WCSs/registration taken as exact (default: %(default)s)")
+
+
 def lens_geometry(a, exposures, names, extra_err_mas=0.0):
     """Each frame's :class:`~nsmass.epochs.FrameGeometry` from the lens flags (said on stderr)
     and the lens spec (an ephemeris carries the distance)."""

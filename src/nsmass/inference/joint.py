@@ -28,7 +28,7 @@ from ..errors import InputError
 from .fit import LensLikelihood, ThetaFit, amplitude_with_theta_error, prior_precision, solve_dense
 from .marginal import check_conditioning, solve_normal
 
-__all__ = ["JointLikelihood", "joint_normal"]
+__all__ = ["JointLikelihood", "joint_normal", "register_frames"]
 
 
 def joint_normal(parts, K, flags):
@@ -198,3 +198,120 @@ def _same_prior(a, b, K):
     if a is None or b is None:
         return a is None and b is None
     return bool(np.array_equal(np.broadcast_to(np.asarray(a, float), (K,)), np.broadcast_to(np.asarray(b, float), (K,))))
+
+
+# ---------------------------------------------------------------------- registration
+def registration_objective(jl, sigma_pix, moves_lens=False):
+    """Jitted ``Phi(theta_E, r) = -2 ln L + sum_k |r_k|^2 / sigma_k^2`` of the joint fit
+    ``jl`` with frames 2..F moved by ``r`` (F-1, 2) [pixels] from their registration: each
+    such frame's galaxy (and its lens, when ``moves_lens``) shifted by ``r_k``.  Dense
+    designs (:func:`~nsmass.model.design.telescope_design`, traceable in the shift) with
+    each frame's PSF, pixel response, lens light, weights and mask; the coefficients
+    marginalised as in the joint fit.  Differentiable in both arguments."""
+    from ..model.design import telescope_design
+
+    F = len(jl.frames)
+    sig = jnp.asarray(np.broadcast_to(np.asarray(sigma_pix, float), (F - 1,)))
+    data = [(f.grid, f.basis, f.zx, f.zy, f.instrument, f.lens_light, f._d.ravel(), f._w.ravel())
+            for f in jl.frames]
+
+    def phi(t, r):
+        parts = []
+        for k, (grid, basis, zx, zy, inst, light, d, w) in enumerate(data):
+            shift = (0.0, 0.0) if k == 0 else (r[k - 1, 0] * grid.pixscale, r[k - 1, 1] * grid.pixscale)
+            lx, ly = (zx + shift[0], zy + shift[1]) if moves_lens else (zx, zy)
+            L = telescope_design(grid, basis, lx, ly, t, inst, light, source_shift=shift)
+            Lw = L * w[:, None]
+            parts.append((Lw.T @ L, Lw.T @ d, jnp.sum(w * d * d)))
+        A, P, dWd = joint_normal(parts, jl.K, jl.flags)
+        return solve_normal(A, P, dWd, jl.prior).neg2lnl + jnp.sum(r ** 2 / sig[:, None] ** 2)
+
+    return jax.jit(phi)
+
+
+def register_frames(jl, sigma_pix, lo, hi, *, moves_lens=False):
+    """Registration offsets of frames 2..F against frame 1 in a joint fit.
+
+    Each frame ``k >= 2`` may sit ``r_k`` [pixels] off its nominal registration: its galaxy
+    (and its lens, when ``moves_lens``: a lens placed from the sky through that frame's WCS)
+    moves with it, with a Gaussian prior of sd ``sigma_pix`` per axis.  ``(theta_E, r)``
+    minimise :func:`registration_objective` (dense designs): each frame's offset from the
+    best of a 13 x 13 grid over +-3 prior sd at the registered best theta_E, refined twice
+    on 4x finer grids, then damped Newton steps in all of them together.  Returns
+    ``(jl_registered, r (F-1, 2) [pixels], info)``: the joint fit rebuilt at the offsets
+    (its scan is the curve given them), and ``info`` with the offsets' errors and theta_E's
+    error with the offsets marginalised (``sigma_theta_e``, from the Hessian of Phi)."""
+    F = len(jl.frames)
+    if F < 2:
+        raise InputError("registration offsets need at least two frames (frame 1 is the reference)")
+    sig = np.broadcast_to(np.asarray(sigma_pix, float), (F - 1,)).copy()
+    if not np.all(np.isfinite(sig) & (sig > 0)):
+        raise InputError(f"the registration prior sd must be > 0 pixels, got {sigma_pix!r}")
+    phi = registration_objective(jl, sig, moves_lens)
+    on_grid = jax.jit(lambda t, rs: jax.lax.map(lambda r: phi(t, r), rs))
+    theta = jl.best_fit(lo, hi).theta_e
+    r = np.zeros((F - 1, 2))
+    offs = np.arange(-6, 7)
+    for k in range(F - 1):
+        cx, cy, step = 0.0, 0.0, 0.5 * sig[k]
+        for _ in range(3):
+            gx, gy = np.meshgrid(cx + step * offs, cy + step * offs)
+            rs = np.tile(r, (gx.size, 1, 1))
+            rs[:, k, 0], rs[:, k, 1] = gx.ravel(), gy.ravel()
+            v = np.asarray(on_grid(jnp.asarray(theta), jnp.asarray(rs)))
+            if not np.any(np.isfinite(v)):
+                raise InputError(f"frame {k + 2}: no registration offset within 3 prior sd gives a finite likelihood")
+            j = int(np.nanargmin(np.where(np.isfinite(v), v, np.inf)))
+            cx, cy, step = float(gx.ravel()[j]), float(gy.ravel()[j]), step / 4
+        r[k] = cx, cy
+    # Newton in q = (theta_E, r) together (theta_E within the bracket)
+    f = jax.jit(lambda q: phi(q[0], q[1:].reshape(F - 1, 2)))
+    vg, hess = jax.jit(jax.value_and_grad(f)), jax.jit(jax.hessian(f))
+    q = np.concatenate([[theta], r.ravel()])
+    val, g = (np.asarray(x) for x in vg(jnp.asarray(q)))
+    for _ in range(20):
+        H = np.asarray(hess(jnp.asarray(q)))
+        try:
+            step = -np.linalg.solve(H, g) if np.all(np.linalg.eigvalsh(H) > 0) else -g / np.abs(np.diag(H))
+        except np.linalg.LinAlgError:
+            break
+        if float(-g @ step) < 1e-8:
+            break
+        t = 1.0
+        for _ in range(30):
+            cand = q + t * step
+            cand[0] = np.clip(cand[0], lo, hi)
+            v = float(f(jnp.asarray(cand)))
+            if np.isfinite(v) and v <= float(val):
+                break
+            t *= 0.5
+        else:
+            break
+        q = cand
+        val, g = (np.asarray(x) for x in vg(jnp.asarray(q)))
+    H = np.asarray(hess(jnp.asarray(q)))
+    r = q[1:].reshape(F - 1, 2)
+    info = {"sigma_theta_e": float("nan"), "offsets_err": np.full((F - 1, 2), np.nan), "theta_e": float(q[0])}
+    try:
+        cov = 2.0 * np.linalg.inv(0.5 * (H + H.T))  # Phi = -2 ln(likelihood x prior)
+        d = np.diag(cov)
+        if np.all(d > 0):
+            info["sigma_theta_e"] = float(np.sqrt(d[0]))
+            info["offsets_err"] = np.sqrt(d[1:]).reshape(F - 1, 2)
+    except np.linalg.LinAlgError:
+        pass
+    frames = list(jl.frames)
+    for k in range(1, F):
+        frames[k] = _with_registration(frames[k], r[k - 1], moves_lens)
+    return JointLikelihood(frames), r, info
+
+
+def _with_registration(f, r, moves_lens):
+    """Frame ``f`` (a :class:`LensLikelihood`) with its galaxy (and lens, if ``moves_lens``)
+    moved by ``r`` [pixels]."""
+    ps = f.grid.pixscale
+    b = replace(f.basis, cx=f.basis.cx + float(r[0]) * ps, cy=f.basis.cy + float(r[1]) * ps)
+    z = (f.lens_pix[0] + float(r[0]), f.lens_pix[1] + float(r[1])) if moves_lens else tuple(f.lens_pix)
+    return LensLikelihood(f.data, b, z, outside=f.outside, lens_light=f.lens_light, prior_sigma=f.prior_sigma,
+                          method=f.method, theta_e_max=f.theta_e_max, order=f.order, eps_max=f.eps_max,
+                          instrument=f.instrument, budget=f._budget)
