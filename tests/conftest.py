@@ -6,6 +6,10 @@ from pathlib import Path
 # compiles them ~35 % faster, and JAX's jax_disable_most_optimizations (-O0 plus no
 # expensive LLVM passes) takes another 15-25 % of the suite's CPU off (IEEE arithmetic
 # either way -- XLA:CPU never enables fast-math unless asked -- so the numbers are the same).
+# Not used: XLA:CPU's classic emitters (--xla_cpu_use_fusion_emitters=false) would take the
+# suite from ~19 to ~13 min of CPU, but together with -O0 they miscompile the campaign batch
+# of tests/test_cli_psf.py::test_mc_with_lens_light (a zero-count pixel drawn at 85,000 sky
+# counts per pixel; either flag alone is correct), and with -O1 they save only ~13 %.
 # Set before JAX is imported and creates its CPU client; inherited by the notebook kernels.
 # A user's own XLA_FLAGS level or JAX_DISABLE_MOST_OPTIMIZATIONS wins.
 if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
