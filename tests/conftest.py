@@ -1,5 +1,4 @@
 import os
-import tempfile
 from pathlib import Path
 
 # The suite compiles ~2000 XLA programs and runs most of them for milliseconds: LLVM at -O0
@@ -23,11 +22,13 @@ import pytest  # noqa: E402
 import nsmass  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
-# one persistent compilation cache for this test session, shared with the notebook kernels
-# and CLI calls it starts (they inherit the variable): identical programs compile once.
-# Fresh per session, so no run depends on what an earlier one left behind.
-os.environ[nsmass.CACHE_ENV] = tempfile.mkdtemp(prefix="nsmass-jax-cache-")
-nsmass.enable_compilation_cache()
+# No persistent compilation cache in the suite (the notebook kernels, the CLI calls and the
+# Dask workers inherit the setting): with one, the whole suite died of a segmentation fault
+# in XLA's executable serialisation (jax compilation_cache.put_executable_and_time ->
+# executable.serialize()) at the same place in three fresh-clone runs (tests/test_cli_psf.py,
+# ~13 minutes in) -- not reproduced with that file alone, cause not established.  The cache
+# saved ~15 s of compilation in the suite.  The CLI keeps its cache for users.
+os.environ[nsmass.CACHE_ENV] = "off"
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 
