@@ -23,11 +23,11 @@ import nsmass  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 # No persistent compilation cache in the suite (the notebook kernels, the CLI calls and the
-# Dask workers inherit the setting): with one, the whole suite died of a segmentation fault
-# in XLA's executable serialisation (jax compilation_cache.put_executable_and_time ->
-# executable.serialize()) at the same place in three fresh-clone runs (tests/test_cli_psf.py,
-# ~13 minutes in) -- not reproduced with that file alone, cause not established.  The cache
-# saved ~15 s of compilation in the suite.  The CLI keeps its cache for users.
+# Dask workers inherit the setting).  Three fresh-clone runs died of a segmentation fault in
+# XLA's executable serialisation for the cache (tests/test_cli_psf.py, ~13 minutes in); a
+# fourth, without the cache, died in XLA's compiler at the same test, so the cache was not
+# the cause: the runs passed once test_scan_fits_the_registration_offsets ran its scans in
+# child processes.  The cache has stayed off since (it saved ~15 s); the CLI keeps its cache.
 os.environ[nsmass.CACHE_ENV] = "off"
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
