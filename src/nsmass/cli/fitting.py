@@ -212,11 +212,11 @@ def _register(a, lk, frames, lens, lo, hi):
 
     moves = lens_moves_with_frame(lens)
     sig = [a.registration_err_mas / (1e3 * f.pixscale) for f in frames[1:]]
-    before = lk.best_fit(lo, hi)
     print(f"registration: fitting frames 2..{len(frames)}'s offsets from frame 1 (prior sd "
           f"{a.registration_err_mas:g} mas per axis" + ("; the lens, placed from the sky, moves with its frame)"
                                                          if moves else ")"), file=sys.stderr)
     lk, r, info = register_frames(lk, sig, lo, hi, moves_lens=moves)
+    before = info["registered_fit"]
     for k, (rk, ek) in enumerate(zip(r, info["offsets_err"]), 2):
         print(f"registration: frame {k} offset ({rk[0]:+.4f} +- {ek[0]:.4f}, {rk[1]:+.4f} +- {ek[1]:.4f}) pixels",
               file=sys.stderr)

@@ -21,7 +21,7 @@ from ..model.frames import check_frame_specs, frames_lens_model, sample_frame_le
 from ..model.bayes import sample_strength
 from .collapsed import CollapsedLikelihood, strength_range
 from .fit import LensLikelihood, prior_precision
-from .joint import JointLikelihood, joint_normal
+from .joint import JointLikelihood, joint_normal, search_offsets
 from .marginal import marginal_neg2lnl, solve_normal
 from .nuts import MODELS, SampleResult, SamplerConfig, check_counts, find_map, run_nuts, strength_values
 
@@ -132,7 +132,6 @@ def registration_start(lk, specs, prior, theta, lo, hi):
 
     F = len(specs)
     sig = np.broadcast_to(np.asarray(prior.registration_sigma_pix, float), (F - 1,))
-    rx, ry = np.zeros(F), np.zeros(F)
 
     @jax.jit
     def grid_ll(t, rxs, rys):
@@ -140,19 +139,13 @@ def registration_start(lk, specs, prior, theta, lo, hi):
             return lk.log_likelihood(t, *_lens_at(specs, prior, r[0], r[1]), r[0], r[1])
         return jax.lax.map(one, (rxs, rys))
 
-    offs = np.arange(-6, 7)
-    for k in range(1, F):
-        cx, cy, step = 0.0, 0.0, 0.5 * sig[k - 1]
-        for _ in range(3):
-            gx, gy = np.meshgrid(cx + step * offs, cy + step * offs)
-            rxs, rys = np.tile(rx, (gx.size, 1)), np.tile(ry, (gx.size, 1))
-            rxs[:, k], rys[:, k] = gx.ravel(), gy.ravel()
-            ll = np.asarray(grid_ll(theta, jnp.asarray(rxs), jnp.asarray(rys)))
-            if not np.any(np.isfinite(ll)):
-                raise InputError(f"frame {k + 1}: no registration offset within 3 prior sd gives a finite likelihood")
-            j = int(np.nanargmax(np.where(np.isfinite(ll), ll, -np.inf)))
-            cx, cy, step = float(gx.ravel()[j]), float(gy.ravel()[j]), step / 4
-        rx[k], ry[k] = cx, cy
+    def score(rs):  # frame 1 is the reference: its offset is 0
+        z = np.zeros((rs.shape[0], 1))
+        rxs, rys = np.hstack([z, rs[:, :, 0]]), np.hstack([z, rs[:, :, 1]])
+        return -np.asarray(grid_ll(theta, jnp.asarray(rxs), jnp.asarray(rys)))
+
+    r = search_offsets(score, sig)
+    rx, ry = np.concatenate([[0.0], r[:, 0]]), np.concatenate([[0.0], r[:, 1]])
     lx, ly = _lens_at(specs, prior, rx, ry)
     f = jax.jit(lambda t: -lk.log_likelihood(t, lx, ly, rx, ry))
     r = minimize_scalar(lambda t: float(f(t)), bounds=(lo, hi * 0.999), method="bounded",

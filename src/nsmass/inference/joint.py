@@ -28,7 +28,7 @@ from ..errors import InputError
 from .fit import LensLikelihood, ThetaFit, amplitude_with_theta_error, prior_precision, solve_dense
 from .marginal import check_conditioning, solve_normal
 
-__all__ = ["JointLikelihood", "joint_normal", "register_frames"]
+__all__ = ["JointLikelihood", "joint_normal", "register_frames", "search_offsets"]
 
 
 def joint_normal(parts, K, flags):
@@ -229,6 +229,29 @@ def registration_objective(jl, sigma_pix, moves_lens=False):
     return jax.jit(phi)
 
 
+def search_offsets(score, sig):
+    """Registration offsets (F-1, 2) [pixels] minimising ``score`` -- a function of candidate
+    offsets (n, F-1, 2) returning n values (NaN/inf: not allowed): frame by frame (the others
+    held where they are), the best of a 13 x 13 grid over +-3 prior sd ``sig[k]``, refined
+    twice on grids 4x finer (to 1/32 of a prior sd)."""
+    sig = np.asarray(sig, float)
+    r = np.zeros((sig.size, 2))
+    offs = np.arange(-6, 7)
+    for k in range(sig.size):
+        cx, cy, step = 0.0, 0.0, 0.5 * sig[k]
+        for _ in range(3):
+            gx, gy = np.meshgrid(cx + step * offs, cy + step * offs)
+            rs = np.tile(r, (gx.size, 1, 1))
+            rs[:, k, 0], rs[:, k, 1] = gx.ravel(), gy.ravel()
+            v = np.asarray(score(rs), float)
+            if not np.any(np.isfinite(v)):
+                raise InputError(f"frame {k + 2}: no registration offset within 3 prior sd gives a finite likelihood")
+            j = int(np.nanargmin(np.where(np.isfinite(v), v, np.inf)))
+            cx, cy, step = float(gx.ravel()[j]), float(gy.ravel()[j]), step / 4
+        r[k] = cx, cy
+    return r
+
+
 def register_frames(jl, sigma_pix, lo, hi, *, moves_lens=False):
     """Registration offsets of frames 2..F against frame 1 in a joint fit.
 
@@ -239,8 +262,9 @@ def register_frames(jl, sigma_pix, lo, hi, *, moves_lens=False):
     best of a 13 x 13 grid over +-3 prior sd at the registered best theta_E, refined twice
     on 4x finer grids, then damped Newton steps in all of them together.  Returns
     ``(jl_registered, r (F-1, 2) [pixels], info)``: the joint fit rebuilt at the offsets
-    (its scan is the curve given them), and ``info`` with the offsets' errors and theta_E's
-    error with the offsets marginalised (``sigma_theta_e``, from the Hessian of Phi)."""
+    (its scan is the curve given them), and ``info`` with the offsets' errors, theta_E's
+    error with the offsets marginalised (``sigma_theta_e``, from the Hessian of Phi) and the
+    best fit with the frames as registered (``registered_fit``)."""
     F = len(jl.frames)
     if F < 2:
         raise InputError("registration offsets need at least two frames (frame 1 is the reference)")
@@ -249,21 +273,9 @@ def register_frames(jl, sigma_pix, lo, hi, *, moves_lens=False):
         raise InputError(f"the registration prior sd must be > 0 pixels, got {sigma_pix!r}")
     phi = registration_objective(jl, sig, moves_lens)
     on_grid = jax.jit(lambda t, rs: jax.lax.map(lambda r: phi(t, r), rs))
-    theta = jl.best_fit(lo, hi).theta_e
-    r = np.zeros((F - 1, 2))
-    offs = np.arange(-6, 7)
-    for k in range(F - 1):
-        cx, cy, step = 0.0, 0.0, 0.5 * sig[k]
-        for _ in range(3):
-            gx, gy = np.meshgrid(cx + step * offs, cy + step * offs)
-            rs = np.tile(r, (gx.size, 1, 1))
-            rs[:, k, 0], rs[:, k, 1] = gx.ravel(), gy.ravel()
-            v = np.asarray(on_grid(jnp.asarray(theta), jnp.asarray(rs)))
-            if not np.any(np.isfinite(v)):
-                raise InputError(f"frame {k + 2}: no registration offset within 3 prior sd gives a finite likelihood")
-            j = int(np.nanargmin(np.where(np.isfinite(v), v, np.inf)))
-            cx, cy, step = float(gx.ravel()[j]), float(gy.ravel()[j]), step / 4
-        r[k] = cx, cy
+    registered = jl.best_fit(lo, hi)
+    theta = registered.theta_e
+    r = search_offsets(lambda rs: on_grid(jnp.asarray(theta), jnp.asarray(rs)), sig)
     # Newton in q = (theta_E, r) together (theta_E within the bracket)
     f = jax.jit(lambda q: phi(q[0], q[1:].reshape(F - 1, 2)))
     vg, hess = jax.jit(jax.value_and_grad(f)), jax.jit(jax.hessian(f))
@@ -291,7 +303,8 @@ def register_frames(jl, sigma_pix, lo, hi, *, moves_lens=False):
         val, g = (np.asarray(x) for x in vg(jnp.asarray(q)))
     H = np.asarray(hess(jnp.asarray(q)))
     r = q[1:].reshape(F - 1, 2)
-    info = {"sigma_theta_e": float("nan"), "offsets_err": np.full((F - 1, 2), np.nan), "theta_e": float(q[0])}
+    info = {"sigma_theta_e": float("nan"), "offsets_err": np.full((F - 1, 2), np.nan), "theta_e": float(q[0]),
+            "registered_fit": registered}
     try:
         cov = 2.0 * np.linalg.inv(0.5 * (H + H.T))  # Phi = -2 ln(likelihood x prior)
         d = np.diag(cov)
