@@ -34,7 +34,15 @@ def hermite_functions(x, n_max):
     n_max = int(n_max)
     if n_max < 0:
         raise ValueError(f"n_max must be >= 0, got {n_max}")
-    return _hermite(jnp.asarray(x), n_max)
+    return _hermite_jit(jnp.asarray(x), n_max)
+
+
+# Jitted once per shape and order: called outside jit (simulators, tests, set-up code) the
+# recurrence's ``lax.scan`` would otherwise be compiled anew at every call (its step is a
+# fresh closure); inside a jitted caller this is inlined.
+@partial(jax.jit, static_argnums=(1,))
+def _hermite_jit(x, n_max):
+    return _hermite(x, n_max)
 
 
 @partial(jax.custom_jvp, nondiff_argnums=(1,))
@@ -84,6 +92,7 @@ def derivative_matrix(n):
     return m
 
 
+@partial(jax.jit, static_argnums=(1, 2))
 def hermite_function_derivatives(x, n_max, order):
     """``d^a phi_n / dx^a`` for a = 0..order and n = 0..n_max.
 

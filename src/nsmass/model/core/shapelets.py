@@ -6,6 +6,9 @@ Coefficients are ordered by an explicit index table ``(n1, n2)`` (see
 takes ``n1``/``n2`` integer arrays and never assumes a layout.
 """
 
+from functools import partial
+
+import jax
 import jax.numpy as jnp
 
 from .hermite import hermite_function_derivatives, hermite_functions
@@ -32,6 +35,7 @@ def shapelet_factors(x, y, beta, n_max, order=0):
     return fx * scale.reshape(shape), fy * scale.reshape(shape)
 
 
+@partial(jax.jit, static_argnames=("n_max",))  # one program per shape when called outside jit
 def shapelet_basis(x, y, beta, n1, n2, n_max):
     """Basis values ``B_k(x_i, y_i)`` for the index table (n1[k], n2[k]).
 
