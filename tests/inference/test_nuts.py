@@ -187,7 +187,7 @@ def test_collapsed_nuts_through_a_psf_with_lens_light_recovers_theta(psf_problem
 def test_vectorized_chains_recover_the_quadrature_posterior(problem):
     """Chains in one vmapped program (the GPU's route) sample the same posterior; parallel
     chains without the devices for them say so and run one after another."""
-    from nsmass.inference.nuts import run_nuts
+    from nsmass.inference.nuts import _chains_in_one_program, run_nuts
 
     spec, counts, var, exact = problem
     cfg = SamplerConfig(chains=2, warmup=150, samples=300, seed=8, progress=False, chain_method="vectorized")
@@ -199,6 +199,15 @@ def test_vectorized_chains_recover_the_quadrature_posterior(problem):
                         chain_method="parallel")
     with pytest.warns(UserWarning, match="parallel chains need"):
         _, mcmc, *_ = run_nuts(lambda z: 0.5 * jnp.sum(z["x"] ** 2), lambda z: z, {"x": jnp.zeros(1)}, np.eye(1), few)
-    assert mcmc.chain_method == "sequential" and mcmc.get_samples()["x"].shape == (few.chains * 5, 1)
+    assert mcmc.chain_method is _chains_in_one_program and mcmc.get_samples()["x"].shape == (few.chains * 5, 1)
+    # sequential chains in one compiled program draw what numpyro's own chain-by-chain
+    # route (taken with a progress bar) draws from the same keys
+    seq = SamplerConfig(chains=2, warmup=20, samples=30, seed=4, progress=False)
+    _, ours, *_ = run_nuts(lambda z: 0.5 * jnp.sum(z["x"] ** 2), lambda z: z, {"x": jnp.zeros(1)}, np.eye(1), seq)
+    _, theirs, *_ = run_nuts(lambda z: 0.5 * jnp.sum(z["x"] ** 2), lambda z: z, {"x": jnp.zeros(1)}, np.eye(1),
+                             SamplerConfig(**{**seq.to_dict(), "progress": True}))
+    assert ours.chain_method is _chains_in_one_program and theirs.chain_method == "sequential"
+    np.testing.assert_allclose(ours.get_samples(group_by_chain=True)["x"],
+                               theirs.get_samples(group_by_chain=True)["x"], rtol=1e-12, atol=1e-15)
     with pytest.raises(InputError, match="chain method"):
         SamplerConfig(chain_method="threads")

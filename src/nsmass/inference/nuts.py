@@ -227,7 +227,8 @@ def find_map(model_fn, model_kwargs, init, *, max_iter=30):
     def u(q):
         return pot(unravel(q))
 
-    u_j = jax.jit(u)
+    # two programs, not three: the line search uses the value-and-gradient program too,
+    # and its accepted point's gradient is the next step's (no separate value program)
     vg = jax.jit(jax.value_and_grad(u))
     hess = jax.jit(jax.hessian(u))
 
@@ -259,14 +260,13 @@ def find_map(model_fn, model_kwargs, init, *, max_iter=30):
             break
         t = 1.0
         for _ in range(30):
-            f_new = float(u_j(jnp.asarray(q + t * step)))
+            f_new, g_new = value_grad(q + t * step)
             if np.isfinite(f_new) and f_new <= f - 1e-4 * t * max(decrement, 0.0):
                 break
             t *= 0.5
         else:
             break
-        q = q + t * step
-        f, g = value_grad(q)
+        q, f, g = q + t * step, f_new, g_new
         if c is None or t < 0.5:
             c = factor(q)
     H = np.asarray(hess(jnp.asarray(q)))
@@ -300,8 +300,11 @@ def run_nuts(pot, constrain, z_map, H, config, forward=False):
                       "run one after another (on CPU start a fresh process with --chain-method parallel, or call "
                       "nsmass.inference.nuts.set_host_devices before JAX starts)", stacklevel=2)
         method = "sequential"
+    progress = config.progress and method == "sequential"
+    if method == "sequential" and config.chains > 1 and not progress:
+        method = _chains_in_one_program
     mcmc = MCMC(kernel, num_warmup=config.warmup, num_samples=config.samples, num_chains=config.chains,
-                chain_method=method, progress_bar=config.progress and method == "sequential", postprocess_fn=constrain)
+                chain_method=method, progress_bar=progress, postprocess_fn=constrain)
     key = jax.random.PRNGKey(config.seed)
     n = config.chains
     start = z_map if n == 1 else jax.tree.map(lambda v: jnp.broadcast_to(v, (n,) + jnp.shape(v)), z_map)
@@ -310,6 +313,18 @@ def run_nuts(pot, constrain, z_map, H, config, forward=False):
         warnings.filterwarnings("ignore", message="There are not enough devices")
         n_warm, split = _run_chains(mcmc, key, start, config)
     return cov, mcmc, n_warm, split, t1, time.perf_counter()
+
+
+def _chains_in_one_program(chain):
+    """Sequential chains as one compiled ``lax.map`` over the chains.
+
+    numpyro's sequential route runs each chain's loop from Python and wraps the loop body
+    in a new jitted function per chain, so every chain compiles the whole NUTS loop again
+    (~2 s a chain on CPU for a small problem: more than it samples).  Mapped inside one
+    program the chains still run one after another, with the same per-chain keys and
+    starting states, and the loop compiles once.  Without a progress bar only: numpyro
+    shows none for a mapped chain method."""
+    return jax.jit(lambda args: jax.lax.map(chain, args))
 
 
 def set_host_devices(n):
