@@ -110,8 +110,12 @@ def _batch_fn(frames, basis, bracket, *, order=8, eps_max=0.7, n_grid=11, n_iter
                                       for T, zx, zy in terms], K, flags)
             return solve_normal(A, P, dWd)
 
-        t, _, h = minimise_parabolic(lambda t: fn(t).neg2lnl, lo, hi, n_grid, n_iter)
-        return t, h, fn(t).rcond, n_zero
+        def obj(t):
+            r = fn(t)
+            return r.neg2lnl, r.rcond
+
+        t, _, h, rcond = minimise_parabolic(obj, lo, hi, n_grid, n_iter, has_aux=True)
+        return t, h, rcond, n_zero
 
     batch = jax.jit(lambda keys, Fs: jax.lax.map(lambda k: one(k, Fs), keys))
     return lambda keys: batch(keys, tuple(Fs))

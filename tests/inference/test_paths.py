@@ -137,6 +137,23 @@ def test_curvature_probe_stays_inside_the_bracket():
     t, fmin, h = jax.jit(lambda: minimise_parabolic(f, 0.5, 1.0, 7, 4))()
     assert float(t) == pytest.approx(1.0, abs=0.02)
     assert float(h) == pytest.approx(2 / 0.05**2, rel=1e-6)  # exact for a parabola
+    # grid, steps and stencil share one copy of f in the program (the one to compile)
+    program = str(jax.make_jaxpr(lambda: minimise_parabolic(lambda t: jnp.cosh(t - 0.7), 0.5, 1.0, 7, 4))())
+    assert program.count("cosh") == 1
+
+
+def test_parabolic_minimiser_returns_its_best_points_aux():
+    """``has_aux``: the aux of the evaluation at the returned point; the point itself
+    against a brute-force search of the same function."""
+    def f(t):
+        return ((t - 0.7) / 0.05) ** 2 + 0.1 * jnp.sin(40 * t), jnp.cos(3 * t)
+
+    t, fmin, h, aux = jax.jit(lambda: minimise_parabolic(f, 0.5, 1.0, 9, 6, has_aux=True))()
+    assert float(aux) == pytest.approx(np.cos(3 * float(t)), rel=1e-12)
+    assert float(fmin) == pytest.approx(float(f(t)[0]), rel=1e-12)
+    ts = np.linspace(0.5, 1.0, 500001)
+    vals = ((ts - 0.7) / 0.05) ** 2 + 0.1 * np.sin(40 * ts)
+    assert float(t) == pytest.approx(ts[np.argmin(vals)], abs=2e-4)  # ~0.004 of the curvature width
 
 
 def test_near_field_memory_estimate_bounds_the_real_count():

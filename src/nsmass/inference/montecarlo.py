@@ -312,12 +312,12 @@ def _make_batch_fn(spec):
             n_zero = jnp.zeros((), jnp.int32)
             w = fixed_w
         fn = likelihood(d, w, aux)
-        def obj(t):
+        def obj(t):  # the conditioning of the best fit comes from the evaluation that found it
             r = fn(t)
-            return objective(r.neg2lnl - r.logdet, r.logdet)
+            return objective(r.neg2lnl - r.logdet, r.logdet), r.rcond
 
-        t, fmin, h = minimise_parabolic(obj, lo, hi, spec.n_grid, spec.n_iter)
-        return t, fmin, h, fn(t).rcond, n_zero
+        t, fmin, h, rcond = minimise_parabolic(obj, lo, hi, spec.n_grid, spec.n_iter, has_aux=True)
+        return t, fmin, h, rcond, n_zero
 
     # lax.map, not vmap: a vmapped Newton loop (while + batched Cholesky) deadlocked
     # XLA:CPU in jax 0.10.2; one compiled sequential loop per batch costs nothing on CPU.
