@@ -137,7 +137,7 @@ def minimise_parabolic(f, lo, hi, n_grid=7, n_iter=4, curvature_step=0.25, has_a
     st0 = (jnp.full((n_grid,), jnp.inf, value_dtype),
            jax.tree.map(lambda z: jnp.zeros((n_grid,) + z.shape, z.dtype), aux0),
            (ts[0], ts[0], ts[0], inf, inf, inf), aux0, jnp.zeros(3, value_dtype))
-    vals, _, (a, b, c, fa, fb, fc), eb, (fc0, fp, fm) = jax.lax.fori_loop(0, n_grid + n_iter + 3, body, st0)
+    vals, _, (_, b, _, _, fb, _), eb, (fc0, fp, fm) = jax.lax.fori_loop(0, n_grid + n_iter + 3, body, st0)
     h = curvature_step_of(vals)
     result = (b, fb, (fp - 2 * fc0 + fm) / h**2)
     return result + (eb,) if has_aux else result
