@@ -266,11 +266,15 @@ def test_campaign_through_a_psf_fast_equals_direct(variance):
     np.testing.assert_allclose(fast[1], direct[1], rtol=0, atol=ATOL)
 
 
-def test_campaigns_one_after_another_keep_one_convolved_series_alive():
+def test_campaigns_one_after_another_keep_one_convolved_series_alive(monkeypatch):
     """A campaign through a PSF holds its convolved far-field terms (GBs at the paper's size
-    with a halo kernel); run after another it must let the previous one's go -- with eight
-    kept, `reproduce telescope` grew to 24 GB over eight campaigns and was killed."""
+    with a halo kernel); run after another it must let the previous one's go once the kept
+    campaigns' bytes pass the cache's budget -- with eight kept regardless of size,
+    `reproduce telescope` grew to 24 GB over eight campaigns and was killed.  Small campaigns
+    stay compiled side by side (a grid alternating two configurations compiles each once)."""
     import gc
+
+    from nsmass.inference import montecarlo
 
     psf = _airy(GRID.pixscale / 2)
 
@@ -278,12 +282,28 @@ def test_campaigns_one_after_another_keep_one_convolved_series_alive():
         gc.collect()
         return [a for a in jax.live_arrays() if a.ndim == 3 and a.shape[1] == BASIS.size and a.shape[2] > 100]
 
+    specs = [CampaignSpec(sim=SimulationConfig(theta_e=0.006, lens_pix=lens, grid=GRID, photons=2e6, supersample=5),
+                          basis=BASIS, bracket=(0.003, 0.009), seed=4, psf=psf, sim_psf=_airy)
+             for lens in ((2.5, -2.5), (3.5, 1.5))]
+    _make_batch_fn.cache_clear()
     before = len(series_arrays())
-    for lens in ((2.5, -2.5), (3.5, 1.5)):
-        spec = CampaignSpec(sim=SimulationConfig(theta_e=0.006, lens_pix=lens, grid=GRID, photons=2e6, supersample=5),
-                            basis=BASIS, bracket=(0.003, 0.009), seed=4, psf=psf, sim_psf=_airy)
+    # a budget with room for one of them: the first is let go when the second is built
+    monkeypatch.setattr(montecarlo, "BATCH_CACHE_BYTES", campaign_bytes(specs[1]))
+    for spec in specs:
         _make_batch_fn(spec)
     assert len(series_arrays()) - before <= 1
+    assert _make_batch_fn.cache_info().currsize == 1
+    # room for both: both stay, and asking again for either compiles nothing (a rebuilt PSF
+    # of the same kernel is the same campaign)
+    monkeypatch.setattr(montecarlo, "BATCH_CACHE_BYTES", 2 * max(campaign_bytes(s) for s in specs))
+    _make_batch_fn(specs[0])
+    misses = _make_batch_fn.cache_info().misses
+    again = [CampaignSpec(**{**vars(s), "psf": _airy(GRID.pixscale / 2)}) for s in specs]
+    assert again[0].psf is not psf and again[0] == specs[0]
+    for spec in again[::-1]:
+        _make_batch_fn(spec)
+    assert _make_batch_fn.cache_info().misses == misses and _make_batch_fn.cache_info().currsize == 2
+    _make_batch_fn.cache_clear()
 
 
 def test_campaign_with_lens_light_fast_equals_direct():

@@ -85,6 +85,21 @@ def test_sampling_and_size_checks():
         Instrument(GRID, PSF.gaussian(0.2, 0.004))
 
 
+def test_psfs_and_instruments_are_equal_by_value():
+    """Two builds of one preset are one PSF (the caches of compiled builders key on it); a
+    kernel differing in one pixel, another sampling, kind or name is another."""
+    a, b = PSF.airy(30.0, 1.25, 0.002), PSF.airy(30.0, 1.25, 0.002)
+    assert a is not b and a == b and hash(a) == hash(b) and len({a, b}) == 1
+    k = a.kernel.copy()
+    k[0, 0] += 1e-12
+    assert PSF(k, 0.002, name=a.name) != a
+    assert PSF.airy(30.0, 2.2, 0.002) != a and PSF(a.kernel, 0.002, name="other") != a
+    assert PSF(a.kernel, 0.004, "effective", a.name) != PSF(a.kernel, 0.004, "optical", a.name)
+    assert Instrument(GRID, a) == Instrument(GRID, b) and hash(Instrument(GRID, a)) == hash(Instrument(GRID, b))
+    assert Instrument(GRID, a) != Instrument(GRID, a, supersample=4) and Instrument(GRID, a) != Instrument(GRID)
+    assert Instrument(GRID, a) != Instrument(PixelGrid(GRID.nx + 2, GRID.ny, GRID.pixscale), a)
+
+
 def test_convolution_matches_scipy():
     psf = PSF.moffat(0.012, 2.5, 0.002)
     inst = Instrument(GRID, psf)

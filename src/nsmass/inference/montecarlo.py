@@ -14,8 +14,9 @@ theta_E for each -> median and 16/84-percentile errors.
 import hashlib
 import json
 import zipfile
-from functools import lru_cache
+from collections import OrderedDict, namedtuple
 from dataclasses import asdict, dataclass, field
+from functools import wraps
 from pathlib import Path
 
 import jax
@@ -216,10 +217,45 @@ def _vertex_on_grid(ts, f):
     return b + step, fb + 0.5 * (fc - fa) / h * step + 0.5 * curv * step**2, curv
 
 
-# one campaign at a time: the entry holds its compiled loop and, through a PSF, its
-# convolved far-field terms (GBs at the paper's size with a halo kernel) -- with 8 kept,
-# `reproduce telescope` (28 campaigns in one process) grew to 24 GB and was killed
-@lru_cache(maxsize=1)
+# Compiled campaigns kept in memory, bounded by their size: an entry holds its compiled loop
+# and, through a PSF, its convolved far-field terms (GBs at the paper's size with a halo
+# kernel) -- with 8 kept regardless of size, `reproduce telescope` (28 campaigns in one
+# process) grew to 24 GB and was killed.  The newest entry is always kept; older ones go
+# once the entries' campaign_bytes sum past BATCH_CACHE_BYTES, or past BATCH_CACHE_ENTRIES.
+BATCH_CACHE_BYTES = 512 * 2**20
+BATCH_CACHE_ENTRIES = 16
+_CacheInfo = namedtuple("CacheInfo", "hits misses maxsize currsize")
+
+
+def _bounded_cache(size_of):
+    """An LRU cache of a one-argument function whose entries' total ``size_of(arg)`` is
+    bounded (``cache_info``/``cache_clear`` as functools' caches)."""
+    def decorate(fn):
+        entries = OrderedDict()  # arg -> (value, bytes)
+        stats = {"hits": 0, "misses": 0}
+
+        @wraps(fn)
+        def cached(arg):
+            if arg in entries:
+                entries.move_to_end(arg)
+                stats["hits"] += 1
+                return entries[arg][0]
+            stats["misses"] += 1
+            value = fn(arg)
+            entries[arg] = (value, int(size_of(arg)))
+            while len(entries) > 1 and (len(entries) > BATCH_CACHE_ENTRIES
+                                        or sum(b for _, b in entries.values()) > BATCH_CACHE_BYTES):
+                entries.popitem(last=False)
+            return value
+
+        cached.cache_info = lambda: _CacheInfo(stats["hits"], stats["misses"], BATCH_CACHE_ENTRIES, len(entries))
+        cached.cache_clear = entries.clear
+        return cached
+
+    return decorate
+
+
+@_bounded_cache(lambda spec: campaign_bytes(spec))
 def _make_batch_fn(spec):
     """A jitted function ``keys (B, 2) -> (best, fmin, curvature, rcond)`` for a batch.
 

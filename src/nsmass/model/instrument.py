@@ -89,6 +89,15 @@ class Instrument:
                              "the padded field: crop it")
         object.__setattr__(self, "pad", pad)
 
+    # equal (and hashed) by value -- grid, PSF, sub-sampling -- so that the builders cached
+    # on an instrument (far-field terms, dense designs, near responses) serve every equal one
+    def __eq__(self, other):
+        return isinstance(other, Instrument) and (self.grid, self.psf, self.supersample) == (
+            other.grid, other.psf, other.supersample)
+
+    def __hash__(self):
+        return hash((self.grid, self.psf, self.supersample))
+
     # ------------------------------------------------------------------ geometry
     @property
     def padded(self):

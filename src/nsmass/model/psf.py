@@ -22,6 +22,7 @@ diffraction core holding the Strehl fraction of the light plus a seeing halo).
 """
 
 import functools
+import hashlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -63,6 +64,16 @@ class PSF:
             raise InputError(f"PSFTYPE must be one of {', '.join(k.upper() for k in PSF_KINDS)}, got {self.kind!r}")
         object.__setattr__(self, "kernel", k / total)
         object.__setattr__(self, "scale", float(self.scale))
+        object.__setattr__(self, "_key", (self.kernel.shape, hashlib.sha256(self.kernel.tobytes()).hexdigest(),
+                                          self.scale, self.kind, self.name))
+
+    # equal (and hashed) by value: two builds of one kernel share the compiled programs and
+    # the cached far-field terms that are keyed on the PSF (or on an Instrument holding it)
+    def __eq__(self, other):
+        return isinstance(other, PSF) and self._key == other._key
+
+    def __hash__(self):
+        return hash(self._key)
 
     # ------------------------------------------------------------------ geometry
     @property
