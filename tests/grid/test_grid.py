@@ -95,8 +95,9 @@ def test_grid_on_dask_equals_the_serial_run_bit_for_bit(spec_file, dask_cluster,
         np.testing.assert_array_equal(best, res.best)
         np.testing.assert_array_equal(h, res.curvature)
     local, err = _grid(capsys, spec_file, tmp_path / "local", "--workers", "2", progress=True)
-    # the embedded cluster says what it started and whether it has a dashboard, and shows progress
-    assert re.search(r"local Dask cluster of 2 worker processes; dashboard: (http://127\.0\.0\.1:\d+/status|none)", err), err
+    # the embedded cluster says what it started and where its dashboard is (bokeh is in the
+    # lock), and shows progress
+    assert re.search(r"local Dask cluster of 2 worker processes; dashboard: http://127\.0\.0\.1:\d+/status", err), err
     assert "grid chunks" in err
     remote = _grid(capsys, spec_file, tmp_path / "remote", "--scheduler", dask_cluster)
     for run, name in ((local, "local"), (remote, "remote")):

@@ -84,7 +84,7 @@ def dask_client(scheduler=None, workers=None, timeout=SCHEDULER_TIMEOUT_S, quiet
                            dashboard_address=dash, silence_logs=logging.ERROR)
     client = Client(cluster)
     if not quiet:
-        where = cluster.dashboard_link if dash else "none (install bokeh for Dask's dashboard)"
+        where = cluster.dashboard_link if dash else "none (bokeh is not installed: pip install \"bokeh>=3.1\")"
         print(f"nsmass grid: a local Dask cluster of {n} worker processes; dashboard: {where}", file=sys.stderr)
     try:
         yield client
