@@ -416,7 +416,8 @@ def _run_chains(mcmc, key, start, config):
     mcmc.run(key, init_params=start, extra_fields=EXTRA_FIELDS)
     states = mcmc._states  # (chains, W + S, ...)
     n_warm = np.asarray(states["num_steps"])[:, :W].reshape(n, -1).sum(1)
-    mcmc._states = jax.tree.map(lambda v: v[:, W:], states)
+    # numpy slices: jnp ones compile a small program per site and shape (~30 per sample call)
+    mcmc._states = jax.tree.map(lambda v: np.asarray(v)[:, W:], states)
     mcmc._states_flat = None
     return n_warm, None
 
