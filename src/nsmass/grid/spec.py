@@ -42,7 +42,6 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 
 from ..errors import InputError
 
@@ -134,7 +133,7 @@ class GridSpec:
              "distance_rel_err": self.distance_rel_err}
         if self.psf_files:
             d["psf_files"] = {k: {"scale": p.scale, "shape": list(p.kernel.shape),
-                                  "kernel_sha256": hashlib.sha256(np.ascontiguousarray(p.kernel).tobytes()).hexdigest()}
+                                  "kernel_sha256": p.kernel_sha256}
                               for k, p in sorted(self.psf_files.items())}
         return d
 

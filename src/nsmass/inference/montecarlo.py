@@ -137,7 +137,7 @@ class CampaignSpec:
             if not isinstance(p, PSF):  # a preset: identified by its rendering at the simulator's scale
                 p = p(self.sim.grid.pixscale / int(self.sim.supersample))
             return {"name": p.name, "scale": p.scale, "kind": p.kind,
-                    "kernel_sha256": hashlib.sha256(np.ascontiguousarray(p.kernel).tobytes()).hexdigest()[:16]}
+                    "kernel_sha256": p.kernel_sha256[:16]}
 
         return ident(self.psf), ident(self.simulator_psf)
 
@@ -255,7 +255,7 @@ def _bounded_cache(size_of):
     return decorate
 
 
-@_bounded_cache(lambda spec: campaign_bytes(spec))
+@_bounded_cache(campaign_bytes)
 def _make_batch_fn(spec):
     """A jitted function ``keys (B, 2) -> (best, fmin, curvature, rcond)`` for a batch.
 

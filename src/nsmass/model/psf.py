@@ -64,8 +64,9 @@ class PSF:
             raise InputError(f"PSFTYPE must be one of {', '.join(k.upper() for k in PSF_KINDS)}, got {self.kind!r}")
         object.__setattr__(self, "kernel", k / total)
         object.__setattr__(self, "scale", float(self.scale))
-        object.__setattr__(self, "_key", (self.kernel.shape, hashlib.sha256(self.kernel.tobytes()).hexdigest(),
-                                          self.scale, self.kind, self.name))
+        # the kernel's identity: campaign and grid digests record it, equality compares it
+        object.__setattr__(self, "kernel_sha256", hashlib.sha256(self.kernel.tobytes()).hexdigest())
+        object.__setattr__(self, "_key", (self.kernel.shape, self.kernel_sha256, self.scale, self.kind, self.name))
 
     # equal (and hashed) by value: two builds of one kernel share the compiled programs and
     # the cached far-field terms that are keyed on the PSF (or on an Instrument holding it)
