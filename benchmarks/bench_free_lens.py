@@ -10,7 +10,9 @@ sky known, no PSF), for
 
 Gradients as the samplers take them: forward mode for the collapsed model (few
 parameters, a Cholesky inside), reverse mode for the full model.  Median of repeated
-calls after compilation.
+calls after compilation; ``collapsed_*_build_s`` is the likelihood's set-up (tables and
+compilation, with its first value) and ``collapsed_free_rebuild_s`` the free-lens set-up
+again for another image of the same size.
 
 Run:  .venv/bin/python benchmarks/bench_free_lens.py [--out benchmarks/results/free_lens.json]
 """
@@ -62,7 +64,15 @@ def main():
     for name, sig in (("fixed", 0.0), ("free", 0.25)):
         spec = LensModelSpec(cfg.grid, basis, sigma, LensPrior(2.5, -2.5, sig), StrengthPrior("theta_e", 0, 0.02),
                              sky=sky)
+        t0 = time.perf_counter()
         lk = CollapsedLikelihood(spec, raw, theta_max=0.008)
+        jax.block_until_ready(lk(0.005, *cfg.grid.pix_to_arcsec(2.5, -2.5), sky).neg2lnl)
+        out[f"collapsed_{name}_build_s"] = time.perf_counter() - t0  # tables + compilation + one value
+        if sig > 0:  # the same tables again (another image of this size): no compilation
+            t0 = time.perf_counter()
+            again = CollapsedLikelihood(spec, raw + 1.0, theta_max=0.008)
+            jax.block_until_ready(again(0.005, *cfg.grid.pix_to_arcsec(2.5, -2.5), sky).neg2lnl)
+            out["collapsed_free_rebuild_s"] = time.perf_counter() - t0
         f = jax.jit(lambda q, lk=lk: lk.log_likelihood(q[0], q[1], q[2], sky))
         g = jax.jit(jax.jacfwd(lambda q, lk=lk: lk.log_likelihood(q[0], q[1], q[2], sky)))
         out[f"collapsed_{name}_value_s"] = median_time(lambda: f(p))

@@ -145,14 +145,25 @@ def normal_series_compact(w, zx, zy, *, grid, basis, order, near_idx):
     """:func:`normal_series` before the scatter to (K, K): ``(M+1, T, T)`` over the
     symmetric 1-D index pairs (``T = (n+1)(n+2)/2``); index it with :func:`compact_index`."""
     fx, fy, vx, vy, far = _geometry(zx, zy, grid, basis, order, near_idx)
+    return normal_from_maps(jnp.where(far, w, 0.0)[None] * weight_powers(vx, vy, order), fx, fy, basis, order)
+
+
+def weight_powers(vx, vy, order):
+    """``vx^p vy^q`` for every ``p + q <= order`` (the pairs of :func:`_order_pairs`):
+    ``(pairs, ny, nx)``, the only lens-position dependence of the far-field series."""
+    p, q, _, _ = _order_pairs(order)
+    return vx[None] ** p[:, None, None] * vy[None] ** q[:, None, None]
+
+
+def normal_from_maps(Wpq, fx, fy, basis, order):
+    """The compact far-field normal series ``(M+1, T, T)`` from the weight maps
+    ``Wpq = W vx^p vy^q`` (``(pairs, ny, nx)``, far pixels only): linear in them."""
     nm = basis.n_max
     iu, ju = np.triu_indices(nm + 1)
     Ex = _pair_factors(fx, order, iu, ju)  # (M+1, T, nx)
     Ey = _pair_factors(fy, order, iu, ju)  # (M+1, T, ny)
-    wf = jnp.where(far, w, 0.0)
     p, q, m, _ = _order_pairs(order)
     # all (p, q) with p + q <= M at once: W vx^p vy^q contracted with Ex_p and Ey_q
-    Wpq = wf[None] * vx[None] ** p[:, None, None] * vy[None] ** q[:, None, None]  # (pairs, ny, nx)
     tmp = jnp.einsum("kyx,kuy->kxu", Wpq, Ey[q])  # (pairs, nx, T)
     G = jnp.einsum("ktx,kxu->ktu", Ex[p], tmp)  # (pairs, T, T)
     G = jax.ops.segment_sum(G, jnp.asarray(m), num_segments=order + 1)
@@ -163,12 +174,16 @@ def normal_series_compact(w, zx, zy, *, grid, basis, order, near_idx):
 def projection_series(d, w, zx, zy, *, grid, basis, order, near_idx):
     """``P`` (M+1, K): far-field ``L^T W d`` as a power series in theta_E^2."""
     fx, fy, vx, vy, far = _geometry(zx, zy, grid, basis, order, near_idx)
-    wd = jnp.where(far, w * d, 0.0)
+    return projection_from_maps(jnp.where(far, w * d, 0.0)[None] * weight_powers(vx, vy, order), fx, fy, basis, order)
+
+
+def projection_from_maps(WDpq, fx, fy, basis, order):
+    """The far-field projection series ``(M+1, K)`` from ``W d vx^p vy^q`` (``(pairs, ny,
+    nx)``, far pixels only): linear in them."""
     n1, n2 = basis.indices
     p, q, m, c = _order_pairs(order)
-    Wpq = wd[None] * vx[None] ** p[:, None, None] * vy[None] ** q[:, None, None]  # (pairs, ny, nx)
-    tmp = jnp.einsum("kji,kbj->kib", Wpq, fy[q])  # (pairs, nx, n+1)
-    Pp = jnp.einsum("kai,kib->kab", fx[p], tmp) * jnp.asarray(c, wd.dtype)[:, None, None]
+    tmp = jnp.einsum("kji,kbj->kib", WDpq, fy[q])  # (pairs, nx, n+1)
+    Pp = jnp.einsum("kai,kib->kab", fx[p], tmp) * jnp.asarray(c, WDpq.dtype)[:, None, None]
     Pm = jax.ops.segment_sum(Pp, jnp.asarray(m), num_segments=order + 1)
     sign = jnp.asarray((-1.0) ** np.arange(order + 1), Pm.dtype)[:, None]
     return sign * Pm[:, n1, n2]

@@ -9,15 +9,18 @@ far pixel is at least ``R`` from the prior centre ``z0`` and the lens is held wi
 
     H_m(z0 + delta) = sum_{i + j <= Q} d^i_x d^j_y H_m(z0) delta_x^i delta_y^j / (i! j!),
 
-its remainder ~ ``(delta_max / R)^(Q+1)`` of the z-dependent part.  The derivative tables
-come from nested forward-mode autodiff of the series at ``z0`` (once per likelihood), in
-the compact ``(T, T)`` form over symmetric 1-D index pairs; an evaluation combines them with
+its remainder ~ ``(delta_max / R)^(Q+1)`` of the z-dependent part.  The series are linear in
+the weight maps ``W vx^p vy^q``, the only part that depends on ``z``, so the derivative
+tables are the series of the maps' derivatives (nested forward-mode autodiff of a per-pixel
+map at ``z0``, once per likelihood), in the compact ``(T, T)`` form over symmetric 1-D index
+pairs; an evaluation combines them with
 the monomials of ``theta_E^2`` and ``delta`` (one contraction) and adds the exact rows of
 the pixels within ``R = r_near(theta_max) + delta_max`` of ``z0`` at the actual ``z``.  The
 data enter linearly, so a sky level is ``P[counts] - sky P[1]`` as on the fixed-lens path.
 No PSF yet: through a telescope the free lens takes the dense path.
 """
 
+from functools import partial
 from math import factorial
 from typing import NamedTuple
 
@@ -27,7 +30,8 @@ import numpy as np
 
 from ..model.core.lens import deflect
 from ..model.core.shapelets import shapelet_basis
-from .expansion import compact_index, near_pixels, near_radius, normal_series_compact, projection_series
+from .expansion import (_geometry, compact_index, near_pixels, near_radius, normal_from_maps, projection_from_maps,
+                        weight_powers)
 
 __all__ = ["FreeLensTerms", "free_lens_terms", "free_lens_normal", "free_lens_bytes", "TAYLOR_ORDER"]
 
@@ -57,13 +61,50 @@ class FreeLensTerms(NamedTuple):
 
 
 def free_lens_bytes(grid, basis, order, Q, n_near):
-    """Peak bytes: the Taylor tables (with the nested tangents of the top order while they
-    are built) and the near rows."""
+    """Peak bytes: the Taylor tables, the Taylor maps of the weights (with the nested
+    tangents of the top order while they are built; 250 MB measured at the paper's size,
+    246 MB estimated), one multi-index's contraction
+    (:func:`~nsmass.inference.expansion.normal_from_maps`) at a time, and the near rows."""
     T = (basis.n_max + 1) * (basis.n_max + 2) // 2
     n_alpha = (Q + 1) * (Q + 2) // 2
     pairs = (order + 1) * (order + 2) // 2
-    build = 2**Q * (pairs * grid.npix + 2 * (order + 1) * T * T) * 8
-    return n_alpha * (order + 1) * (T * T + 2 * basis.size) * 8 + build + n_near * basis.size * 8 * 3
+    maps = (n_alpha + 4 * 2**Q) * pairs * grid.npix * 8  # measured: ~4 live nested tangents of the top order
+    contract = pairs * (grid.nx * T + T * T) * 8
+    return n_alpha * (order + 1) * (T * T + 2 * basis.size) * 8 + maps + contract + n_near * basis.size * 8 * 3
+
+
+@partial(jax.jit, static_argnames=("grid", "basis", "order", "near_idx", "Q"))
+def _taylor_tables(counts, w, zx0, zy0, *, grid, basis, order, near_idx, Q):
+    """``(G, P, P1)``: the Taylor coefficients in the lens offset of the compact far normal
+    series and of the projection series of the counts and of a flat image.  The series are
+    linear in the weight maps ``W vx^p vy^q`` and only those depend on the lens position,
+    so the Taylor coefficients of the series are the series of the maps' Taylor
+    coefficients (nested forward-mode autodiff of a per-pixel map: cheap), contracted one
+    multi-index at a time."""
+    fx, fy, _, _, far = _geometry(zx0, zy0, grid, basis, order, near_idx)
+
+    def powers(dz):
+        _, _, vx, vy, _ = _geometry(zx0 + dz[0], zy0 + dz[1], grid, basis, order, near_idx)
+        return weight_powers(vx, vy, order)  # (pairs, ny, nx)
+
+    z = jnp.zeros(2, counts.dtype)
+    derivs, g = [powers(z)], powers
+    for _ in range(Q):
+        g = jax.jacfwd(g)
+        derivs.append(g(z))
+    maps = []
+    for i, j in _alphas(Q):
+        k = i + j
+        part = derivs[k][(Ellipsis,) + (0,) * i + (1,) * j] if k else derivs[0]
+        maps.append(part / (factorial(i) * factorial(j)))
+    wf = jnp.where(far, w, 0.0)
+    wd = wf * counts
+
+    def one(V):
+        return (normal_from_maps(wf[None] * V, fx, fy, basis, order), projection_from_maps(wd[None] * V, fx, fy, basis, order),
+                projection_from_maps(wf[None] * V, fx, fy, basis, order))
+
+    return jax.lax.map(one, jnp.stack(maps))
 
 
 def free_lens_terms(counts, w, z0, *, grid, basis, order, theta_max, delta_max, Q=TAYLOR_ORDER, eps_max=0.7):
@@ -73,31 +114,12 @@ def free_lens_terms(counts, w, z0, *, grid, basis, order, theta_max, delta_max, 
     r_near = near_radius(theta_max, basis.beta, basis.n_max, eps_max, pixscale=grid.pixscale)
     R = r_near + float(delta_max)
     near_idx = tuple(int(i) for i in near_pixels(grid, zx0, zy0, R))
-    kw = dict(grid=grid, basis=basis, order=order, near_idx=near_idx)
     counts, w = jnp.asarray(counts), jnp.asarray(w)
-    ones = jnp.ones_like(w)
-
-    def f(dz):
-        zx, zy = zx0 + dz[0], zy0 + dz[1]
-        return (normal_series_compact(w, zx, zy, **kw), projection_series(counts, w, zx, zy, **kw),
-                projection_series(ones, w, zx, zy, **kw))
-
-    derivs = [jax.jit(f)(jnp.zeros(2))]
-    g = f
-    for _ in range(Q):
-        g = jax.jacfwd(g)
-        derivs.append(jax.jit(g)(jnp.zeros(2)))
-    G, P, P1 = [], [], []
-    for i, j in _alphas(Q):
-        k = i + j
-        idx = (0,) * i + (1,) * j
-        c = 1.0 / (factorial(i) * factorial(j))
-        for out, part in zip((G, P, P1), derivs[k]):
-            out.append(c * (part[(Ellipsis,) + idx] if k else part))
+    G, P, P1 = _taylor_tables(counts, w, zx0, zy0, grid=grid, basis=basis, order=order, near_idx=near_idx, Q=Q)
     xx, yy = grid.coordinates()
     sel = np.asarray(near_idx, dtype=int)
     cf, wf = counts.ravel(), w.ravel()
-    return FreeLensTerms(jnp.stack(G), jnp.stack(P), jnp.stack(P1), jnp.asarray(xx.ravel()[sel]),
+    return FreeLensTerms(G, P, P1, jnp.asarray(xx.ravel()[sel]),
                          jnp.asarray(yy.ravel()[sel]), wf[sel], cf[sel], jnp.sum(wf), jnp.sum(wf * cf),
                          jnp.sum(wf * cf * cf), jnp.asarray([zx0, zy0]), jnp.asarray(float(delta_max)),
                          jnp.asarray(float(theta_max)))
