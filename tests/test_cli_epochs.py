@@ -264,24 +264,42 @@ def test_sample_ties_the_lens_positions_and_samples_registration_offsets(epochs,
     assert "needs several frames" in capsys.readouterr().err
 
 
+# ``main(argv)`` for each argv of a JSON list, in one process: [exit code, stdout, stderr] each
+_CHILD = """
+import contextlib, io, json, sys
+from nsmass.cli import main
+runs = []
+for argv in json.loads(sys.argv[1]):
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = main(argv)
+    runs.append([rc, out.getvalue(), err.getvalue()])
+print(json.dumps(runs))
+"""
+
+
 def test_scan_fits_the_registration_offsets(tmp_path, capsys):
     """`scan A B --registration-err-mas 2`: frame 2's galaxy simulated (0.9, -0.6) pixels off
     the registration (the simulator's own analytic galaxy moved, the lens where --lens-pix
     puts it): the fitted offset is the simulated one within 3 of its errors, theta_E with
     the offsets fitted is within 3 sigma of the truth and closer than the registered fit,
-    and marginalising the offsets can only widen theta_E's error.  The scans run as
-    ``python -m nsmass`` processes: in the suite's own process, after the earlier tests, a
-    later test's XLA compilation died of a segmentation fault (not reproduced in smaller
-    runs; see tests/conftest.py)."""
+    and marginalising the offsets can only widen theta_E's error.  The scans run in a child
+    process (both in one, so the second reuses the first's compiled programs): in the
+    suite's own process, after the earlier tests, a later test's XLA compilation died of a
+    segmentation fault (not reproduced in smaller runs; see tests/conftest.py)."""
     import subprocess
     import sys
 
     import jax
 
-    def scan(args):
-        p = subprocess.run([sys.executable, "-m", "nsmass", *args], capture_output=True, text=True, timeout=600)
+    def scans(*argvs):
+        p = subprocess.run([sys.executable, "-c", _CHILD, json.dumps(argvs)], capture_output=True, text=True,
+                           timeout=600)
         assert p.returncode == 0, p.stderr
-        return json.loads(p.stdout), p.stderr
+        runs = json.loads(p.stdout.splitlines()[-1])
+        for rc, _, err in runs:
+            assert rc == 0, err
+        return [(json.loads(out), err) for _, out, err in runs]
 
     from nsmass.io import write_fits
     from nsmass.model.grid import PixelGrid
@@ -297,7 +315,7 @@ def test_scan_fits_the_registration_offsets(tmp_path, capsys):
         write_fits(paths[-1], obs["image"], obs["variance"], 0.004)
     argv = ["scan", *map(str, paths), "--lens-pix", "2.5", "-2.5", "--lens-pix", "1.5", "-1.5", "--grid", "0.003",
             "0.01", "5", "--nmax", "8", "--beta", "0.02", "--json", "--no-progress"]
-    res, err = scan(argv + ["--registration-err-mas", "2"])
+    (res, err), (plain, _) = scans(argv + ["--registration-err-mas", "2"], argv)
     r = res["registration"]
     assert "frame 2 offset" in err and r["sigma_pix"] == [0.5] and r["moves_lens"] is False
     (rx, ry), (ex, ey) = r["offsets_pix"][0], r["offsets_err_pix"][0]
@@ -306,7 +324,6 @@ def test_scan_fits_the_registration_offsets(tmp_path, capsys):
     assert abs(best["theta_e"] - 0.006) < 3 * best["sigma_laplace"]
     assert abs(best["theta_e"] - 0.006) < abs(r["theta_e_registered"] - 0.006)
     assert r["sigma_theta_e_marginal"] >= 0.99 * best["sigma_laplace"]
-    plain, _ = scan(argv)
     assert plain["registration"] is None and plain["best"]["theta_e"] == pytest.approx(r["theta_e_registered"], rel=1e-9)
     assert main(["scan", str(paths[0]), "--lens-pix", "2.5", "-2.5", "--grid", "0.003", "0.01", "5",
                  "--registration-err-mas", "2"]) == 2
