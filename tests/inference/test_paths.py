@@ -240,6 +240,31 @@ def test_psf_fast_series_equals_the_psf_direct_path(lens_pix, light, mask, prior
     assert np.isnan(float(fast.neg2lnl_fn(jnp.asarray(0.012 * 1.5))))
 
 
+@pytest.mark.parametrize("psf, supersample", [("airy", 2), ("airy", 4), ("gaussian", 2), (None, 2)])
+def test_near_response_is_the_instrument_operator_on_each_near_sub_pixel(psf, supersample):
+    """Each row of the near response ``R`` (a gather of the kernel's box sums) is the detector
+    image, on the window's pixels, of one unit near sub-pixel through the instrument's own
+    operator (block means and the FFT convolution): 4-mas pixels, an Airy kernel on 2-mas
+    cells (4x4 sub-pixels: two per cell, then two cells per pixel), a Gaussian, none."""
+    from nsmass.inference.expansion_psf import near_response, near_window
+    from nsmass.model.instrument import Instrument
+    from nsmass.model.psf import PSF
+
+    kernel = {"airy": _airy(0.002), "gaussian": PSF.gaussian(0.008, 0.002), None: None}[psf]
+    inst = Instrument(GRID, kernel, supersample=supersample)
+    zx, zy = GRID.pix_to_arcsec(9.5, -9.5)  # the corner: the window leaves the field
+    win = near_window(inst, zx, zy, near_radius(0.012, BASIS.beta, BASIS.n_max, 0.7, pixscale=GRID.pixscale))
+    R = near_response(inst, win)
+    sub, out_img = np.asarray(win.sub_idx), np.asarray(win.out_img)
+    rows = np.linspace(0, sub.size - 1, 12).astype(int)
+    unit = np.zeros((rows.size, inst.n_sub))
+    unit[np.arange(rows.size), sub[rows]] = 1.0
+    images = np.asarray(inst.apply(jnp.asarray(unit.reshape((rows.size,) + inst.sub_shape))))
+    want = images.reshape(rows.size, -1)[:, out_img]
+    np.testing.assert_allclose(R[rows], want, rtol=0, atol=1e-15 * np.abs(want).max())
+    assert np.abs(want).max() > 0
+
+
 def test_psf_fast_series_reduces_to_the_pixel_series_without_a_psf():
     """With no PSF (the instrument is the identity) the lens's light alone sends the fast
     path through the convolved series: its -2 ln L equals the direct path with lens light."""

@@ -113,9 +113,8 @@ def near_response(instrument, window):
     FFTs: on this machine 44 ms instead of ~200 ms at 484 shapelets."""
     inst = instrument
     s, m = inst.supersample, inst._m
-    k = s // m
+    k = s // m  # PSF cells per detector pixel
     rows, cols = window.win_shape
-    ch, cw = rows * k, cols * k  # PSF cells of the window
     win_idx = np.asarray(window.win_idx, dtype=int)
     out_win = np.asarray(window.out_win, dtype=int)
     sj, si = np.divmod(win_idx, cols * s)  # window sub-pixel row, column
@@ -124,13 +123,21 @@ def near_response(instrument, window):
         ker, c = np.ones((1, 1)), 0
     else:
         ker, c = inst.psf.kernel, inst.psf.half
-    R = np.zeros((win_idx.size, out_win.size))
-    buf = np.zeros((ch + 2 * c, cw + 2 * c))
-    for n, (a, b) in enumerate(zip(cj, ci)):
-        buf[a:a + ker.shape[0], b:b + ker.shape[1]] += ker / (m * m)  # a unit sub-pixel -> its cell
-        img = buf[c:c + ch, c:c + cw].reshape(rows, k, cols, k).mean(axis=(1, 3))
-        R[n] = img.ravel()[out_win]
-        buf[a:a + ker.shape[0], b:b + ker.shape[1]] = 0.0
+    # A unit sub-pixel in cell (a, b) puts ker[y + c - a, x + c - b] / m^2 in image cell
+    # (y, x) ('same' convolution); detector pixel (J, I) is the mean of its k x k cells, so
+    # R = Kb[J k + c - a, I k + c - b] / (m k)^2 with Kb the kernel's k x k box sums at every
+    # offset (zero beyond the kernel): one gather instead of a convolution per sub-pixel.
+    pad = np.pad(ker, k - 1)
+    nb0, nb1 = ker.shape[0] + k - 1, ker.shape[1] + k - 1
+    Kb = sum(pad[u:u + nb0, v:v + nb1] for u in range(k) for v in range(k)) / (m * k) ** 2
+    J, I = np.divmod(out_win, cols)
+    pj, qi = J * k + c + (k - 1), I * k + c + (k - 1)  # Kb's index at a = b = 0
+    R = np.empty((win_idx.size, out_win.size))
+    for i0 in range(0, win_idx.size, 256):  # rows in blocks: the index arrays stay small
+        P = pj[None, :] - cj[i0:i0 + 256, None]
+        Q = qi[None, :] - ci[i0:i0 + 256, None]
+        ok = (P >= 0) & (P < nb0) & (Q >= 0) & (Q < nb1)
+        R[i0:i0 + 256] = np.where(ok, Kb[np.clip(P, 0, nb0 - 1), np.clip(Q, 0, nb1 - 1)], 0.0)
     return R
 
 
