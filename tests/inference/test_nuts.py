@@ -84,8 +84,12 @@ CFG = SamplerConfig(chains=2, warmup=200, samples=450, seed=11, progress=False) 
 
 
 def test_full_nuts_recovers_theta_and_coefficients(problem):
+    """Through chains in one vmapped program (the GPU's route); the default one-after-another
+    route samples the full model in the tests below and in test_frames_nuts.py."""
     spec, counts, var, exact = problem
-    res = sample_posterior(spec, counts, model="full", config=CFG)
+    res = sample_posterior(spec, counts, model="full", config=SamplerConfig(**{**CFG.to_dict(),
+                                                                              "chain_method": "vectorized"}))
+    assert res.mcmc.chain_method == "vectorized" and res.samples()["theta_e"].shape == (2, 450)
     s = res.samples()
     _check(s["theta_e"], exact["theta_mean"], exact["theta_sd"])
     for k in (0, 3, 8):
@@ -184,16 +188,11 @@ def test_collapsed_nuts_through_a_psf_with_lens_light_recovers_theta(psf_problem
     _check(flux.values, exact["flux_mean"], exact["flux_sd"])
 
 
-def test_vectorized_chains_recover_the_quadrature_posterior(problem):
-    """Chains in one vmapped program (the GPU's route) sample the same posterior; parallel
-    chains without the devices for them say so and run one after another."""
+def test_chain_methods_fall_back_and_match_numpyros_route():
+    """Parallel chains without the devices for them say so and run one after another (the
+    vmapped route samples the model in test_full_nuts_recovers_theta_and_coefficients)."""
     from nsmass.inference.nuts import _chains_in_one_program, run_nuts
 
-    spec, counts, var, exact = problem
-    cfg = SamplerConfig(chains=2, warmup=150, samples=300, seed=8, progress=False, chain_method="vectorized")
-    res = sample_posterior(spec, counts, model="full", config=cfg)
-    assert res.mcmc.chain_method == "vectorized" and res.samples()["theta_e"].shape == (2, 300)
-    _check(res.samples()["theta_e"], exact["theta_mean"], exact["theta_sd"])
     # (a one-dimensional Gaussian potential: the fallback, not the model, is under test)
     few = SamplerConfig(chains=jax.local_device_count() + 1, warmup=5, samples=5, seed=8, progress=False,
                         chain_method="parallel")
