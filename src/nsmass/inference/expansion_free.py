@@ -101,7 +101,8 @@ def _taylor_tables(counts, w, zx0, zy0, *, grid, basis, order, near_idx, Q):
     wd = wf * counts
 
     def one(V):
-        return (normal_from_maps(wf[None] * V, fx, fy, basis, order), projection_from_maps(wd[None] * V, fx, fy, basis, order),
+        return (normal_from_maps(wf[None] * V, fx, fy, basis, order),
+                projection_from_maps(wd[None] * V, fx, fy, basis, order),
                 projection_from_maps(wf[None] * V, fx, fy, basis, order))
 
     return jax.lax.map(one, jnp.stack(maps))
