@@ -68,7 +68,7 @@ def main():
         lk = CollapsedLikelihood(spec, raw, theta_max=0.008)
         jax.block_until_ready(lk(0.005, *cfg.grid.pix_to_arcsec(2.5, -2.5), sky).neg2lnl)
         out[f"collapsed_{name}_build_s"] = time.perf_counter() - t0  # tables + compilation + one value
-        if sig > 0:  # the same tables again (another image of this size): no compilation
+        if sig > 0:  # another image of this size: the tables' program is reused, the evaluation recompiled
             t0 = time.perf_counter()
             again = CollapsedLikelihood(spec, raw + 1.0, theta_max=0.008)
             jax.block_until_ready(again(0.005, *cfg.grid.pix_to_arcsec(2.5, -2.5), sky).neg2lnl)

@@ -42,7 +42,6 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-
 from ..errors import InputError
 
 __all__ = ["GridSpec", "GridPoint", "read_grid_spec", "PSF_PRESETS"]

@@ -107,15 +107,22 @@ def _pair_factors(f, order, iu, ju):
 
 def _geometry(zx, zy, grid, basis, order, near_idx):
     xs, ys = grid.axes()
-    xs, ys = jnp.asarray(xs), jnp.asarray(ys)
-    fx, fy = shapelet_factors(xs - basis.cx, ys - basis.cy, basis.beta, basis.n_max, order)
-    X, Y = jnp.meshgrid(xs, ys)
+    fx, fy = shapelet_factors(jnp.asarray(xs) - basis.cx, jnp.asarray(ys) - basis.cy, basis.beta, basis.n_max, order)
+    return (fx, fy) + lens_vectors(zx, zy, grid, near_idx)
+
+
+def lens_vectors(zx, zy, grid, near_idx):
+    """``(vx, vy, far)``: ``v = (theta - z)/|theta - z|^2`` on the far pixels (0 on the near
+    ones, flat indices ``near_idx``) and the far mask, each ``(ny, nx)``: the only part of
+    the far-field series that depends on the lens position."""
+    xs, ys = grid.axes()
+    X, Y = jnp.meshgrid(jnp.asarray(xs), jnp.asarray(ys))
     dx, dy = X - zx, Y - zy
     far = np.ones(grid.npix, bool)
     far[np.asarray(near_idx, dtype=int)] = False
     far = jnp.asarray(far.reshape(grid.shape))
     safe_r2 = jnp.where(far, dx * dx + dy * dy, 1.0)
-    return fx, fy, dx / safe_r2, dy / safe_r2, far
+    return dx / safe_r2, dy / safe_r2, far
 
 
 def compact_index(basis):

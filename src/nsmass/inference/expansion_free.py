@@ -30,8 +30,8 @@ import numpy as np
 
 from ..model.core.lens import deflect
 from ..model.core.shapelets import shapelet_basis
-from .expansion import (_geometry, compact_index, near_pixels, near_radius, normal_from_maps, projection_from_maps,
-                        weight_powers)
+from .expansion import (_geometry, compact_index, lens_vectors, near_pixels, near_radius, normal_from_maps,
+                        projection_from_maps, weight_powers)
 
 __all__ = ["FreeLensTerms", "free_lens_terms", "free_lens_normal", "free_lens_bytes", "TAYLOR_ORDER"]
 
@@ -84,7 +84,7 @@ def _taylor_tables(counts, w, zx0, zy0, *, grid, basis, order, near_idx, Q):
     fx, fy, _, _, far = _geometry(zx0, zy0, grid, basis, order, near_idx)
 
     def powers(dz):
-        _, _, vx, vy, _ = _geometry(zx0 + dz[0], zy0 + dz[1], grid, basis, order, near_idx)
+        vx, vy, _ = lens_vectors(zx0 + dz[0], zy0 + dz[1], grid, near_idx)
         return weight_powers(vx, vy, order)  # (pairs, ny, nx)
 
     z = jnp.zeros(2, counts.dtype)
