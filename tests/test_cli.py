@@ -38,7 +38,7 @@ def test_simulate_then_scan(tmp_path, capsys):
 
 def test_mc_json_keys_and_realisations_are_the_documented_draws(capsys):
     """Realisation i is Poisson(model + sky) drawn with fold_in(PRNGKey(seed), i): refit
-    realisation 2 independently (simulator + Newton best fit) and compare."""
+    realisation 2 independently (simulator + best fit) and compare."""
     import jax
 
     from nsmass.data import ImageData

@@ -29,8 +29,8 @@ def quickstart():
              "cfg = SimulationConfig(theta_e=0.005, lens_pix=(2.5, -2.5), grid=PixelGrid(npix, npix, 0.004))\n"
              "obs = simulate(cfg, 1)\ndata = ImageData.from_observation(obs)\n"
              "plt.imshow(np.asarray(obs['image']), origin='lower'); plt.title('sky-subtracted counts');"),
-        md("## Fit θ_E\n`LensLikelihood` marginalises the shapelet coefficients (β = 0.03″); the best fit uses "
-           "autodiff Newton steps and the error the Δ(−2 ln L) = 1 crossings."),
+        md("## Fit θ_E\n`LensLikelihood` marginalises the shapelet coefficients (β = 0.03″); the best fit is a grid "
+           "then Brent's method, the error the Δ(−2 ln L) = 1 crossings."),
         code("lk = LensLikelihood(data, ShapeletBasis(beta, nmax), cfg.lens_pix, theta_e_max=0.01)\n"
              "fit = lk.best_fit(0.001, 0.01)\nprint(fit.to_dict())\n"
              "thetas = np.linspace(0.001, 0.01, 31)\nneg2lnl, chi2 = lk.scan(thetas)\n"

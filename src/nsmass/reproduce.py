@@ -192,7 +192,7 @@ def _chi2_readings():
     for label, img, var in variants:
         lk = LL(ImageData(img, var, ps), PAPER_BASIS, cfg.lens_pix, theta_e_max=0.0075)
         try:
-            r = lk.best_fit(0.0025, 0.0075, n_grid=8, n_newton=4)
+            r = lk.best_fit(0.0025, 0.0075, n_grid=8)
             rows.append({"reading": label, "chi2": r.chi2, "dof": r.dof, "neg2lnl": r.neg2lnl, "theta_e": r.theta_e})
         except ArithmeticError as exc:  # pragma: no cover - reported, not hidden
             rows.append({"reading": label + f" (failed: {exc})", "chi2": float("nan"), "dof": lk.dof,

@@ -33,6 +33,29 @@ def test_noise_free_best_fit_recovers_truth():
     assert r.dof == 31 * 31 - (81 + 1)
 
 
+def test_best_fit_is_the_stationary_point_with_the_autodiff_curvature():
+    """The grid + Brent minimum is where autodiff's d(-2lnL)/dtheta_E vanishes (its Newton
+    step < 1e-4 sigma) and the stencil's curvature error is autodiff's second derivative's
+    to 0.2 %, on a noisy image (the fast path, and a minimum in the grid's first interval);
+    a grid of fewer than 3 points is refused."""
+    import jax
+    import jax.numpy as jnp
+
+    cfg = SimulationConfig(theta_e=0.006, grid=PixelGrid(21, 21, 0.004), photons=2e6, lens_pix=(2.5, -2.5))
+    data = ImageData.from_observation(simulate(cfg, 4))
+    lk = LensLikelihood(data, ShapeletBasis(0.015, 5), cfg.lens_pix, theta_e_max=0.012)
+    g = jax.jit(jax.grad(lk.neg2lnl_fn))
+    h = jax.jit(jax.grad(jax.grad(lk.neg2lnl_fn)))
+    for lo, hi, n_grid in ((0.001, 0.012, 24), (0.9 * 0.006, 0.012, 5)):
+        r = lk.best_fit(lo, hi, n_grid=n_grid)
+        gt, ht = float(g(jnp.asarray(r.theta_e))), float(h(jnp.asarray(r.theta_e)))
+        assert abs(gt / ht) < 1e-4 * r.sigma_laplace, (r, gt, ht)
+        assert r.sigma_laplace == pytest.approx(np.sqrt(2 / ht), rel=2e-3)
+        assert r.neg2lnl == pytest.approx(float(lk.neg2lnl_fn(jnp.asarray(r.theta_e))), rel=1e-12)
+    with pytest.raises(InputError, match="needs >= 3 points"):
+        lk.best_fit(0.001, 0.012, n_grid=2)
+
+
 def test_refregier_rule_paper_value():
     assert refregier_beta(0.004, 0.284) == pytest.approx(np.sqrt(0.004 * 0.284))  # 0.0337"
     assert refregier_beta(0.004, 0.284, sig=1) == 0.03  # the paper's "beta = 0.03''"

@@ -92,7 +92,7 @@ def test_check_grads_likelihood():
     data, _ = small_data()
     lk = LensLikelihood(data, ShapeletBasis(0.02, 5), (2.5, -1.5), method="direct")
     # the derivatives nsmass takes: first order both ways (NUTS: reverse; the collapsed model:
-    # forward) and the curvature's forward-over-reverse (best_fit's Newton steps, errors)
+    # forward) and the curvature's forward-over-reverse (a user's Newton steps or Fisher errors)
     check_grads(lk.neg2lnl_fn, (0.005,), order=1, modes=["fwd", "rev"], eps=1e-7, rtol=1e-5)
     check_grads(jax.grad(lk.neg2lnl_fn), (0.005,), order=1, modes=["fwd"], eps=1e-7, rtol=1e-5)
 

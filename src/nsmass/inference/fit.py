@@ -7,12 +7,12 @@ before building anything, and turns conditioning flags into clear errors.
 
 import math
 from dataclasses import dataclass
-from functools import lru_cache, partial
+from functools import lru_cache
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy.optimize import brentq
+from scipy.optimize import brentq, minimize_scalar
 
 from ..errors import InputError
 from ..memory import memory_budget, require_memory
@@ -21,7 +21,7 @@ from ..model.grid import validate_lens
 from ..model.shapelets import ShapeletBasis
 from .expansion import expansion_marginal, expansion_normal, expansion_terms, in_range, near_pixels, near_radius
 from .marginal import check_conditioning, marginal_likelihood, normal_equations
-from .optimize import minimise_scalar
+from .optimize import OPTIMISER_CONSTANTS
 
 __all__ = ["LensLikelihood", "ThetaFit", "FitResult", "memory_budget", "validate_lens", "prior_precision", "likelihood_bytes",
            "near_count"]
@@ -175,21 +175,6 @@ def _psf_fast_normal(basis, lens_light):
     return normal
 
 
-@partial(jax.jit, static_argnames=("core",))
-def _value(core, args, t):
-    return core(t, *args).neg2lnl
-
-
-@partial(jax.jit, static_argnames=("core",))
-def _scan(core, args, ts):
-    return jax.lax.map(lambda t: core(t, *args), ts)
-
-
-@partial(jax.jit, static_argnames=("core", "n_grid", "n_newton"))
-def _minimise(core, args, lo, hi, *, n_grid, n_newton):
-    return minimise_scalar(lambda t: core(t, *args).neg2lnl, lo, hi, n_grid, n_newton)
-
-
 def _instrument(instrument, data):
     """The exposure's optics/detector operator (None = point sampling, no PSF): from the
     argument, else from ``data.psf``."""
@@ -262,42 +247,73 @@ class ThetaFit:
         self._check(r.rcond)
         return r
 
-    def scan(self, thetas, progress=False, chunk=16):
-        """``(neg2lnl, chi2)`` arrays over a theta_E grid (in chunks of ``chunk`` points,
-        with a progress bar if ``progress``)."""
+    def scan(self, thetas, progress=False):
+        """``(neg2lnl, chi2)`` arrays over a theta_E grid (with a progress bar if ``progress``).
+
+        Each point is one call of the build's compiled likelihood: a scan compiles nothing
+        beyond it (a mapped scan was one more program per configuration, ~1 s of
+        compilation on CPU, for the same numbers)."""
         from tqdm.auto import tqdm
 
         t = self._check_theta(thetas)
         self._ensure_range(float(t.max()))
-        chunk = max(1, min(int(chunk), t.size))
-        run = lambda ts: _scan(self._core, self._args, ts)  # noqa: E731
-        n2, c2, rc = [], [], []
-        with tqdm(total=t.size, disable=not progress, desc="scan", unit="theta_E") as bar:
-            for i in range(0, t.size, chunk):
-                part = t[i:i + chunk]
-                pad = np.concatenate([part, np.full(chunk - part.size, part[-1])])  # one compiled shape
-                res = run(jnp.asarray(pad))
-                n2.append(np.asarray(res.neg2lnl)[: part.size])
-                c2.append(np.asarray(res.chi2)[: part.size])
-                rc.append(np.asarray(res.rcond)[: part.size])
-                bar.update(part.size)
-        self._check(np.concatenate(rc))
-        return np.concatenate(n2), np.concatenate(c2)
+        n2, c2, rc = (np.empty(t.size) for _ in range(3))
+        for i, ti in enumerate(tqdm(t, disable=not progress, desc="scan", unit="theta_E")):
+            r = self._fn(jnp.asarray(float(ti)))  # a weak scalar, as in evaluate: one program
+            n2[i], c2[i], rc[i] = float(r.neg2lnl), float(r.chi2), float(r.rcond)
+        self._check(rc)
+        return n2, c2
 
-    def best_fit(self, lo, hi, n_grid=24, n_newton=6):
-        """Best theta_E in ``[lo, hi]`` by grid + autodiff Newton; errors from the
-        Delta(-2 ln L) = 1 crossings (``err_minus``/``err_plus``) and the curvature."""
+    def best_fit(self, lo, hi, n_grid=24):
+        """Best theta_E in ``[lo, hi]``: the lowest of ``n_grid`` equally spaced points, then
+        Brent's bounded minimisation between its neighbours (to ~1e-8 relative); the
+        curvature error ``sigma_laplace`` from a central second difference at +-h about the
+        minimum (h a quarter of the grid's curvature error, at most half a grid step, the
+        stencil inside ``[lo, hi]``: the campaigns' rule); errors from the
+        Delta(-2 ln L) = 1 crossings (``err_minus``/``err_plus``).
+
+        Every evaluation is a call of the build's compiled likelihood, so a fit compiles
+        nothing else (an autodiff Newton program held the likelihood and its second
+        derivative, several copies to compile for each configuration).  The stencil's
+        relative error is ~h^2 f''''/(12 f''): ~1e-3 for these near-Gaussian curves."""
         lo, hi = (float(v) for v in self._check_theta([lo, hi]))
         if not hi > lo:
             raise InputError(f"theta_E range must have hi > lo, got [{lo}, {hi}]")
+        if int(n_grid) != n_grid or n_grid < 3:
+            raise InputError(f"the best fit's grid needs >= 3 points, got {n_grid!r}")
         self._ensure_range(hi)
-        t, fmin, h = _minimise(self._core, self._args, lo, hi, n_grid=int(n_grid), n_newton=int(n_newton))
-        t, fmin, h = float(t), float(fmin), float(h)
+        n_grid = int(n_grid)
+
+        def f(x):
+            v = float(self._f(jnp.asarray(float(x))))
+            return v if math.isfinite(v) else math.inf
+
+        ts = np.linspace(lo, hi, n_grid)
+        vals = np.array([f(x) for x in ts])
+        if not np.isfinite(vals).any():
+            raise InputError(f"-2 ln L is not finite anywhere on theta_E in [{lo:g}, {hi:g}]")
+        i = int(np.argmin(vals))
+        opt = minimize_scalar(f, bounds=(ts[max(i - 1, 0)], ts[min(i + 1, n_grid - 1)]), method="bounded",
+                              options={"xatol": 1e-10 * (hi - lo)})
+        t, fmin = (float(opt.x), float(opt.fun)) if opt.fun <= vals[i] else (float(ts[i]), float(vals[i]))
+        # the stencil's half-width from the grid's curvature (minimise_parabolic's rule)
+        dt = ts[1] - ts[0]
+        j = min(max(i, 1), n_grid - 2)
+        h_grid = (vals[j + 1] - 2 * vals[j] + vals[j - 1]) / dt**2
+        sig_grid = math.sqrt(2.0 / h_grid) if math.isfinite(h_grid) and h_grid > 0 else dt
+        k = OPTIMISER_CONSTANTS["curvature_step"]
+        step = min(k * sig_grid, 0.5 * dt)
+        for _ in range(3):  # a coarse grid overestimates sigma: shrink the stencil to it
+            c = min(max(t, lo + step), hi - step)
+            h = (f(c + step) - 2 * (fmin if c == t else f(c)) + f(c - step)) / step**2
+            if not h > 0 or step <= 1.5 * k * math.sqrt(2.0 / h):
+                break
+            step = k * math.sqrt(2.0 / h)
         res = self.evaluate(t)
         sigma = float(np.sqrt(2.0 / h)) if h > 0 else float("nan")
 
         def g(x):
-            return float(self._f(jnp.asarray(x))) - fmin - 1.0
+            return float(self._f(jnp.asarray(float(x)))) - fmin - 1.0
 
         def crossing(direction):
             step = sigma if np.isfinite(sigma) else 0.1 * (hi - lo)
@@ -425,7 +441,7 @@ class LensLikelihood(ThetaFit):
             self._args = (terms, zx, zy, prior)
         core, args = self._core, self._args
         self._fn = lambda t: core(t, *args)
-        self._f = lambda t: _value(core, args, t)
+        self._f = lambda t: core(t, *args).neg2lnl
 
     def _ensure_range(self, theta_max, grow=1.0):
         """Rebuild the fast path if ``theta_max`` is beyond its range; ``grow`` > 1 builds

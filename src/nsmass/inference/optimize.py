@@ -1,55 +1,15 @@
-"""A jittable, vmappable bounded scalar minimiser: grid scan, then safeguarded Newton
-steps with autodiff derivatives.  Used for theta_E best fits on both likelihood paths,
-so speed comparisons between them compare likelihoods, not optimisers."""
+"""The campaigns' jittable bounded scalar minimiser: a grid scan, then successive parabolic
+steps and a curvature stencil, one copy of the likelihood in its program.  (A single
+image's best fit, :meth:`~nsmass.inference.fit.ThetaFit.best_fit`, runs the same grid and
+stencil rule from Python on the build's compiled likelihood, with Brent's method between.)"""
 
 import jax
 import jax.numpy as jnp
 
-__all__ = ["minimise_scalar", "minimise_parabolic", "OPTIMISER_CONSTANTS"]
+__all__ = ["minimise_parabolic", "OPTIMISER_CONSTANTS"]
 
 # constants that change the numbers a campaign produces (they enter its checkpoint digest)
 OPTIMISER_CONSTANTS = {"curvature_step": 0.25, "min_step_frac": 1e-3, "tie_frac": 1e-4, "curvature_stencil": "inside"}
-
-
-def minimise_scalar(f, lo, hi, n_grid=12, n_newton=4):
-    """Minimise a smooth scalar ``f`` on ``[lo, hi]``.
-
-    1. ``f`` on ``n_grid`` equally spaced points (``lax.map``: sequential, low memory);
-    2. bracket = neighbours of the best grid point;
-    3. ``n_newton`` Newton steps (exact ``f'``, ``f''`` by autodiff), each clipped to the
-       bracket, which shrinks with the sign of ``f'`` (a bisection fallback where
-       ``f'' <= 0``).
-
-    Returns ``(t_best, f(t_best), f''(t_best))``.
-    """
-    ts = jnp.linspace(lo, hi, n_grid)
-    vals = jax.lax.map(f, ts)
-    vals = jnp.where(jnp.isfinite(vals), vals, jnp.inf)
-    i = jnp.argmin(vals)
-    a = ts[jnp.maximum(i - 1, 0)]
-    b = ts[jnp.minimum(i + 1, n_grid - 1)]
-    vg = jax.value_and_grad(f)
-
-    def fgh(t):  # f, f', f'' in one forward-over-reverse pass
-        (ft, gt), (_, ht) = jax.jvp(vg, (t,), (jnp.ones_like(t),))
-        return ft, gt, ht
-
-    def body(_, state):
-        # evaluates at t, then steps; one extra pass returns f and f'' at the final t, so the
-        # derivative graph is traced (and compiled) once
-        t, a, b, _, _, _ = state
-        ft, gt, ht = fgh(t)
-        newton = t - gt / jnp.where(ht > 0, ht, 1.0)
-        mid = jnp.where(gt > 0, 0.5 * (a + t), 0.5 * (t + b))
-        tn = jnp.where((ht > 0) & (newton > a) & (newton < b), newton, mid)
-        a = jnp.where(gt > 0, a, t)
-        b = jnp.where(gt > 0, t, b)
-        return tn, jnp.minimum(a, tn), jnp.maximum(b, tn), t, ft, ht
-
-    t0 = ts[i]
-    nan = jnp.full_like(t0, jnp.nan)
-    *_, t, ft, ht = jax.lax.fori_loop(0, n_newton + 1, body, (t0, a, b, nan, nan, nan))
-    return t, ft, ht
 
 
 def _vertex(a, b, c, fa, fb, fc):
