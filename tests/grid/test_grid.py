@@ -42,7 +42,8 @@ def spec_file(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def dask_cluster(tmp_path_factory):
-    """``dask scheduler`` and two ``dask worker`` processes on 127.0.0.1 (their own CLI)."""
+    """``dask scheduler`` and two ``dask worker`` processes on 127.0.0.1 (their own CLI;
+    without nannies: a nanny is one more Python process per worker, ~5 s of CPU each here)."""
     d = tmp_path_factory.mktemp("dask")
     sf = d / "scheduler.json"
     env = dict(os.environ)
@@ -56,15 +57,14 @@ def dask_cluster(tmp_path_factory):
     address = json.loads(sf.read_text())["address"]
     for _ in range(2):
         procs.append(subprocess.Popen([str(BIN / "dask"), "worker", address, "--nworkers", "1", "--nthreads", "1",
-                                       "--host", "127.0.0.1", "--no-dashboard"], **common))
+                                       "--no-nanny", "--host", "127.0.0.1", "--no-dashboard"], **common))
     from distributed import Client
 
     with Client(address, timeout="30s") as c:
         c.wait_for_workers(2, timeout=60)
     yield address
-    for p in procs[::-1]:
-        p.terminate()
-    for p in procs:
+    for p in procs[::-1]:  # each worker, then the scheduler: a worker without a nanny
+        p.terminate()      # closes at once while its scheduler is still there to hear it
         p.wait(timeout=30)
 
 
