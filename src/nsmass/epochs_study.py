@@ -84,6 +84,7 @@ def _batch_fn(frames, basis, bracket, *, order=8, eps_max=0.7, n_grid=11, n_iter
     from .inference.expansion_psf import convolved_parts, psf_expansion_normal
     from .inference.joint import joint_normal
     from .inference.marginal import solve_normal
+    from .inference.montecarlo import poisson_draws
     from .inference.optimize import minimise_parabolic
     from .model.instrument import Instrument
 
@@ -98,10 +99,9 @@ def _batch_fn(frames, basis, bracket, *, order=8, eps_max=0.7, n_grid=11, n_iter
         Fs.append(F)
     K, flags = basis.size, (False,) * len(frames)
 
-    def one(key, Fs):
+    def one(raws, Fs):
         terms, n_zero = [], 0
-        for k, ((mu, sky, zx, zy, terms_fn), F) in enumerate(zip(parts, Fs)):
-            raw = jax.random.poisson(jax.random.fold_in(key, k), mu + sky).astype(mu.dtype)
+        for raw, (mu, sky, zx, zy, terms_fn), F in zip(raws, parts, Fs):
             n_zero = n_zero + jnp.sum(raw <= 0).astype(jnp.int32)
             terms.append((terms_fn(raw - sky, 1.0 / jnp.where(raw > 0, raw, 1.0), F), zx, zy))
 
@@ -117,8 +117,13 @@ def _batch_fn(frames, basis, bracket, *, order=8, eps_max=0.7, n_grid=11, n_iter
         t, _, h, rcond = minimise_parabolic(obj, lo, hi, n_grid, n_iter, has_aux=True)
         return t, h, rcond, n_zero
 
-    batch = jax.jit(lambda keys, Fs: jax.lax.map(lambda k: one(k, Fs), keys))
-    return lambda keys: batch(keys, tuple(Fs))
+    batch = jax.jit(lambda raws, Fs: jax.lax.map(lambda r: one(r, Fs), raws))
+
+    def draws(keys):  # frame k of realisation i: Poisson(mu_k + sky_k), key fold_in(key_i, k)
+        return tuple(poisson_draws(jax.vmap(lambda key: jax.random.fold_in(key, k))(keys), mu + sky)
+                     for k, (mu, sky, *_) in enumerate(parts))
+
+    return lambda keys: batch(draws(keys), tuple(Fs))
 
 
 def run_config(config, source_name, *, n, seed=0, quick=False, theta_e=0.01, shared=None, batch=8, progress=True,

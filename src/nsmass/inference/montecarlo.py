@@ -331,8 +331,7 @@ def _make_batch_fn(spec):
         def likelihood(d, w, _):
             return lambda t: marginal_likelihood(lensed_design(x, y, basis, zx, zy, t), d.ravel(), w.ravel(), prior)
 
-    def one(key, aux):
-        raw = jax.random.poisson(key, lam).astype(mu.dtype)
+    def one(raw, aux):
         d = raw - sky
         if tables is not None:
             P = projection_series(d, fixed_w, zx, zy, **kw)
@@ -357,8 +356,19 @@ def _make_batch_fn(spec):
 
     # lax.map, not vmap: a vmapped Newton loop (while + batched Cholesky) deadlocked
     # XLA:CPU in jax 0.10.2; one compiled sequential loop per batch costs nothing on CPU.
-    batch = jax.jit(lambda keys, aux: jax.lax.map(lambda k: one(k, aux), keys))
-    return lambda keys: batch(keys, aux)
+    batch = jax.jit(lambda raws, aux: jax.lax.map(lambda r: one(r, aux), raws))
+    return lambda keys: batch(poisson_draws(keys, lam), aux)
+
+
+@jax.jit
+def poisson_draws(keys, lam):
+    """``Poisson(lam)`` images (B, ny, nx), one per key (B, 2): a campaign's realisations.
+
+    The expected counts are an argument, so campaigns of one image shape and batch size
+    share this program (a grid of theta_E or lens positions compiles it once); inside each
+    campaign's fit program the sampler's two rejection loops and their Threefry rounds
+    were ~0.6 s of its ~1.4 s compilation on CPU."""
+    return jax.lax.map(lambda k: jax.random.poisson(k, lam).astype(lam.dtype), keys)
 
 
 def _load_checkpoint(path, spec, n):
