@@ -91,17 +91,18 @@ def _batch_fn(frames, basis, bracket, *, order=8, eps_max=0.7, n_grid=11, n_iter
     lo, hi = bracket
     parts, Fs = [], []
     for cfg in frames:
-        mu = mean_counts(cfg, psf=_j_band)
+        sky = float(cfg.sky_per_pixel)
+        lam = mean_counts(cfg, psf=_j_band) + sky  # the expected raw counts
         zx, zy = cfg.lens_arcsec
         _, F, terms_fn = convolved_parts(Instrument(cfg.grid, _j_band(cfg.grid.pixscale / 2)), basis, zx, zy,
                                          order=order, theta_max=hi, eps_max=eps_max)
-        parts.append((mu, float(cfg.sky_per_pixel), zx, zy, terms_fn))
+        parts.append((lam, sky, zx, zy, terms_fn))
         Fs.append(F)
     K, flags = basis.size, (False,) * len(frames)
 
     def one(raws, Fs):
         terms, n_zero = [], 0
-        for raw, (mu, sky, zx, zy, terms_fn), F in zip(raws, parts, Fs):
+        for raw, (_, sky, zx, zy, terms_fn), F in zip(raws, parts, Fs):
             n_zero = n_zero + jnp.sum(raw <= 0).astype(jnp.int32)
             terms.append((terms_fn(raw - sky, 1.0 / jnp.where(raw > 0, raw, 1.0), F), zx, zy))
 
@@ -120,8 +121,8 @@ def _batch_fn(frames, basis, bracket, *, order=8, eps_max=0.7, n_grid=11, n_iter
     batch = jax.jit(lambda raws, Fs: jax.lax.map(lambda r: one(r, Fs), raws))
 
     def draws(keys):  # frame k of realisation i: Poisson(mu_k + sky_k), key fold_in(key_i, k)
-        return tuple(poisson_draws(jax.vmap(lambda key: jax.random.fold_in(key, k))(keys), mu + sky)
-                     for k, (mu, sky, *_) in enumerate(parts))
+        return tuple(poisson_draws(jax.vmap(lambda key: jax.random.fold_in(key, k))(keys), lam)
+                     for k, (lam, *_) in enumerate(parts))
 
     return lambda keys: batch(draws(keys), tuple(Fs))
 
