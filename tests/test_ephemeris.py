@@ -46,10 +46,13 @@ def test_position_error_grows_with_the_time_from_the_position_epoch(db):
 def test_distance_prior_parallax_then_dm_then_none(db):
     prior, why = from_psrcat("J0437-4715", db).distance_prior()
     assert (prior.kind, prior.value, prior.error) == ("parallax", 6.37, 0.09) and "parallax" in why
-    # no parallax, a YMW16 DM distance of 1.78 kpc in the catalogue
-    prior, why = from_psrcat("J0014+4746", db).distance_prior()
+    # no parallax, a YMW16 DM distance of 1.78 kpc in the catalogue (NE2025's is tested in test_dm_distance)
+    prior, why = from_psrcat("J0014+4746", db).distance_prior("ymw16")
     assert (prior.kind, prior.value, prior.error) == ("lognormal", 1780.0, YMW16_SIGMA_LN) and "YMW16" in why
-    assert from_psrcat("J0002+6216", db).distance_prior() is None
+    e = from_psrcat("J0002+6216", db)  # neither a parallax nor a DM in psrcat 1.59
+    assert e.distance_prior() is None and "neither a parallax nor a DM" in e.no_distance_reason()
+    with pytest.raises(InputError, match="DM model must be one of"):
+        e.distance_prior("ne2001")
 
 
 def test_sample_takes_the_distance_from_the_flags_first_then_the_pulsar(db):
@@ -63,7 +66,7 @@ def test_sample_takes_the_distance_from_the_flags_first_then_the_pulsar(db):
     flags = argparse.Namespace(**{**ns, "distance_pc": 200.0, "distance_err_pc": 20.0})
     prior, why = _distance_prior(flags, psr)
     assert (prior.kind, prior.value) == ("gaussian", 200.0) and why == "gaussian 200 +- 20 pc (command line)"
-    with pytest.raises(InputError, match="neither a parallax nor a DM distance"):
+    with pytest.raises(InputError, match="neither a parallax nor a DM"):
         _distance_prior(argparse.Namespace(**ns), from_psrcat("J0002+6216", db))
     with pytest.raises(InputError, match="a distance prior is needed"):
         _distance_prior(argparse.Namespace(**ns), None)

@@ -26,14 +26,13 @@ from functools import lru_cache
 
 import numpy as np
 
+from .dm_distance import NE2025_SIGMA_LN, YMW16_SIGMA_LN, ne2025_available, ne2025_distance_pc
 from .errors import InputError
 
-__all__ = ["LensEphemeris", "FRAME_TIE_MAS", "YMW16_SIGMA_LN", "from_psrcat", "from_par"]
+__all__ = ["LensEphemeris", "FRAME_TIE_MAS", "DM_MODELS", "NE2025_SIGMA_LN", "YMW16_SIGMA_LN", "from_psrcat", "from_par"]
 
 FRAME_TIE_MAS = 1.0
-# YMW16 (Yao, Manchester & Wang 2017): "95% of predicted Galactic pulsar distances will have
-# a relative error of less than a factor of 0.9" -> 2 sigma of ln D ~ ln(1.9): sigma_ln = 0.32
-YMW16_SIGMA_LN = 0.32
+DM_MODELS = ("auto", "ne2025", "ymw16")
 
 
 def _opt(v):
@@ -109,20 +108,42 @@ class LensEphemeris:
         sy = math.hypot(math.hypot(self.dec_err_mas, self.pmdec_err * dt), frame_tie_mas)
         return sx, sy
 
-    def distance_prior(self):
+    def distance_prior(self, dm_model="auto"):
         """``(DistancePrior, description)`` from the timing: the parallax where it is measured
-        (``PX`` +- error), else the dispersion-measure distance (YMW16) as a log-normal of
-        width :data:`YMW16_SIGMA_LN`; None when neither is known."""
+        (``PX`` +- error), else the dispersion-measure distance as a log-normal, else None.
+
+        ``dm_model``: ``"ne2025"`` (the DM through NE2025, :func:`nsmass.dm_distance.
+        ne2025_distance_pc`, width :data:`NE2025_SIGMA_LN`), ``"ymw16"`` (the catalogue's
+        ``DIST_DM``, width :data:`YMW16_SIGMA_LN`) or ``"auto"``: NE2025 where mwprop is
+        installed, else the catalogue's YMW16 distance.  Both widths are measured against
+        parallaxes (see :mod:`nsmass.dm_distance`)."""
         from .model.priors import DistancePrior
 
+        if dm_model not in DM_MODELS:
+            raise InputError(f"the DM model must be one of {', '.join(DM_MODELS)}, got {dm_model!r}")
         if self.parallax_mas is not None and self.parallax_err_mas:
             return (DistancePrior.parallax(self.parallax_mas, self.parallax_err_mas),
                     f"parallax {self.parallax_mas:g} +- {self.parallax_err_mas:g} mas ({self.origin})")
-        if self.dist_dm_kpc is not None and self.dist_dm_kpc > 0:
+        has_dm = self.dm is not None and self.dm > 0
+        if has_dm and (dm_model == "ne2025" or (dm_model == "auto" and ne2025_available())):
+            d = ne2025_distance_pc(self.ra_deg, self.dec_deg, self.dm)
+            return (DistancePrior.lognormal(d, NE2025_SIGMA_LN),
+                    f"DM distance {d:.0f} pc (NE2025 through mwprop, DM = {self.dm:g} pc cm^-3 from {self.origin}; "
+                    f"log-normal, sigma_ln = {NE2025_SIGMA_LN})")
+        if dm_model != "ne2025" and self.dist_dm_kpc is not None and self.dist_dm_kpc > 0:
             d = 1000.0 * self.dist_dm_kpc
             return (DistancePrior.lognormal(d, YMW16_SIGMA_LN),
                     f"DM distance {d:.0f} pc (YMW16, {self.origin}; log-normal, sigma_ln = {YMW16_SIGMA_LN})")
         return None
+
+    def no_distance_reason(self, dm_model="auto"):
+        """Why :meth:`distance_prior` found nothing, for an error message."""
+        if not (self.dm is not None and self.dm > 0):
+            return f"{self.label} has neither a parallax nor a DM ({self.origin})"
+        if dm_model == "ymw16":
+            return f"{self.label} has no parallax and no YMW16 DM distance in the catalogue (try --dm-model ne2025)"
+        return (f"{self.label} has no parallax; its DM ({self.dm:g} pc cm^-3) gives a distance through NE2025 "
+                "once mwprop is installed (pip install mwprop)")
 
     def to_attrs(self):
         """A flat, JSON/NetCDF-friendly record."""

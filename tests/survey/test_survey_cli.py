@@ -129,7 +129,7 @@ def test_pairs_feed_forecast(tmp_path, capsys, shared_dir):
     assert f["n"] == 3 and f["theta_e_true"] == r["theta_e_expected"] and f["mag_j"] == 18.0
     assert f["mass_rel_err"] == pytest.approx(np.hypot(2 * f["theta_rel_err"], 0.09 / 6.37), rel=1e-12)
     assert rows[1]["forecast"] is None and "outside" in rows[1]["reason"]
-    assert rows[2]["forecast"] is None and "neither a parallax nor a DM distance" in rows[2]["reason"]
+    assert rows[2]["forecast"] is None and "neither a parallax nor a DM" in rows[2]["reason"]
     back = Table.read(out, format="ascii.ecsv")
     assert list(back["pulsar"]) == ["J0437-4715", "J0437-4715", "J0002+6216"]
     assert back["mass_rel_err"][0] == pytest.approx(f["mass_rel_err"])

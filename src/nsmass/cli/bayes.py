@@ -6,6 +6,8 @@ import sys
 
 import numpy as np
 
+from ..dm_distance import NE2025_SIGMA_LN, YMW16_SIGMA_LN
+from ..ephemeris import DM_MODELS
 from ..errors import InputError
 from .options import (add_lens_position_args, add_psf_args, add_registration_arg, add_sampler_args, basis,
                       check_output_dir, check_output_file, finite_float, lens_moves_with_frame, lens_offset,
@@ -18,12 +20,13 @@ def _distance_prior(a, lens=None):
     """``(DistancePrior, where it came from)``: the command line's --parallax-mas or
     --distance-pc, else the lens ephemeris's parallax or DM distance (``--pulsar``)."""
     if a.parallax_mas is None and a.distance_pc is None:
-        got = lens.distance_prior() if hasattr(lens, "distance_prior") else None
+        dm_model = getattr(a, "dm_model", "auto")
+        got = lens.distance_prior(dm_model) if hasattr(lens, "distance_prior") else None
         if got is None:
             raise InputError("a distance prior is needed: give --distance-pc (with --distance-err-pc) or "
                              "--parallax-mas (with --parallax-err-mas)"
-                             + (f"; {lens.label} has neither a parallax nor a DM distance in the catalogue"
-                                if hasattr(lens, "label") else ""))
+                             + (f"; {lens.no_distance_reason(dm_model)}" if hasattr(lens, "no_distance_reason")
+                                else ""))
         return got
     prior = _distance_prior_from_flags(a)
     unit = "mas" if prior.kind == "parallax" else ("(fractional)" if prior.kind == "lognormal" else "pc")
@@ -344,6 +347,11 @@ def add_parsers(sub, fmt):
                    help="gaussian in D, or lognormal (a DM distance; fractional error = err/D) (default: %(default)s)")
     s.add_argument("--parallax-err-mas", type=finite_float, default=None,
                    help="1-sigma parallax error [mas] (required with --parallax-mas)")
+    s.add_argument("--dm-model", choices=DM_MODELS, default="auto",
+                   help="with --pulsar/--par and no parallax: the DM distance from NE2025 (through mwprop, "
+                        "log-normal sigma_ln = %g) or the catalogue's YMW16 DIST_DM (sigma_ln = %g); auto: NE2025 "
+                        "where mwprop is installed, else YMW16 (widths measured against parallaxes, see "
+                        "docs/conventions.md) (default: %%(default)s)" % (NE2025_SIGMA_LN, YMW16_SIGMA_LN))
     s.add_argument("--source-distance-pc", type=finite_float, default=None,
                    help="finite source distance [pc] (default: infinity)")
     s.add_argument("--model", choices=("full", "collapsed"), default="full",

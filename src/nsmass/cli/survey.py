@@ -248,9 +248,13 @@ def _forecast_pairs(a):
         except InputError as exc:
             row["reason"] = str(exc)
             continue
-        got = eph.distance_prior()
+        try:
+            got = eph.distance_prior(a.dm_model)
+        except InputError as exc:  # e.g. NE2025 gives only a lower limit on this sightline
+            row["reason"] = str(exc)
+            continue
         if got is None:
-            row["reason"] = f"{name} has neither a parallax nor a DM distance in the catalogue"
+            row["reason"] = eph.no_distance_reason(a.dm_model)
             continue
         dp, why = got
         if dp.kind == "parallax":
@@ -351,6 +355,9 @@ def add_parsers(sub, fmt):
                         "the pulsar's catalogue distance (parallax, else DM) and --mass, and the forecast mass "
                         "precision at that impact parameter (default: one configuration from the flags)")
     s.add_argument("--psrcat", default=None, help="with --pairs: local psrcat.db (default: psrqpy online)")
+    s.add_argument("--dm-model", choices=("auto", "ne2025", "ymw16"), default="auto",
+                   help="with --pairs, for a pulsar without a parallax: its DM distance from NE2025 (mwprop) or the "
+                        "catalogue's YMW16 DIST_DM; auto: NE2025 where mwprop is installed (default: %(default)s)")
     s.add_argument("--mass", type=positive_float, default=1.4, help="with --pairs: the assumed mass [Msun]")
     s.add_argument("--out", default=None, help="with --pairs: write the forecast table (ECSV) here (default: none)")
     s.add_argument("--hours", type=positive_float, required=True, help="exposure [h]")
