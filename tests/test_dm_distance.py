@@ -4,6 +4,7 @@ distance-to-DM integral, and the choice of distance prior that ``sample`` makes 
 import argparse
 import math
 
+import numpy as np
 import pytest
 
 from nsmass.dm_distance import NE2025_SIGMA_LN, ne2025_distance_pc
@@ -94,3 +95,29 @@ def test_sample_takes_a_par_files_dm_through_ne2025(db, tmp_path, monkeypatch):
     assert "YMW16" in c.distance_prior()[1]
     with pytest.raises(InputError, match="pip install mwprop"):
         _distance_prior(ns, e)
+
+
+def test_distance_command_lists_every_distance_and_the_prior_sample_takes(db, capsys):
+    """``nsmass distance``: 1/PX by hand, NE2025 as ne2025_distance_pc, psrcat's YMW16, the
+    prior sample would take (the parallax first) and theta_E = sqrt(4 G M / (c^2 D)) by hand."""
+    import json
+
+    import astropy.constants as const
+    import astropy.units as u
+
+    from nsmass.cli import main
+
+    assert main(["distance", "--pulsar", "J1022+1001", "--psrcat", str(db), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    e = from_psrcat("J1022+1001", db)
+    assert out["parallax_distance_pc"] == pytest.approx(1000 / 1.425, rel=1e-12) and out["ymw16_pc"] == 830.0
+    assert out["ne2025_pc"] == pytest.approx(ne2025_distance_pc(e.ra_deg, e.dec_deg, e.dm), rel=1e-12)
+    assert out["prior"].startswith("parallax 1.425 +- 0.025 mas") and out["distance_pc"] == out["parallax_distance_pc"]
+    want = float(np.sqrt(4 * const.G * 1.4 * const.M_sun / (const.c**2 * out["distance_pc"] * u.pc)).decompose()
+                 * u.rad.to(u.arcsec))
+    assert out["theta_e_expected"] == pytest.approx(want, rel=1e-6)
+    # no parallax: the catalogue's YMW16 on request
+    assert main(["distance", "--pulsar", "J0014+4746", "--psrcat", str(db), "--dm-model", "ymw16"]) == 0
+    assert "DM distance 1780 pc (YMW16" in capsys.readouterr().out
+    assert main(["distance", "--par", "x.par", "--psrcat", str(db)]) == 2
+    assert "--psrcat is the catalogue for --pulsar" in capsys.readouterr().err

@@ -29,7 +29,8 @@ import numpy as np
 from .dm_distance import NE2025_SIGMA_LN, YMW16_SIGMA_LN, ne2025_available, ne2025_distance_pc
 from .errors import InputError
 
-__all__ = ["LensEphemeris", "FRAME_TIE_MAS", "DM_MODELS", "NE2025_SIGMA_LN", "YMW16_SIGMA_LN", "from_psrcat", "from_par"]
+__all__ = ["LensEphemeris", "FRAME_TIE_MAS", "DM_MODELS", "NE2025_SIGMA_LN", "YMW16_SIGMA_LN", "from_psrcat",
+           "from_par"]
 
 FRAME_TIE_MAS = 1.0
 DM_MODELS = ("auto", "ne2025", "ymw16")

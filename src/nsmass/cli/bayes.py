@@ -6,12 +6,10 @@ import sys
 
 import numpy as np
 
-from ..dm_distance import NE2025_SIGMA_LN, YMW16_SIGMA_LN
-from ..ephemeris import DM_MODELS
 from ..errors import InputError
-from .options import (add_lens_position_args, add_psf_args, add_registration_arg, add_sampler_args, basis,
-                      check_output_dir, check_output_file, finite_float, lens_moves_with_frame, lens_offset,
-                      nonneg_float, nonneg_int, positive_float, positive_int, print_json, psf_from_args)
+from .options import (add_dm_model_arg, add_lens_position_args, add_psf_args, add_registration_arg,
+                      add_sampler_args, basis, check_output_dir, check_output_file, finite_float,
+                      lens_moves_with_frame, lens_offset, nonneg_float, nonneg_int, positive_float, positive_int, print_json, psf_from_args)
 
 __all__ = ["add_parsers"]
 
@@ -347,11 +345,7 @@ def add_parsers(sub, fmt):
                    help="gaussian in D, or lognormal (a DM distance; fractional error = err/D) (default: %(default)s)")
     s.add_argument("--parallax-err-mas", type=finite_float, default=None,
                    help="1-sigma parallax error [mas] (required with --parallax-mas)")
-    s.add_argument("--dm-model", choices=DM_MODELS, default="auto",
-                   help="with --pulsar/--par and no parallax: the DM distance from NE2025 (through mwprop, "
-                        "log-normal sigma_ln = %g) or the catalogue's YMW16 DIST_DM (sigma_ln = %g); auto: NE2025 "
-                        "where mwprop is installed, else YMW16 (widths measured against parallaxes, see "
-                        "docs/conventions.md) (default: %%(default)s)" % (NE2025_SIGMA_LN, YMW16_SIGMA_LN))
+    add_dm_model_arg(s, "with --pulsar/--par and no parallax")
     s.add_argument("--source-distance-pc", type=finite_float, default=None,
                    help="finite source distance [pc] (default: infinity)")
     s.add_argument("--model", choices=("full", "collapsed"), default="full",

@@ -301,6 +301,18 @@ def add_lens_position_args(p, what="lens offset from the central pixel [pixels]"
                         "docs/conventions.md)")
 
 
+def add_dm_model_arg(p, when="for a pulsar without a parallax"):
+    """``--dm-model``: which DM distance a pulsar without a parallax gets (``nsmass.ephemeris``)."""
+    from ..dm_distance import NE2025_SIGMA_LN, YMW16_SIGMA_LN
+    from ..ephemeris import DM_MODELS
+
+    p.add_argument("--dm-model", choices=DM_MODELS, default="auto",
+                   help=f"{when}: the DM distance from NE2025 (through mwprop, log-normal sigma_ln = "
+                        f"{NE2025_SIGMA_LN}) or the catalogue's YMW16 DIST_DM (sigma_ln = {YMW16_SIGMA_LN}); auto: "
+                        "NE2025 where mwprop is installed, else YMW16 (widths measured against parallaxes, see "
+                        "docs/conventions.md) (default: %(default)s)")
+
+
 def _epoch(text, flag):
     from astropy.time import Time
 

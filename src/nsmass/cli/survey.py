@@ -7,8 +7,8 @@ import sys
 import numpy as np
 
 from ..errors import InputError
-from .options import (PAPER, add_psf_args, check_output_file, finite_float, nonneg_float, positive_float,
-                      positive_int, print_json, seed_int, warn)
+from .options import (PAPER, add_dm_model_arg, add_psf_args, check_output_file, finite_float, nonneg_float,
+                      positive_float, positive_int, print_json, seed_int, warn)
 
 
 def _print_table(t, fmt=None):
@@ -304,7 +304,75 @@ def _forecast_pairs(a):
               + ("" if r["reason"] is None else f"  ({r['reason']})"))
 
 
+def cmd_distance(a):
+    """Every distance the timing and the DM give for one pulsar, their log-normal widths, and
+    the prior ``sample`` would take from them (the same rule, ``--dm-model`` included)."""
+    from ..dm_distance import NE2025_SIGMA_LN, YMW16_SIGMA_LN, ne2025_distance_pc
+    from ..ephemeris import from_par, from_psrcat
+    from ..units import theta_e_from_mass
+
+    if a.par is not None and a.psrcat is not None:
+        raise InputError("--psrcat is the catalogue for --pulsar NAME")
+    eph = from_par(a.par) if a.par is not None else from_psrcat(a.pulsar, a.psrcat)
+    px, pxe = eph.parallax_mas, eph.parallax_err_mas
+    out = {"pulsar": eph.label, "origin": eph.origin, "dm": eph.dm, "parallax_mas": px, "parallax_err_mas": pxe,
+           "parallax_distance_pc": 1000.0 / px if px and px > 0 else None,
+           "ne2025_pc": None, "ne2025_sigma_ln": NE2025_SIGMA_LN, "ne2025_note": None,
+           "ymw16_pc": 1000.0 * eph.dist_dm_kpc if eph.dist_dm_kpc else None, "ymw16_sigma_ln": YMW16_SIGMA_LN,
+           "prior": None, "distance_pc": None, "mass": a.mass, "theta_e_expected": None}
+    if eph.dm is not None and eph.dm > 0:
+        try:
+            out["ne2025_pc"] = ne2025_distance_pc(eph.ra_deg, eph.dec_deg, eph.dm)
+        except InputError as exc:  # mwprop missing, or only a lower limit on this sightline
+            out["ne2025_note"] = str(exc)
+    else:
+        out["ne2025_note"] = "no DM"
+    try:
+        got = eph.distance_prior(a.dm_model)
+    except InputError as exc:
+        got, out["prior"] = None, str(exc)
+    if got is None:
+        out["prior"] = out["prior"] or eph.no_distance_reason(a.dm_model) + ": sample needs --distance-pc"
+    else:
+        dp, out["prior"] = got
+        d = 1000.0 / dp.value if dp.kind == "parallax" else dp.value
+        out["distance_pc"] = d
+        out["theta_e_expected"] = float(theta_e_from_mass(a.mass, d))
+    if a.json:
+        print_json(out)
+        return 0
+
+    def pc(v):
+        return "-" if v is None else f"{v:.0f} pc"
+
+    print(f"{eph.label} ({eph.origin}): DM = {'-' if eph.dm is None else format(eph.dm, 'g')} pc cm^-3")
+    print(f"  parallax        {pc(out['parallax_distance_pc'])}"
+          + (f"  (PX = {px:g} +- {pxe:g} mas)" if px and pxe else ""))
+    print(f"  NE2025 (DM)     {pc(out['ne2025_pc'])}  (log-normal sigma_ln = {NE2025_SIGMA_LN})"
+          + (f"  [{out['ne2025_note']}]" if out["ne2025_note"] else ""))
+    print(f"  YMW16 (psrcat)  {pc(out['ymw16_pc'])}  (log-normal sigma_ln = {YMW16_SIGMA_LN})")
+    print(f"sample's distance prior (--dm-model {a.dm_model}): {out['prior']}")
+    if out["theta_e_expected"] is not None:
+        print(f"expected theta_E for {a.mass:g} Msun at {out['distance_pc']:.0f} pc: "
+              f"{1e3 * out['theta_e_expected']:.2f} mas")
+    return 0
+
+
 def add_parsers(sub, fmt):
+    s = sub.add_parser("distance", help="a pulsar's distances (timing parallax, NE2025 from its DM, psrcat's "
+                                        "YMW16) and the distance prior sample takes from them", formatter_class=fmt)
+    g = s.add_mutually_exclusive_group(required=True)
+    g.add_argument("--pulsar", default=None, metavar="NAME", help="J or B name in the ATNF catalogue (default: none)")
+    g.add_argument("--par", default=None, metavar="FILE",
+                   help="a timing solution (.par, read with PINT) (default: none)")
+    s.add_argument("--psrcat", default=None, metavar="DB",
+                   help="a local psrcat.db for --pulsar (default: online through psrqpy)")
+    add_dm_model_arg(s, "the prior sample would take without a parallax")
+    s.add_argument("--mass", type=positive_float, default=1.4,
+                   help="mass for the expected theta_E at that distance [Msun] (default: %(default)s)")
+    s.add_argument("--json", action="store_true", help="JSON on stdout")
+    s.set_defaults(func=cmd_distance)
+
     s = sub.add_parser("pairs", help="pulsar x galaxy cross-match: existing and promising pairs (ECSV)",
                        formatter_class=fmt)
     s.add_argument("--galaxies", required=True, help="galaxy catalogue (FITS, VOTable, ECSV, CSV)")
@@ -355,9 +423,7 @@ def add_parsers(sub, fmt):
                         "the pulsar's catalogue distance (parallax, else DM) and --mass, and the forecast mass "
                         "precision at that impact parameter (default: one configuration from the flags)")
     s.add_argument("--psrcat", default=None, help="with --pairs: local psrcat.db (default: psrqpy online)")
-    s.add_argument("--dm-model", choices=("auto", "ne2025", "ymw16"), default="auto",
-                   help="with --pairs, for a pulsar without a parallax: its DM distance from NE2025 (mwprop) or the "
-                        "catalogue's YMW16 DIST_DM; auto: NE2025 where mwprop is installed (default: %(default)s)")
+    add_dm_model_arg(s, "with --pairs, for a pulsar without a parallax")
     s.add_argument("--mass", type=positive_float, default=1.4, help="with --pairs: the assumed mass [Msun]")
     s.add_argument("--out", default=None, help="with --pairs: write the forecast table (ECSV) here (default: none)")
     s.add_argument("--hours", type=positive_float, required=True, help="exposure [h]")
