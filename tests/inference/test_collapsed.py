@@ -89,3 +89,32 @@ def test_theta_beyond_the_validated_range_has_zero_density(obs):
     assert np.isfinite(float(lk.log_likelihood(0.0099, 0.01, -0.01, float(obs.sky))))
     g = jax.grad(lambda t: lk.log_likelihood(t, 0.01, -0.01, float(obs.sky)))(0.005)
     assert np.isfinite(float(g))
+
+
+def test_a_free_lens_through_a_psf_warns_of_the_dense_paths_cost(obs):
+    """Free lens + PSF: the dense design at every gradient.  The warning's estimate is the
+    benchmark's 0.54 s (71 x 71 x 484, no PSF) scaled by pixels x sub-pixels^2 x shapelets:
+    961 x 4 x 81 -> 0.069 s, over the 0.05 s threshold; 9 shapelets (0.0077 s) stay quiet."""
+    import re
+    import warnings
+
+    from nsmass.model.instrument import Instrument
+    from nsmass.model.psf import PSF
+
+    counts, var = np.asarray(obs.raw), np.asarray(obs.variance)
+    inst = Instrument(GRID, PSF.gaussian(0.008, 0.002))
+    assert inst.supersample == 2
+
+    def build(basis):
+        spec = LensModelSpec(GRID, basis, SIGMA, LensPrior(2.5, -2.5, 0.3), StrengthPrior(), sky=float(obs.sky),
+                             instrument=inst)
+        with warnings.catch_warnings(record=True) as got:
+            warnings.simplefilter("always")
+            CollapsedLikelihood(spec, counts, var)
+        return [str(w.message) for w in got if "rebuilds the" in str(w.message)]
+
+    (msg,) = build(BASIS)
+    assert "through a PSF" in msg and "--model full" in msg and "961 x 81" in msg
+    est = float(re.search(r"~([0-9.e-]+) s each", msg).group(1))
+    assert est == pytest.approx(0.54 * 961 * 4 * 81 / (5041 * 484), rel=0.02)
+    assert build(ShapeletBasis(0.02, 2)) == []

@@ -42,6 +42,24 @@ __all__ = ["CollapsedLikelihood", "collapsed_lens_model", "strength_range", "fre
 # a free lens is held within this many prior sd of the prior centre on the fast path (the
 # prior's mass beyond 6 sd in 2-D is exp(-18) ~ 1.5e-8)
 LENS_TRUNC_SIGMAS = 6.0
+# The dense free-lens path's cost per gradient, measured (benchmarks/bench_free_lens.py,
+# benchmarks/results/free_lens.json: 0.54 s for 71 x 71 pixels x 484 shapelets, no PSF),
+# scaled by pixels x sub-pixels x shapelets to warn before a run that would take hours.
+DENSE_GRAD_S_PER_UNIT = 0.54 / (5041 * 484)
+DENSE_WARN_S = 0.05
+
+
+def _warn_dense_cost(n_pix, n_basis, supersample, inst, light):
+    import warnings
+
+    t = DENSE_GRAD_S_PER_UNIT * n_pix * supersample**2 * n_basis
+    if t > DENSE_WARN_S:
+        why = "through a PSF" if inst is not None else ("with the lens's light" if light is not None
+                                                         else "with registration offsets")
+        warnings.warn(f"the collapsed model with a free lens {why} rebuilds the {n_pix} x {n_basis} design "
+                      f"({supersample}x{supersample} sub-pixels) at every gradient: ~{t:.2g} s each (scaled from "
+                      "benchmarks/results/free_lens.json), and NUTS takes ~10^4 gradients; --model full samples "
+                      "the coefficients and is the fast route here", UserWarning, stacklevel=3)
 
 
 def free_lens_fast(spec):
@@ -140,6 +158,7 @@ class CollapsedLikelihood:
                 need += spec.basis.size * inst.bytes_per_column()
             require_memory(need, f"the collapsed model with a free lens position ({good.size} x {spec.basis.size} "
                                  "design)", "lower n_max or use --model full", budget)
+            _warn_dense_cost(good.size, spec.basis.size, 1 if inst is None else inst.supersample, inst, light)
             n_g, w_g = counts_c.ravel()[good], w.ravel()[good]
             basis, prior = spec.basis, self.prior
 
