@@ -184,3 +184,20 @@ def test_reproduce_telescope_quick(tmp_path, capsys):
     assert (out / "telescope.md").exists() and (out / "telescope.png").stat().st_size > 1000
     assert main(["reproduce", "telescope", "--quick", "--configs", "L_band", "--out", str(out)]) == 2
     assert "unknown --configs L_band" in capsys.readouterr().err
+
+
+def test_nsmass_warnings_print_as_the_commands_warning_lines(capsys):
+    """Inside a command, nsmass's own UserWarnings are ``WARNING: ...`` lines on stderr (as
+    the commands' other warnings); a warning from another package keeps Python's form."""
+    import warnings
+
+    from nsmass.cli import _nsmass_warnings_as_lines
+
+    with pytest.warns(UserWarning, match="not ours") as seen:  # Python's machinery gets the other one
+        with _nsmass_warnings_as_lines():
+            warnings.simplefilter("always")
+            warnings.warn_explicit("slow path ahead", UserWarning, "/site/nsmass/inference/collapsed.py", 10)
+            warnings.warn_explicit("not ours", UserWarning, "/site/otherpkg/mod.py", 3)
+    assert capsys.readouterr().err == "WARNING: slow path ahead\n"
+    assert [str(w.message) for w in seen] == ["not ours"]
+    assert warnings.showwarning.__name__ != "show"  # restored

@@ -12,7 +12,10 @@ swept-area, exptime, forecast), :mod:`.bayes` (sample, summarize, compare),
 """
 
 import argparse
+import contextlib
 import sys
+import warnings
+from pathlib import Path
 
 from .. import __version__, enable_compilation_cache, enable_x64
 from ..errors import NsmassError
@@ -51,6 +54,24 @@ def _protect_coordinates(argv):
     return argv
 
 
+@contextlib.contextmanager
+def _nsmass_warnings_as_lines():
+    """nsmass's own warnings (UserWarning raised from its code) as the commands' other
+    ``WARNING: ...`` lines on stderr, not as Python's ``file:line: UserWarning: ...``;
+    other warnings as Python shows them.  Restored afterwards."""
+    with warnings.catch_warnings():
+        shown = warnings.showwarning
+
+        def show(message, category, filename, lineno, file=None, line=None):
+            if issubclass(category, UserWarning) and "nsmass" in Path(filename).parts:
+                print(f"WARNING: {message}", file=sys.stderr)
+            else:
+                shown(message, category, filename, lineno, file, line)
+
+        warnings.showwarning = show
+        yield
+
+
 def main(argv=None):
     """Run one command; returns the exit code (0 ok, 2 bad input, 130 interrupted)."""
     try:
@@ -60,7 +81,8 @@ def main(argv=None):
     enable_x64()
     enable_compilation_cache()
     try:
-        args.func(args)
+        with _nsmass_warnings_as_lines():
+            args.func(args)
     except NsmassError as exc:
         print(f"nsmass {args.command}: error: {exc}", file=sys.stderr)
         return getattr(exc, "exit_code", 2)
