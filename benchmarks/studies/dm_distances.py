@@ -73,8 +73,8 @@ def main(out=HERE / "results" / "dm_distances.json"):
     for m in ("ne2025", "ymw16"):
         w = res[m]
         print(f"{m}: n = {w['n']}, median {w['median']:+.3f}, rms {w['rms']:.3f} "
-              f"({w['rms_without_parallax_errors']:.3f} without the parallax errors), robust sd {w['robust_sd']:.3f}, |r| 68/95 % {w['abs_q68']:.3f}/"
-              f"{w['abs_q95']:.3f}")
+              f"({w['rms_without_parallax_errors']:.3f} without the parallax errors), robust sd {w['robust_sd']:.3f}, "
+              f"|r| 68/95 % {w['abs_q68']:.3f}/{w['abs_q95']:.3f}")
     print(f"wrote {out}")
 
 

@@ -9,7 +9,8 @@ import numpy as np
 from ..errors import InputError
 from .options import (add_dm_model_arg, add_lens_position_args, add_psf_args, add_registration_arg,
                       add_sampler_args, basis, check_output_dir, check_output_file, finite_float,
-                      lens_moves_with_frame, lens_offset, nonneg_float, nonneg_int, positive_float, positive_int, print_json, psf_from_args)
+                      lens_moves_with_frame, lens_offset, nonneg_float, nonneg_int, positive_float, positive_int,
+                      print_json, psf_from_args)
 
 __all__ = ["add_parsers"]
 

@@ -335,9 +335,8 @@ def cmd_distance(a):
         out["prior"] = out["prior"] or eph.no_distance_reason(a.dm_model) + ": sample needs --distance-pc"
     else:
         dp, out["prior"] = got
-        d = 1000.0 / dp.value if dp.kind == "parallax" else dp.value
-        out["distance_pc"] = d
-        out["theta_e_expected"] = float(theta_e_from_mass(a.mass, d))
+        out["distance_pc"] = dp.median_pc
+        out["theta_e_expected"] = float(theta_e_from_mass(a.mass, dp.median_pc))
     if a.json:
         print_json(out)
         return 0
