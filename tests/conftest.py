@@ -1,18 +1,24 @@
 import os
 from pathlib import Path
 
-# The suite compiles ~2000 XLA programs and runs most of them for milliseconds: LLVM at -O0
-# compiles them ~35 % faster, and JAX's jax_disable_most_optimizations (-O0 plus no
-# expensive LLVM passes) takes another 15-25 % of the suite's CPU off (IEEE arithmetic
-# either way -- XLA:CPU never enables fast-math unless asked -- so the numbers are the same).
-# Not used: XLA:CPU's classic emitters (--xla_cpu_use_fusion_emitters=false) would take the
-# suite from ~19 to ~13 min of CPU, but together with -O0 they miscompile the campaign batch
-# of tests/test_cli_psf.py::test_mc_with_lens_light (a zero-count pixel drawn at 85,000 sky
-# counts per pixel; either flag alone is correct), and with -O1 they save only ~13 %.
-# Set before JAX is imported and creates its CPU client; inherited by the notebook kernels.
-# A user's own XLA_FLAGS level or JAX_DISABLE_MOST_OPTIMIZATIONS wins.
-if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+# The suite compiles ~2000 XLA programs and runs most of them for milliseconds, so it
+# compiles with cheaper settings than users get: JAX's jax_disable_most_optimizations (LLVM
+# at -O0, no expensive LLVM passes; ~45 % off the suite's CPU when it was introduced),
+# XLA:CPU's classic emitters instead of its newer MLIR-based fusion emitters (slower to set up
+# per program) and one codegen split per program.  The last two, measured on the whole suite on
+# 2026-12-18 between 18:43 and 19:20: 641 and 632 s of CPU without them, 491 s with the
+# classic emitters alone, 392 s with both.
+# IEEE arithmetic either way (XLA:CPU never enables fast-math unless asked), and
+# tests/test_compiler_settings.py checks on every run that these settings reproduce the
+# numbers of XLA's defaults (fits, -2 ln L, a log density and its gradient).  (On 2026-12-17
+# the classic emitters were suspected of one bad Poisson draw, in the runs that also died of
+# segfaults traced to another test's in-process programs; neither recurred since.)
+# Set before JAX is imported and creates its CPU client; inherited by the notebook kernels,
+# the CLI children and the Dask workers.  A user's own XLA_FLAGS choices win.
+_FLAGS = {"xla_backend_optimization_level": "0", "xla_cpu_use_fusion_emitters": "false",
+          "xla_cpu_parallel_codegen_split_count": "1"}
+_given = os.environ.get("XLA_FLAGS", "")
+os.environ["XLA_FLAGS"] = " ".join([_given] + [f"--{k}={v}" for k, v in _FLAGS.items() if k not in _given]).strip()
 os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 
 import jax  # noqa: E402

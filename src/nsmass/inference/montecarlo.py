@@ -357,7 +357,13 @@ def _make_batch_fn(spec):
     # lax.map, not vmap: a vmapped Newton loop (while + batched Cholesky) deadlocked
     # XLA:CPU in jax 0.10.2; one compiled sequential loop per batch costs nothing on CPU.
     batch = jax.jit(lambda raws, aux: jax.lax.map(lambda r: one(r, aux), raws))
-    return lambda keys: batch(poisson_draws(keys, lam), aux)
+
+    def run(keys):
+        return batch(poisson_draws(keys, lam), aux)
+
+    # the same fits of given images (B, ny, nx) [counts], e.g. drawn elsewhere
+    run.fit_images = lambda raws: batch(jnp.asarray(raws, mu.dtype), aux)
+    return run
 
 
 @jax.jit
