@@ -18,7 +18,6 @@ in float32 (``-lam + k log lam - lgamma(k + 1)``, terms of ~1e6 at these counts)
 rounding of a different compilation flips some accept/reject decisions, and the sampler's
 loop overwrites earlier acceptances while any pixel is still rejected: measured, 30 of 1764
 draws at 85,000 counts differ between -O0 (the previous suite setting) and the default.
-Both are valid Poisson draws; the campaigns' statistics are tested elsewhere.
 
 Tolerance: the two compilations may order floating-point sums differently, so values agree to
 rounding, not bit for bit: 1e-9 relative (measured: <= 5e-11 on the best fits, <= 2e-12 on
