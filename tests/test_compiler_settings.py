@@ -11,13 +11,15 @@ XLA's and JAX's defaults, and must agree --
   lens's light and sigma^2 = raw counts at 85,000 sky counts per pixel (the configuration of a
   failure once blamed on these settings), and by the dense design with sigma^2 = model;
 * the full NumPyro model's log density and its gradient through the PSF with the lens's light
-  (what NUTS integrates).
+  (what NUTS integrates);
+* a campaign's Poisson draws at 85,000 counts per pixel, which must be identical.
 
-Not compared: JAX's own Poisson draws.  ``jax.random.poisson`` evaluates its rejection test
-in float32 (``-lam + k log lam - lgamma(k + 1)``, terms of ~1e6 at these counts), so the
-rounding of a different compilation flips some accept/reject decisions, and the sampler's
-loop overwrites earlier acceptances while any pixel is still rejected: measured, 30 of 1764
-draws at 85,000 counts differ between -O0 (the previous suite setting) and the default.
+The draws are comparable because nsmass draws with its own float64 sampler
+(``nsmass.model.core.poisson``): ``jax.random.poisson`` evaluates its rejection test in float32
+(``-lam + k log lam - lgamma(k + 1)``, terms of ~1e6 at these counts), so the rounding of a
+different compilation flips some accept/reject decisions, and its loop overwrites earlier
+acceptances while any pixel is still rejected: 30 of 1764 of its draws at 85,000 counts
+differ between -O0 and the default.
 
 Tolerance: the two compilations may order floating-point sums differently, so values agree to
 rounding, not bit for bit: 1e-9 relative (measured: <= 5e-11 on the best fits, <= 2e-12 on
@@ -62,7 +64,12 @@ def compute():
             sim=SimulationConfig(theta_e=0.008, grid=PixelGrid(15, 15, 0.004), photons=3e6, supersample=2),
             basis=ShapeletBasis(0.02, 4), bracket=(0.003, 0.013), psf=psf, method="direct", variance="model"),
     }
+    from nsmass.inference.montecarlo import poisson_draws
+
     out = {}
+    lam = jnp.asarray(np.round(np.asarray(mean_counts(specs["lit_fast_data"].sim, psf=psf)) + 85034.0, 3))
+    keys = jnp.stack([jax.random.fold_in(jax.random.PRNGKey(3), i) for i in range(4)])
+    out["draws"] = np.asarray(poisson_draws(keys, lam))  # identical: exact integers
     for name, spec in specs.items():
         lam = np.round(np.asarray(mean_counts(spec.sim, psf=spec.simulator_psf)) + spec.sim.sky_per_pixel, 3)
         raws = np.random.default_rng(5).poisson(lam, size=(4,) + lam.shape).astype(float)
@@ -103,6 +110,7 @@ def test_the_suites_compiler_settings_give_the_default_settings_numbers(tmp_path
     with np.load(tmp_path / "default.npz") as z:
         default = {k: z[k] for k in z.files}
     assert set(default) == set(ours)
+    np.testing.assert_array_equal(ours["draws"], default["draws"])
     for k in ours:  # the curvature is a second difference of -2 ln L: its rounding is ~1e4 times larger
         np.testing.assert_allclose(ours[k], default[k], rtol=1e-6 if k.endswith("curvature") else 1e-9, atol=0,
                                    err_msg=k)

@@ -19,6 +19,7 @@ from ..data import Exposure
 from ..errors import InputError
 from ..model.frames import check_frame_specs, frames_lens_model, sample_frame_lenses
 from ..model.bayes import sample_strength
+from ..model.core.poisson import poisson
 from .collapsed import CollapsedLikelihood, strength_range
 from .fit import LensLikelihood, prior_precision
 from .joint import JointLikelihood, joint_normal, search_offsets
@@ -278,7 +279,7 @@ def frames_posterior_predictive(result, ppc_draws=200, seed=1):
                 mu = L @ a_f
                 sky, w = float(s.sky), ws[f]
                 if s.likelihood == "poisson":
-                    rep = jax.random.poisson(keys[f + 1], jnp.maximum(mu + sky, RATE_FLOOR)).astype(mu.dtype)
+                    rep = poisson(keys[f + 1], jnp.maximum(mu + sky, RATE_FLOOR))
                 else:
                     rep = mu + sky + jnp.sqrt(1.0 / jnp.where(w > 0, w, 1.0)) * jax.random.normal(keys[f + 1],
                                                                                               mu.shape, mu.dtype)

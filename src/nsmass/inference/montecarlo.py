@@ -27,6 +27,7 @@ from tqdm.auto import tqdm
 from .. import __version__
 from ..errors import InputError
 from ..memory import require_memory
+from ..model.core.poisson import poisson
 from ..model.design import design_bytes, lensed_design
 from ..model.shapelets import ShapeletBasis
 from ..model.simulate import SimulationConfig, mean_counts
@@ -281,7 +282,7 @@ def _make_batch_fn(spec):
         prior = jnp.concatenate([prior, jnp.zeros(1)])
     objective = OBJECTIVES[spec.objective]
     if spec.around == "observed":
-        lam = jax.random.poisson(jax.random.PRNGKey(spec.observed_seed), mu + sky).astype(mu.dtype)
+        lam = poisson(jax.random.PRNGKey(spec.observed_seed), mu + sky)
     else:
         lam = mu + sky
 
@@ -374,7 +375,7 @@ def poisson_draws(keys, lam):
     share this program (a grid of theta_E or lens positions compiles it once); inside each
     campaign's fit program the sampler's two rejection loops and their Threefry rounds
     were ~0.6 s of its ~1.4 s compilation on CPU."""
-    return jax.lax.map(lambda k: jax.random.poisson(k, lam).astype(lam.dtype), keys)
+    return jax.lax.map(lambda k: poisson(k, lam), keys)
 
 
 def _load_checkpoint(path, spec, n):

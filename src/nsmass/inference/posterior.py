@@ -33,6 +33,7 @@ from .. import __version__
 from ..errors import InputError
 from ..io import file_mode
 from ..model.bayes import RATE_FLOOR, lens_model
+from ..model.core.poisson import poisson
 from ..model.design import telescope_design
 from .marginal import gaussian_amplitudes, normal_equations
 
@@ -98,7 +99,7 @@ def _collapsed_predictive(result, flat, key):
         coef = conditional_coefficients(L, counts - s, w, prior, k1)
         mu = L @ coef
         if spec.likelihood == "poisson":
-            rep = jax.random.poisson(k2, jnp.maximum(mu + s, RATE_FLOOR)).astype(mu.dtype)
+            rep = poisson(k2, jnp.maximum(mu + s, RATE_FLOOR))
         else:
             rep = mu + s + jnp.sqrt(1.0 / jnp.where(w > 0, w, 1.0)) * jax.random.normal(k2, mu.shape, mu.dtype)
         return rep.reshape(g.shape), mu.reshape(g.shape)

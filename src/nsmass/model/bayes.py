@@ -30,6 +30,7 @@ import numpyro
 import numpyro.distributions as dist
 
 from ..errors import InputError
+from .core.poisson import poisson
 from .grid import PixelGrid
 from .image import lensed_image
 from .priors import DistancePrior, LensPrior, SkyPrior, StrengthPrior, mass_from_theta_e_jax, theta_e_from_mass_jax
@@ -221,11 +222,20 @@ def frame_image(spec, coef, zx, zy, theta_e, flux=None, source_shift=(0.0, 0.0))
     return mu
 
 
+class Poisson(dist.Poisson):
+    """numpyro's Poisson (its log-pmf) drawing with :func:`nsmass.model.core.poisson.poisson`
+    (``jax.random.poisson``, which numpyro's uses, evaluates its rejection test in float32 and
+    is measurably not Poisson above ~2e4 counts)."""
+
+    def sample(self, key, sample_shape=()):
+        return poisson(key, jnp.broadcast_to(self.rate, sample_shape + self.batch_shape))
+
+
 def observe(spec, mu, sky, data, name="counts"):
     """The counts site of one frame: Poisson(mu + sky) (or Normal with the variance map),
     masked pixels excluded."""
     if spec.likelihood == "poisson":
-        obs_dist = dist.Poisson(jnp.maximum(mu + sky, RATE_FLOOR))
+        obs_dist = Poisson(jnp.maximum(mu + sky, RATE_FLOOR))
     else:
         obs_dist = dist.Normal(mu + sky, jnp.sqrt(jnp.asarray(spec.variance, float)))
     good = _good(spec)

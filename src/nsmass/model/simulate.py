@@ -22,6 +22,7 @@ from ..errors import InputError
 from ..memory import require_memory
 
 from .core.lens import deflect
+from .core.poisson import poisson
 from .core.profiles import de_vaucouleurs_core, sersic
 from .grid import PixelGrid, validate_lens
 
@@ -236,8 +237,7 @@ def simulate(config, key, variance="data", mu=None, psf=None):
         key = jax.random.PRNGKey(int(key))
     mu = mean_counts(config, psf=psf) if mu is None else mu
     sky = config.sky_per_pixel
-    raw = jax.random.poisson(key, mu + sky, dtype=jnp.int64 if jax.config.jax_enable_x64 else jnp.int32)
-    raw = raw.astype(mu.dtype)
+    raw = poisson(key, mu + sky)  # float64 rejection test (jax.random.poisson's is float32)
     if variance == "data":
         var = raw
     elif variance == "model":
