@@ -49,9 +49,11 @@ def test_fit_with_the_psf_is_unbiased(fits):
     se = t.std(ddof=1) / np.sqrt(t.size)
     print(f"with the PSF: mean {t.mean():.5f} +- {se:.5f} (true {THETA})")
     # Not exactly unbiased: over 60 realisations (these seeds, fold_in(21, 0..59)) the mean is
-    # +1.1 +- 0.3 % high (+0.7 +- 0.3 % with jax.random.poisson's draws), a residual of the fit's
-    # n_max = 6 basis and 2 x 2 sky sampling against the 6 x 6 simulator (not separated here) --
-    # about half of one fit's error (1.9 %), against -34 % without the PSF.  These 12: +2.4 % (3.2 se).
+    # +1.1 +- 0.3 % high (+0.7 +- 0.3 % with jax.random.poisson's draws) -- about half of one
+    # fit's error (1.9 %), against -34 % without the PSF.  Over the first 40 (+1.4 +- 0.4 %): the
+    # dense PSF design gives the same +1.4 % (not the fast path's); the fit's sky on 4 x 4 instead
+    # of 2 x 2 sub-pixels +0.7 +- 0.4 %; n_max = 8 +2.6 +- 0.5 % (growing with the basis, as the
+    # Occam term does: test_noise_free_refit_shift_is_the_occam_term).  These 12: +2.4 % (3.2 se).
     assert abs(t.mean() - THETA) < 3 * se + 0.015 * THETA, (t.mean(), se)
     # and its curvature error describes the scatter (N = 12: the std is known to ~20 %)
     sig = np.median([f.sigma_laplace for f in fits[0]])
