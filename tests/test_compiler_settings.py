@@ -44,7 +44,7 @@ def compute():
     import jax.numpy as jnp
     from numpyro.infer.util import log_density
 
-    from nsmass.inference.montecarlo import CampaignSpec, _make_batch_fn
+    from nsmass.inference.montecarlo import CampaignSpec, _make_batch_fn, poisson_draws
     from nsmass.model.bayes import LensModelSpec, lens_model
     from nsmass.model.grid import PixelGrid
     from nsmass.model.instrument import Instrument
@@ -64,14 +64,12 @@ def compute():
             sim=SimulationConfig(theta_e=0.008, grid=PixelGrid(15, 15, 0.004), photons=3e6, supersample=2),
             basis=ShapeletBasis(0.02, 4), bracket=(0.003, 0.013), psf=psf, method="direct", variance="model"),
     }
-    from nsmass.inference.montecarlo import poisson_draws
-
     out = {}
-    lam = jnp.asarray(np.round(np.asarray(mean_counts(specs["lit_fast_data"].sim, psf=psf)) + 85034.0, 3))
-    keys = jnp.stack([jax.random.fold_in(jax.random.PRNGKey(3), i) for i in range(4)])
-    out["draws"] = np.asarray(poisson_draws(keys, lam))  # identical: exact integers
     for name, spec in specs.items():
         lam = np.round(np.asarray(mean_counts(spec.sim, psf=spec.simulator_psf)) + spec.sim.sky_per_pixel, 3)
+        if name == "lit_fast_data":  # nsmass's own draws at 85,000 counts: identical (exact integers)
+            keys = jnp.stack([jax.random.fold_in(jax.random.PRNGKey(3), i) for i in range(4)])
+            out["draws"] = np.asarray(poisson_draws(keys, jnp.asarray(lam)))
         raws = np.random.default_rng(5).poisson(lam, size=(4,) + lam.shape).astype(float)
         t, f, h, rcond, n_zero = (np.asarray(a) for a in _make_batch_fn(spec).fit_images(raws))
         out.update({f"{name}_theta": t, f"{name}_neg2lnl": f, f"{name}_curvature": h, f"{name}_rcond": rcond})

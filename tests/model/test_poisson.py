@@ -1,7 +1,7 @@
 """nsmass's Poisson sampler against the exact pmf (scipy), at the rates of faint and of
 sky-dominated pixels, and the simulator and the model drawing with it.
 
-Each rate: 1e6 draws (2e5 below a mean of 10, where JAX's own Knuth sampler answers); the
+Each rate: 1e6 draws (2e5 below a mean of 10: Knuth's product of uniforms, no cancellation); the
 mean within 4 standard errors of lam, the variance within 4 standard errors of a sample
 variance (sqrt(lam (2 lam + 1) / n)), and a chi^2 of 40 equiprobable bins against scipy's pmf
 with p > 1e-4.  (jax.random.poisson, float32 inside, fails this check at 85,000 counts:
@@ -32,7 +32,7 @@ def binned_chi2(x, lam, bins=40):
     return c, dof, float(stats.chi2.sf(c, dof))
 
 
-@pytest.mark.parametrize("lam, n", [(2.5, N // 5), (30.0, N), (85000.0, N)])  # JAX's Knuth; the rejection
+@pytest.mark.parametrize("lam, n", [(2.5, N // 5), (30.0, N), (85000.0, N)])  # Knuth; the rejection
 def test_draws_have_the_poisson_distribution(lam, n):                         # near its lower end; sky-dominated
     x = np.asarray(_draw(jax.random.PRNGKey(int(lam) % 1000 + 1), jnp.full((n,), lam)))
     assert x.dtype == np.float64 and np.all(x == np.round(x)) and x.min() >= 0

@@ -12,14 +12,14 @@ high; at 8,700 (the paper's sky per pixel) and below no departure is seen.
 Here the same algorithm (numpy's ``random_poisson_ptrs``) runs in the rate's dtype --
 float64 under ``jax_enable_x64``, where that rounding is ~1e-10 at 85,000 counts and stays
 below 1e-2 up to rates of ~1e12 -- and a pixel keeps its first accepted value.  Rates below
-10 use JAX's Knuth sampler (products of uniforms; no cancellation).  Pure JAX: jit, vmap,
-CPU and GPU alike.
+10 use Knuth's product of uniforms (no cancellation), also in the rate's dtype; nothing goes
+through ``jax.random.poisson``.  Pure JAX: jit, vmap, CPU and GPU alike.
 """
 
 import jax
 import jax.numpy as jnp
 
-SMALL_RATE = 10.0  # below: Knuth (JAX's own); at and above: transformed rejection in the rate's dtype
+SMALL_RATE = 10.0  # below: Knuth; at and above: transformed rejection (both in the rate's dtype)
 
 
 def _ptrs(key, lam):
@@ -50,6 +50,20 @@ def _ptrs(key, lam):
     return jax.lax.while_loop(lambda c: ~jnp.all(c[2]), body, init)[1]
 
 
+def _knuth(key, lam):
+    """Knuth's product of uniforms (in log form) for every element of ``lam`` (< 10) at once:
+    count uniforms until their running log-product falls to ``-lam`` or below, minus one."""
+    def body(carry):
+        key, k, log_prod = carry
+        key, k_u = jax.random.split(key)
+        active = (k == 0) | (log_prod > -lam)
+        log_u = jnp.log(jax.random.uniform(k_u, lam.shape, lam.dtype))
+        return key, k + active, log_prod + jnp.where(active, log_u, 0.0)
+
+    init = (key, jnp.zeros(lam.shape, lam.dtype), jnp.zeros(lam.shape, lam.dtype))
+    return jax.lax.while_loop(lambda c: jnp.any((c[1] == 0) | (c[2] > -lam)), body, init)[1] - 1.0
+
+
 def poisson(key, lam):
     """Poisson(``lam``) draws of ``lam``'s shape, as floats of its dtype (counts).
 
@@ -66,6 +80,6 @@ def poisson(key, lam):
 def _poisson(key, lam):
     small = lam < SMALL_RATE
     k_small, k_large = jax.random.split(key)
-    knuth = jax.random.poisson(k_small, jnp.where(small, lam, 0.0)).astype(lam.dtype)
-    large = _ptrs(k_large, jnp.where(small, 1e5, lam))  # (a placeholder rate where Knuth answers)
+    knuth = _knuth(k_small, jnp.where(small, lam, 0.0))  # (placeholder rates where the other answers)
+    large = _ptrs(k_large, jnp.where(small, 1e5, lam))
     return jnp.where(small, knuth, large)
