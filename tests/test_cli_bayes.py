@@ -70,7 +70,7 @@ def test_sample_writes_the_contract_and_summarize_reads_it(telescope_image, tmp_
     # the posterior theta_E and flux agree with the analytic best fit of the same image (the
     # same PSF, from the file) at the prior lens position; freeing the lens (0.2 pix) can only
     # widen theta_E (up to the MC error of 2 x 150 draws)
-    assert main(["scan", str(image), "--lens-pix", "2.5", "-2.5", "--grid", "0.003", "0.009", "7", "--nmax", "4",
+    assert main(["scan", "--source", "shapelets", str(image), "--lens-pix", "2.5", "-2.5", "--grid", "0.003", "0.009", "7", "--nmax", "4",
                  "--beta", "0.015", "--lens-light", "point", "--json"]) == 0
     best = json.loads(capsys.readouterr().out)["best"]
     t = p["theta_e"].values

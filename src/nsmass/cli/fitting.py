@@ -1,6 +1,7 @@
 """``simulate``, ``scan``, ``mc``, ``beta``, ``reproduce``, ``demo``: one image or one
 Monte-Carlo campaign at a fixed lens position."""
 
+import math
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -106,7 +107,6 @@ def cmd_scan(a):
     check_output_file(a.plot, "--plot")
     names = [str(p) for p in a.image]
     frames = _frame_psfs(a, [read_fits(p) for p in a.image], names)
-    b = basis(a, frames[0].grid)
     method = a.method
     lens_light = None if a.lens_light == "none" else a.lens_light
     several = len(frames) > 1
@@ -115,20 +115,46 @@ def cmd_scan(a):
         raise InputError("--registration-err-mas needs several frames (frame 1 is the reference)")
     if several:
         geo, lens = lens_geometry(a, frames, names)
-        lk = JointLikelihood.from_exposures(frames, b, [g.lens_pix for g in geo],
-                                            source_offsets=[g.source_offset for g in geo], lens_light=lens_light,
-                                            prior_sigma=a.prior_sigma, method=method, theta_e_max=hi)
-        if a.registration_err_mas:
-            lk, registration = _register(a, lk, frames, lens, lo, hi)
     else:
         _, _, g, lens = lens_offset(a, frames[0], names[0])
         geo = [g]
-        lk = LensLikelihood(frames[0], b, g.lens_pix, prior_sigma=a.prior_sigma, method=method, theta_e_max=hi,
-                            lens_light=lens_light)
+    b, prior_sigma, source = _source_model(a, frames, geo, lo, hi, lens_light)
+
+    def build(b, prior_sigma):
+        if several:
+            return JointLikelihood.from_exposures(frames, b, [g.lens_pix for g in geo],
+                                                  source_offsets=[g.source_offset for g in geo],
+                                                  lens_light=lens_light, prior_sigma=prior_sigma, method=method,
+                                                  theta_e_max=hi)
+        return LensLikelihood(frames[0], b, geo[0].lens_pix, prior_sigma=prior_sigma, method=method, theta_e_max=hi,
+                              lens_light=lens_light)
+
     thetas = np.linspace(lo, hi, n)
-    neg2lnl, chi2 = lk.scan(thetas, progress=not a.no_progress)
-    best = lk.best_fit(lo, hi)
+    lk = build(b, prior_sigma)
+    if source is not None:  # the prior again at the fitted theta_E; refit if it moved
+        neg2lnl, chi2 = lk.scan(thetas, progress=not a.no_progress)
+        best = lk.best_fit(lo, hi, grid=(thetas, neg2lnl))
+        source, moved = _refine_source(a, source, frames, geo, best.theta_e, lens_light)
+        if moved:
+            lk = build(source.basis, source.prior_sigma)
+    if several and a.registration_err_mas:
+        lk, registration = _register(a, lk, frames, lens, lo, hi)
+    if source is None or moved or registration is not None:
+        neg2lnl, chi2 = lk.scan(thetas, progress=not a.no_progress)
+        best = lk.best_fit(lo, hi, grid=(thetas, neg2lnl))
+    b = lk.basis
     problems = best.problems()
+    misfit = None
+    if not several and np.isfinite(best.theta_e):
+        from ..errors import MemoryBudgetError
+
+        try:
+            misfit = lk.misfit(best)
+            problems += lk.misfit_problems(misfit)
+        except MemoryBudgetError as exc:
+            misfit = {"skipped": str(exc)}
+    if source is not None:
+        problems += [f"source model: {w}" for w in source.warnings]
     fluxes = []
     for k, g in enumerate(geo):
         if lens_light is None or not g.on_frame:
@@ -164,9 +190,12 @@ def cmd_scan(a):
            "best": {"theta_e": best.theta_e, "err_minus": best.err_minus, "err_plus": best.err_plus,
                     "neg2lnl": best.neg2lnl, "chi2": best.chi2, "dof": best.dof,
                     "sigma_laplace": best.sigma_laplace, "reduced_chi2": best.reduced_chi2,
+                    "chi2_sigma": best.chi2_sigma,
                     "at_grid_edge": best.at_edge, "lens_flux": flux, "lens_flux_err": flux_err},
            "lens_pix": list(geo[0].lens_pix), "lens_radec": None if geo[0].lens_radec is None else list(geo[0].lens_radec),
            "beta": b.beta, "nmax": b.n_max, "basis": b.kind,
+           "source": {"source": "shapelets", "prior_sigma": a.prior_sigma} if source is None else source.to_dict(),
+           "misfit": misfit,
            "method": method, "psf": None if psf is None else psf.name, "lens_light": a.lens_light,
            "bias_check": check,
            "frames": [{"image": name, **g.to_dict(), "psf": None if f.psf is None else f.psf.name,
@@ -203,6 +232,47 @@ def cmd_scan(a):
         if check is not None:
             print(f"bias check: the noise-free best-fit model refits at theta_E = {check['theta_e_refit']:.6f} "
                   f"({check['bias']:+.6f} arcsec)")
+
+
+def _source_model(a, frames, geo, lo, hi, lens_light):
+    """``(basis, prior_sigma, SourceChoice or None)``: the paper's flat-prior shapelets
+    (``--source shapelets``), or the evidence's choice at the geometric middle of the grid on
+    the first frame that holds the lens (``--source auto``, reported on stderr)."""
+    if a.source == "shapelets":
+        return basis(a, frames[0].grid), a.prior_sigma, None
+    if a.prior_sigma is not None:
+        raise InputError("--prior-sigma sets one width for every coefficient by hand, while --source auto chooses "
+                         "the prior by the evidence: give --source shapelets with --prior-sigma, or drop it")
+    from ..inference.source import choose_source
+
+    k = next(i for i, g in enumerate(geo) if g.on_frame)
+    ch = choose_source(frames[k], geo[k].lens_pix, math.sqrt(lo * hi), lens_light=lens_light, n_max=a.nmax,
+                       beta=a.beta, beta_bounds=a.beta_range, decay_bounds=tuple(a.decay_range),
+                       kind=a.basis or "triangular", theta_range=(lo, hi), progress=not a.no_progress)
+    print(f"nsmass scan: source: {ch.summary()}" + (f" (on frame {k + 1})" if len(frames) > 1 else ""),
+          file=sys.stderr)
+    return ch.basis, ch.prior_sigma, ch
+
+
+def _refine_source(a, ch, frames, geo, theta_e, lens_light):
+    """The evidence's prior again at the fitted ``theta_e`` (basis held): ``(choice, moved)``,
+    ``moved`` when the amplitude changed by > 5 % or the decay by > 0.02."""
+    from ..inference.source import choose_source
+
+    if not np.isfinite(theta_e):
+        return ch, False
+    k = next(i for i, g in enumerate(geo) if g.on_frame)
+    new = choose_source(frames[k], geo[k].lens_pix, theta_e, lens_light=lens_light, n_max=ch.basis.n_max,
+                        beta=ch.basis.beta, beta_bounds=a.beta_range, decay_bounds=tuple(a.decay_range),
+                        kind=ch.basis.kind)
+    new.candidates, new.stopped = ch.candidates, ch.stopped
+    new.warnings = ch.warnings + [w for w in new.warnings if w not in ch.warnings]
+    moved = (abs(math.log(new.prior.amplitude / ch.prior.amplitude)) > 0.05
+             or abs(new.prior.decay - ch.prior.decay) > 0.02)
+    if moved:
+        print(f"nsmass scan: source: at the fitted theta_E = {theta_e:.5g}\" the prior is amplitude "
+              f"{new.prior.amplitude:.3g}, decay {new.prior.decay:.3g}: refitted", file=sys.stderr)
+    return new, moved
 
 
 def _register(a, lk, frames, lens, lo, hi):
@@ -370,6 +440,14 @@ def cmd_reproduce(a):
                    shared=a.shared or shared, batch=a.batch, progress=not a.no_progress)
         print((Path(a.out) / "epochs.md").read_text())
         return
+    if a.what == "realgal":
+        from ..studies.realgal import run_realgal
+
+        shared = Path(a.shared) if a.shared else Path(__file__).resolve().parents[3].parent / "shared"
+        run_realgal(a.out, n=a.realizations, seed=a.seed, quick=a.quick,
+                    galaxies=a.galaxies or shared / "data" / "galaxies", progress=not a.no_progress)
+        print((Path(a.out) / "realgal.md").read_text())
+        return
     if a.what == "readings":
         run_readings(a.out, n=a.realizations, seed=a.seed, progress=not a.no_progress)
         print((Path(a.out) / "readings.md").read_text())
@@ -430,7 +508,7 @@ def add_parsers(sub, fmt):
     add_lens_position_args(s)
     s.add_argument("--grid", type=positive_float, nargs=3, required=True, metavar=("LO", "HI", "N"),
                    help="theta_E grid: LO, HI [arcsec] and the number of points N (an integer >= 2)")
-    add_basis_args(s)
+    add_basis_args(s, source=True)
     add_psf_args(s)
     s.add_argument("--lens-light", choices=("none", "point"), default="none",
                    help="the lens's own light in the model: none, or a point source at the lens (PSF-shaped), "
@@ -485,12 +563,14 @@ def add_parsers(sub, fmt):
     s.set_defaults(func=cmd_beta)
 
     s = sub.add_parser("reproduce", help="reproduce the paper's results", formatter_class=fmt)
-    s.add_argument("what", choices=("table1", "readings", "telescope", "epochs"),
+    s.add_argument("what", choices=("table1", "readings", "telescope", "epochs", "realgal"),
                    help="table1: Table 1 + Fig. 1 + Fig. 2; readings: the Fig. 1 case's MC error and chi^2 under "
                         "the plausible readings of the paper's text; telescope: Table 1 through the 30-m PSFs "
                         "(J, J Strehl 0.4, K Strehl 0.7) and the bias of an ignored or mis-sized PSF; epochs: "
                         "one epoch vs two (mu = 50, 100 mas/yr) vs lensed + unlensed at equal exposure, through J "
-                        "(docs/reproduction/epochs.md)")
+                        "(docs/reproduction/epochs.md); realgal: theta_E of real HST galaxies rendered by lenstronomy, "
+                        "by source model (--source auto vs the paper's shapelets), with coverage and misfit warnings "
+                        "(docs/reproduction/realgal.md; --realizations images, default 300 -- try 24)")
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--realizations", type=positive_int, default=300, help="per case (default: %(default)s)")
     s.add_argument("--seed", type=seed_int, default=0, help="random seed (default: %(default)s)")
@@ -509,7 +589,10 @@ def add_parsers(sub, fmt):
                    help="epochs: paper (the cored de Vaucouleurs galaxy) and/or aegis (a real HST galaxy from "
                         "../shared/data/galaxies) (default: both)")
     s.add_argument("--shared", default=None,
-                   help="epochs: the shared data folder holding data/galaxies (default: ../shared of the checkout)")
+                   help="epochs, realgal: the shared data folder holding data/galaxies (default: ../shared of the "
+                        "checkout)")
+    s.add_argument("--galaxies", default=None,
+                   help="realgal: the folder of the AEGIS stamps and catalogues (default: SHARED/data/galaxies)")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_reproduce)
 

@@ -185,13 +185,41 @@ def add_sampler_args(p, seed_help="random seed, 0 to 2^32-1"):
                         "(on CPU: one per core, made at start-up) (default: %(default)s)")
 
 
-def add_basis_args(p, method=True, prior=True):
+PAPER_NMAX = 21
+
+
+def add_basis_args(p, method=True, prior=True, source=False):
+    """The basis flags; ``source=True`` adds ``--source`` (auto: beta, n_max and an order-law
+    prior chosen by the evidence; shapelets: the paper's flat-prior set) and its ranges."""
+    if source:
+        from ..inference.source import DECAY_BOUNDS, SOURCES
+
+        p.add_argument("--source", choices=SOURCES, default="auto",
+                       help="source model: auto = shapelets whose scale beta, order n_max and Gaussian prior "
+                            "sigma_n = A (1+n)^-decay (n = n1+n2) are chosen by the evidence (reported on stderr "
+                            "and in the JSON's 'source'); shapelets = the paper's flat-prior set with --beta/--nmax "
+                            "(default: %(default)s)")
+        p.add_argument("--beta-range", type=positive_float, nargs=2, default=None, metavar=("LO", "HI"),
+                       help="--source auto: the evidence's search range of beta [arcsec] (default: one pixel to "
+                            "half the field)")
+        p.add_argument("--decay-range", type=finite_float, nargs=2, default=DECAY_BOUNDS, metavar=("LO", "HI"),
+                       help="--source auto: the search range of the prior's decay with order (default: 0 3)")
     p.add_argument("--beta", type=positive_float, default=None,
                    help="shapelet scale [arcsec] (default: Refregier rule sqrt(pixel*field) rounded to 1 "
-                        "significant figure, 0.03 for the paper set-up)")
-    p.add_argument("--nmax", type=nonneg_int, default=21, help="maximum shapelet order per axis " + PAPER)
-    p.add_argument("--basis", choices=("square", "triangular"), default="square",
-                   help="square: n1,n2 <= nmax (paper); triangular: n1+n2 <= nmax (default: %(default)s)")
+                        "significant figure, 0.03 for the paper set-up" + ("; with --source auto: chosen by the "
+                                                                           "evidence, held at this value if given)"
+                                                                           if source else ")"))
+    if source:
+        p.add_argument("--nmax", type=nonneg_int, default=None,
+                       help=f"maximum shapelet order (default: {PAPER_NMAX} per axis with --source shapelets, the "
+                            "paper's; with --source auto chosen by the evidence, held at this value if given)")
+        p.add_argument("--basis", choices=("square", "triangular"), default=None,
+                       help="square: n1,n2 <= nmax (paper); triangular: n1+n2 <= nmax (default: square with "
+                            "--source shapelets, triangular with --source auto)")
+    else:
+        p.add_argument("--nmax", type=nonneg_int, default=PAPER_NMAX, help="maximum shapelet order per axis " + PAPER)
+        p.add_argument("--basis", choices=("square", "triangular"), default="square",
+                       help="square: n1,n2 <= nmax (paper); triangular: n1+n2 <= nmax (default: %(default)s)")
     if method:
         p.add_argument("--method", choices=("fast", "direct"), default="fast",
                        help="likelihood path: far-field expansion (fast) or dense design matrix (default: %(default)s)")
@@ -205,7 +233,7 @@ def basis(a, grid):
     from ..model.shapelets import ShapeletBasis
 
     beta = a.beta if a.beta is not None else refregier_beta(grid.pixscale, max(grid.field), sig=1)
-    return ShapeletBasis(beta, a.nmax, a.basis)
+    return ShapeletBasis(beta, PAPER_NMAX if a.nmax is None else a.nmax, a.basis or "square")
 
 
 # --------------------------------------------------------------------------- PSF

@@ -20,13 +20,12 @@ from scipy.optimize import minimize_scalar
 
 from ..errors import IllConditionedError, InputError
 from ..memory import require_memory
-from ..model.core.lens import deflect
-from ..model.core.shapelets import shapelet_basis
 from ..model.design import design_bytes
 from ..model.grid import validate_lens
 from ..model.shapelets import ShapeletBasis
 from .fit import prior_precision
-from .marginal import check_conditioning, marginal_likelihood
+from .marginal import check_conditioning, solve_normal
+from .source import normal_at_beta
 
 __all__ = ["refregier_beta", "evidence_beta"]
 
@@ -45,13 +44,9 @@ def refregier_beta(pixscale, field, sig=None):
 def _neg2lnl_at_beta(beta, x, y, d, w, zx, zy, theta_e, prior, *, n1, n2, n_max, instrument=None):
     """Dense-path -2 ln L with beta a traced argument: one compilation serves every beta.
     With an instrument, ``x, y`` are its sub-pixel samples and the design goes through it."""
-    px, py, at_lens = deflect(x, y, zx, zy, theta_e * theta_e)
-    L = shapelet_basis(px, py, beta, np.asarray(n1), np.asarray(n2), n_max)
-    L = jnp.where(at_lens[:, None], 0.0, L)
-    if instrument is not None:
-        K = L.shape[-1]
-        L = instrument.apply(L.T.reshape((K,) + instrument.sub_shape)).reshape(K, -1).T
-    r = marginal_likelihood(L, d, w, prior)
+    A, P, dWd = normal_at_beta(beta, x, y, d, w, zx, zy, theta_e, None, n1=n1, n2=n2, n_max=n_max,
+                               instrument=instrument)
+    r = solve_normal(A, P, dWd, prior)
     return r.neg2lnl, r.rcond
 
 

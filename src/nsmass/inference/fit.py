@@ -24,11 +24,34 @@ from .marginal import check_conditioning, marginal_likelihood, normal_equations
 from .optimize import OPTIMISER_CONSTANTS
 
 __all__ = ["LensLikelihood", "ThetaFit", "FitResult", "memory_budget", "validate_lens", "prior_precision", "likelihood_bytes",
-           "near_count"]
+           "near_count", "chi2_sigma", "MISFIT_SIGMA", "NEAR_INFORMATION"]
 
 METHODS = ("fast", "direct")
 DEFAULT_ORDER = 8
 DEFAULT_EPS = 0.7
+# The misfit rule: a chi^2 whose upper-tail probability is that of a Gaussian beyond
+# MISFIT_SIGMA standard deviations says the model does not hold the data.
+MISFIT_SIGMA = 3.0
+# The near-lens region of the misfit test: the pixels that hold this fraction of the
+# Fisher information on theta_E (where theta_E is measured).
+NEAR_INFORMATION = 0.9
+
+
+def chi2_sigma(chi2, dof):
+    """Significance of a chi^2 excess, in Gaussian standard deviations: the z with the same
+    upper-tail probability as ``chi2`` for ``dof`` (not necessarily integer) degrees of
+    freedom; negative for a chi^2 below its expectation.  Where that probability
+    underflows (z > ~37), Wilson & Hilferty's (1931) cube-root transform, which is within a
+    few per cent there and never infinite."""
+    from scipy.stats import chi2 as chi2_dist, norm
+
+    if not (dof > 0 and math.isfinite(chi2)):
+        return float("nan")
+    p = float(chi2_dist.sf(chi2, dof))
+    if p > 1e-300:
+        return float(norm.isf(p))
+    q = 2.0 / (9.0 * dof)
+    return float(((chi2 / dof) ** (1.0 / 3.0) - (1.0 - q)) / math.sqrt(q))
 
 
 def near_count(grid, theta_e_max, basis, eps_max=DEFAULT_EPS):
@@ -77,6 +100,11 @@ class FitResult:
         return self.chi2 / self.dof
 
     @property
+    def chi2_sigma(self):
+        """The residual chi^2's excess over its ``dof`` in Gaussian sigma (:func:`chi2_sigma`)."""
+        return chi2_sigma(self.chi2, self.dof)
+
+    @property
     def at_edge(self):
         """The best fit sits on an end of the searched range: the minimum may lie outside."""
         if self.lo is None or self.hi is None:
@@ -93,6 +121,11 @@ class FitResult:
         for name in ("err_minus", "err_plus", "sigma_laplace"):
             if not math.isfinite(getattr(self, name)):
                 out.append(f"{name} could not be determined (the likelihood is flat or not convex there)")
+        z = self.chi2_sigma
+        if math.isfinite(z) and z > MISFIT_SIGMA:
+            out.append(f"the model does not hold the data: reduced chi^2 = {self.reduced_chi2:.4f} over {self.dof:.0f} "
+                       f"dof is {z:.1f} sigma above 1 (rule: > {MISFIT_SIGMA:g} sigma); theta_E and its error are "
+                       "not to be trusted -- try --source auto, a larger basis or check the PSF and variance")
         return out
 
     def to_dict(self):
@@ -105,6 +138,7 @@ class FitResult:
             "chi2": self.chi2,
             "dof": self.dof,
             "reduced_chi2": self.reduced_chi2,
+            "chi2_sigma": self.chi2_sigma,
             "at_grid_edge": self.at_edge,
         }
 
@@ -218,6 +252,15 @@ def solve_dense(A, P, prior=None):
     return C @ P, C
 
 
+def effective_parameters(A, prior):
+    """``K - tr(Lambda C)``, ``C = (A + Lambda)^-1``: how many of the ``K`` amplitudes of the
+    normal matrix ``A`` the data determine under the diagonal prior precision ``prior``
+    (MacKay 1992's gamma; a zero precision, a flat prior, counts fully)."""
+    lam = np.broadcast_to(np.asarray(prior, float), (A.shape[0],))
+    _, C = solve_dense(A, np.zeros(A.shape[0]), lam)
+    return float(A.shape[0] - np.sum(lam * np.diag(C)))
+
+
 class ThetaFit:
     """What every theta_E likelihood offers on top of its compiled ``_core(t, *_args)``:
     checked evaluation, scans, the best fit and its errors.  Subclasses set ``_core``,
@@ -264,13 +307,17 @@ class ThetaFit:
         self._check(rc)
         return n2, c2
 
-    def best_fit(self, lo, hi, n_grid=24):
+    def best_fit(self, lo, hi, n_grid=24, grid=None):
         """Best theta_E in ``[lo, hi]``: the lowest of ``n_grid`` equally spaced points, then
         Brent's bounded minimisation between its neighbours (to ~1e-8 relative); the
         curvature error ``sigma_laplace`` from a central second difference at +-h about the
         minimum (h a quarter of the grid's curvature error, at most half a grid step, the
         stencil inside ``[lo, hi]``: the campaigns' rule); errors from the
         Delta(-2 ln L) = 1 crossings (``err_minus``/``err_plus``).
+
+        ``grid``: ``(thetas, neg2lnl)`` of a scan already made on ``n`` equally spaced points
+        from ``lo`` to ``hi`` (``np.linspace(lo, hi, n)``), used instead of a new grid when
+        ``n >= 10`` (a coarser scan could miss the basin of the minimum).
 
         Every evaluation is a call of the build's compiled likelihood, so a fit compiles
         nothing else (an autodiff Newton program held the likelihood and its second
@@ -288,8 +335,14 @@ class ThetaFit:
             v = float(self._f(jnp.asarray(float(x))))
             return v if math.isfinite(v) else math.inf
 
-        ts = np.linspace(lo, hi, n_grid)
-        vals = np.array([f(x) for x in ts])
+        if grid is not None and len(grid[0]) >= 10 and np.allclose(grid[0], np.linspace(lo, hi, len(grid[0])),
+                                                                 rtol=0, atol=1e-12 * hi):
+            ts = np.asarray(grid[0], float)
+            vals = np.array([v if math.isfinite(v) else math.inf for v in np.asarray(grid[1], float)])
+            n_grid = ts.size
+        else:
+            ts = np.linspace(lo, hi, n_grid)
+            vals = np.array([f(x) for x in ts])
         if not np.isfinite(vals).any():
             raise InputError(f"-2 ln L is not finite anywhere on theta_E in [{lo:g}, {hi:g}]")
         i = int(np.argmin(vals))
@@ -306,11 +359,11 @@ class ThetaFit:
         for _ in range(3):  # a coarse grid overestimates sigma: shrink the stencil to it
             c = min(max(t, lo + step), hi - step)
             h = (f(c + step) - 2 * (fmin if c == t else f(c)) + f(c - step)) / step**2
-            if not h > 0 or step <= 1.5 * k * math.sqrt(2.0 / h):
+            if not (h > 0 and math.isfinite(h)) or step <= 1.5 * k * math.sqrt(2.0 / h):
                 break
             step = k * math.sqrt(2.0 / h)
         res = self.evaluate(t)
-        sigma = float(np.sqrt(2.0 / h)) if h > 0 else float("nan")
+        sigma = float(np.sqrt(2.0 / h)) if h > 0 and math.isfinite(h) else float("nan")
 
         def g(x):
             return float(self._f(jnp.asarray(float(x)))) - fmin - 1.0
@@ -336,7 +389,11 @@ class ThetaFit:
         # (searching would rebuild the fast path for ever larger theta_E to no purpose)
         upper_edge = t >= hi - 1e-3 * (hi - lo)
         err_plus = float("nan") if upper_edge else crossing(+1)
-        return FitResult(t, crossing(-1), err_plus, sigma, float(res.neg2lnl), float(res.chi2), self.dof, lo, hi)
+        return FitResult(t, crossing(-1), err_plus, sigma, float(res.neg2lnl), float(res.chi2), self._dof_at(t), lo, hi)
+
+    def _dof_at(self, theta_e):
+        """Degrees of freedom of the residual chi^2 at ``theta_E``."""
+        return self.dof
 
 
 class LensLikelihood(ThetaFit):
@@ -452,6 +509,55 @@ class LensLikelihood(ThetaFit):
     def _check(self, rcond):
         check_conditioning(rcond, beta=self.basis.beta, n_max=self.basis.n_max, pixscale=self.grid.pixscale,
                            field=max(self.grid.field))
+
+    def n_effective(self, theta_e):
+        """Linear amplitudes the data determine at ``theta_E``: ``K - tr(Lambda C)``
+        (``C = (A + Lambda)^-1``; MacKay 1992's gamma), ``K`` with a flat prior."""
+        if self.prior is None:
+            return float(self.n_linear)
+        return effective_parameters(np.asarray(self._normal(jnp.asarray(float(theta_e)), *self._args)[0]), self.prior)
+
+    def _dof_at(self, theta_e):
+        """``N_good - gamma - 1``: a prior's suppressed amplitudes do not use up degrees of freedom."""
+        return self.dof if self.prior is None else float(self.data.n_good - self.n_effective(theta_e) - 1)
+
+    def misfit(self, fit, fraction=NEAR_INFORMATION):
+        """The residual test near the lens, where theta_E is measured, for a
+        :class:`FitResult` of this likelihood: the pixels that hold ``fraction`` of the Fisher
+        information on theta_E (``w (dm/dtheta_E)^2``, the model's derivative at the fitted
+        amplitudes by central differences) and the residual chi^2 over them, against its
+        share of the fit's dof (``n_near dof / N_good``), in sigma (:func:`chi2_sigma`).
+        Three dense designs (memory-checked)."""
+        t = float(fit.theta_e)
+        L = self._dense_design(t)
+        a = self._amplitudes_of(L)[0]
+        h = 1e-3 * t
+        g = (self._dense_design(t + h) - self._dense_design(t - h)) @ a / (2 * h)
+        w, d = np.asarray(self._w).ravel(), np.asarray(self._d).ravel()
+        info = w * g * g
+        order = np.argsort(-info)
+        n = int(np.searchsorted(np.cumsum(info[order]) / info.sum(), fraction)) + 1
+        sel = order[:n]
+        r = d - L @ a
+        chi2 = float(np.sum(w[sel] * r[sel] ** 2))
+        nu = n * fit.dof / self.data.n_good
+        xx, yy = self.grid.coordinates()
+        radius = float(np.max(np.hypot(xx.ravel()[sel] - self.zx, yy.ravel()[sel] - self.zy))) / self.grid.pixscale
+        z = chi2_sigma(chi2, nu)
+        return {"rule": f"pixels holding {fraction:.0%} of the Fisher information on theta_E; residual chi^2 against "
+                        f"its share of the dof; warn above {MISFIT_SIGMA:g} sigma",
+                "npix": n, "radius_pix": radius, "chi2": chi2, "dof": nu, "reduced_chi2": chi2 / nu, "sigma": z,
+                "significant": bool(math.isfinite(z) and z > MISFIT_SIGMA)}
+
+    @staticmethod
+    def misfit_problems(m):
+        """The warning of a :meth:`misfit` result (empty when not significant)."""
+        if not m["significant"]:
+            return []
+        return [f"the residuals near the lens are significant: chi^2 = {m['chi2']:.1f} over {m['dof']:.0f} dof in the "
+                f"{m['npix']} pixels that hold {NEAR_INFORMATION:.0%} of the theta_E information (within "
+                f"{m['radius_pix']:.1f} pixels of the lens) is {m['sigma']:.1f} sigma high (rule: > {MISFIT_SIGMA:g} "
+                "sigma): the source model puts unmodelled structure into theta_E there -- try --source auto"]
 
     # ------------------------------------------------------------------ public
     def _dense_design(self, t):

@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..errors import InputError
-from .fit import LensLikelihood, ThetaFit, amplitude_with_theta_error, prior_precision, solve_dense
+from .fit import LensLikelihood, ThetaFit, amplitude_with_theta_error, effective_parameters, prior_precision, solve_dense
 from .marginal import check_conditioning, solve_normal
 
 __all__ = ["JointLikelihood", "joint_normal", "register_frames", "search_offsets"]
@@ -152,6 +152,12 @@ class JointLikelihood(ThetaFit):
         g = self.frames[0].grid
         check_conditioning(rcond, beta=self.basis.beta, n_max=self.basis.n_max, pixscale=g.pixscale,
                            field=max(max(f.grid.field) for f in self.frames), what="joint normal matrix")
+
+    def _dof_at(self, theta_e):
+        """``N_good - gamma - 1`` with a prior (:func:`~nsmass.inference.fit.effective_parameters`)."""
+        if self.prior is None:
+            return self.dof
+        return float(self.n_good - effective_parameters(self._normal_dense(float(theta_e))[0], self.prior) - 1)
 
     # ------------------------------------------------------------------ amplitudes
     def _normal_dense(self, t):

@@ -1,0 +1,317 @@
+r"""The source model chosen by the data: shapelet scale, order and prior by the evidence.
+
+With the order-law prior of :class:`~nsmass.model.source_prior.OrderPrior` the shapelet
+coefficients are proper Gaussians, so the marginal likelihood of
+:mod:`~nsmass.inference.marginal` is the evidence ``Z`` of the source model::
+
+    -2 ln Z = d'Wd - P'CP + ln det(A + Lambda) - ln det Lambda    (+ data constant)
+
+and models of different ``beta``, ``n_max``, ``amplitude`` and ``decay`` compare directly
+(with the paper's flat prior ``ln det Lambda`` is infinite and only equal-``n_max`` models
+compare).  :func:`choose_source` maximises ``Z`` at a pilot theta_E:
+
+* ``amplitude``, ``decay``: L-BFGS-B on ``(ln amplitude, decay)`` with the exact gradient
+  ``d(-2 ln Z)/d lambda_k = a_k^2 + C_kk - 1/lambda_k`` (``a = C P``, ``C = (A+Lambda)^-1``);
+* ``beta``: Brent's bounded search on ``ln beta``, the normal equations from the dense
+  design through the telescope with ``beta`` traced (one compilation serves every beta);
+* ``n_max``: up a ladder (6, 10, ..., 30) until ``-2 ln Z`` gains less than
+  :data:`STOP_GAIN` (a Bayes factor of e^5) or the memory budget or the pixel count stops it.
+
+The basis is the triangular set (``n1 + n2 <= n_max``): the prior is a law in the total
+order, and the square set's corner (orders up to ``2 n_max``) would be prior-suppressed
+columns at twice the cost.  Every optimisation that stops on a bound is reported, never
+taken silently for a maximum.
+"""
+
+import math
+from dataclasses import dataclass, field
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy.linalg import cho_factor, cho_solve
+from scipy.optimize import minimize, minimize_scalar
+
+from ..errors import InputError
+from ..memory import memory_budget
+from ..model.core.lens import deflect
+from ..model.core.shapelets import shapelet_basis
+from ..model.design import design_bytes
+from ..model.grid import validate_lens
+from ..model.shapelets import ShapeletBasis
+from ..model.source_prior import OrderPrior
+
+__all__ = ["SOURCES", "SourceChoice", "choose_source", "optimise_order_prior", "order_prior_neg2lnz",
+           "NMAX_LADDER", "DECAY_BOUNDS", "STOP_GAIN"]
+
+SOURCES = ("auto", "shapelets")
+NMAX_LADDER = (6, 10, 14, 18, 22, 26, 30)
+DECAY_BOUNDS = (0.0, 3.0)
+AMPLITUDE_BOUNDS = (1e-3, 1e2)  # times the largest coefficient fitted alone
+STOP_GAIN = 10.0  # -2 ln Z gain below which the n_max ladder stops (Bayes factor e^5)
+BETA_XATOL = 0.01  # in ln beta
+
+
+# --------------------------------------------------------------------------- the evidence
+def order_prior_neg2lnz(A, P, dWd, lam):
+    """``(-2 ln Z, gradient in lambda)`` for the normal equations ``A``, ``P``, ``d'Wd``
+    (numpy) and the prior precisions ``lam`` (K,; 0 = a flat prior on that amplitude,
+    e.g. the lens's flux, left out of ``ln det Lambda`` and of the gradient)."""
+    lam = np.asarray(lam, float)
+    M = A + np.diag(lam)
+    s = 1.0 / np.sqrt(np.diag(M))
+    c, low = cho_factor(M * s[:, None] * s[None, :], lower=True)
+    Ci = cho_solve((c, low), np.eye(len(P)))
+    C = Ci * s[:, None] * s[None, :]
+    a = C @ P
+    free = lam > 0
+    logdet = 2.0 * np.sum(np.log(np.diag(c))) + np.sum(np.log(np.diag(M)))
+    val = dWd - P @ a + logdet - np.sum(np.log(lam[free]))
+    grad = np.where(free, a * a + np.diag(C) - 1.0 / np.where(free, lam, 1.0), 0.0)
+    return float(val), grad
+
+
+def _precisions(u, decay, log1n, n_flat):
+    lam = np.exp(-2.0 * u + 2.0 * decay * log1n)
+    return np.concatenate([lam, np.zeros(n_flat)])
+
+
+def optimise_order_prior(A, P, dWd, basis, *, amplitude_bounds=None, decay_bounds=DECAY_BOUNDS, start=None):
+    """Maximise the evidence over the order-law prior at fixed normal equations.
+
+    ``A``, ``P`` may carry extra trailing amplitudes beyond ``basis.size`` (the lens's
+    light): they keep a flat prior.  ``amplitude_bounds`` [count arcsec] default from the
+    data: ``AMPLITUDE_BOUNDS`` times ``max_k |P_k| / A_kk`` (the largest coefficient's
+    scale, each fitted alone); ``start`` an :class:`OrderPrior` to start from (else a
+    coarse grid over the bounds).  Returns ``(OrderPrior, -2 ln Z, bounds_hit)``,
+    ``bounds_hit`` naming every hyperparameter that ended on a bound."""
+    A, P = np.asarray(A, float), np.asarray(P, float)
+    K = basis.size
+    n_flat = len(P) - K
+    n1, n2 = basis.indices
+    log1n = np.log1p(n1 + n2)
+    if amplitude_bounds is None:
+        scale = float(np.max(np.abs(P[:K]) / np.diag(A)[:K]))
+        amplitude_bounds = (AMPLITUDE_BOUNDS[0] * scale, AMPLITUDE_BOUNDS[1] * scale)
+    ulo, uhi = (math.log(v) for v in amplitude_bounds)
+    dlo, dhi = decay_bounds
+
+    def f(p):
+        lam = _precisions(p[0], p[1], log1n, n_flat)
+        try:
+            v, g = order_prior_neg2lnz(A, P, dWd, lam)
+        except np.linalg.LinAlgError:
+            return np.inf, np.zeros(2)
+        g = g[:K] * lam[:K]
+        return v, np.array([-2.0 * g.sum(), 2.0 * np.dot(g, log1n)])
+
+    if start is None:
+        # a coarse start: the evidence in (ln amplitude, decay) is smooth but can be flat far out
+        grid = [(u, dd) for u in np.linspace(ulo, uhi, 7) for dd in np.linspace(dlo, dhi, 4)]
+        x0 = min(grid, key=lambda p: f(p)[0])
+    else:  # a neighbouring optimum (the previous beta or theta_E)
+        x0 = (min(max(math.log(start.amplitude), ulo), uhi), min(max(start.decay, dlo), dhi))
+    r = minimize(f, x0, jac=True, method="L-BFGS-B", bounds=[(ulo, uhi), (dlo, dhi)],
+                 options={"ftol": 1e-12, "gtol": 1e-6, "maxiter": 200})
+    u, dec = (float(v) for v in r.x)
+    hit = []
+    if min(u - ulo, uhi - u) < 1e-3:
+        hit.append(f"amplitude at the bound {math.exp(u):.3g} of [{amplitude_bounds[0]:.3g}, "
+                   f"{amplitude_bounds[1]:.3g}] count arcsec")
+    if min(dec - dlo, dhi - dec) < 1e-3:
+        hit.append(f"decay at the bound {dec:.3g} of [{dlo:g}, {dhi:g}]")
+    return OrderPrior(math.exp(u), dec), float(r.fun), hit
+
+
+# --------------------------------------------------------------------------- normal equations
+@partial(jax.jit, static_argnames=("n1", "n2", "n_max", "instrument"))
+def normal_at_beta(beta, x, y, d, w, zx, zy, theta_e, point, *, n1, n2, n_max, instrument=None):
+    """``(A, P, d'Wd)`` of the dense design through the telescope, ``beta`` traced: one
+    compilation serves every beta.  ``x, y``: pixel centres (no instrument) or the
+    instrument's sub-pixels; ``point``: the lens's light column (N,) or None."""
+    px, py, at_lens = deflect(x, y, zx, zy, theta_e * theta_e)
+    L = shapelet_basis(px, py, beta, np.asarray(n1), np.asarray(n2), n_max)
+    L = jnp.where(at_lens[:, None], 0.0, L)
+    if instrument is not None:
+        K = L.shape[-1]
+        L = instrument.apply(L.T.reshape((K,) + instrument.sub_shape)).reshape(K, -1).T
+    if point is not None:
+        L = jnp.concatenate([L, point[:, None]], axis=1)
+    Lw = L * w[:, None]
+    return L.T @ Lw, Lw.T @ d, jnp.sum(w * d * d)
+
+
+@dataclass
+class SourceChoice:
+    """What the evidence chose: the basis, its prior and the table of candidates."""
+
+    basis: ShapeletBasis
+    prior: OrderPrior
+    neg2lnz: float
+    theta_pilot: float
+    candidates: list = field(default_factory=list)  # one dict per (n_max) rung, its best beta and prior
+    warnings: list = field(default_factory=list)
+    stopped: str = ""  # why the n_max ladder stopped
+
+    @property
+    def prior_sigma(self):
+        return self.prior.sigma(self.basis)
+
+    def summary(self):
+        b, p = self.basis, self.prior
+        return (f"shapelets with an order-law prior chosen by the evidence: n_max = {b.n_max} ({b.kind}, {b.size} "
+                f"coefficients), beta = {b.beta:.4g}\", amplitude = {p.amplitude:.3g}, decay = {p.decay:.3g} "
+                f"(-2 ln Z = {self.neg2lnz:.2f} at theta_E = {self.theta_pilot:.4g}\"; {self.stopped})")
+
+    def to_dict(self):
+        return {"source": "shapelets-prior", "nmax": self.basis.n_max, "beta": self.basis.beta,
+                "basis": self.basis.kind, "prior": self.prior.to_dict(), "neg2lnz": self.neg2lnz,
+                "theta_pilot": self.theta_pilot, "candidates": self.candidates, "stopped": self.stopped,
+                "warnings": self.warnings}
+
+
+def _source_setup(data, lens_pix, instrument, lens_light):
+    from .fit import _instrument
+
+    g = data.grid
+    px, py = validate_lens(g, lens_pix)
+    zx, zy = g.pix_to_arcsec(px, py)
+    inst = _instrument(instrument, data)
+    xx, yy = g.coordinates() if inst is None else inst.sub_coordinates()
+    point = None
+    if lens_light is not None:
+        from ..model.instrument import Instrument
+
+        point = jnp.asarray(np.asarray((inst or Instrument(g)).point_source(zx, zy)).ravel())
+    args = (jnp.asarray(xx.ravel()), jnp.asarray(yy.ravel()), jnp.asarray(data.clean_image.ravel()),
+            jnp.asarray(data.weights.ravel()), zx, zy)
+    return inst, args, point
+
+
+def _rung_bytes(data, inst, K):
+    if inst is None:
+        return design_bytes(data.grid.npix, K)
+    return design_bytes(data.grid.npix, K) + K * inst.bytes_per_column()
+
+
+def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, n_max=None, beta=None,
+                  beta_bounds=None, decay_bounds=DECAY_BOUNDS, kind="triangular", theta_range=None, progress=False,
+                  budget=None):
+    """Maximise the evidence over ``beta``, ``n_max`` and the order-law prior at the pilot
+    ``theta_e`` [arcsec] (see the module docstring).  ``n_max``/``beta`` given: held fixed.
+    ``beta_bounds`` default ``(pixel, field / 2)``.  ``theta_range`` ``(lo, hi)``: first move
+    the pilot to the evidence's best theta_E in that range for the ladder's second rung
+    (cheap, and the hyperparameters then belong to the fitted theta_E).  Returns a
+    :class:`SourceChoice`."""
+    from tqdm.auto import tqdm
+
+    if not (np.isfinite(theta_e) and theta_e > 0):
+        raise InputError(f"theta_E must be > 0 arcsec, got {theta_e!r}")
+    g = data.grid
+    blo, bhi = beta_bounds if beta_bounds is not None else (g.pixscale, 0.5 * max(g.field))
+    if not (0 < blo < bhi):
+        raise InputError(f"the beta range must satisfy 0 < lo < hi arcsec, got [{blo:g}, {bhi:g}]")
+    dlo, dhi = decay_bounds
+    if not (np.isfinite(dlo) and np.isfinite(dhi) and dlo < dhi):
+        raise InputError(f"the prior decay range must satisfy lo < hi, got [{dlo:g}, {dhi:g}]")
+    inst, args, point = _source_setup(data, lens_pix, instrument, lens_light)
+    ladder = NMAX_LADDER if n_max is None else (int(n_max),)
+    budget = memory_budget() if budget is None else budget
+
+    def rung(n, theta, near=None):
+        """Best beta and prior for n_max = n at theta: ``(row, warnings)``."""
+        probe = ShapeletBasis(blo, n, kind)
+        n1, n2 = probe.indices
+        static = dict(n1=tuple(int(i) for i in n1), n2=tuple(int(i) for i in n2), n_max=int(n), instrument=inst)
+        memo, last = {}, [near["prior"] if near else None]
+
+        def at_beta(logb):
+            b = float(np.exp(logb))
+            A, P, dWd = (np.asarray(v) for v in normal_at_beta(b, *args, float(theta), point, **static))
+            prior, v, hit = optimise_order_prior(A, P, float(dWd), ShapeletBasis(b, n, kind), decay_bounds=(dlo, dhi),
+                                                 start=last[0])
+            if hit and last[0] is not None:  # a warm start can stall on a bound: look again from the grid
+                prior, v, hit = optimise_order_prior(A, P, float(dWd), ShapeletBasis(b, n, kind),
+                                                     decay_bounds=(dlo, dhi))
+            memo[logb] = (b, prior, v, hit)
+            last[0] = prior
+            return v
+
+        warns = []
+        if beta is not None:
+            lb = math.log(beta)
+            at_beta(lb)
+        else:
+            lo_, hi_ = math.log(blo), math.log(bhi)
+            if near is not None:  # the optimum moves little between rungs: search near the last one
+                lb0 = math.log(near["beta"])
+                lo_, hi_ = max(lo_, lb0 - 0.5), min(hi_, lb0 + 0.5)
+            minimize_scalar(at_beta, bounds=(lo_, hi_), method="bounded", options={"xatol": BETA_XATOL})
+            lb = min(memo, key=lambda k: memo[k][2])
+            if min(lb - math.log(blo), math.log(bhi) - lb) < 2 * BETA_XATOL:
+                warns.append(f"n_max {n}: beta stopped at the bound {math.exp(lb):.4g}\" of [{blo:.4g}, "
+                             f"{bhi:.4g}]\" (widen --beta-range)")
+        b, prior, v, hit = memo[lb]
+        return ({"nmax": n, "beta": b, "coefficients": probe.size, "amplitude": prior.amplitude,
+                 "decay": prior.decay, "neg2lnz": v, "prior": prior}, warns + [f"n_max {n}: {h}" for h in hit])
+
+    if theta_range is not None and n_max is None:
+        tlo, thi = (float(v) for v in theta_range)
+        if not (0 < tlo < thi):
+            raise InputError(f"the theta_E range must satisfy 0 < lo < hi arcsec, got [{tlo:g}, {thi:g}]")
+        first, _ = rung(ladder[0], theta_e)
+        pilot, _ = rung(ladder[1], theta_e, first)
+        fixed = ShapeletBasis(pilot["beta"], pilot["nmax"], kind)
+        n1, n2 = fixed.indices
+        static = dict(n1=tuple(int(i) for i in n1), n2=tuple(int(i) for i in n2), n_max=fixed.n_max, instrument=inst)
+        start = [pilot["prior"]]
+
+        def at_theta(t):
+            A, P, dWd = (np.asarray(v) for v in normal_at_beta(fixed.beta, *args, float(t), point, **static))
+            prior, v, _ = optimise_order_prior(A, P, float(dWd), fixed, decay_bounds=(dlo, dhi), start=start[0])
+            start[0] = prior
+            return v
+
+        theta_e = float(minimize_scalar(at_theta, bounds=(tlo, thi), method="bounded",
+                                        options={"xatol": 1e-3 * (thi - tlo)}).x)
+
+    cands, warns, stopped = [], [], "the n_max ladder ended"
+    best = None
+    bar = tqdm(total=len(ladder), disable=not progress, desc="source model (evidence)", unit="n_max")
+    try:
+        for n in ladder:
+            K = ShapeletBasis(blo, n, kind).size
+            if n_max is None and cands and 3 * K > data.n_good:
+                stopped = f"n_max {n} would fit {K} coefficients to {data.n_good} pixels (> 1/3)"
+                break
+            if _rung_bytes(data, inst, K) > budget:
+                if not cands:
+                    from ..memory import require_memory
+
+                    require_memory(_rung_bytes(data, inst, K), f"the evidence search ({K} shapelets on "
+                                   f"{data.grid.npix} pixels)", "lower --nmax or fit a smaller field", budget)
+                stopped = f"n_max {n} would exceed the memory budget"
+                break
+            row, w = rung(n, theta_e, cands[-1] if cands else None)
+            warns += w
+            cands.append(row)
+            bar.update(1)
+            gain = None if best is None else best["neg2lnz"] - row["neg2lnz"]
+            if best is None or row["neg2lnz"] < best["neg2lnz"]:
+                best = row
+            if gain is not None and gain < STOP_GAIN:
+                stopped = f"n_max {n} gained {gain:.1f} < {STOP_GAIN:g} in -2 ln Z"
+                break
+    finally:
+        bar.close()
+    if n_max is not None:
+        stopped = f"n_max {n_max} given"
+    elif best is cands[-1] and stopped == "the n_max ladder ended" and len(cands) == len(NMAX_LADDER):
+        warns.append(f"the evidence still grew at the ladder's top n_max {best['nmax']}: the source may hold more "
+                     "structure than the largest basis tried")
+    basis = ShapeletBasis(best["beta"], best["nmax"], kind)
+    for c in cands:
+        del c["prior"]
+    return SourceChoice(basis, OrderPrior(best["amplitude"], best["decay"]), best["neg2lnz"], float(theta_e),
+                        cands, warns, stopped)

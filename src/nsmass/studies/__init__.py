@@ -1,0 +1,1 @@
+"""Validation studies and what they need beyond the fit: an independent renderer."""

@@ -1,0 +1,258 @@
+"""``nsmass reproduce realgal``: theta_E from real galaxies, by source model.
+
+Images are rendered by lenstronomy (:mod:`nsmass.studies.render`), never by nsmass's
+simulator: padded field, 5 x 5 sub-pixels, the whole 0.8-mas kernel convolved at the
+sub-pixel scale, then Poisson noise on image + sky.  Each image draws (from its seed):
+
+* a source: one of the HST/ACS AEGIS stamps of ``data/galaxies`` (F814W and F606W; sky
+  removed, Gaussian-smoothed by 1 stamp pixel -- which blurs them by that much -- clipped
+  at 0), rotated, flipped half the time, its larger side spanning 0.15-0.35";
+* a PSF: the 30-m J, H or K band, NFIRAOS-like -- an obscured Airy core (D = 30 m,
+  obscuration 0.1) holding the Strehl of 193 nm RMS on axis by the Marechal rule
+  (0.39 / 0.58 / 0.74) plus a Moffat halo (beta 2.5, FWHM 60 mas);
+* theta_E uniform in [0.004, 0.012]", the lens within 4 pixels of the centre (never on a
+  pixel centre), and in half the images 3e4 photons of the lens's own light (fitted with
+  ``lens_light="point"``, its flux reported).
+
+Every image is fitted with each source model of :data:`MODELS` exactly as ``nsmass scan``
+does (the fit is given the PSF at 2 mas, as a user's file would be).  Results are written
+after every image (``realgal.jsonl``: resumable), and the tables (``realgal.md``,
+``realgal.json``) and figure (``realgal.png``) from them.
+"""
+
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..data import ImageData
+from ..errors import InputError
+from ..inference.fit import LensLikelihood
+from ..inference.source import choose_source
+from ..io import atomic_write_text, read_real_galaxy, write_json
+from ..model.psf import PSF
+from ..model.shapelets import ShapeletBasis
+from .render import render_lensed, stamp_source
+
+__all__ = ["BANDS", "MODELS", "draw_image", "fit_image", "run_realgal", "realgal_markdown"]
+
+PIX, NPIX, QUICK_NPIX = 0.004, 41, 21
+PHOTONS, SKY, LENS_FLUX = 2e6, 8680.0, 3e4
+RMS_NM = 193.0
+BANDS = {"J": 1.25, "H": 1.65, "K": 2.2}
+MODELS = ("auto", "shapelets")  # shapelets: the paper's flat prior, beta 0.03", n_max 12 (8 with --quick)
+GALAXIES = [("F814w", i) for i in range(5)] + [("F606w", i) for i in range(5)]
+
+
+def marechal(wavelength_um, rms_nm=RMS_NM):
+    """Strehl ``exp(-(2 pi sigma / lambda)^2)``."""
+    return float(np.exp(-(2 * np.pi * rms_nm * 1e-3 / wavelength_um) ** 2))
+
+
+def band_psf(band, scale, half_arcsec=0.1):
+    """The band's NFIRAOS-like PSF sampled at ``scale`` [arcsec]."""
+    lam = BANDS[band]
+    half = int(np.ceil(half_arcsec / scale))
+    core = PSF.airy(30.0, lam, scale, obscuration=0.1, half=half).kernel
+    halo = PSF.moffat(0.06, 2.5, scale, half=half).kernel
+    s = marechal(lam)
+    return PSF(s * core + (1 - s) * halo, scale, "optical", f"{band}: Strehl {s:.2f} Airy + Moffat halo")
+
+
+def _stamp(galaxies, band, index):
+    from scipy.ndimage import gaussian_filter
+
+    stamp, meta = read_real_galaxy(Path(galaxies) / f"AEGIS_{band}_catalog.fits", index)
+    s = np.clip(gaussian_filter(stamp - meta["NOISE_MEAN"], 1.0, mode="nearest"), 0, None)
+    return s, f"AEGIS {meta['IDENT']} {band.upper()}"
+
+
+def draw_image(i, seed, galaxies, quick=False):
+    """Image ``i`` of the study: ``(ImageData, truth dict)``."""
+    rng = np.random.default_rng([seed, i])
+    band_g, idx = GALAXIES[rng.integers(len(GALAXIES))]
+    stamp, name = _stamp(galaxies, band_g, idx)
+    if rng.random() < 0.5:
+        stamp = stamp[:, ::-1]
+    band = list(BANDS)[rng.integers(3)]
+    npix = QUICK_NPIX if quick else NPIX
+    truth = {"galaxy": name, "band": band, "span": float(rng.uniform(0.15, 0.35)),
+             "rotation": float(rng.uniform(0, 2 * np.pi)), "theta_e": float(rng.uniform(0.004, 0.012)),
+             "lens_pix": [float(v) for v in np.round(rng.uniform(-4, 4, 2)) + rng.uniform(0.2, 0.8, 2)],
+             "lens_flux": LENS_FLUX if rng.random() < 0.5 else 0.0, "npix": npix}
+    sub = 3 if quick else 5
+    kernel = band_psf(band, PIX / sub, half_arcsec=0.05 if quick else 0.1)
+    lx, ly = (v * PIX for v in truth["lens_pix"])
+    img = render_lensed(stamp_source(stamp, truth["span"], rotation=truth["rotation"]), truth["theta_e"], (lx, ly),
+                        npix=npix, pixscale=PIX, kernel=kernel.kernel, supersample=sub)
+    mu = img / img.sum() * PHOTONS
+    if truth["lens_flux"]:
+        mu = mu + truth["lens_flux"] * _point(kernel, npix, lx, ly, sub)
+    counts = rng.poisson(mu + SKY).astype(float)
+    psf = band_psf(band, PIX / 2, half_arcsec=0.05 if quick else 0.1)
+    return ImageData(counts - SKY, mu + SKY, PIX, psf=psf), truth
+
+
+def _point(kernel, npix, x0, y0, sub):
+    """A unit point source at ``(x0, y0)`` through ``kernel`` (at ``PIX / sub``): lenstronomy's
+    own point-source rendering (its ``SourceModel`` of a ``LENSED_POSITION`` without lensing)."""
+    from lenstronomy.Data.imaging_data import ImageData as LData
+    from lenstronomy.Data.psf import PSF as LPSF
+    from lenstronomy.ImSim.image_model import ImageModel
+    from lenstronomy.PointSource.point_source import PointSource
+
+    k = kernel.kernel
+    size = int(np.ceil(k.shape[0] / sub))
+    size += 1 - size % 2
+    k = np.pad(k, (size * sub - k.shape[0]) // 2)
+    c = (npix - 1) / 2
+    data = LData(image_data=np.zeros((npix, npix)), transform_pix2angle=np.eye(2) * PIX, ra_at_xy_0=-c * PIX,
+                 dec_at_xy_0=-c * PIX)
+    psf = LPSF(psf_type="PIXEL", kernel_point_source=k / k.sum(), point_source_supersampling_factor=sub)
+    model = ImageModel(data, psf, point_source_class=PointSource(["UNLENSED"]),
+                       kwargs_numerics={"supersampling_factor": sub, "point_source_supersampling_factor": sub})
+    img = model.image(kwargs_ps=[{"ra_image": [x0], "dec_image": [y0], "point_amp": [1.0]}], unconvolved=False,
+                      source_add=False, lens_light_add=False, point_source_add=True)
+    return np.asarray(img, float) / float(np.sum(img))
+
+
+def fit_image(data, truth, model):
+    """One source model's fit of one image, as ``nsmass scan`` makes it: a dict."""
+    lo, hi = 0.5 * 0.004, 1.5 * 0.012
+    lens_light = "point" if truth["lens_flux"] else None
+    t0 = time.time()
+    row = {}
+    if model == "auto":
+        ch = choose_source(data, truth["lens_pix"], math.sqrt(lo * hi), lens_light=lens_light, theta_range=(lo, hi))
+        basis, sigma = ch.basis, ch.prior_sigma
+        row["chosen"] = {"nmax": basis.n_max, "beta": basis.beta, "amplitude": ch.prior.amplitude,
+                         "decay": ch.prior.decay, "warnings": ch.warnings}
+    elif model == "shapelets":
+        basis, sigma = ShapeletBasis(0.03 if truth["npix"] == NPIX else 0.02, 12 if truth["npix"] == NPIX else 8), None
+    else:
+        raise InputError(f"unknown source model {model!r}: choose from {', '.join(MODELS)}")
+    lk = LensLikelihood(data, basis, truth["lens_pix"], theta_e_max=hi, prior_sigma=sigma, method="direct",
+                        lens_light=lens_light)
+    f = lk.best_fit(lo, hi, n_grid=12)
+    m = lk.misfit(f)
+    row.update({"theta_e": f.theta_e, "err_minus": f.err_minus, "err_plus": f.err_plus, "sigma": f.sigma_laplace,
+                "reduced_chi2": f.reduced_chi2, "chi2_sigma": f.chi2_sigma, "near_sigma": m["sigma"],
+                "warned": bool(f.problems() or lk.misfit_problems(m))})
+    if lens_light:
+        row["lens_flux"], row["lens_flux_err"] = lk.lens_flux(f.theta_e, f.sigma_laplace)
+    row["wall_s"] = time.time() - t0
+    return row
+
+
+def _summary(rows, model):
+    t = np.array([r["truth"]["theta_e"] for r in rows])
+    fits = [r["fits"][model] for r in rows]
+    th = np.array([f["theta_e"] for f in fits])
+    err = np.array([f["err_minus"] if f["theta_e"] > tt else f["err_plus"] for f, tt in zip(fits, t)])
+    pull = (th - t) / np.array([f["sigma"] for f in fits])
+    z = np.abs(th - t) / err
+    mis = np.array([max(f["chi2_sigma"], f["near_sigma"]) for f in fits])
+    warned = np.array([f["warned"] for f in fits])
+    out = {"model": model, "n": int(t.size), "mean_pull": float(pull.mean()), "rms_pull": float(np.sqrt(np.mean(pull**2))),
+           "mean_abs_pull": float(np.mean(np.abs(pull))), "coverage68": float(np.mean(z < 1)),
+           "coverage95": float(np.mean(z < 1.96)), "mean_reduced_chi2": float(np.mean([f["reduced_chi2"] for f in fits])),
+           "significant_misfit": int(np.sum(mis > 3)), "significant_misfit_unwarned": int(np.sum((mis > 3) & ~warned)),
+           "mean_wall_s": float(np.mean([f["wall_s"] for f in fits]))}
+    fl = [(f["lens_flux"], f["lens_flux_err"], r["truth"]["lens_flux"]) for f, r in zip(fits, rows) if "lens_flux" in f]
+    if fl:
+        fz = np.array([(a - c) / b for a, b, c in fl])
+        out.update({"lens_flux_mean_pull": float(fz.mean()), "lens_flux_within_1sigma": float(np.mean(np.abs(fz) < 1)),
+                    "n_lens_light": len(fl)})
+    return out
+
+
+def realgal_markdown(rows, quick):
+    models = list(rows[0]["fits"])
+    S = [_summary(rows, m) for m in models]
+    out = ["# Real galaxies: theta_E by source model", "",
+           "Written by `nsmass reproduce realgal` (nsmass.studies.realgal; do not edit by hand). Images rendered by "
+           "lenstronomy 1.14, not by nsmass: HST AEGIS galaxies (F814W, F606W) rotated, flipped and spanning "
+           "0.15-0.35\", lensed by theta_E in [0.004, 0.012]\", through 30-m J/H/K PSFs (Marechal Strehl of 193 nm "
+           f"RMS + a Moffat halo), {'21x21 (--quick)' if quick else '41x41'} pixels of 4 mas, {PHOTONS:.3g} "
+           f"galaxy photons, sky {SKY:g} per pixel, half the lenses with {LENS_FLUX:.3g} photons of their own. "
+           "Pull = (theta_E - true) / curvature sigma; coverage from the Delta(-2 ln L) = 1 (and 1.96 x) errors.", "",
+           "| source model | images | mean pull | rms pull | 68 % coverage | 95 % coverage | mean reduced chi2 "
+           "| misfit > 3 sigma (unwarned) | lens flux pull (n) | wall per image [s] |",
+           "|---|---|---|---|---|---|---|---|---|---|"]
+    for s in S:
+        flux = f"{s['lens_flux_mean_pull']:+.2f} ({s['n_lens_light']})" if "n_lens_light" in s else "-"
+        out.append(f"| {s['model']} | {s['n']} | {s['mean_pull']:+.2f} | {s['rms_pull']:.2f} | {s['coverage68']:.0%} | "
+                   f"{s['coverage95']:.0%} | {s['mean_reduced_chi2']:.3f} | {s['significant_misfit']} "
+                   f"({s['significant_misfit_unwarned']}) | {flux} | {s['mean_wall_s']:.0f} |")
+    out += ["", "Per image (theta_E true and fitted [mas], pull):", "",
+            "| # | galaxy | band | span [\"] | lens light | true | " + " | ".join(models) + " |",
+            "|---|---|---|---|---|---|" + "---|" * len(models)]
+    for r in rows:
+        t = r["truth"]
+        out.append(f"| {r['index']} | {t['galaxy']} | {t['band']} | {t['span']:.2f} | {'yes' if t['lens_flux'] else 'no'} "
+                   f"| {1e3 * t['theta_e']:.2f} | " + " | ".join(
+                       f"{1e3 * r['fits'][m]['theta_e']:.2f} ({(r['fits'][m]['theta_e'] - t['theta_e']) / r['fits'][m]['sigma']:+.1f})"
+                       for m in models) + " |")
+    if "auto" in models:
+        ch = [r["fits"]["auto"]["chosen"] for r in rows]
+        out += ["", "Chosen by the evidence (auto): n_max " + ", ".join(str(c["nmax"]) for c in ch) + "; decay "
+                + ", ".join(f"{c['decay']:.2f}" for c in ch), ""]
+    return "\n".join(out) + "\n", S
+
+
+def _figure(rows, models, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for m in models:
+        t = np.array([r["truth"]["theta_e"] for r in rows])
+        th = np.array([r["fits"][m]["theta_e"] for r in rows])
+        sg = np.array([r["fits"][m]["sigma"] for r in rows])
+        axes[0].errorbar(1e3 * t, 1e3 * (th - t), 1e3 * sg, fmt="o", ms=3, label=m, alpha=0.7)
+        axes[1].hist((th - t) / sg, bins=np.linspace(-6, 6, 25), histtype="step", label=m)
+    axes[0].axhline(0, color="k", lw=0.5)
+    axes[0].set(xlabel="true theta_E [mas]", ylabel="fitted - true [mas]")
+    xs = np.linspace(-6, 6, 200)
+    axes[1].plot(xs, len(rows) * 0.5 * np.exp(-xs**2 / 2) / np.sqrt(2 * np.pi), "k:", label="N(0, 1)")
+    axes[1].set(xlabel="pull", ylabel="images")
+    axes[1].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def run_realgal(out, n=24, seed=0, quick=False, galaxies=None, models=MODELS, progress=True):
+    """Draw and fit ``n`` images (resuming from ``out/realgal.jsonl``); write the tables."""
+    from tqdm.auto import tqdm
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    galaxies = Path(galaxies)
+    if not (galaxies / "AEGIS_F814w_catalog.fits").exists():
+        raise InputError(f"the real galaxies are not in {galaxies} (AEGIS_F814w_catalog.fits): give --shared")
+    log = out / "realgal.jsonl"
+    key = {"seed": seed, "quick": bool(quick), "models": list(models)}
+    rows = []
+    if log.exists():
+        lines = [json.loads(s) for s in log.read_text().splitlines() if s.strip()]
+        if lines and lines[0] != key:
+            raise InputError(f"{log} holds another study ({lines[0]}): give another --out or remove it")
+        rows = lines[1:]
+    done = {r["index"] for r in rows}
+    for i in tqdm(range(n), disable=not progress, desc="realgal", unit="image"):
+        if i in done:
+            continue
+        data, truth = draw_image(i, seed, galaxies, quick)
+        rows.append({"index": i, "truth": truth, "fits": {m: fit_image(data, truth, m) for m in models}})
+        atomic_write_text(log, "\n".join(json.dumps(x) for x in [key] + rows) + "\n")
+    rows = sorted((r for r in rows if r["index"] < n), key=lambda r: r["index"])
+    md, summary = realgal_markdown(rows, quick)
+    atomic_write_text(out / "realgal.md", md)
+    write_json(out / "realgal.json", {"summary": summary, "rows": rows, **key})
+    _figure(rows, list(models), out / "realgal.png")
+    return summary

@@ -1,0 +1,127 @@
+"""The source model chosen by the evidence, and the misfit tests, on images rendered by
+lenstronomy (:mod:`nsmass.studies.render`), not by nsmass's simulator.
+
+Independent references: lenstronomy's own shapelet source and ray tracing (a source in
+the basis is recovered exactly), a direct maximum-likelihood fit of the prior's law to the
+true coefficients (what the evidence must find at high S/N), and the chi^2 distribution
+(a correct fit does not warn; a basis too small or a prior too tight does)."""
+
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+
+from nsmass.data import ImageData
+from nsmass.errors import InputError
+from nsmass.inference.fit import LensLikelihood, chi2_sigma
+from nsmass.inference.source import choose_source
+from nsmass.model.psf import PSF
+from nsmass.model.shapelets import ShapeletBasis
+from nsmass.model.source_prior import OrderPrior
+from nsmass.studies.render import render_lensed, shapelet_source
+
+PIX, THETA, LENS_PIX = 0.004, 0.010, (2.5, -2.5)
+LENS_XY = (LENS_PIX[0] * PIX, LENS_PIX[1] * PIX)
+BETA, NMAX = 0.02, 6
+
+
+def _coefficients(nmax, prior, seed):
+    return np.random.default_rng(seed).normal(0.0, prior.sigma(ShapeletBasis(BETA, nmax, "triangular")))
+
+
+def test_chi2_sigma_is_the_gaussian_z_of_the_chi2_tail():
+    """The z of scipy's exact chi^2 tail at 1, 3, 5 and 8 sigma (dof 50-5000); where that
+    tail underflows float64, Wilson-Hilferty against mpmath's 50-digit tail: chi^2 = 10^4
+    at 5000 dof has p = 5.5e-336, z = 39.25 (the transform gives 38.99)."""
+    from scipy.stats import chi2, norm
+
+    for dof in (50, 500, 5000):
+        for z in (1.0, 3.0, 5.0, 8.0):
+            assert chi2_sigma(chi2.isf(norm.sf(z), dof), dof) == pytest.approx(z, abs=1e-6)
+    assert chi2_sigma(10000.0, 5000) == pytest.approx(39.25, rel=0.01)
+    assert chi2_sigma(4500.0, 5000) < -5
+
+
+def test_lenstronomy_source_in_the_basis_gives_theta_e_exactly():
+    """A shapelet source rendered by lenstronomy (its SHAPELETS profile and POINT_MASS ray
+    tracing, 5x5 sub-pixels, the whole 0.8-mas J Airy kernel at the sub-pixel scale, the
+    field padded), noise-free: the flat-prior fit in the same basis finds theta_E to 1e-5
+    relative (measured 1.0e-6)."""
+    psf = PSF.airy(30.0, 1.25, PIX / 5, obscuration=0.3, half=37)
+    a = _coefficients(NMAX, OrderPrior(1.0, 1.0), 3)
+    img = render_lensed(shapelet_source(a, NMAX, BETA), THETA, LENS_XY, npix=21, pixscale=PIX, kernel=psf.kernel,
+                        supersample=5, pad_arcsec=0.05)
+    data = ImageData(img, np.full(img.shape, (1e-3 * img.max()) ** 2), PIX, psf=psf)
+    fit = LensLikelihood(data, ShapeletBasis(BETA, NMAX, "triangular"), LENS_PIX, method="direct",
+                         theta_e_max=0.014).best_fit(0.006, 0.014, n_grid=9)
+    assert fit.theta_e == pytest.approx(THETA, rel=1e-5)
+
+
+@pytest.fixture(scope="module")
+def in_basis():
+    """A lenstronomy-rendered source in the n_max = 10 basis, its coefficients drawn from
+    an order-law prior, no PSF, Gaussian noise of 0.1 % of the peak."""
+    nmax, prior = 10, OrderPrior(300.0, 1.0)
+    a = _coefficients(nmax, prior, 1)
+    img = render_lensed(shapelet_source(a, nmax, BETA), 0.006, LENS_XY, npix=31, pixscale=PIX, supersample=1,
+                        pad_arcsec=0.0)
+    rng = np.random.default_rng(11)
+    sig = 1e-3 * img.max()
+    var = np.full(img.shape, sig**2)
+    # the coefficients in nsmass's units (lenstronomy normalises its shapelets otherwise):
+    # the exact least-squares amplitudes of the noise-free image, which lies in the basis
+    exact = LensLikelihood(ImageData(img, var, PIX), ShapeletBasis(BETA, nmax, "triangular"), LENS_PIX,
+                           method="direct").amplitudes(0.006)[0]
+    return ImageData(img + rng.normal(0.0, sig, img.shape), var, PIX), exact, nmax
+
+
+def test_evidence_recovers_n_max_beta_and_the_prior_law(in_basis):
+    """The evidence at the true theta_E picks the true n_max among 6..14, beta within 2 %,
+    and the law's (amplitude, decay) of a direct maximum-likelihood fit of
+    ``N(0, sigma_n^2)`` to the true coefficients (the evidence's limit at high S/N):
+    amplitude to 2 %, decay to 0.01."""
+    data, a, nmax = in_basis
+    per_n = {n: choose_source(data, LENS_PIX, 0.006, n_max=n, beta=BETA) for n in (6, 8, 10, 12, 14)}
+    assert min(per_n, key=lambda n: per_n[n].neg2lnz) == nmax
+    ch = choose_source(data, LENS_PIX, 0.006, n_max=nmax, beta_bounds=(0.01, 0.04))
+    assert ch.basis.beta == pytest.approx(BETA, rel=0.02)
+    assert not ch.warnings
+    log1n = np.log1p(np.add(*ShapeletBasis(BETA, nmax, "triangular").indices))
+
+    def nll(p):
+        s2 = np.exp(2 * (p[0] - p[1] * log1n))
+        return np.sum(np.log(s2) + a**2 / s2)
+
+    u, decay = minimize(nll, [5.0, 1.0]).x
+    ref = choose_source(data, LENS_PIX, 0.006, n_max=nmax, beta=BETA)
+    assert ref.prior.amplitude == pytest.approx(np.exp(u), rel=0.02)
+    assert ref.prior.decay == pytest.approx(decay, abs=0.01)
+
+
+def _fit(data, basis, prior_sigma=None):
+    lk = LensLikelihood(data, basis, LENS_PIX, theta_e_max=0.012, prior_sigma=prior_sigma, method="direct")
+    f = lk.best_fit(0.002, 0.012, n_grid=9)
+    return f, lk.misfit(f), f.problems() + lk.misfit_problems(lk.misfit(f))
+
+
+def test_misfit_is_silent_on_a_correct_fit_and_warns_on_a_small_basis_or_tight_prior(in_basis):
+    data, a, nmax = in_basis
+    good, m_good, p_good = _fit(data, ShapeletBasis(BETA, nmax, "triangular"))
+    assert good.theta_e == pytest.approx(0.006, rel=0.01)
+    assert abs(good.chi2_sigma) < 3 and abs(m_good["sigma"]) < 3 and not p_good
+    small, m_small, p_small = _fit(data, ShapeletBasis(BETA, 4, "triangular"))
+    assert small.chi2_sigma > 3 and m_small["significant"]
+    assert any("does not hold the data" in p for p in p_small) and any("near the lens" in p for p in p_small)
+    tight, _, p_tight = _fit(data, ShapeletBasis(BETA, nmax, "triangular"), prior_sigma=0.01 * np.abs(a).max())
+    assert tight.chi2_sigma > 3 and any("does not hold the data" in p for p in p_tight)
+    # the effective dof of a prior fit: fewer determined amplitudes than coefficients
+    assert tight.dof > good.dof
+
+
+def test_bad_ranges_are_refused(in_basis):
+    data, _, _ = in_basis
+    with pytest.raises(InputError, match="decay range"):
+        choose_source(data, LENS_PIX, 0.006, n_max=6, decay_bounds=(2.0, 1.0))
+    with pytest.raises(InputError, match="beta range"):
+        choose_source(data, LENS_PIX, 0.006, n_max=6, beta_bounds=(0.03, 0.01))
+    with pytest.raises(InputError, match="theta_E"):
+        choose_source(data, LENS_PIX, -1.0)

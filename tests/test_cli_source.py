@@ -1,0 +1,80 @@
+"""``scan --source auto`` (the default) through the command line: what it reports and what
+it refuses.  The numbers behind the choice are tested in tests/inference/test_source.py."""
+
+import json
+
+import numpy as np
+import pytest
+
+from nsmass.cli import main
+from nsmass.inference.source import NMAX_LADDER
+
+
+@pytest.fixture(scope="module")
+def image(tmp_path_factory):
+    path = tmp_path_factory.mktemp("src") / "sim.fits"
+    assert main(["simulate", "--theta-e", "0.006", "--seed", "2", "--npix", "21", "--photons", "2e6",
+                 "--out", str(path)]) == 0
+    return path
+
+
+SCAN = ["--lens-pix", "2.5", "-2.5", "--grid", "0.002", "0.01", "10", "--no-progress"]
+
+
+def test_auto_reports_its_choice_and_the_misfit(image, capsys):
+    capsys.readouterr()
+    assert main(["scan", str(image), *SCAN, "--json"]) == 0
+    cap = capsys.readouterr()
+    res = json.loads(cap.out)
+    src = res["source"]
+    assert src["source"] == "shapelets-prior" and src["basis"] == "triangular"
+    assert src["nmax"] in NMAX_LADDER and res["nmax"] == src["nmax"] and res["beta"] == src["beta"]
+    # the ladder stops before a third of the 441 pixels would be coefficients
+    assert all(3 * c["coefficients"] <= 21 * 21 for c in src["candidates"][1:])
+    assert min(c["neg2lnz"] for c in src["candidates"]) == pytest.approx(
+        next(c["neg2lnz"] for c in src["candidates"] if c["nmax"] == src["nmax"]))
+    assert src["prior"]["amplitude"] > 0 and 0 <= src["prior"]["decay"] <= 3
+    assert "nsmass scan: source: shapelets with an order-law prior" in cap.err
+    # the effective dof: fewer amplitudes determined than coefficients
+    k = (src["nmax"] + 1) * (src["nmax"] + 2) // 2
+    assert 21 * 21 - k - 1 < res["best"]["dof"] < 21 * 21 - 1
+    assert set(res["misfit"]) >= {"rule", "npix", "chi2", "dof", "sigma", "significant"}
+    # nsmass's own smooth galaxy is held: no misfit warning
+    assert not res["misfit"]["significant"] and abs(res["best"]["chi2_sigma"]) < 3
+    assert 0.004 < res["best"]["theta_e"] < 0.008
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--source", "pixels"], "invalid choice: 'pixels'"),
+    (["--decay-range", "2", "1"], "decay range"),
+    (["--beta-range", "0.03", "0.01"], "beta range"),
+    (["--prior-sigma", "5"], "--source shapelets with --prior-sigma"),
+])
+def test_bad_source_options_are_refused(image, capsys, argv, needle):
+    capsys.readouterr()
+    assert main(["scan", str(image), *SCAN, *argv]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and "Traceback" not in err
+
+
+def test_reproduce_realgal_quick_writes_its_tables_and_resumes(tmp_path, capsys):
+    """One --quick image (21x21, lenstronomy-rendered AEGIS galaxy): the tables and figure
+    are written, each model's row holds its fit, and a second run resumes without fitting."""
+    from pathlib import Path
+
+    gal = Path(__file__).parent / "data" / "galaxies"
+    argv = ["reproduce", "realgal", "--quick", "--realizations", "1", "--galaxies", str(gal), "--out",
+            str(tmp_path), "--no-progress"]
+    assert main(argv) == 0
+    out = json.loads((tmp_path / "realgal.json").read_text())
+    assert [s["model"] for s in out["summary"]] == ["auto", "shapelets"]
+    row = out["rows"][0]
+    assert set(row["fits"]) == {"auto", "shapelets"} and row["truth"]["npix"] == 21
+    assert 0.004 <= row["truth"]["theta_e"] <= 0.012
+    for f in row["fits"].values():
+        assert np.isfinite(f["theta_e"]) and f["sigma"] > 0
+    assert (tmp_path / "realgal.png").stat().st_size > 0 and "| auto | 1 |" in (tmp_path / "realgal.md").read_text()
+    before = (tmp_path / "realgal.jsonl").read_text()
+    capsys.readouterr()
+    assert main(argv) == 0
+    assert (tmp_path / "realgal.jsonl").read_text() == before
