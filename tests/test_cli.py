@@ -25,7 +25,7 @@ def test_simulate_then_scan(tmp_path, capsys):
         # the paper's noise model: VARIANCE = raw counts = image + sky
         np.testing.assert_allclose(h["VARIANCE"].data, h["IMAGE"].data + h[0].header["SKYPIX"])
     capsys.readouterr()
-    res = run_json(capsys, ["scan", "--source", "shapelets", str(out), "--lens-pix", "2.5", "-2.5", "--grid", "0.002", "0.01", "5",
+    res = run_json(capsys, ["scan", "--source", "shapelets", "--method", "fast", str(out), "--lens-pix", "2.5", "-2.5", "--grid", "0.002", "0.01", "5",
                             "--nmax", "6", "--beta", "0.02", "--json"])
     assert set(res) >= {"theta_e", "neg2lnl", "chi2", "best"}
     assert set(res["best"]) >= {"theta_e", "err_minus", "err_plus", "neg2lnl", "chi2", "dof"}
@@ -90,7 +90,7 @@ def test_simulate_errors(tmp_path, capsys, argv, match):
 def test_scan_errors(tmp_path, capsys):
     out = tmp_path / "sim.fits"
     main(["simulate", "--theta-e", "0.005", "--out", str(out)] + TINY)
-    base = ["scan", "--source", "shapelets", str(out), "--grid", "0.002", "0.01", "5", "--nmax", "5"]
+    base = ["scan", "--source", "shapelets", "--method", "fast", str(out), "--grid", "0.002", "0.01", "5", "--nmax", "5"]
     cases = [
         (["--lens-pix", "2.0", "-3.0"], "pixel centre"),
         (["--lens-pix", "30.5", "0.5"], "outside"),
@@ -102,7 +102,7 @@ def test_scan_errors(tmp_path, capsys):
         assert main(base + extra) == 2, extra
         assert match in capsys.readouterr().err
     capsys.readouterr()
-    assert main(["scan", "--source", "shapelets", str(out), "--lens-pix", "2.5", "-2.5", "--grid", "0", "0.01", "5"]) == 2
+    assert main(["scan", "--source", "shapelets", "--method", "fast", str(out), "--lens-pix", "2.5", "-2.5", "--grid", "0", "0.01", "5"]) == 2
     assert "--grid" in capsys.readouterr().err
 
 

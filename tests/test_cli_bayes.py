@@ -42,8 +42,14 @@ def test_sample_writes_the_contract_and_summarize_reads_it(telescope_image, tmp_
     post = tmp_path / "post.nc"
     assert main(["sample", str(image), "--lens-pix", "2.5", "-2.5", "--lens-err-pix", "0.2", "--lens-light", "point",
                  "--parallax-mas", "6.25", "--parallax-err-mas", "0.3", "--out", str(post)] + TINY) == 0
-    capsys.readouterr()
+    printed = capsys.readouterr().out
     idata = az.from_netcdf(post)
+    # the posterior-predictive p-value, recomputed from the stored groups, printed and kept
+    from nsmass.inference.diagnostics import ppc_pvalue
+
+    pv = json.loads(idata.posterior.attrs["nsmass_ppc_pvalue"])
+    assert pv == ppc_pvalue(idata) and 0.0 <= pv <= 1.0
+    assert "posterior-predictive p-value (chi^2 discrepancy, " in printed and f"{pv:.3f}" in printed
     for group in ("posterior", "sample_stats", "observed_data", "posterior_predictive", "constant_data"):
         assert group in idata.groups()
     p = idata.posterior
@@ -70,7 +76,7 @@ def test_sample_writes_the_contract_and_summarize_reads_it(telescope_image, tmp_
     # the posterior theta_E and flux agree with the analytic best fit of the same image (the
     # same PSF, from the file) at the prior lens position; freeing the lens (0.2 pix) can only
     # widen theta_E (up to the MC error of 2 x 150 draws)
-    assert main(["scan", "--source", "shapelets", str(image), "--lens-pix", "2.5", "-2.5", "--grid", "0.003", "0.009", "7", "--nmax", "4",
+    assert main(["scan", "--source", "shapelets", "--method", "fast", str(image), "--lens-pix", "2.5", "-2.5", "--grid", "0.003", "0.009", "7", "--nmax", "4",
                  "--beta", "0.015", "--lens-light", "point", "--json"]) == 0
     best = json.loads(capsys.readouterr().out)["best"]
     t = p["theta_e"].values
@@ -140,3 +146,31 @@ def test_poisson_needs_the_sky(tmp_path, capsys):
 def test_summarize_missing_file(tmp_path, capsys):
     assert main(["summarize", str(tmp_path / "none.nc")]) == 2
     assert "no such posterior file" in capsys.readouterr().err
+
+
+def test_sample_with_the_evidence_source_agrees_with_scan(image, tmp_path, capsys):
+    """``sample --source auto``: the basis and order-law prior that scan's default chooses,
+    held fixed while NUTS samples (collapsed model); the choice travels into the NetCDF and
+    the posterior theta_E agrees with scan's analytic best fit of the same model."""
+    from nsmass.inference.source import NMAX_LADDER
+
+    post = tmp_path / "auto.nc"
+    short = ["--chains", "1", "--warmup", "150", "--samples", "200", "--no-progress", "--ppc-draws", "5"]
+    assert main(["sample", str(image), "--lens-pix", "2.5", "-2.5", "--distance-pc", "1700", "--distance-err-pc",
+                 "340", "--model", "collapsed", "--source", "auto", "--theta-e-max", "0.012", "--out", str(post)]
+                + short) == 0
+    err = capsys.readouterr().err
+    assert "nsmass sample: source: shapelets with an order-law prior" in err
+    p = az.from_netcdf(post).posterior
+    src = json.loads(p.attrs["nsmass_source"])
+    assert src["source"] == "shapelets-prior" and src["nmax"] in NMAX_LADDER
+    assert json.loads(p.attrs["nsmass_spec"])["basis"]["n_max"] == src["nmax"]
+    assert main(["scan", str(image), "--lens-pix", "2.5", "-2.5", "--grid", "0.002", "0.012", "11", "--nmax",
+                 str(src["nmax"]), "--beta", repr(src["beta"]), "--json", "--no-progress"]) == 0
+    best = json.loads(capsys.readouterr().out)["best"]
+    t = p["theta_e"].values
+    assert abs(t.mean() - best["theta_e"]) < 0.5 * best["sigma_laplace"] + 2 * t.std() / np.sqrt(50)
+    assert t.std() == pytest.approx(best["sigma_laplace"], rel=0.3)
+    assert main(["sample", str(image), "--lens-pix", "2.5", "-2.5", "--distance-pc", "1700", "--distance-err-pc",
+                 "340", "--source", "auto", "--coef-sigma", "3", "--out", str(tmp_path / "x.nc")] + short) == 2
+    assert "--source shapelets with --coef-sigma" in capsys.readouterr().err

@@ -51,7 +51,7 @@ def _scan(capsys, argv):
 def test_two_epochs_with_a_moving_lens(epochs, capsys):
     a, b, (ra, dec), lens2 = epochs
     moving = ["--lens-radec", ra, dec, "--pm-mas-yr", *(repr(v) for v in PM), "--pos-epoch", T1]
-    joint, err = _scan(capsys, ["scan", "--source", "shapelets", str(a), str(b)] + moving + FIT)
+    joint, err = _scan(capsys, ["scan", "--source", "shapelets", "--method", "fast", str(a), str(b)] + moving + FIT)
     # the proper motion puts the lens where it was simulated, to 0.01 px (linear motion over 8 months)
     assert [f["image"] for f in joint["frames"]] == [str(a), str(b)]
     np.testing.assert_allclose(joint["frames"][0]["lens_pix"], [2.5, -2.5], atol=1e-3)
@@ -59,10 +59,10 @@ def test_two_epochs_with_a_moving_lens(epochs, capsys):
     assert joint["frames"][1]["epoch_utc"].startswith("2026-09-10")
     assert joint["lens"]["pmra_mas_yr"] == PM[0] and "frame 2" not in err and str(b) in err
     # the joint fit at those pixels is the library's; it is tighter than either epoch alone
-    by_pix, _ = _scan(capsys, ["scan", "--source", "shapelets", str(a), str(b), "--lens-pix", "2.5", "-2.5",
+    by_pix, _ = _scan(capsys, ["scan", "--source", "shapelets", "--method", "fast", str(a), str(b), "--lens-pix", "2.5", "-2.5",
                                "--lens-pix", repr(lens2[0]), repr(lens2[1])] + FIT)
     assert joint["best"]["theta_e"] == pytest.approx(by_pix["best"]["theta_e"], rel=1e-4)
-    singles = [_scan(capsys, ["scan", "--source", "shapelets", str(p), "--lens-pix", repr(z[0]), repr(z[1])] + FIT)[0]
+    singles = [_scan(capsys, ["scan", "--source", "shapelets", "--method", "fast", str(p), "--lens-pix", repr(z[0]), repr(z[1])] + FIT)[0]
                for p, z in ((a, (2.5, -2.5)), (b, lens2))]
     assert joint["best"]["sigma_laplace"] < min(s["best"]["sigma_laplace"] for s in singles)
     info = sum(1 / s["best"]["sigma_laplace"] ** 2 for s in singles)
@@ -79,10 +79,10 @@ def test_an_epoch_with_the_lens_off_the_frame(epochs, tmp_path, capsys):
     assert "outside" in capsys.readouterr().err
     _sim(off, (40.5, 0.5), T2, 3, ["--lens-off-frame"])  # ... unless it is meant
     capsys.readouterr()
-    res, err = _scan(capsys, ["scan", "--source", "shapelets", str(a), str(off), "--lens-pix", "2.5", "-2.5", "--lens-pix", "40.5", "0.5"] + FIT)
+    res, err = _scan(capsys, ["scan", "--source", "shapelets", "--method", "fast", str(a), str(off), "--lens-pix", "2.5", "-2.5", "--lens-pix", "40.5", "0.5"] + FIT)
     assert [f["lens_on_frame"] for f in res["frames"]] == [True, False]
     assert "off the frame" in err
-    single, _ = _scan(capsys, ["scan", "--source", "shapelets", str(a), "--lens-pix", "2.5", "-2.5"] + FIT)
+    single, _ = _scan(capsys, ["scan", "--source", "shapelets", "--method", "fast", str(a), "--lens-pix", "2.5", "-2.5"] + FIT)
     assert res["best"]["sigma_laplace"] < single["best"]["sigma_laplace"]
 
 
@@ -93,33 +93,33 @@ def test_bad_epoch_input_is_refused(epochs, tmp_path, capsys):
     undated = tmp_path / "undated.fits"
     assert main(["simulate", "--lens-pix", "2.5", "-2.5", "--out", str(undated), "--radec", *RADEC] + TINY) == 0
     capsys.readouterr()
-    assert main(["scan", "--source", "shapelets", str(a), str(undated)] + moving + FIT) == 2
+    assert main(["scan", "--source", "shapelets", "--method", "fast", str(a), str(undated)] + moving + FIT) == 2
     assert "no observation date" in capsys.readouterr().err
     # frames without a WCS at different pixel scales cannot be registered
     p1, p2 = tmp_path / "p1.fits", tmp_path / "p2.fits"
     assert main(["simulate", "--out", str(p1)] + TINY) == 0
     assert main(["simulate", "--out", str(p2), "--pixscale", "0.005"] + TINY) == 0
     capsys.readouterr()
-    assert main(["scan", "--source", "shapelets", str(p1), str(p2), "--lens-pix", "2.5", "-2.5"] + FIT) == 2
+    assert main(["scan", "--source", "shapelets", "--method", "fast", str(p1), str(p2), "--lens-pix", "2.5", "-2.5"] + FIT) == 2
     assert "different pixel scales" in capsys.readouterr().err
     # a WCS in one frame and not the other
-    assert main(["scan", "--source", "shapelets", str(a), str(p1), "--lens-pix", "2.5", "-2.5"] + FIT) == 2
+    assert main(["scan", "--source", "shapelets", "--method", "fast", str(a), str(p1), "--lens-pix", "2.5", "-2.5"] + FIT) == 2
     assert "no celestial WCS" in capsys.readouterr().err
     # rotated frames
     rot = tmp_path / "rot.fits"
     assert main(["simulate", "--out", str(rot), "--radec", *RADEC, "--pa-deg", "5"] + TINY) == 0
     capsys.readouterr()
-    assert main(["scan", "--source", "shapelets", str(a), str(rot), "--lens-pix", "2.5", "-2.5"] + FIT) == 2
+    assert main(["scan", "--source", "shapelets", "--method", "fast", str(a), str(rot), "--lens-pix", "2.5", "-2.5"] + FIT) == 2
     assert "rotated by" in capsys.readouterr().err
     # the lens outside every frame; the wrong number of positions; --pm without a sky position
-    assert main(["scan", "--source", "shapelets", str(a), str(b), "--lens-pix", "40.5", "0.5"] + FIT) == 2
+    assert main(["scan", "--source", "shapelets", "--method", "fast", str(a), str(b), "--lens-pix", "40.5", "0.5"] + FIT) == 2
     assert "outside every frame" in capsys.readouterr().err
-    assert main(["scan", "--source", "shapelets", str(a), str(b), "--lens-pix", "2.5", "-2.5", "--lens-pix", "1.5", "1.5",
+    assert main(["scan", "--source", "shapelets", "--method", "fast", str(a), str(b), "--lens-pix", "2.5", "-2.5", "--lens-pix", "1.5", "1.5",
                  "--lens-pix", "0.5", "0.5"] + FIT) == 2
     assert "one lens position for all or one each" in capsys.readouterr().err
-    assert main(["scan", "--source", "shapelets", str(a), "--lens-pix", "2.5", "-2.5", "--pm-mas-yr", "1", "1"] + FIT) == 2
+    assert main(["scan", "--source", "shapelets", "--method", "fast", str(a), "--lens-pix", "2.5", "-2.5", "--pm-mas-yr", "1", "1"] + FIT) == 2
     assert "give --lens-radec" in capsys.readouterr().err
-    assert main(["scan", "--source", "shapelets", str(a), "--lens-radec", ra, dec, "--pm-mas-yr", "1", "1"] + FIT) == 2
+    assert main(["scan", "--source", "shapelets", "--method", "fast", str(a), "--lens-radec", ra, dec, "--pm-mas-yr", "1", "1"] + FIT) == 2
     assert "--pos-epoch" in capsys.readouterr().err
     # one PSF for frames of different bands
     j, k = tmp_path / "j.fits", tmp_path / "k.fits"
@@ -131,7 +131,7 @@ def test_bad_epoch_input_is_refused(epochs, tmp_path, capsys):
     hdu.header["PSFSCALE"] = 0.002
     hdu.writeto(psf)
     capsys.readouterr()
-    assert main(["scan", "--source", "shapelets", str(j), str(k), "--lens-pix", "2.5", "-2.5", "--psf", str(psf)] + FIT) == 2
+    assert main(["scan", "--source", "shapelets", "--method", "fast", str(j), str(k), "--lens-pix", "2.5", "-2.5", "--psf", str(psf)] + FIT) == 2
     assert "different bands" in capsys.readouterr().err
 
 
@@ -151,7 +151,7 @@ def test_the_pulsar_from_the_catalogue_places_the_lens(shared_dir, tmp_path, cap
     assert main(["simulate", "--lens-pix", "2.5", "-2.5", "--out", str(path), "--radec", repr(float(centre.ra.deg)),
                  repr(float(centre.dec.deg)), "--date-obs", T1] + TINY) == 0
     capsys.readouterr()
-    res, err = _scan(capsys, ["scan", "--source", "shapelets", str(path), "--pulsar", "J0437-4715", "--psrcat", str(db)] + FIT)
+    res, err = _scan(capsys, ["scan", "--source", "shapelets", "--method", "fast", str(path), "--pulsar", "J0437-4715", "--psrcat", str(db)] + FIT)
     np.testing.assert_allclose(res["frames"][0]["lens_pix"], [2.5, -2.5], atol=0.01)
     assert res["lens"]["name"] == "J0437-4715" and "psrcat" in res["lens"]["origin"]
     # timing errors at the frame's epoch (6 uas + 2 uas/yr x 18 yr) (+) the 1-mas frame tie = 0.25 px,
@@ -164,10 +164,10 @@ def test_the_pulsar_from_the_catalogue_places_the_lens(shared_dir, tmp_path, cap
     par.write_text("PSRJ J0437-4715\nRAJ 04:37:15.8961737 1 0.0000006\nDECJ -47:15:09.110714 1 0.000007\n"
                    "PMRA 121.4385 1 0.002\nPMDEC -71.4754 1 0.002\nPX 6.37 1 0.09\nPOSEPOCH 54500\n"
                    "PEPOCH 54500\nF0 173.6879458121843 1\nUNITS TDB\n")
-    by_par, _ = _scan(capsys, ["scan", "--source", "shapelets", str(path), "--par", str(par)] + FIT)
+    by_par, _ = _scan(capsys, ["scan", "--source", "shapelets", "--method", "fast", str(path), "--par", str(par)] + FIT)
     np.testing.assert_allclose(by_par["frames"][0]["lens_pix"], res["frames"][0]["lens_pix"], atol=1e-6)
     assert "PINT" in by_par["lens"]["origin"]
-    assert main(["scan", "--source", "shapelets", str(path), "--pulsar", "J9999+9999", "--psrcat", str(db)] + FIT) == 2
+    assert main(["scan", "--source", "shapelets", "--method", "fast", str(path), "--pulsar", "J9999+9999", "--psrcat", str(db)] + FIT) == 2
     assert "not in the catalogue" in capsys.readouterr().err
     assert math.isfinite(res["best"]["theta_e"])
 
@@ -222,7 +222,7 @@ def test_sample_two_epochs_from_the_command_line(epochs, tmp_path, capsys):
                  "--chains", "2", "--no-progress", "--out", str(post)]) == 0
     out = capsys.readouterr().out
     assert "lens_x[2]" in out and "2 frames" in out
-    scan, _ = _scan(capsys, ["scan", "--source", "shapelets", str(a), str(b)] + lens + FIT)
+    scan, _ = _scan(capsys, ["scan", "--source", "shapelets", "--method", "fast", str(a), str(b)] + lens + FIT)
     idata = az.from_netcdf(post)
     p = idata.posterior
     assert p["lens_x"].dims == ("chain", "draw", "frame")
@@ -313,7 +313,7 @@ def test_scan_fits_the_registration_offsets(tmp_path, capsys):
         obs = simulate(cfg, jax.random.PRNGKey(10 + k))
         paths.append(tmp_path / f"f{k}.fits")
         write_fits(paths[-1], obs["image"], obs["variance"], 0.004)
-    argv = ["scan", "--source", "shapelets", *map(str, paths), "--lens-pix", "2.5", "-2.5", "--lens-pix", "1.5", "-1.5", "--grid", "0.003",
+    argv = ["scan", "--source", "shapelets", "--method", "fast", *map(str, paths), "--lens-pix", "2.5", "-2.5", "--lens-pix", "1.5", "-1.5", "--grid", "0.003",
             "0.01", "5", "--nmax", "8", "--beta", "0.02", "--json", "--no-progress"]
     (res, err), (plain, _) = scans(argv + ["--registration-err-mas", "2"], argv)
     r = res["registration"]
@@ -325,6 +325,6 @@ def test_scan_fits_the_registration_offsets(tmp_path, capsys):
     assert abs(best["theta_e"] - 0.006) < abs(r["theta_e_registered"] - 0.006)
     assert r["sigma_theta_e_marginal"] >= 0.99 * best["sigma_laplace"]
     assert plain["registration"] is None and plain["best"]["theta_e"] == pytest.approx(r["theta_e_registered"], rel=1e-9)
-    assert main(["scan", "--source", "shapelets", str(paths[0]), "--lens-pix", "2.5", "-2.5", "--grid", "0.003", "0.01", "5",
+    assert main(["scan", "--source", "shapelets", "--method", "fast", str(paths[0]), "--lens-pix", "2.5", "-2.5", "--grid", "0.003", "0.01", "5",
                  "--registration-err-mas", "2"]) == 2
     assert "needs several frames" in capsys.readouterr().err

@@ -48,7 +48,7 @@ def _edit_fits(src, dst, fn):
 def test_truncated_fits(image, tmp_path, capsys):
     t = tmp_path / "t.fits"
     t.write_bytes(image.read_bytes()[: image.stat().st_size // 2])
-    fails(capsys, ["scan", "--source", "shapelets", t, "--lens-pix", 2.5, -2.5, "--grid", 0.002, 0.01, 5], "truncated")
+    fails(capsys, ["scan", "--source", "shapelets", "--method", "fast", t, "--lens-pix", 2.5, -2.5, "--grid", 0.002, 0.01, 5], "truncated")
 
 
 @pytest.mark.parametrize("value, needle", [(True, "boolean"), (1e6, "not a plausible pixel size"),
@@ -57,21 +57,21 @@ def test_bad_pixscale(image, tmp_path, capsys, value, needle):
     def edit(h):
         h["IMAGE"].header["PIXSCALE"] = value
     bad = _edit_fits(image, tmp_path / "p.fits", edit)
-    fails(capsys, ["scan", "--source", "shapelets", bad, "--lens-pix", 2.5, -2.5, "--grid", 0.002, 0.01, 5], "PIXSCALE", needle)
+    fails(capsys, ["scan", "--source", "shapelets", "--method", "fast", bad, "--lens-pix", 2.5, -2.5, "--grid", 0.002, 0.01, 5], "PIXSCALE", needle)
 
 
 def test_all_zero_image(image, tmp_path, capsys):
     def edit(h):
         h["IMAGE"].data[:] = 0.0
     bad = _edit_fits(image, tmp_path / "z.fits", edit)
-    fails(capsys, ["scan", "--source", "shapelets", bad, "--lens-pix", 2.5, -2.5, "--grid", 0.002, 0.01, 5], "exactly zero")
+    fails(capsys, ["scan", "--source", "shapelets", "--method", "fast", bad, "--lens-pix", 2.5, -2.5, "--grid", 0.002, 0.01, 5], "exactly zero")
 
 
 def test_zero_variance_names_the_cause(image, tmp_path, capsys):
     def edit(h):
         h["VARIANCE"].data[3, 4] = 0.0
     bad = _edit_fits(image, tmp_path / "v.fits", edit)
-    fails(capsys, ["scan", "--source", "shapelets", bad, "--lens-pix", 2.5, -2.5, "--grid", 0.002, 0.01, 5], "row 3, column 4",
+    fails(capsys, ["scan", "--source", "shapelets", "--method", "fast", bad, "--lens-pix", 2.5, -2.5, "--grid", 0.002, 0.01, 5], "row 3, column 4",
           "zero-count")
 
 
@@ -106,7 +106,7 @@ def test_parse_time_refusals(capsys, argv, needle):
 
 
 def test_grid_count_must_be_an_integer(image, capsys):
-    fails(capsys, ["scan", "--source", "shapelets", image, "--lens-pix", 2.5, -2.5, "--grid", 0.002, 0.01, 2.7], "--grid N must be an integer")
+    fails(capsys, ["scan", "--source", "shapelets", "--method", "fast", image, "--lens-pix", 2.5, -2.5, "--grid", 0.002, 0.01, 2.7], "--grid N must be an integer")
 
 
 def test_simulate_refuses_a_lens_on_a_pixel_centre(tmp_path, capsys):
@@ -127,7 +127,7 @@ def test_simulate_refuses_zero_counts_with_the_raw_count_variance(tmp_path, caps
     ["simulate", "--theta-e", "0.005", "--npix", "2000001", "--out", "{tmp}/x.fits"],
     ["mc", "--theta-e", "0.005", "--nmax", "100000", "--realizations", "2", "--no-progress"],
     ["forecast", "--mag-j", "20", "--hours", "1", "--nmax", "100000", "--no-progress"],
-    ["scan", "--source", "shapelets", "{image}", "--lens-pix", "2.5", "-2.5", "--grid", "0.002", "0.01", "5", "--nmax", "100000"],
+    ["scan", "--source", "shapelets", "--method", "fast", "{image}", "--lens-pix", "2.5", "-2.5", "--grid", "0.002", "0.01", "5", "--nmax", "100000"],
     ["sample", "{image}", "--lens-pix", "2.5", "-2.5", "--distance-pc", "160", "--distance-err-pc", "16",
      "--nmax", "100000", "--out", "{tmp}/p.nc"],
     ["sample", "{image}", "--lens-pix", "2.5", "-2.5", "--distance-pc", "160", "--distance-err-pc", "16",
@@ -147,7 +147,7 @@ def test_output_paths_are_checked_first(tmp_path, capsys):
     fails(capsys, ["simulate", "--theta-e", 0.005, "--out", tmp_path / "afile" / "x.fits"] + TINY,
           "is a file, not a folder")
     # the image does not exist: a --plot error proves the path was checked before reading anything
-    fails(capsys, ["scan", "--source", "shapelets", tmp_path / "missing.fits", "--lens-pix", 2.5, -2.5, "--grid", 0.002, 0.01, 5,
+    fails(capsys, ["scan", "--source", "shapelets", "--method", "fast", tmp_path / "missing.fits", "--lens-pix", 2.5, -2.5, "--grid", 0.002, 0.01, 5,
                    "--plot", d], "--plot", "is a directory")
     fails(capsys, ["mc", "--theta-e", 0.005, "--checkpoint", tmp_path / "afile" / "c.npz"] + TINY, "--checkpoint")
     fails(capsys, ["sample", tmp_path / "missing.fits", "--lens-pix", 2.5, -2.5, "--distance-pc", 160,
@@ -214,7 +214,7 @@ def test_checkpoint_of_another_nsmass_version_is_refused(tmp_path, capsys, monke
 # ------------------------------------------------------------------ answers that must carry a warning
 def test_scan_reports_a_grid_edge_and_writes_strict_json(image, capsys):
     capsys.readouterr()
-    assert main([str(a) for a in ["scan", "--source", "shapelets", image, "--lens-pix", 2.5, -2.5, "--grid", 0.0005, 0.002, 4, "--json",
+    assert main([str(a) for a in ["scan", "--source", "shapelets", "--method", "fast", image, "--lens-pix", 2.5, -2.5, "--grid", 0.0005, 0.002, 4, "--json",
                                   "--no-progress"] + FIT]) == 0
     cap = capsys.readouterr()
 

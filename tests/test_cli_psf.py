@@ -26,7 +26,7 @@ def test_simulated_image_carries_its_psf_and_scan_uses_it(telescope_image, capsy
     assert data.psf is not None and data.psf.kind == "optical" and data.psf.scale == pytest.approx(0.002)
     assert data.psf.fwhm() == pytest.approx(1.03 * 1.25e-6 / 30 * 206264.806, rel=0.1)  # Airy FWHM 1.03 lambda/D
     capsys.readouterr()
-    assert main(["scan", "--source", "shapelets", str(telescope_image), "--lens-pix", "2.5", "-2.5", "--grid", "0.004", "0.012", "5",
+    assert main(["scan", "--source", "shapelets", "--method", "fast", str(telescope_image), "--lens-pix", "2.5", "-2.5", "--grid", "0.004", "0.012", "5",
                  "--nmax", "6", "--beta", "0.02", "--json", "--no-progress", "--bias-check"]) == 0
     cap = capsys.readouterr()
     out = json.loads(cap.out)
@@ -67,7 +67,7 @@ def _psf_file(path, data, header):
 def test_bad_psf_files_are_refused(telescope_image, tmp_path, capsys, data, header, needle):
     psf = _psf_file(tmp_path / "psf.fits", data, header)
     capsys.readouterr()
-    rc = main(["scan", "--source", "shapelets", str(telescope_image), "--lens-pix", "2.5", "-2.5", "--grid", "0.004", "0.012", "5",
+    rc = main(["scan", "--source", "shapelets", "--method", "fast", str(telescope_image), "--lens-pix", "2.5", "-2.5", "--grid", "0.004", "0.012", "5",
                "--nmax", "4", "--psf", str(psf), "--no-progress"])
     err = capsys.readouterr().err
     assert rc == 2 and needle in err and "Traceback" not in err, err
@@ -86,7 +86,7 @@ def test_lens_light_through_the_cli(tmp_path, capsys):
     assert main(SIM + ["--lens-flux", "2e4", "--out", str(out)]) == 0
     assert read_fits(out).meta["LENSFLUX"] == 2e4
     capsys.readouterr()
-    assert main(["scan", "--source", "shapelets", str(out), "--lens-pix", "2.5", "-2.5", "--grid", "0.004", "0.012", "5", "--nmax", "6",
+    assert main(["scan", "--source", "shapelets", "--method", "fast", str(out), "--lens-pix", "2.5", "-2.5", "--grid", "0.004", "0.012", "5", "--nmax", "6",
                  "--beta", "0.02", "--lens-light", "point", "--json", "--no-progress"]) == 0
     best = json.loads(capsys.readouterr().out)["best"]
     assert abs(best["lens_flux"] - 2e4) < 3 * best["lens_flux_err"] and 500 < best["lens_flux_err"] < 3000
@@ -95,7 +95,7 @@ def test_lens_light_through_the_cli(tmp_path, capsys):
 
 def test_without_lens_light_the_flux_keys_are_null(telescope_image, capsys):
     capsys.readouterr()
-    assert main(["scan", "--source", "shapelets", str(telescope_image), "--lens-pix", "2.5", "-2.5", "--grid", "0.004", "0.012", "3",
+    assert main(["scan", "--source", "shapelets", "--method", "fast", str(telescope_image), "--lens-pix", "2.5", "-2.5", "--grid", "0.004", "0.012", "3",
                  "--nmax", "3", "--beta", "0.02", "--json", "--no-progress"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["best"]["lens_flux"] is None and out["best"]["lens_flux_err"] is None and out["lens_light"] == "none"
@@ -105,7 +105,7 @@ def test_without_lens_light_the_flux_keys_are_null(telescope_image, capsys):
     (["--lens-light", "disc"], "invalid choice"),
 ])
 def test_bad_lens_light_is_refused(telescope_image, capsys, argv, needle):
-    rc = main(["scan", "--source", "shapelets", str(telescope_image), "--lens-pix", "2.5", "-2.5", "--grid", "0.004", "0.012", "3"] + argv)
+    rc = main(["scan", "--source", "shapelets", "--method", "fast", str(telescope_image), "--lens-pix", "2.5", "-2.5", "--grid", "0.004", "0.012", "3"] + argv)
     assert rc == 2 and needle in capsys.readouterr().err
 
 

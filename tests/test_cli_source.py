@@ -78,3 +78,34 @@ def test_reproduce_realgal_quick_writes_its_tables_and_resumes(tmp_path, capsys)
     capsys.readouterr()
     assert main(argv) == 0
     assert (tmp_path / "realgal.jsonl").read_text() == before
+
+
+def test_scan_resamples_a_finely_sampled_psf_and_says_so(tmp_path, capsys):
+    """A PSF written at 0.8 mas for 4-mas pixels is fitted at 4/3 mas on 3 x 3 sub-pixels
+    (stderr and the JSON's psf_sampling say so); --psf-sampling given keeps it, and both fits
+    agree to 0.1 sigma."""
+    path = tmp_path / "fine.fits"
+    assert main(["simulate", "--theta-e", "0.008", "--seed", "3", "--npix", "21", "--photons", "2e6",
+                 "--psf-preset", "airy", "--psf-oversample", "5", "--out", str(path)]) == 0
+    base = ["scan", str(path), *SCAN, "--source", "shapelets", "--nmax", "4", "--beta", "0.02", "--method", "direct",
+            "--json"]
+    capsys.readouterr()
+    assert main(base) == 0
+    cap = capsys.readouterr()
+    res = json.loads(cap.out)
+    info = res["psf_sampling"][0]
+    assert info["given_k"] == 5 and info["k"] == 3 and info["tried"][-1]["epsf_max_diff"] < 0.01
+    assert "PSF resampled from 0.8 to 1.33 mas cells" in cap.err
+    assert main(base + ["--psf-sampling", "given"]) == 0
+    given = json.loads(capsys.readouterr().out)
+    assert given["psf_sampling"] is None
+    assert abs(res["best"]["theta_e"] - given["best"]["theta_e"]) < 0.1 * given["best"]["sigma_laplace"]
+
+
+@pytest.mark.parametrize("source", ["auto", "shapelets"])
+def test_no_path_within_the_memory_budget_is_refused_naming_the_knobs(image, capsys, monkeypatch, source):
+    monkeypatch.setenv("NSMASS_MEMORY_BUDGET", "100000")
+    capsys.readouterr()
+    assert main(["scan", str(image), *SCAN, "--source", source]) == 2
+    err = capsys.readouterr().err
+    assert "over the memory budget" in err and "NSMASS_MEMORY_BUDGET" in err and "--nmax" in err

@@ -149,27 +149,27 @@ def test_scan_with_the_lens_radec_is_the_scan_at_its_pixels(tmp_path, capsys):
     assert main(SIM + ["--radec", "13:25:27.6", "-43:01:08.8", "--pa-deg", "35", "--date-obs", "2026-05-04",
                        "--out", str(path)]) == 0
     capsys.readouterr()
-    assert main(["scan", "--source", "shapelets", str(path), "--lens-pix", "2.5", "-2.5"] + FIT) == 0
+    assert main(["scan", "--source", "shapelets", "--method", "fast", str(path), "--lens-pix", "2.5", "-2.5"] + FIT) == 0
     by_pix = json.loads(capsys.readouterr().out)
     ra, dec = by_pix["lens_radec"]
-    assert main(["scan", "--source", "shapelets", str(path), "--lens-radec", repr(ra), repr(dec)] + FIT) == 0
+    assert main(["scan", "--source", "shapelets", "--method", "fast", str(path), "--lens-radec", repr(ra), repr(dec)] + FIT) == 0
     cap = capsys.readouterr()
     by_sky = json.loads(cap.out)
     assert "pixels from the central pixel" in cap.err
     np.testing.assert_allclose(by_sky["lens_pix"], [2.5, -2.5], atol=1e-6)
     assert by_sky["best"]["theta_e"] == pytest.approx(by_pix["best"]["theta_e"], rel=1e-6)
     # outside the frame, and a frame without a WCS: exit 2 with the reason
-    assert main(["scan", "--source", "shapelets", str(path), "--lens-radec", f"{ra + 0.01:.6f}", f"{dec:.6f}"] + FIT) == 2
+    assert main(["scan", "--source", "shapelets", "--method", "fast", str(path), "--lens-radec", f"{ra + 0.01:.6f}", f"{dec:.6f}"] + FIT) == 2
     assert "outside the 21x21 field" in capsys.readouterr().err
     plain = tmp_path / "plain.fits"
     assert main(SIM + ["--out", str(plain)]) == 0
     capsys.readouterr()
-    assert main(["scan", "--source", "shapelets", str(plain), "--lens-radec", f"{ra:.6f}", f"{dec:.6f}"] + FIT) == 2
+    assert main(["scan", "--source", "shapelets", "--method", "fast", str(plain), "--lens-radec", f"{ra:.6f}", f"{dec:.6f}"] + FIT) == 2
     assert "needs a celestial WCS" in capsys.readouterr().err
     assert main(["sample", str(plain), "--lens-radec", f"{ra:.6f}", f"{dec:.6f}", "--lens-err-mas", "1",
                  "--distance-pc", "160", "--distance-err-pc", "16", "--out", str(tmp_path / "p.nc")]) == 2
     assert "needs a celestial WCS" in capsys.readouterr().err
-    assert main(["scan", "--source", "shapelets", str(plain), "--lens-pix", "2.5", "-2.5", "--lens-radec", "1", "2"] + FIT) == 2
+    assert main(["scan", "--source", "shapelets", "--method", "fast", str(plain), "--lens-pix", "2.5", "-2.5", "--lens-radec", "1", "2"] + FIT) == 2
 
 
 def test_date_obs_and_mjd_obs_must_agree(tmp_path):

@@ -113,3 +113,38 @@ def test_a_chain_that_never_moved_is_stuck_not_fixed():
     _, warns = summarize(_idata({"theta_e": rng.normal(0.005, 1e-4, (2, 300)), "lens_x": np.full((2, 300), 2.5)},
                                 spec=free))
     assert any("lens_x is sampled but never changed" in w for w in warns)
+
+
+def _ppc_idata(y, rep, mu, variance, sky):
+    import json as _json
+
+    n_chain, n_draw = rep.shape[:2]
+    idata = az.from_dict(posterior={"theta_e": np.full((n_chain, n_draw), 0.01)},
+                         posterior_predictive={"counts": rep, "model_image": np.broadcast_to(mu, rep.shape)},
+                         observed_data={"counts": y}, constant_data={"variance": variance,
+                                                                     "mask": np.zeros(y.shape, np.int8)},
+                         dims={"counts": ["y", "x"], "model_image": ["y", "x"], "variance": ["y", "x"],
+                               "mask": ["y", "x"]})
+    idata.posterior.attrs["nsmass_spec"] = _json.dumps({"sky": sky})
+    return idata
+
+
+def test_ppc_pvalue_is_the_chi2_tail_for_a_fixed_gaussian_model():
+    """Replicates drawn from a fixed Gaussian model: T_rep is chi^2 with N = 100 dof, so the
+    p-value must be scipy's chi^2 tail at T_obs, within 3 binomial standard errors of the
+    4000 draws; an observed image with a bump the model lacks gets p = 0."""
+    from scipy.stats import chi2
+
+    from nsmass.inference.diagnostics import ppc_pvalue
+
+    rng = np.random.default_rng(5)
+    mu, sky, var = rng.uniform(10, 50, (10, 10)), 100.0, np.full((10, 10), 4.0)
+    rep = mu + sky + 2.0 * rng.standard_normal((4, 1000, 10, 10))
+    y = mu + sky + 2.0 * rng.standard_normal((10, 10))
+    t_obs = np.sum((y - mu - sky) ** 2 / var)
+    exact = chi2.sf(t_obs, 100)
+    p = ppc_pvalue(_ppc_idata(y, rep, mu, var, sky))
+    assert abs(p - exact) < 3 * np.sqrt(exact * (1 - exact) / 4000) + 1e-3
+    y_bad = y.copy()
+    y_bad[4:6, 4:6] += 15.0
+    assert ppc_pvalue(_ppc_idata(y_bad, rep, mu, var, sky)) == 0.0

@@ -191,3 +191,31 @@ def test_profile_and_marginal_objectives_agree_on_the_same_realisation():
     t_p = float(_make_batch_fn(CampaignSpec(**base, objective="profile"))(keys)[0][0])
     sig = float(np.sqrt(2 / _make_batch_fn(CampaignSpec(**base))(keys)[2][0]))
     assert abs(t_m - t_p) < 0.5 * sig
+
+
+def test_auto_method_takes_the_path_that_fits_and_refuses_only_when_none_does():
+    """``method="auto"``: the fast series when it fits and its near disc is small; the
+    dense path when the fast one would not fit the budget or would be exact on most of the
+    field; whichever fits; an error naming the knobs only when neither fits."""
+    from nsmass.errors import MemoryBudgetError
+    from nsmass.inference.fit import NEAR_FRACTION_MAX, choose_method, near_count, path_bytes
+
+    grid = PixelGrid(71, 71, 0.004)
+    paper = ShapeletBasis(0.03, 21)
+    assert near_count(grid, 0.01, paper) / grid.npix < NEAR_FRACTION_MAX
+    assert choose_method(grid, paper, 0.01)[0] == "fast"
+    fine = ShapeletBasis(0.015, 22, "triangular")
+    assert near_count(grid, 0.016, fine) / grid.npix > NEAR_FRACTION_MAX
+    assert choose_method(grid, fine, 0.016)[0] == "direct"
+    fast, direct = (path_bytes(grid, paper, m, 0.01) for m in ("fast", "direct"))
+    assert fast < direct
+    assert choose_method(grid, paper, 0.01, budget=(fast + direct) // 2)[0] == "fast"
+    f_fine, d_fine = (path_bytes(grid, fine, m, 0.016) for m in ("fast", "direct"))
+    lo, hi = sorted((f_fine, d_fine))
+    m, why = choose_method(grid, fine, 0.016, budget=(lo + hi) // 2)
+    assert m == ("direct" if d_fine < f_fine else "fast") and "would need" in why
+    with pytest.raises(MemoryBudgetError, match="NSMASS_MEMORY_BUDGET"):
+        choose_method(grid, paper, 0.01, budget=fast // 2)
+    data = ImageData(np.ones(grid.shape), np.ones(grid.shape), 0.004)
+    lk = LensLikelihood(data, fine, (2.5, -2.5), method="auto", theta_e_max=0.016)
+    assert lk.method == "direct" and "near disc" in lk.method_reason

@@ -54,6 +54,7 @@ def test_fit_with_the_psf_is_unbiased(fits):
     # dense PSF design gives the same +1.4 % (not the fast path's); the fit's sky on 4 x 4 instead
     # of 2 x 2 sub-pixels +0.7 +- 0.4 %; n_max = 8 +2.6 +- 0.5 % (growing with the basis, as the
     # Occam term does: test_noise_free_refit_shift_is_the_occam_term).  These 12: +2.4 % (3.2 se).
+    # All 60 again on 2026-12-20: +1.09 +- 0.30 % on 2 x 2, +0.74 +- 0.30 % on 3 x 3 (the same draws).
     assert abs(t.mean() - THETA) < 3 * se + 0.015 * THETA, (t.mean(), se)
     # and its curvature error describes the scatter (N = 12: the std is known to ~20 %)
     sig = np.median([f.sigma_laplace for f in fits[0]])

@@ -113,12 +113,23 @@ def _host_devices(a):
 
 def _save_and_report(idata, out):
     """Write the posterior atomically, then print its summary table and warnings."""
-    from ..inference.diagnostics import format_table, summarize
+    from ..inference.diagnostics import PPC_P_MIN, format_table, ppc_pvalue, summarize
     from ..inference.posterior import save_netcdf
 
+    p = ppc_pvalue(idata)
+    if p is not None:
+        for name in idata.groups():
+            idata[name].attrs["nsmass_ppc_pvalue"] = json.dumps(p)
     save_netcdf(idata, out)
     rows, warns = summarize(idata)
     print(format_table(rows))
+    if p is not None:
+        n = idata.posterior_predictive.sizes["chain"] * idata.posterior_predictive.sizes["draw"]
+        print(f"posterior-predictive p-value (chi^2 discrepancy, {n} draws): {p:.3f}")
+        if p < PPC_P_MIN:
+            warns.append(f"the posterior-predictive p-value is {p:.3g} (rule: < {PPC_P_MIN:g}, a 3-sigma tail): "
+                         "replicated images fit the model better than the observed one -- the model does not hold "
+                         "the data (source model, PSF, variance)")
     for w in warns:
         print(f"WARNING: {w}")
 
@@ -161,7 +172,9 @@ def cmd_sample(a):
     lens_at, lens_radec, geo, lens = lens_offset(a, data, a.image[0])
     distance, distance_from = _distance_prior(a, lens)
     print(f"distance prior: {distance_from}", file=sys.stderr)
-    spec = _spec_from_args(a, data, lens_at, _lens_err(a, geo), distance)
+    source = _sample_source(a, data, lens_at)
+    spec = _spec_from_args(a, data, lens_at, _lens_err(a, geo), distance,
+                           **({} if source is None else {"shapelets": source.basis, "coef_sigma": source.prior_sigma}))
     counts = data.raw_counts(float(spec.sky) if spec.sky_known else float(spec.sky.mean))
     cfg = _sampler_config(a)
     print(f"nsmass sample: {a.model} model, {spec.basis.size} {spec.basis.kind} shapelets (beta={spec.basis.beta:g}\", "
@@ -171,6 +184,7 @@ def cmd_sample(a):
                            variance=data.variance if a.model == "collapsed" else None)
     attrs = _frame_attrs(a, data, lens_radec)
     attrs["nsmass_distance_prior"] = distance_from
+    attrs["nsmass_source"] = json.dumps({"source": "shapelets"} if source is None else source.to_dict())
     if hasattr(lens, "to_attrs"):
         attrs["nsmass_lens_ephemeris"] = json.dumps(lens.to_attrs())
     idata = to_inference_data(res, ppc_draws=a.ppc_draws, seed=a.seed + 1, extra_attrs=attrs)
@@ -181,6 +195,26 @@ def cmd_sample(a):
 
         paths = posterior_figures(idata, a.plots)
         print("plots: " + ", ".join(paths.values()))
+
+
+def _sample_source(a, data, lens_at):
+    """``--source auto``: the evidence's basis and order-law prior
+    (:func:`~nsmass.inference.source.choose_source`) at its best theta_E in
+    ``(theta_max / 50, theta_max)`` (``theta_max`` = --theta-e-max, 0.05" with --param mass),
+    printed on stderr; None for ``--source shapelets``."""
+    if a.source == "shapelets":
+        return None
+    if a.coef_sigma is not None:
+        raise InputError("--coef-sigma sets one width for every coefficient by hand, while --source auto chooses "
+                         "the prior by the evidence: give --source shapelets with --coef-sigma, or drop it")
+    from ..inference.source import choose_source
+
+    hi = a.theta_e_max if a.param == "theta_e" else 0.05
+    lens_light = None if a.lens_light == "none" else a.lens_light
+    ch = choose_source(data, lens_at, hi / 4, lens_light=lens_light, theta_range=(hi / 50, hi),
+                       progress=not a.no_progress)
+    print(f"nsmass sample: source: {ch.summary()}", file=sys.stderr)
+    return ch
 
 
 def _frames_prior(a, frames, lens, extra_mas):
@@ -365,6 +399,11 @@ def add_parsers(sub, fmt):
     s.add_argument("--sample-sky", action="store_true", help="sample the sky with a Gaussian prior around --sky")
     s.add_argument("--sky-err", type=positive_float, default=None,
                    help="sky prior sd [counts/pixel] (default: 1%% of the sky)")
+    s.add_argument("--source", choices=("shapelets", "auto"), default="shapelets",
+                   help="shapelets: --nmax/--beta/--basis with one --coef-sigma for every coefficient; auto: the "
+                        "basis and order-law prior sigma_n = A (1+n)^-decay that maximise the evidence (as scan's "
+                        "default, at the best theta_E of the prior's range), held fixed while NUTS samples (the "
+                        "hyperparameters profiled; stored in the NetCDF's nsmass_source) (default: %(default)s)")
     s.add_argument("--coef-sigma", type=positive_float, default=None,
                    help="coefficient prior sd [count arcsec] (default: the image's L2 norm x pixel scale)")
     s.add_argument("--beta", type=positive_float, default=None,

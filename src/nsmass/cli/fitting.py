@@ -107,6 +107,9 @@ def cmd_scan(a):
     check_output_file(a.plot, "--plot")
     names = [str(p) for p in a.image]
     frames = _frame_psfs(a, [read_fits(p) for p in a.image], names)
+    psf_sampling = None
+    if a.psf_sampling == "coarsest":
+        frames, psf_sampling = _coarsest_psfs(frames, names)
     method = a.method
     lens_light = None if a.lens_light == "none" else a.lens_light
     several = len(frames) > 1
@@ -133,7 +136,7 @@ def cmd_scan(a):
     lk = build(b, prior_sigma)
     if source is not None:  # the prior again at the fitted theta_E; refit if it moved
         neg2lnl, chi2 = lk.scan(thetas, progress=not a.no_progress)
-        best = lk.best_fit(lo, hi, grid=(thetas, neg2lnl))
+        best = lk.best_fit(lo, hi, grid=(thetas, neg2lnl), progress=not a.no_progress)
         source, moved = _refine_source(a, source, frames, geo, best.theta_e, lens_light)
         if moved:
             lk = build(source.basis, source.prior_sigma)
@@ -141,8 +144,9 @@ def cmd_scan(a):
         lk, registration = _register(a, lk, frames, lens, lo, hi)
     if source is None or moved or registration is not None:
         neg2lnl, chi2 = lk.scan(thetas, progress=not a.no_progress)
-        best = lk.best_fit(lo, hi, grid=(thetas, neg2lnl))
+        best = lk.best_fit(lo, hi, grid=(thetas, neg2lnl), progress=not a.no_progress)
     b = lk.basis
+    first = lk.frames[0] if several else lk
     problems = best.problems()
     misfit = None
     if not several and np.isfinite(best.theta_e):
@@ -196,8 +200,9 @@ def cmd_scan(a):
            "beta": b.beta, "nmax": b.n_max, "basis": b.kind,
            "source": {"source": "shapelets", "prior_sigma": a.prior_sigma} if source is None else source.to_dict(),
            "misfit": misfit,
-           "method": method, "psf": None if psf is None else psf.name, "lens_light": a.lens_light,
-           "bias_check": check,
+           "method": first.method, "method_reason": first.method_reason,
+           "psf": None if psf is None else psf.name, "lens_light": a.lens_light,
+           "bias_check": check, "psf_sampling": psf_sampling,
            "frames": [{"image": name, **g.to_dict(), "psf": None if f.psf is None else f.psf.name,
                        "lens_flux": fl[0], "lens_flux_err": fl[1]}
                       for name, g, f, fl in zip(names, geo, frames, fluxes)],
@@ -232,6 +237,23 @@ def cmd_scan(a):
         if check is not None:
             print(f"bias check: the noise-free best-fit model refits at theta_E = {check['theta_e_refit']:.6f} "
                   f"({check['bias']:+.6f} arcsec)")
+
+
+def _coarsest_psfs(frames, names):
+    """Each frame's optical PSF at the coarsest sampling that keeps it
+    (:func:`~nsmass.model.psf_sampling.coarsest_sampling`), said on stderr when resampled."""
+    from ..model.psf_sampling import coarsest_sampling
+
+    out, infos = [], []
+    for name, f in zip(names, frames):
+        psf, info = coarsest_sampling(f.psf, f.pixscale)
+        infos.append(info)
+        if info is not None and info["scale"] != info["given_scale"]:
+            print(f"nsmass scan: {name}: PSF resampled from {1e3 * info['given_scale']:.3g} to {1e3 * info['scale']:.3g} "
+                  f"mas cells ({info['rule']}: point-source image within "
+                  f"{info['tried'][-1]['epsf_max_diff']:.1%}); --psf-sampling given keeps it", file=sys.stderr)
+        out.append(f.with_psf(psf))
+    return out, (None if all(i is None for i in infos) else infos)
 
 
 def _source_model(a, frames, geo, lo, hi, lens_light):
@@ -514,6 +536,11 @@ def add_parsers(sub, fmt):
                    help="the lens's own light in the model: none, or a point source at the lens (PSF-shaped), "
                         "its flux marginalised with the coefficients and reported in photons (default: %(default)s)")
     add_registration_arg(s, "fit")
+    s.add_argument("--psf-sampling", choices=("coarsest", "given"), default="coarsest",
+                   help="coarsest: an optical PSF sampled finer than 3 cells per pixel is resampled (flux-conserving) "
+                        "to the coarsest pixscale/k, k >= 3, whose point-source image stays within 1 %% of its peak "
+                        "and that keeps >= 2.5 cells per FWHM (stderr and the JSON's 'psf_sampling' say so); given: "
+                        "fit at the PSF's own sampling (default: %(default)s)")
     s.add_argument("--bias-check", action="store_true",
                    help="refit a noise-free image of the best-fit model (same PSF, weights, mask): the shift is the "
                         "estimator's own bias at this configuration (the marginal likelihood's Occam term), "

@@ -220,7 +220,13 @@ def add_basis_args(p, method=True, prior=True, source=False):
         p.add_argument("--nmax", type=nonneg_int, default=PAPER_NMAX, help="maximum shapelet order per axis " + PAPER)
         p.add_argument("--basis", choices=("square", "triangular"), default="square",
                        help="square: n1,n2 <= nmax (paper); triangular: n1+n2 <= nmax (default: %(default)s)")
-    if method:
+    if method and source:
+        p.add_argument("--method", choices=("auto", "fast", "direct"), default="auto",
+                       help="likelihood path: far-field expansion (fast), dense design matrix (direct), or auto: fast "
+                            "where it fits the memory budget and its exact near-lens disc is <= 25 %% of the pixels, "
+                            "else direct, else whichever fits (the JSON's 'method' and 'method_reason' say which) "
+                            "(default: %(default)s)")
+    elif method:
         p.add_argument("--method", choices=("fast", "direct"), default="fast",
                        help="likelihood path: far-field expansion (fast) or dense design matrix (default: %(default)s)")
     if prior:

@@ -26,7 +26,7 @@ import json
 import arviz as az
 import numpy as np
 
-__all__ = ["summarize", "SUMMARY_VARS", "convergence_warnings"]
+__all__ = ["summarize", "SUMMARY_VARS", "convergence_warnings", "ppc_pvalue", "PPC_P_MIN"]
 
 SUMMARY_VARS = ("theta_e", "mass", "distance", "lens_x", "lens_y", "reg_x", "reg_y", "parallax", "sky", "lens_flux")
 COLUMNS = ("mean", "sd", "hdi_2.5%", "hdi_16%", "hdi_84%", "hdi_97.5%", "mcse_mean", "mcse_sd", "ess_bulk",
@@ -35,6 +35,34 @@ RHAT_MAX = 1.01
 ESS_PER_CHAIN_MIN = 100
 BFMI_MIN = 0.3
 ACCEPT_MIN = 0.2
+# a posterior-predictive p-value below this (a 3-sigma one-sided tail) says the model does
+# not reproduce the data
+PPC_P_MIN = 0.00135
+
+
+def ppc_pvalue(idata):
+    """Posterior-predictive p-value of the chi^2 discrepancy (Gelman, Meng & Stern 1996):
+    ``T(y, draw) = sum (y - model_image - sky)^2 / variance`` over unmasked pixels, and the
+    fraction of the stored predictive draws whose replicated counts have ``T >= T(observed)``.
+    ``variance`` is the posterior's ``constant_data`` map (the fit's, or the data's own for a
+    Poisson fit), the same fixed weights for both.  None when the posterior holds no
+    predictive draws of one frame's ``counts`` and ``model_image``."""
+    pp, obs = idata.get("posterior_predictive"), idata.get("observed_data")
+    if pp is None or obs is None or not {"counts", "model_image"} <= set(pp) or "counts" not in obs:
+        return None
+    rep, mu, y = (np.asarray(v, float) for v in (pp["counts"], pp["model_image"], obs["counts"]))
+    cd = idata.constant_data
+    w = 1.0 / np.asarray(cd["variance"], float)
+    if "mask" in cd:
+        w = np.where(np.asarray(cd["mask"]).astype(bool), 0.0, w)
+    if "sky" in idata.posterior:
+        sky = np.asarray(idata.posterior["sky"].sel(draw=pp["draw"].values), float)[..., None, None]
+    else:
+        spec = json.loads(idata.posterior.attrs.get("nsmass_spec", "{}"))
+        sky = float(spec.get("sky", 0.0)) if not isinstance(spec.get("sky"), dict) else 0.0
+    t_obs = np.sum(w * (y - mu - sky) ** 2, axis=(-2, -1))
+    t_rep = np.sum(w * (rep - mu - sky) ** 2, axis=(-2, -1))
+    return float(np.mean(t_rep >= t_obs))
 
 
 def _interval(x, prob):

@@ -24,9 +24,12 @@ from .marginal import check_conditioning, marginal_likelihood, normal_equations
 from .optimize import OPTIMISER_CONSTANTS
 
 __all__ = ["LensLikelihood", "ThetaFit", "FitResult", "memory_budget", "validate_lens", "prior_precision", "likelihood_bytes",
-           "near_count", "chi2_sigma", "MISFIT_SIGMA", "NEAR_INFORMATION"]
+           "near_count", "chi2_sigma", "MISFIT_SIGMA", "NEAR_INFORMATION", "choose_method", "path_bytes"]
 
 METHODS = ("fast", "direct")
+# the near disc's share of the pixels above which the fast path is no faster than the dense
+# one (its series are built for nothing): a fine basis or a wide theta_E range
+NEAR_FRACTION_MAX = 0.25
 DEFAULT_ORDER = 8
 DEFAULT_EPS = 0.7
 # The misfit rule: a chi^2 whose upper-tail probability is that of a Gaussian beyond
@@ -307,7 +310,7 @@ class ThetaFit:
         self._check(rc)
         return n2, c2
 
-    def best_fit(self, lo, hi, n_grid=24, grid=None):
+    def best_fit(self, lo, hi, n_grid=24, grid=None, progress=False):
         """Best theta_E in ``[lo, hi]``: the lowest of ``n_grid`` equally spaced points, then
         Brent's bounded minimisation between its neighbours (to ~1e-8 relative); the
         curvature error ``sigma_laplace`` from a central second difference at +-h about the
@@ -317,7 +320,8 @@ class ThetaFit:
 
         ``grid``: ``(thetas, neg2lnl)`` of a scan already made on ``n`` equally spaced points
         from ``lo`` to ``hi`` (``np.linspace(lo, hi, n)``), used instead of a new grid when
-        ``n >= 10`` (a coarser scan could miss the basin of the minimum).
+        ``n >= 10`` (a coarser scan could miss the basin of the minimum).  ``progress``: a
+        bar counting the likelihood evaluations.
 
         Every evaluation is a call of the build's compiled likelihood, so a fit compiles
         nothing else (an autodiff Newton program held the likelihood and its second
@@ -330,10 +334,24 @@ class ThetaFit:
             raise InputError(f"the best fit's grid needs >= 3 points, got {n_grid!r}")
         self._ensure_range(hi)
         n_grid = int(n_grid)
+        from tqdm.auto import tqdm
+
+        bar = tqdm(disable=not progress, desc="best fit", unit="eval")
+
+        def value(x):
+            bar.update(1)
+            return float(self._f(jnp.asarray(float(x))))
 
         def f(x):
-            v = float(self._f(jnp.asarray(float(x))))
+            v = value(x)
             return v if math.isfinite(v) else math.inf
+
+        try:
+            return self._best_fit(lo, hi, n_grid, grid, f, value)
+        finally:
+            bar.close()
+
+    def _best_fit(self, lo, hi, n_grid, grid, f, value):
 
         if grid is not None and len(grid[0]) >= 10 and np.allclose(grid[0], np.linspace(lo, hi, len(grid[0])),
                                                                  rtol=0, atol=1e-12 * hi):
@@ -366,7 +384,7 @@ class ThetaFit:
         sigma = float(np.sqrt(2.0 / h)) if h > 0 and math.isfinite(h) else float("nan")
 
         def g(x):
-            return float(self._f(jnp.asarray(float(x)))) - fmin - 1.0
+            return value(x) - fmin - 1.0
 
         def crossing(direction):
             step = sigma if np.isfinite(sigma) else 0.1 * (hi - lo)
@@ -396,13 +414,55 @@ class ThetaFit:
         return self.dof
 
 
+def path_bytes(grid, basis, method, theta_e_max, instrument=None, lens_light=None, order=DEFAULT_ORDER,
+               eps_max=DEFAULT_EPS):
+    """Peak bytes of one likelihood build on ``method``'s path (what :class:`LensLikelihood`
+    checks against the budget)."""
+    if method == "fast" and (instrument is not None or lens_light is not None):
+        from ..model.instrument import Instrument
+        from .expansion_psf import convolved_bytes
+
+        return convolved_bytes(instrument or Instrument(grid), basis, order, theta_e_max, eps_max)
+    need = likelihood_bytes(grid, basis, method, theta_e_max, order, eps_max)
+    if instrument is not None and method == "direct":
+        need += basis.size * instrument.bytes_per_column()
+    return need
+
+
+def choose_method(grid, basis, theta_e_max, instrument=None, lens_light=None, budget=None, order=DEFAULT_ORDER,
+                  eps_max=DEFAULT_EPS):
+    """``(method, reason)``: the likelihood path for ``method="auto"``.  The fast series
+    where it fits the memory budget and its exact near disc holds at most
+    :data:`NEAR_FRACTION_MAX` of the pixels; else the dense path where it fits; else
+    whichever fits; a :class:`~nsmass.errors.MemoryBudgetError` naming the knobs only when
+    neither does."""
+    budget = memory_budget() if budget is None else budget
+    need = {m: path_bytes(grid, basis, m, theta_e_max, instrument, lens_light, order, eps_max) for m in METHODS}
+    frac = near_count(grid, theta_e_max, basis, eps_max) / grid.npix
+    fits = {m: need[m] <= budget for m in METHODS}
+    gib = {m: need[m] / 2**30 for m in METHODS}
+    if fits["fast"] and frac <= NEAR_FRACTION_MAX:
+        return "fast", f"fast: its exact near disc is {frac:.0%} of the pixels, {gib['fast']:.2g} GiB"
+    if fits["direct"]:
+        why = (f"the fast path's near disc would be {frac:.0%} of the pixels" if fits["fast"] else
+               f"the fast path would need {gib['fast']:.3g} GiB")
+        return "direct", f"direct ({gib['direct']:.2g} GiB): {why}"
+    if fits["fast"]:
+        return "fast", f"fast ({gib['fast']:.2g} GiB): the dense path would need {gib['direct']:.3g} GiB"
+    require_memory(min(need.values()), f"a {basis.kind} basis of {basis.size} shapelets on {grid.npix} pixels "
+                   f"(fast path {gib['fast']:.3g} GiB, dense path {gib['direct']:.3g} GiB, theta_E <= "
+                   f"{theta_e_max:g}\")", "lower n_max (--nmax), fit a smaller field or theta_E range, sample the PSF "
+                   "coarser, or raise NSMASS_MEMORY_BUDGET", budget)
+
+
 class LensLikelihood(ThetaFit):
     """-2 ln L(theta_E) of an :class:`~nsmass.data.ImageData` for a point lens at
     ``lens_pix`` (pixels from the central pixel), shapelet coefficients marginalised.
 
     ``method="fast"`` (default): exact rows near the lens + far-field series, valid for
     ``theta_E <= theta_e_max`` (rebuilt automatically if asked beyond);
-    ``"direct"``: the dense ``N_pix x K`` design matrix at every theta_E.
+    ``"direct"``: the dense ``N_pix x K`` design matrix at every theta_E; ``"auto"``: the
+    path :func:`choose_method` picks (``method`` then holds it, ``method_reason`` why).
     ``outside=True`` accepts a lens off the frame (one frame of several,
     :class:`~nsmass.inference.joint.JointLikelihood`).
     """
@@ -410,8 +470,8 @@ class LensLikelihood(ThetaFit):
     def __init__(self, data, basis, lens_pix, *, prior_sigma=None, method="fast", theta_e_max=0.02,
                  order=DEFAULT_ORDER, eps_max=DEFAULT_EPS, budget=None, instrument=None, lens_light=None,
                  outside=False):
-        if method not in METHODS:
-            raise InputError(f"method must be one of {METHODS}, got {method!r}")
+        if method not in METHODS + ("auto",):
+            raise InputError(f"method must be one of {METHODS + ('auto',)}, got {method!r}")
         lens_light = None if lens_light in (None, "none") else lens_light
         if lens_light not in LENS_LIGHT:
             raise InputError(f"lens light must be 'none' or 'point', got {lens_light!r}")
@@ -428,10 +488,14 @@ class LensLikelihood(ThetaFit):
         self.prior = prior_precision(prior_sigma, basis)
         if self.prior is not None and lens_light is not None:  # a flat prior on the lens's flux
             self.prior = jnp.concatenate([self.prior, jnp.zeros(1)])
-        self.method = method
         self.instrument = _instrument(instrument, data)
         self.order = int(order)
         self.eps_max = float(eps_max)
+        self.method_reason = f"{method}: as asked"
+        if method == "auto":
+            method, self.method_reason = choose_method(self.grid, basis, theta_e_max, self.instrument, lens_light,
+                                                       budget, self.order, self.eps_max)
+        self.method = method
         self.n_linear = basis.size + (lens_light is not None)
         self.dof = data.n_good - (self.n_linear + 1)
         self._budget = budget
@@ -452,16 +516,8 @@ class LensLikelihood(ThetaFit):
         return self.method == "fast" and (self.instrument is not None or self.lens_light is not None)
 
     def _require(self, theta_e_max):
-        if self._through_instrument:
-            from ..model.instrument import Instrument
-            from .expansion_psf import convolved_bytes
-
-            need = convolved_bytes(self.instrument or Instrument(self.grid), self.basis, self.order, theta_e_max,
-                                   self.eps_max)
-        else:
-            need = likelihood_bytes(self.grid, self.basis, self.method, theta_e_max, self.order, self.eps_max)
-        if self.instrument is not None and self.method == "direct":
-            need += self.basis.size * self.instrument.bytes_per_column()
+        need = path_bytes(self.grid, self.basis, self.method, theta_e_max, self.instrument, self.lens_light, self.order,
+                          self.eps_max)
         require_memory(need, f"a {self.basis.kind} basis of {self.basis.size} shapelets (n_max={self.basis.n_max}) "
                              f"on {self.grid.npix} pixels ({self.method} path, theta_E <= {theta_e_max:g}\")",
                        "lower n_max, fit a smaller field or a smaller theta_E range", self._budget)
