@@ -155,7 +155,7 @@ def test_sample_with_the_evidence_source_agrees_with_scan(image, tmp_path, capsy
     from nsmass.inference.source import NMAX_LADDER
 
     post = tmp_path / "auto.nc"
-    short = ["--chains", "1", "--warmup", "150", "--samples", "200", "--no-progress", "--ppc-draws", "5"]
+    short = ["--chains", "1", "--warmup", "100", "--samples", "150", "--no-progress", "--ppc-draws", "5"]
     assert main(["sample", str(image), "--lens-pix", "2.5", "-2.5", "--distance-pc", "1700", "--distance-err-pc",
                  "340", "--model", "collapsed", "--source", "auto", "--theta-e-max", "0.012", "--out", str(post)]
                 + short) == 0

@@ -6,6 +6,8 @@ far-field series convolved once and an exact near window, checked against the de
 PSF-aware design in test_paths.py -- samples the sky on 2x2 sub-pixels and convolves a
 2-mas Airy kernel with its own JAX FFT)."""
 
+from pathlib import Path
+
 import jax
 import numpy as np
 import pytest
@@ -21,6 +23,8 @@ from nsmass.model.simulate import SimulationConfig, mean_counts, simulate
 GRID = PixelGrid(21, 21, 0.004)
 THETA = 0.008
 N = 12
+
+GALAXIES = Path(__file__).resolve().parents[1] / "data" / "galaxies"  # a copy of ../shared's
 
 
 def airy(scale):  # TMT-like aperture, J band: lambda/D = 8.6 mas, about two 4-mas pixels
@@ -118,7 +122,7 @@ def test_lens_light_ignored_biases_theta_low(lens_light_fits):
 
 
 @pytest.fixture(scope="module")
-def real_galaxy_fits(shared_dir):
+def real_galaxy_fits():
     """A real galaxy (HST/ACS F814W, AEGIS 14886, GalSim's test stamps in ../shared): sky
     pedestal removed, smoothed by 1 stamp pixel, scaled so its 156-pixel stamp spans 0.3" --
     the 84-mas box holds its bulge and inner structure -- lensed on 6x6 sub-pixels and
@@ -126,7 +130,7 @@ def real_galaxy_fits(shared_dir):
     from nsmass.io import read_real_galaxy
     from nsmass.model.sources import from_stamp
 
-    stamp, meta = read_real_galaxy(shared_dir / "data" / "galaxies" / "AEGIS_F814w_catalog.fits", 1)
+    stamp, meta = read_real_galaxy(GALAXIES / "AEGIS_F814w_catalog.fits", 1)
     src = from_stamp(stamp, 0.3, sky=meta["NOISE_MEAN"], smooth_pix=1.0, name=f"AEGIS {meta['IDENT']}")
     cfg = SimulationConfig(theta_e=THETA, lens_pix=(2.5, -2.5), grid=GRID, photons=3e6, supersample=6, source=src)
     mu = mean_counts(cfg, psf=airy)

@@ -1,6 +1,8 @@
 """Simulator: the paper's set-up numbers, eq. 10 evaluated independently, Poisson
 statistics, surface-brightness conservation, Sersic b_n vs scipy."""
 
+from pathlib import Path
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -10,6 +12,8 @@ from nsmass.errors import InputError
 from nsmass.model.core.profiles import sersic, sersic_bn
 from nsmass.model.grid import PixelGrid
 from nsmass.model.simulate import SimulationConfig, SourceProfile, mean_counts, simulate
+
+GALAXIES = Path(__file__).resolve().parents[1] / "data" / "galaxies"  # a copy of ../shared's
 
 
 def devauc_numpy(r, re=1.0, rc=0.008):
@@ -111,10 +115,10 @@ def test_image_source_interpolates_its_stamp_and_is_zero_outside():
     assert json.loads(json.dumps(cfg.to_dict()))["source"]["shape"] == [9, 12]
 
 
-def test_real_galaxy_catalogue_is_read(shared_dir):
+def test_real_galaxy_catalogue_is_read():
     from nsmass.io import read_real_galaxy
 
-    stamp, meta = read_real_galaxy(shared_dir / "data" / "galaxies" / "AEGIS_F814w_catalog.fits", 1)
+    stamp, meta = read_real_galaxy(GALAXIES / "AEGIS_F814w_catalog.fits", 1)
     assert stamp.shape == (156, 142) and meta["IDENT"] == 14886 and meta["PIXEL_SCALE"] == pytest.approx(0.03)
     with pytest.raises(InputError, match="cannot read galaxy 99"):
-        read_real_galaxy(shared_dir / "data" / "galaxies" / "AEGIS_F814w_catalog.fits", 99)
+        read_real_galaxy(GALAXIES / "AEGIS_F814w_catalog.fits", 99)

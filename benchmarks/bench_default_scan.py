@@ -1,0 +1,79 @@
+"""Benchmark: a default ``nsmass scan`` (no flags beyond image, lens and grid) of a real galaxy
+through an AO PSF given at 0.8 mas -- wall time and peak memory of the whole command.
+
+    .venv/bin/python benchmarks/bench_default_scan.py 41 [71]
+
+Each size: one AEGIS galaxy (F814W, index 1) rendered by lenstronomy (not timed) through the
+30-m H PSF (Strehl 0.58 + Moffat halo) at 0.8 mas, written with that PSF in its FITS file; then
+``nsmass scan IMAGE --lens-pix 2.5 -2.5 --grid 0.004 0.016 13 --json`` in a fresh process
+(the persistent compilation cache off), its wall time and maximum resident set measured.
+Writes ``benchmarks/results/default_scan.json`` and prints a markdown table.
+"""
+
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def image(npix, path):
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from nsmass.io import write_fits
+    from nsmass.studies.realgal import PIX, SKY, _stamp, band_psf
+    from nsmass.studies.render import render_lensed, stamp_source
+
+    stamp, _ = _stamp(ROOT / "tests" / "data" / "galaxies", "F814w", 1)
+    psf = band_psf("H", PIX / 5)
+    img = render_lensed(stamp_source(stamp, 0.25), 0.010, (2.5 * PIX, -2.5 * PIX), npix=npix, pixscale=PIX,
+                        kernel=psf.kernel, supersample=5)
+    mu = img / img.sum() * 2e6 * (npix / 41) ** 2
+    counts = np.random.default_rng(1).poisson(mu + SKY).astype(float)
+    write_fits(path, counts - SKY, mu + SKY, PIX, psf=psf)
+
+
+def run(npix):
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / f"real{npix}.fits"
+        image(npix, path)
+        cmd = [sys.executable, "-m", "nsmass", "scan", str(path), "--lens-pix", "2.5", "-2.5", "--grid", "0.004",
+               "0.016", "13", "--json", "--no-progress"]
+        t0 = time.time()
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        p = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "NSMASS_JAX_CACHE": "off"})
+        wall = time.time() - t0
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        if p.returncode:
+            raise SystemExit(p.stderr)
+        out = json.loads(p.stdout)
+        return {"npix": npix, "wall_s": wall, "cpu_s": (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime),
+                "max_rss_gib": after.ru_maxrss / 2**20, "theta_e": out["best"]["theta_e"],
+                "sigma": out["best"]["sigma_laplace"], "reduced_chi2": out["best"]["reduced_chi2"],
+                "nmax": out["nmax"], "coefficients": (out["nmax"] + 1) * (out["nmax"] + 2) // 2,
+                "method": out["method"], "psf_sampling_mas": 1e3 * out["psf_sampling"][0]["scale"],
+                "warnings": out["warnings"]}
+
+
+if __name__ == "__main__":
+    sizes = [int(v) for v in sys.argv[1:]] or [41]
+    res_path = ROOT / "benchmarks" / "results" / "default_scan.json"
+    rows = json.loads(res_path.read_text()) if res_path.exists() else {}
+    for n in sizes:
+        rows[str(n)] = run(n)
+        print(rows[str(n)], flush=True)
+    res_path.write_text(json.dumps(rows, indent=1) + "\n")
+    print("| image | wall [s] | CPU [s] | peak RSS [GiB] | n_max (K) | path | PSF cell [mas] | theta_E (true 0.010) |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in rows.values():
+        print(f"| {r['npix']} x {r['npix']} | {r['wall_s']:.0f} | {r['cpu_s']:.0f} | {r['max_rss_gib']:.2f} | "
+              f"{r['nmax']} ({r['coefficients']}) | {r['method']} | {r['psf_sampling_mas']:.2f} | "
+              f"{r['theta_e']:.5f} +- {r['sigma']:.5f} |")
