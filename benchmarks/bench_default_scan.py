@@ -7,7 +7,7 @@ Each size: one AEGIS galaxy (F814W, index 1) rendered by lenstronomy (not timed)
 30-m H PSF (Strehl 0.58 + Moffat halo) at 0.8 mas, written with that PSF in its FITS file; then
 ``nsmass scan IMAGE --lens-pix 2.5 -2.5 --grid 0.004 0.016 13 --json`` in a fresh process
 (the persistent compilation cache off), its wall time and maximum resident set measured.
-Writes ``benchmarks/results/default_scan.json`` and prints a markdown table.
+Writes ``benchmarks/results/default_scan.json`` and the table ``benchmarks/results/default_scan.md``.
 """
 
 import json
@@ -71,9 +71,16 @@ if __name__ == "__main__":
         rows[str(n)] = run(n)
         print(rows[str(n)], flush=True)
     res_path.write_text(json.dumps(rows, indent=1) + "\n")
-    print("| image | wall [s] | CPU [s] | peak RSS [GiB] | n_max (K) | path | PSF cell [mas] | theta_E (true 0.010) |")
-    print("|---|---|---|---|---|---|---|---|")
+    lines = ["# A default `nsmass scan` of a real galaxy through an AO PSF given at 0.8 mas", "",
+             "Written by `benchmarks/bench_default_scan.py` (do not edit by hand): the whole command in a fresh "
+             "process, compilation cache off, this project's 2-core machine. Targets (issue 28): 41 x 41 in <= 20 s, "
+             "71 x 71 in <= 60 s and <= 4 GiB.", "",
+             "| image | wall [s] | CPU [s] | peak RSS [GiB] | n_max (K) | path | PSF cell [mas] | theta_E (true 0.010) |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in rows.values():
-        print(f"| {r['npix']} x {r['npix']} | {r['wall_s']:.0f} | {r['cpu_s']:.0f} | {r['max_rss_gib']:.2f} | "
-              f"{r['nmax']} ({r['coefficients']}) | {r['method']} | {r['psf_sampling_mas']:.2f} | "
-              f"{r['theta_e']:.5f} +- {r['sigma']:.5f} |")
+        lines.append(f"| {r['npix']} x {r['npix']} | {r['wall_s']:.0f} | {r['cpu_s']:.0f} | {r['max_rss_gib']:.2f} | "
+                     f"{r['nmax']} ({r['coefficients']}) | {r['method']} | {r['psf_sampling_mas']:.2f} | "
+                     f"{r['theta_e']:.5f} +- {r['sigma']:.5f} |")
+    text = "\n".join(lines) + "\n"
+    (ROOT / "benchmarks" / "results" / "default_scan.md").write_text(text)
+    print(text)

@@ -82,8 +82,8 @@ def test_reproduce_realgal_quick_writes_its_tables_and_resumes(tmp_path, capsys)
 
 def test_scan_resamples_a_finely_sampled_psf_and_says_so(tmp_path, capsys):
     """A PSF written at 0.8 mas for 4-mas pixels is fitted at 4/3 mas on 3 x 3 sub-pixels
-    (stderr and the JSON's psf_sampling say so); --psf-sampling given keeps it, and both fits
-    agree to 0.1 sigma."""
+    (stderr and the JSON's psf_sampling say so); that the fit then agrees with one at the
+    given sampling is tests/model/test_psf_sampling.py's."""
     path = tmp_path / "fine.fits"
     assert main(["simulate", "--theta-e", "0.008", "--seed", "3", "--npix", "21", "--photons", "2e6",
                  "--psf-preset", "airy", "--psf-oversample", "5", "--out", str(path)]) == 0
@@ -96,10 +96,7 @@ def test_scan_resamples_a_finely_sampled_psf_and_says_so(tmp_path, capsys):
     info = res["psf_sampling"][0]
     assert info["given_k"] == 5 and info["k"] == 3 and info["tried"][-1]["epsf_max_diff"] < 0.01
     assert "PSF resampled from 0.8 to 1.33 mas cells" in cap.err
-    assert main(base + ["--psf-sampling", "given"]) == 0
-    given = json.loads(capsys.readouterr().out)
-    assert given["psf_sampling"] is None
-    assert abs(res["best"]["theta_e"] - given["best"]["theta_e"]) < 0.1 * given["best"]["sigma_laplace"]
+    assert abs(res["best"]["theta_e"] - 0.008) < 4 * res["best"]["sigma_laplace"]
 
 
 @pytest.mark.parametrize("source", ["auto", "shapelets"])
