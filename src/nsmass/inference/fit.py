@@ -86,6 +86,26 @@ def prior_precision(prior_sigma, basis):
     return jnp.asarray(1.0 / s**2)
 
 
+class _OnFirstRead:
+    """A dataclass field given a value or a zero-argument callable, the callable evaluated
+    once, when the field is first read (``FitResult.dof`` under a prior: the effective dof
+    need a normal matrix that most callers -- the samplers' starting points -- never read)."""
+
+    def __set_name__(self, owner, name):
+        self._attr = "_value_" + name
+
+    def __get__(self, obj, objtype=None):
+        if obj is None:  # the dataclass asks for the default
+            return None
+        v = obj.__dict__[self._attr]
+        if callable(v):
+            v = obj.__dict__[self._attr] = v()
+        return v
+
+    def __set__(self, obj, value):
+        obj.__dict__[self._attr] = value
+
+
 @dataclass
 class FitResult:
     theta_e: float
@@ -94,7 +114,7 @@ class FitResult:
     sigma_laplace: float
     neg2lnl: float
     chi2: float
-    dof: int
+    dof: float = _OnFirstRead()  # N - K - 1, or N - gamma - 1 under a prior (effective_parameters)
     lo: float = None  # the searched range [arcsec]
     hi: float = None
 
@@ -407,7 +427,8 @@ class ThetaFit:
         # (searching would rebuild the fast path for ever larger theta_E to no purpose)
         upper_edge = t >= hi - 1e-3 * (hi - lo)
         err_plus = float("nan") if upper_edge else crossing(+1)
-        return FitResult(t, crossing(-1), err_plus, sigma, float(res.neg2lnl), float(res.chi2), self._dof_at(t), lo, hi)
+        dof = self.dof if getattr(self, "prior", None) is None else (lambda: self._dof_at(t))
+        return FitResult(t, crossing(-1), err_plus, sigma, float(res.neg2lnl), float(res.chi2), dof, lo, hi)
 
     def _dof_at(self, theta_e):
         """Degrees of freedom of the residual chi^2 at ``theta_E``."""
