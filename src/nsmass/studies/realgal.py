@@ -34,7 +34,8 @@ from ..inference.source import choose_source
 from ..io import atomic_write_text, read_real_galaxy, write_json
 from ..model.psf import PSF
 from ..model.shapelets import ShapeletBasis
-from .render import render_lensed, stamp_source
+from ..model.sources import from_stamp
+from .render import pad_to_pixels, render_lensed, stamp_source
 
 __all__ = ["BANDS", "MODELS", "draw_image", "fit_image", "run_realgal", "realgal_markdown"]
 
@@ -62,11 +63,11 @@ def band_psf(band, scale, half_arcsec=0.1):
 
 
 def _stamp(galaxies, band, index):
-    from scipy.ndimage import gaussian_filter
-
+    """The stamp prepared as :func:`~nsmass.model.sources.from_stamp` does (sky off, smoothed
+    by 1 stamp pixel, clipped at 0) and its name."""
     stamp, meta = read_real_galaxy(Path(galaxies) / f"AEGIS_{band}_catalog.fits", index)
-    s = np.clip(gaussian_filter(stamp - meta["NOISE_MEAN"], 1.0, mode="nearest"), 0, None)
-    return s, f"AEGIS {meta['IDENT']} {band.upper()}"
+    name = f"AEGIS {meta['IDENT']} {band.upper()}"
+    return from_stamp(stamp, 1.0, sky=meta["NOISE_MEAN"], smooth_pix=1.0, name=name).stamp, name
 
 
 def draw_image(i, seed, galaxies, quick=False):
@@ -103,14 +104,11 @@ def _point(kernel, npix, x0, y0, sub):
     from lenstronomy.ImSim.image_model import ImageModel
     from lenstronomy.PointSource.point_source import PointSource
 
-    k = kernel.kernel
-    size = int(np.ceil(k.shape[0] / sub))
-    size += 1 - size % 2
-    k = np.pad(k, (size * sub - k.shape[0]) // 2)
+    k, _ = pad_to_pixels(kernel.kernel, sub)
     c = (npix - 1) / 2
     data = LData(image_data=np.zeros((npix, npix)), transform_pix2angle=np.eye(2) * PIX, ra_at_xy_0=-c * PIX,
                  dec_at_xy_0=-c * PIX)
-    psf = LPSF(psf_type="PIXEL", kernel_point_source=k / k.sum(), point_source_supersampling_factor=sub)
+    psf = LPSF(psf_type="PIXEL", kernel_point_source=k, point_source_supersampling_factor=sub)
     model = ImageModel(data, psf, point_source_class=PointSource(["UNLENSED"]),
                        kwargs_numerics={"supersampling_factor": sub, "point_source_supersampling_factor": sub})
     img = model.image(kwargs_ps=[{"ra_image": [x0], "dec_image": [y0], "point_amp": [1.0]}], unconvolved=False,

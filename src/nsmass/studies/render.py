@@ -21,7 +21,7 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["render_lensed", "stamp_source", "shapelet_source"]
+__all__ = ["render_lensed", "stamp_source", "shapelet_source", "pad_to_pixels"]
 
 
 def stamp_source(stamp, span_arcsec, *, rotation=0.0, cx=0.0, cy=0.0):
@@ -38,6 +38,16 @@ def shapelet_source(coefficients, n_max, beta, cx=0.0, cy=0.0):
     """lenstronomy ``SHAPELETS`` source (its own triangular ordering and normalisation)."""
     return "SHAPELETS", {"amp": np.asarray(coefficients, float), "n_max": int(n_max), "beta": float(beta),
                          "center_x": cx, "center_y": cy}
+
+
+def pad_to_pixels(kernel, supersample):
+    """``(kernel, n_pixels)``: ``kernel`` (sampled at pixel / ``supersample``) zero-padded to an
+    odd number of whole pixels, as lenstronomy degrades it to pixels, normalised to unit sum."""
+    k = np.asarray(kernel, float)
+    size = int(np.ceil(k.shape[0] / supersample))
+    size += 1 - size % 2
+    k = np.pad(k, (size * supersample - k.shape[0]) // 2)
+    return k / k.sum(), size
 
 
 def render_lensed(source, theta_e, lens_xy, *, npix=41, pixscale=0.004, kernel=None, supersample=5,
@@ -67,12 +77,8 @@ def render_lensed(source, theta_e, lens_xy, *, npix=41, pixscale=0.004, kernel=N
         k = np.asarray(kernel, float)
         if k.ndim != 2 or k.shape[0] != k.shape[1] or k.shape[0] % 2 == 0:
             raise InputError(f"the kernel must be square with an odd side, got shape {k.shape}")
-        # lenstronomy degrades the kernel to whole pixels: zero-pad it to an odd number of them
-        size = int(np.ceil(k.shape[0] / supersample))
-        size += 1 - size % 2
-        extra = (size * supersample - k.shape[0]) // 2
-        k = np.pad(k, extra)
-        psf = PSF(psf_type="PIXEL", kernel_point_source=k / k.sum(), point_source_supersampling_factor=supersample)
+        k, size = pad_to_pixels(k, supersample)
+        psf = PSF(psf_type="PIXEL", kernel_point_source=k, point_source_supersampling_factor=supersample)
         numerics = {"supersampling_factor": int(supersample), "supersampling_convolution": True,
                     "supersampling_kernel_size": size}
     name, kw = source
