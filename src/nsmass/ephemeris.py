@@ -21,6 +21,7 @@ is the user's to add with ``--lens-err-mas``.
 """
 
 import math
+import warnings
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -34,6 +35,15 @@ __all__ = ["LensEphemeris", "FRAME_TIE_MAS", "DM_MODELS", "NE2025_SIGMA_LN", "YM
 
 FRAME_TIE_MAS = 1.0
 DM_MODELS = ("auto", "ne2025", "ymw16")
+
+
+def query_atnf():
+    """psrqpy's ``QueryATNF``, imported so that the warning display survives it (psrqpy pulls
+    in mwprop, whose import replaces ``warnings.showwarning`` with a print to stdout -- which
+    would land in a command's JSON)."""
+    with warnings.catch_warnings():  # restores showwarning on exit
+        from psrqpy import QueryATNF
+    return QueryATNF
 
 
 def _opt(v):
@@ -123,8 +133,12 @@ class LensEphemeris:
         if dm_model not in DM_MODELS:
             raise InputError(f"the DM model must be one of {', '.join(DM_MODELS)}, got {dm_model!r}")
         if self.parallax_mas is not None and self.parallax_err_mas:
-            return (DistancePrior.parallax(self.parallax_mas, self.parallax_err_mas),
-                    f"parallax {self.parallax_mas:g} +- {self.parallax_err_mas:g} mas ({self.origin})")
+            if self.parallax_mas > 0:
+                return (DistancePrior.parallax(self.parallax_mas, self.parallax_err_mas),
+                        f"parallax {self.parallax_mas:g} +- {self.parallax_err_mas:g} mas ({self.origin})")
+            warnings.warn(f"{self.label}: the parallax {self.parallax_mas:g} +- {self.parallax_err_mas:g} mas "
+                          f"({self.origin}) is not positive and gives no distance: the DM distance is used instead",
+                          stacklevel=2)
         has_dm = self.dm is not None and self.dm > 0
         if has_dm and (dm_model == "ne2025" or (dm_model == "auto" and ne2025_available())):
             d = ne2025_distance_pc(self.ra_deg, self.dec_deg, self.dm)
@@ -179,8 +193,8 @@ def from_psrcat(name, psrcat=None):
     from astropy.coordinates import SkyCoord
     from astropy import units as u
     from astropy.time import Time
-    from psrqpy import QueryATNF
 
+    QueryATNF = query_atnf()
     t = _catalogue(str(psrcat)) if psrcat is not None else QueryATNF(params=PSRCAT_PARAMS).table
     key = str(name).strip().upper()
     rows = [i for i in range(len(t))

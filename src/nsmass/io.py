@@ -18,6 +18,7 @@ import json
 import math
 import os
 import tempfile
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -254,7 +255,13 @@ def psf_from_hdu(hdu, pixscale, where):
     kind = hdu.header.get("PSFTYPE")
     if kind is None:
         kind = "effective" if pixscale is not None and abs(scale - pixscale) <= 1e-9 * pixscale else "optical"
-    return PSF(np.asarray(data, dtype=float), scale, str(kind).strip().lower(), str(hdu.header.get("PSFNAME", where)))
+    psf = PSF(np.asarray(data, dtype=float), scale, str(kind).strip().lower(), str(hdu.header.get("PSFNAME", where)))
+    errors, warns = psf.light_problems(pixscale)
+    if errors:
+        raise InputError(f"{where}: " + "; ".join(errors))
+    for w in warns:
+        warnings.warn(f"{where}: {w}", stacklevel=2)
+    return psf
 
 
 def read_psf(path, pixscale=None):

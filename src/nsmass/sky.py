@@ -129,6 +129,16 @@ def radec_to_offset(wcs, shape, coord):
     ``shape = (ny, nx)``."""
     ny, nx = shape
     x, y = wcs.world_to_pixel(coord)
+    if not (np.isfinite(x) and np.isfinite(y)):
+        centre = offset_to_radec(wcs, shape, 0.0, 0.0)
+        try:
+            sep = f"{coord.separation(centre).deg:.1f} deg from the frame's centre"
+        except Exception:  # noqa: BLE001 (a centre in a frame astropy cannot relate)
+            sep = "not relatable to the frame's centre"
+        frame = getattr(getattr(centre, "frame", None), "name", "?")
+        raise InputError(f"the sky position {coord.to_string('hmsdms', precision=3)} cannot be projected into this "
+                         f"frame (its WCS is {'/'.join(wcs.wcs.ctype)}, {frame} coordinates; the position is {sep}): "
+                         "check the position and the frame's WCS")
     return float(x) - (nx - 1) / 2.0, float(y) - (ny - 1) / 2.0
 
 

@@ -8,7 +8,7 @@ import numpy as np
 
 from ..errors import InputError
 from .options import (add_dm_model_arg, add_lens_position_args, add_psf_args, add_registration_arg,
-                      add_sampler_args, basis, check_output_dir, check_output_file, finite_float,
+                      add_sampler_args, basis, check_distinct_frames, check_output_dir, check_output_file, finite_float,
                       lens_moves_with_frame, lens_offset, nonneg_float, nonneg_int, positive_float, positive_int,
                       print_json, psf_from_args)
 
@@ -160,9 +160,10 @@ def cmd_sample(a):
     from ..inference.posterior import to_inference_data
     from ..io import read_fits
 
-    check_output_file(a.out)
+    check_output_file(a.out, inputs=[("image", p) for p in a.image] + [("--psf", getattr(a, "psf", None))])
     check_output_dir(a.plots, "--plots")
     _host_devices(a)
+    check_distinct_frames(a.image)
     if len(a.image) > 1:
         return _sample_frames(a)
     if a.registration_err_mas:

@@ -6,15 +6,17 @@ import json
 import numpy as np
 
 from ..errors import InputError
-from .options import check_output_file, finite_float, positive_float, positive_int
+from .options import check_output_file, finite_float, positive_float, positive_int, warn
+
+MIN_STARS = 3  # an ePSF from fewer stars is warned
 
 
 def cmd_epsf(a):
     from ..epsf import build_epsf, find_stars
     from ..io import read_frame, write_psf
 
-    check_output_file(a.out)
-    check_output_file(a.plot, "--plot")
+    check_output_file(a.out, inputs=[("frame", a.frame)])
+    check_output_file(a.plot, "--plot", inputs=[("frame", a.frame), ("--out", a.out)])
     if a.size % 2 == 0 or a.size < 5:
         raise InputError(f"--size must be an odd number of pixels >= 5, got {a.size}")
     image, pixscale, mask = read_frame(a.frame, a.pixscale)
@@ -28,6 +30,10 @@ def cmd_epsf(a):
     write_psf(a.out, psf, {"NSTARS": (info["n_stars"], "stars in the ePSF"),
                            "OVERSAMP": (info["oversampling"], "ePSF grid per pixel while building")})
     fwhm = psf.fwhm()
+    if info["n_stars"] < MIN_STARS:
+        warn("epsf", f"the ePSF is built from {info['n_stars']} star(s): it carries their noise, and nothing checks "
+                     "that they are point sources (a galaxy core or a blend would be taken for the PSF); use at least "
+                     f"{MIN_STARS} isolated stars and compare their profiles (--plot)")
     print(f"wrote {a.out}: effective PSF {psf.size}x{psf.size} at {pixscale:g}\"/pixel from {info['n_stars']} "
           f"stars (photutils EPSFBuilder, oversampling {info['oversampling']}); FWHM {fwhm * 1e3:.2f} mas "
           f"({fwhm / pixscale:.2f} pixels)")

@@ -11,9 +11,8 @@ import numpy as np
 from .. import __version__
 from ..errors import InputError, NsmassError
 from .options import (PAPER, add_basis_args, add_lens_position_args, add_psf_args, add_registration_arg, add_sim_args,
-                      basis, check_output_dir, check_output_file, finite_float, grid_spec, lens_geometry,
-                      lens_moves_with_frame, lens_offset,
-                      nonneg_float, positive_float, positive_int, print_json, psf_from_args, psf_preset, seed_int, sim_config, warn)
+                      basis, check_distinct_frames, check_output_dir, check_output_file, finite_float, grid_spec,
+                      lens_geometry, lens_moves_with_frame, lens_offset, nonneg_float, positive_float, positive_int, print_json, psf_from_args, psf_preset, seed_int, sim_config, warn)
 
 
 class Interrupted(NsmassError):
@@ -30,10 +29,18 @@ def telescope(a, cfg):
     fit_psf = psf_from_args(a, cfg.grid.pixscale)
     preset = psf_preset(a)
     sim_psf = preset or fit_psf
-    if preset is not None and cfg.supersample == 1:
+    given = getattr(a, "supersample", None)
+    if preset is not None and given is None:
         cfg = replace(cfg, supersample=5)
     elif fit_psf is not None and preset is None:
-        cfg = replace(cfg, supersample=fit_psf.oversampling(cfg.grid.pixscale))
+        k = fit_psf.oversampling(cfg.grid.pixscale)
+        if given is not None and given != k:
+            raise InputError(f"--supersample {given}: a PSF file is simulated at its own sampling, {k} sub-pixels "
+                             f"per pixel here (PSFSCALE {fit_psf.scale:g}\"); drop --supersample or resample the PSF")
+        cfg = replace(cfg, supersample=k)
+        if np.any(fit_psf.kernel < 0):
+            raise InputError(f"the PSF {a.psf} has {int(np.sum(fit_psf.kernel < 0))} negative pixel(s): the "
+                             "simulator renders light with it and a negative photon rate is not light; clip it at 0")
     if fit_psf is not None:
         from ..model.instrument import Instrument
 
@@ -63,7 +70,7 @@ def cmd_simulate(a):
     from ..io import write_fits
     from ..model.simulate import simulate
 
-    check_output_file(a.out)
+    check_output_file(a.out, inputs=[("--psf", getattr(a, "psf", None))])
     cfg, fit_psf, sim_psf = telescope(a, sim_config(a))
     wcs, epoch = _sky_header(a, cfg)
     obs = simulate(cfg, a.seed, variance=a.variance, psf=sim_psf)
@@ -87,6 +94,7 @@ def cmd_simulate(a):
 
 
 # --------------------------------------------------------------------------- scan
+NEGATIVE_FLUX_SIGMA = 3.0  # a lens flux this many sigma below 0 is warned
 def _frame_psfs(a, frames, names):
     """Each frame with the PSF the fit uses: ``--psf``/preset for all (refused across bands),
     else the frame's own PSF extension."""
@@ -104,7 +112,8 @@ def cmd_scan(a):
     from ..io import read_fits
 
     lo, hi, n = grid_spec(a.grid)
-    check_output_file(a.plot, "--plot")
+    check_output_file(a.plot, "--plot", inputs=[("image", p) for p in a.image] + [("--psf", a.psf)])
+    check_distinct_frames(a.image)
     names = [str(p) for p in a.image]
     frames = _frame_psfs(a, [read_fits(p) for p in a.image], names)
     psf_sampling = None
@@ -168,6 +177,11 @@ def cmd_scan(a):
         else:
             fluxes.append(lk.lens_flux(best.theta_e, best.sigma_laplace))
     flux, flux_err = fluxes[0]
+    for name, (fx, fe) in zip(names, fluxes):
+        if fx is not None and fe is not None and fe > 0 and fx < -NEGATIVE_FLUX_SIGMA * fe:
+            problems.append(f"{name + ': ' if several else ''}the lens's light comes out negative, {fx:.1f} +- "
+                            f"{fe:.1f} photons ({fx / fe:.1f} sigma): light cannot be negative, so the model lacks "
+                            "something at the lens (the source's structure, the PSF, the lens position)")
     for name, g, f in zip(names, geo, frames):
         if g.on_frame and g.lens_err_mas is not None and max(g.lens_err_mas) > 0.1 * 1e3 * f.pixscale:
             problems.append(f"{name}: the lens position is uncertain by ({g.lens_err_mas[0]:.2g}, "
@@ -320,21 +334,24 @@ def _register(a, lk, frames, lens, lo, hi):
 
 # --------------------------------------------------------------------------- mc
 def campaign_checks(res, theta_true, lo, hi):
-    """Bracket-edge fits and bias of a campaign, as numbers and warnings."""
+    """Bracket-edge fits and bias of a campaign (:mod:`nsmass.inference.rules`), as numbers
+    and warnings."""
+    from ..inference.rules import BIAS_SE_WARN, RULES, at_bracket_edge, bias_check
+
     best = np.asarray(res.best, float)
-    tol = 1e-4 * (hi - lo)
-    at_edge = int(np.sum((best <= lo + tol) | (best >= hi - tol)))
+    at_edge = int(np.sum(at_bracket_edge(best, lo, hi)))
     n = best.size
-    se = float(np.std(best, ddof=1) / np.sqrt(n)) if n > 1 else float("nan")
-    bias = float(np.mean(best) - theta_true)
+    b = bias_check(best, theta_true)
     warns = []
     if at_edge:
         warns.append(f"{at_edge} of {n} fits sit at the edge of the bracket [{lo:.6g}, {hi:.6g}]\": the error is "
                      "truncated by the bracket; widen --bracket or collect more photons")
-    if n > 1 and np.isfinite(se) and se > 0 and abs(bias) > 3 * se:
-        warns.append(f"the fits are biased: mean theta_E - true = {bias:+.3g}\" ({bias / theta_true:+.1%}, "
-                     f"{abs(bias) / se:.1f} standard errors): the quoted scatter is not the error on theta_E")
-    return {"at_bracket_edge": at_edge, "bias": bias, "bias_standard_errors": bias / se if se > 0 else None}, warns
+    if b["biased"]:
+        warns.append(f"the fits are biased: mean theta_E - true = {b['bias']:+.3g}\" ({b['bias'] / theta_true:+.1%}, "
+                     f"{abs(b['bias_se']):.1f} standard errors > {BIAS_SE_WARN:g}): the quoted scatter is not the "
+                     "error on theta_E")
+    return {"at_bracket_edge": at_edge, "bias": b["bias"],
+            "bias_standard_errors": b["bias_se"] if np.isfinite(b["bias_se"]) else None, "rules": RULES}, warns
 
 
 def _interrupt_message(done, n, checkpoint):

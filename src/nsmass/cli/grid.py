@@ -9,10 +9,12 @@ __all__ = ["add_parsers", "cmd_grid"]
 
 def cmd_grid(a):
     from ..grid import ResultStore, grid_table, plot_map, read_grid_spec, run_grid, write_table
+    from ..grid.run import require_grid_memory
     from ..io import write_json
 
     check_output_dir(a.out)
     grid = read_grid_spec(a.spec)
+    require_grid_memory(grid)  # before the folder is made
     store = ResultStore(a.out, grid)  # refuses a folder of another grid before anything runs
     n_cfg = len(grid.points())
     print(f"nsmass grid: {n_cfg} configurations x {grid.realizations} realisations, {grid.chunk} per task "
@@ -32,7 +34,13 @@ def cmd_grid(a):
     write_json(store.out / "run.json", {**stats, "configurations": n_cfg, "realizations": grid.realizations})
     print(f"computed {stats['tasks']} tasks ({stats['skipped']} already stored), {stats['compiles']} compilations on "
           f"{len(stats['worker_pids'])} process(es), {stats['wall_s']:.1f} s", file=sys.stderr)
+    from ..inference.rules import BIAS_SE_WARN
+
     for r in rows:
+        if abs(r.get("bias_se", 0.0)) > BIAS_SE_WARN:  # (nan compares False)
+            print(f"nsmass grid: WARNING: theta_E {r['theta_e']:g}\" lens ({r['lens_x']:g}, {r['lens_y']:g}) px, PSF "
+                  f"{r['psf']}: the fits are biased by {r['bias_se']:+.1f} standard errors (> {BIAS_SE_WARN:g}): "
+                  "its sigma/theta is not the error on theta_E", file=sys.stderr)
         print(f"theta_E {r['theta_e']:g}\" lens ({r['lens_x']:g}, {r['lens_y']:g}) px, PSF {r['psf']}, "
               f"{r['photons']:.3g} photons, beta {r['beta']:g}\" n_max {r['nmax']}: sigma/theta = {100 * r['sigma_rel']:.2f} %, bias {100 * r['bias_rel']:+.2f} %"
               f" (n = {r['n']})")

@@ -92,12 +92,25 @@ def _first_existing(path):
     return p
 
 
-def check_output_file(path, flag="--out"):
+def _same_file(a, b):
+    a, b = Path(a), Path(b)
+    if a.exists() and b.exists():
+        return os.path.samefile(a, b)
+    return a.resolve() == b.resolve()
+
+
+def check_output_file(path, flag="--out", inputs=()):
     """Refuse an output file path that cannot be written, before anything is computed:
-    an existing directory, a path under a regular file, a folder without write access."""
+    an existing directory, a path under a regular file, a folder without write access,
+    or one of the command's own inputs (``inputs``: ``(flag, path)`` pairs, None skipped)
+    -- writing would destroy what is being read."""
     if path is None:
         return None
     p = Path(path)
+    for in_flag, in_path in inputs:
+        if in_path is not None and _same_file(p, in_path):
+            raise InputError(f"{flag} {path} is the command's input {in_flag} {in_path}: writing it would "
+                             "overwrite the input; give another file name")
     if p.is_dir():
         raise InputError(f"{flag} {path} is a directory: give a file name")
     anchor = _first_existing(p.parent)
@@ -106,6 +119,24 @@ def check_output_file(path, flag="--out"):
     if not os.access(anchor, os.W_OK | os.X_OK):
         raise InputError(f"{flag} {path}: no write permission in {anchor}")
     return p
+
+
+def check_distinct_frames(paths):
+    """Refuse a frame given twice -- by name, through a link, or as a byte-identical copy:
+    fitted as two epochs it would count the same photons twice (sigma / sqrt 2)."""
+    import hashlib
+
+    seen = {}
+    for p in paths:
+        p = Path(p)
+        if not p.is_file():
+            continue  # read_fits names the missing file
+        h = hashlib.sha256(p.read_bytes()).hexdigest()
+        if h in seen:
+            how = "the same file" if _same_file(p, seen[h]) else "a byte-identical copy"
+            raise InputError(f"{p} is {how} as {seen[h]}: a frame given twice would be fitted as two epochs and "
+                             "count its photons twice; give each exposure once")
+        seen[h] = p
 
 
 def check_output_dir(path, flag="--out"):
@@ -150,8 +181,9 @@ def add_sim_args(p, theta_required=True):
     p.add_argument("--r-e", type=positive_float, default=1.0, help="de Vaucouleurs effective radius [arcsec] " + PAPER)
     p.add_argument("--r-c", type=nonneg_float, default=None,
                    help="core radius [arcsec] (default: 2 pixels = 0.008 arcsec, the paper's)")
-    p.add_argument("--supersample", type=positive_int, default=1,
-                   help="sub-pixels per axis when simulating (default: %(default)s)")
+    p.add_argument("--supersample", type=positive_int, default=None,
+                   help="sub-pixels per axis when simulating (default: 1 without a PSF, 5 with a preset, the PSF "
+                        "file's own sampling with --psf; a value a PSF file cannot take is refused)")
     p.add_argument("--profile", choices=("devauc_core", "sersic"), default="devauc_core",
                    help="source: the paper's cored de Vaucouleurs (eq. 10) or a general Sersic (default: %(default)s)")
     p.add_argument("--sersic-n", type=positive_float, default=4.0, help="Sersic index with --profile sersic")
@@ -170,7 +202,7 @@ def sim_config(a):
     r_c = 2 * a.pixscale if a.r_c is None else a.r_c
     return SimulationConfig(theta_e=a.theta_e, lens_pix=tuple(a.lens_pix), grid=grid,
                             source=SourceProfile(a.profile, r_e=a.r_e, r_c=r_c, n=a.sersic_n, q=a.axis_ratio),
-                            photons=a.photons, sky_ratio=a.sky_ratio, supersample=a.supersample,
+                            photons=a.photons, sky_ratio=a.sky_ratio, supersample=a.supersample or 1,
                             lens_flux=getattr(a, "lens_flux", 0.0))
 
 
@@ -256,16 +288,46 @@ def add_psf_args(p, presets=False):
                    help="analytic PSF instead of a file: gaussian/moffat (--psf-fwhm), airy (--psf-diameter, "
                         "--psf-wavelength, --psf-obscuration), tmt (the TMT segmented pupil by hcipy, "
                         "--psf-wavelength), strehl (airy core + Gaussian halo) (default: none)")
-    p.add_argument("--psf-fwhm", type=positive_float, default=0.01, help="gaussian/moffat FWHM [arcsec]")
-    p.add_argument("--psf-moffat-beta", type=positive_float, default=3.0, help="Moffat power index (> 1)")
-    p.add_argument("--psf-diameter", type=positive_float, default=30.0, help="aperture diameter [m]")
-    p.add_argument("--psf-wavelength", type=positive_float, default=1.25, help="wavelength [um] (J band)")
-    p.add_argument("--psf-obscuration", type=nonneg_float, default=0.0,
-                   help="linear central obscuration [fraction of the diameter]")
-    p.add_argument("--psf-strehl", type=positive_float, default=0.5, help="Strehl ratio of the strehl preset")
-    p.add_argument("--psf-halo-fwhm", type=positive_float, default=0.06, help="halo FWHM of the strehl preset [arcsec]")
-    p.add_argument("--psf-oversample", type=positive_int, default=2,
-                   help="the preset written to the FITS file (for the fit) is sampled at pixscale / this")
+    for flag, kind, default, help_ in PRESET_FLAGS:
+        p.add_argument(flag, type=kind, default=None, help=f"{help_} (default: {default:g})")
+
+
+# flag, type, default, help -- each preset reads only its own (PRESET_USES): a flag no
+# chosen preset reads is refused, never ignored
+PRESET_FLAGS = (
+    ("--psf-fwhm", positive_float, 0.01, "gaussian/moffat FWHM [arcsec]"),
+    ("--psf-moffat-beta", positive_float, 3.0, "Moffat power index (> 1)"),
+    ("--psf-diameter", positive_float, 30.0, "airy/strehl aperture diameter [m]"),
+    ("--psf-wavelength", positive_float, 1.25, "airy/tmt/strehl wavelength [um] (J band)"),
+    ("--psf-obscuration", nonneg_float, 0.0, "airy/strehl linear central obscuration [fraction of the diameter]"),
+    ("--psf-strehl", positive_float, 0.5, "Strehl ratio of the strehl preset"),
+    ("--psf-halo-fwhm", positive_float, 0.06, "halo FWHM of the strehl preset [arcsec]"),
+    ("--psf-oversample", positive_int, 2, "any preset: the PSF written to the FITS file (for the fit) is sampled at "
+                                          "pixscale / this"),
+)
+PRESET_USES = {
+    "gaussian": ("psf_fwhm",), "moffat": ("psf_fwhm", "psf_moffat_beta"),
+    "airy": ("psf_diameter", "psf_wavelength", "psf_obscuration"), "tmt": ("psf_wavelength",),
+    "strehl": ("psf_diameter", "psf_wavelength", "psf_obscuration", "psf_strehl", "psf_halo_fwhm"),
+}
+
+
+def preset_values(a):
+    """``{dest: value}`` of the preset flags with their defaults filled in; a flag given
+    that the chosen preset (or no preset) does not read is refused."""
+    kind = getattr(a, "psf_preset", None)
+    uses = set(PRESET_USES.get(kind, ())) | ({"psf_oversample"} if kind else set())
+    out = {}
+    for flag, _, default, _ in PRESET_FLAGS:
+        dest = flag[2:].replace("-", "_")
+        v = getattr(a, dest, None)
+        if v is not None and dest not in uses:
+            raise InputError(f"{flag} describes an analytic PSF that is not drawn: " + (
+                f"the {kind} preset does not read it" if kind else "give --psf-preset (" + ", ".join(
+                    k for k, u in PRESET_USES.items() if dest in u or dest == "psf_oversample") + ")")
+                + " or drop the flag")
+        out[dest] = default if v is None else v
+    return out
 
 
 def psf_preset(a):
@@ -273,18 +335,19 @@ def psf_preset(a):
     from ..model.psf import PSF
 
     kind = getattr(a, "psf_preset", None)
+    v = preset_values(a) if hasattr(a, "psf_fwhm") else {}
     if kind is None:
         return None
     if kind == "gaussian":
-        return lambda s: PSF.gaussian(a.psf_fwhm, s)
+        return lambda s: PSF.gaussian(v["psf_fwhm"], s)
     if kind == "moffat":
-        return lambda s: PSF.moffat(a.psf_fwhm, a.psf_moffat_beta, s)
-    airy = lambda s: PSF.airy(a.psf_diameter, a.psf_wavelength, s, a.psf_obscuration)  # noqa: E731
+        return lambda s: PSF.moffat(v["psf_fwhm"], v["psf_moffat_beta"], s)
+    airy = lambda s: PSF.airy(v["psf_diameter"], v["psf_wavelength"], s, v["psf_obscuration"])  # noqa: E731
     if kind == "airy":
         return airy
     if kind == "tmt":
-        return lambda s: PSF.tmt(a.psf_wavelength, s)
-    return lambda s: PSF.strehl_mix(airy(s), a.psf_strehl, a.psf_halo_fwhm)
+        return lambda s: PSF.tmt(v["psf_wavelength"], s)
+    return lambda s: PSF.strehl_mix(airy(s), v["psf_strehl"], v["psf_halo_fwhm"])
 
 
 def psf_from_args(a, pixscale, data_psf=None):
@@ -298,7 +361,7 @@ def psf_from_args(a, pixscale, data_psf=None):
         return read_psf(a.psf, pixscale)
     preset = psf_preset(a)
     if preset is not None:
-        return preset(pixscale / a.psf_oversample)
+        return preset(pixscale / preset_values(a)["psf_oversample"])
     return data_psf
 
 
@@ -391,6 +454,11 @@ def lens_spec(a):
         return eph
     if a.psrcat is not None:
         raise InputError("--psrcat is the catalogue for --pulsar NAME")
+    # scan's --parallax-mas only displaces a moving lens (sample's is also its distance prior,
+    # read there with --parallax-err-mas): without a motion it would do nothing
+    if px is not None and pm is None and not hasattr(a, "parallax_err_mas"):
+        raise InputError("--parallax-mas displaces a moving lens annually: give it with --lens-radec, --pm-mas-yr "
+                         "and --pos-epoch (a parallax alone changes nothing here)")
     if a.lens_radec is None:
         if pm is not None or a.pos_epoch is not None:
             raise InputError("--pm-mas-yr and --pos-epoch move a sky position: give --lens-radec (or --pulsar)")

@@ -160,7 +160,7 @@ def _forecast_one(a, theta_e, lens_pix, mag_j, distance_frac_err, desc="forecast
                              a.realizations, None)
     s = res.summary()
     checks, warns = campaign_checks(res, theta_e, lo, hi)
-    theta_rel = 0.5 * (s["err_minus"] + s["err_plus"]) / theta_e
+    theta_rel = s["scatter"] / theta_e  # nsmass.inference.rules: half the 16-84 range
     mass_rel = float(np.hypot(2 * theta_rel, distance_frac_err))  # M ∝ theta_E^2 D_L
     out = {**s, "photons": photons, "sky_ratio": ratio, "hours": a.hours, "telescope": tel.name, "mag_j": mag_j,
            "theta_e_true": theta_e, "frac_error": theta_rel, "theta_rel_err": theta_rel,
@@ -317,7 +317,7 @@ def cmd_distance(a):
     px, pxe = eph.parallax_mas, eph.parallax_err_mas
     out = {"pulsar": eph.label, "origin": eph.origin, "dm": eph.dm, "parallax_mas": px, "parallax_err_mas": pxe,
            "parallax_distance_pc": 1000.0 / px if px and px > 0 else None,
-           "ne2025_pc": None, "ne2025_sigma_ln": NE2025_SIGMA_LN, "ne2025_note": None,
+           "ne2025_pc": None, "ne2025_sigma_ln": NE2025_SIGMA_LN, "ne2025_note": None, "parallax_note": None,
            "ymw16_pc": 1000.0 * eph.dist_dm_kpc if eph.dist_dm_kpc else None, "ymw16_sigma_ln": YMW16_SIGMA_LN,
            "prior": None, "distance_pc": None, "mass": a.mass, "theta_e_expected": None}
     if eph.dm is not None and eph.dm > 0:
@@ -326,7 +326,10 @@ def cmd_distance(a):
         except InputError as exc:  # mwprop missing, or only a lower limit on this sightline
             out["ne2025_note"] = str(exc)
     else:
-        out["ne2025_note"] = "no DM"
+        out["ne2025_note"] = ("no DM" if eph.dm is None else
+                              f"DM = {eph.dm:g} pc cm^-3 is not positive: no DM distance (a catalogue error?)")
+    if px is not None and px <= 0:
+        out["parallax_note"] = f"the parallax {px:g} mas is not positive: no parallax distance"
     try:
         got = eph.distance_prior(a.dm_model)
     except InputError as exc:
@@ -346,7 +349,8 @@ def cmd_distance(a):
 
     print(f"{eph.label} ({eph.origin}): DM = {'-' if eph.dm is None else format(eph.dm, 'g')} pc cm^-3")
     print(f"  parallax        {pc(out['parallax_distance_pc'])}"
-          + (f"  (PX = {px:g} +- {pxe:g} mas)" if px and pxe else ""))
+          + (f"  (PX = {px:g} +- {pxe:g} mas)" if px and pxe else "")
+          + (f"  [{out['parallax_note']}]" if out.get("parallax_note") else ""))
     print(f"  NE2025 (DM)     {pc(out['ne2025_pc'])}  (log-normal sigma_ln = {NE2025_SIGMA_LN})"
           + (f"  [{out['ne2025_note']}]" if out["ne2025_note"] else ""))
     print(f"  YMW16 (psrcat)  {pc(out['ymw16_pc'])}  (log-normal sigma_ln = {YMW16_SIGMA_LN})")

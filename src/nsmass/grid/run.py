@@ -24,7 +24,7 @@ from contextlib import contextmanager
 
 from ..errors import InputError
 
-__all__ = ["run_grid", "run_chunk", "dask_client", "SCHEDULER_TIMEOUT_S", "worker_env"]
+__all__ = ["run_grid", "run_chunk", "dask_client", "SCHEDULER_TIMEOUT_S", "worker_env", "grid_bytes", "require_grid_memory"]
 
 SCHEDULER_TIMEOUT_S = 10.0
 
@@ -93,16 +93,35 @@ def dask_client(scheduler=None, workers=None, timeout=SCHEDULER_TIMEOUT_S, quiet
         cluster.close()
 
 
+TASK_BYTES = 400  # a task tuple, its range and its share of the progress/result bookkeeping
+RESULT_BYTES = 64  # one stored realisation (index, theta_hat, -2 ln L, curvature) read back for the summary
+
+
+def grid_bytes(grid):
+    """Memory the task list and the summary's read-back of ``grid`` need [bytes]."""
+    n_cfg = len(grid.points())
+    return n_cfg * (-(-grid.realizations // grid.chunk) * TASK_BYTES + grid.realizations * RESULT_BYTES)
+
+
+def require_grid_memory(grid):
+    """Refuse a grid whose task list and summary would not fit the memory budget."""
+    from ..memory import require_memory
+
+    require_memory(grid_bytes(grid), f"the task list of {len(grid.points())} configurations x {grid.realizations} "
+                   f"realisations in chunks of {grid.chunk}", "lower realizations (or raise chunk)")
+
+
 def _tasks(grid, store):
     """``(point, config digest, indices)`` of every missing chunk, configuration by configuration."""
+    require_grid_memory(grid)
     out = []
     n, c = grid.realizations, grid.chunk
     for p in grid.points():
         digest = grid.campaign(p).digest()
         have = store.done(digest)
         for first in range(0, n, c):
-            idx = list(range(first, min(first + c, n)))
-            if not set(idx) <= have:
+            idx = range(first, min(first + c, n))
+            if not have.issuperset(idx):
                 out.append((p, digest, idx))
     return out
 

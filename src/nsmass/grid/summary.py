@@ -9,6 +9,7 @@ import math
 import numpy as np
 
 from ..inference.montecarlo import summarise
+from ..inference.rules import at_bracket_edge, bias_check
 
 __all__ = ["grid_table", "write_table", "plot_map", "TABLE_COLUMNS", "TARGET"]
 
@@ -34,14 +35,13 @@ def grid_table(grid, store):
             rows.append({**row, **{k: float("nan") for k in TABLE_COLUMNS if k not in row}})
             continue
         s = summarise(best)
-        se = s["std"] / math.sqrt(best.size) if best.size > 1 else float("nan")
         lo, hi = spec.bracket
-        bias = float(best.mean() - p.theta_e)
-        sig_rel = s["std"] / p.theta_e
-        row.update({"median": s["median"], "std": s["std"], "sigma_rel": sig_rel, "bias": bias,
-                    "bias_rel": bias / p.theta_e, "bias_se": bias / se if se > 0 else float("nan"),
+        b = bias_check(best, p.theta_e)
+        sig_rel = s["scatter"] / p.theta_e  # the one sigma/theta of nsmass.inference.rules
+        row.update({"median": s["median"], "std": s["std"], "sigma_rel": sig_rel, "bias": b["bias"],
+                    "bias_rel": b["bias"] / p.theta_e, "bias_se": b["bias_se"],
                     "sigma_curv": float(np.median(np.sqrt(2.0 / h[h > 0]))) if np.any(h > 0) else float("nan"),
-                    "at_bracket_edge": int(np.sum((best <= lo * 1.0001) | (best >= hi * 0.9999))),
+                    "at_bracket_edge": int(np.sum(at_bracket_edge(best, lo, hi))),
                     # M ~ theta_E^2 D: sigma_M/M = (2 sigma_theta/theta) (+) sigma_D/D
                     "mass_rel": (math.hypot(2 * sig_rel, grid.distance_rel_err)
                                  if grid.distance_rel_err is not None else float("nan"))})

@@ -22,6 +22,7 @@ from ..model.shapelets import ShapeletBasis
 from .expansion import expansion_marginal, expansion_normal, expansion_terms, in_range, near_pixels, near_radius
 from .marginal import check_conditioning, marginal_likelihood, normal_equations
 from .optimize import OPTIMISER_CONSTANTS
+from .rules import at_bracket_edge
 
 __all__ = ["LensLikelihood", "ThetaFit", "FitResult", "memory_budget", "validate_lens", "prior_precision", "likelihood_bytes",
            "near_count", "chi2_sigma", "MISFIT_SIGMA", "NEAR_INFORMATION", "choose_method", "path_bytes"]
@@ -132,8 +133,7 @@ class FitResult:
         """The best fit sits on an end of the searched range: the minimum may lie outside."""
         if self.lo is None or self.hi is None:
             return False
-        tol = 1e-3 * (self.hi - self.lo)
-        return bool(self.theta_e <= self.lo + tol or self.theta_e >= self.hi - tol)
+        return at_bracket_edge(self.theta_e, self.lo, self.hi)
 
     def problems(self):
         """Plain-language reasons not to trust this fit (empty when there are none)."""
@@ -425,7 +425,7 @@ class ThetaFit:
 
         # on the upper edge the minimum lies beyond the range: no upper crossing to look for
         # (searching would rebuild the fast path for ever larger theta_E to no purpose)
-        upper_edge = t >= hi - 1e-3 * (hi - lo)
+        upper_edge = at_bracket_edge(t, lo, hi) and t > 0.5 * (lo + hi)
         err_plus = float("nan") if upper_edge else crossing(+1)
         dof = self.dof if getattr(self, "prior", None) is None else (lambda: self._dof_at(t))
         return FitResult(t, crossing(-1), err_plus, sigma, float(res.neg2lnl), float(res.chi2), dof, lo, hi)

@@ -193,13 +193,15 @@ class CampaignResult:
 
 def summarise(best):
     """``median``, ``err_minus`` (median - 16th pct), ``err_plus`` (84th - median),
-    ``std`` and ``n`` of best-fit values."""
+    ``scatter`` (half the 16-84 range: :func:`~nsmass.inference.rules.scatter`, the sigma
+    every command quotes), ``std`` and ``n`` of best-fit values."""
     b = np.asarray(best, float)
     p16, p50, p84 = np.percentile(b, [16, 50, 84])
     return {
         "median": float(p50),
         "err_minus": float(p50 - p16),
         "err_plus": float(p84 - p50),
+        "scatter": 0.5 * float(p84 - p16),
         "std": float(np.std(b, ddof=1)) if b.size > 1 else float("nan"),
         "n": int(b.size),
     }

@@ -36,6 +36,11 @@ PSF_KINDS = ("optical", "effective")
 ARCSEC_PER_RAD = 180.0 / np.pi * 3600.0
 _SUB = 5  # sub-samples per kernel pixel and axis when a preset is built
 
+# a PSF read from a user's file must be light centred on its central pixel (the lens's
+# light and every lensed ray land where the kernel's centre is): checked by light_problems
+CENTRE_TOL_PIX = 0.1  # light centroid off the central pixel [image pixels]: refused above
+NEGATIVE_WARN, NEGATIVE_MAX = 0.01, 0.05  # negative pixels' share of the light: warned, refused
+
 
 @dataclass(frozen=True, eq=False)
 class PSF:
@@ -75,6 +80,35 @@ class PSF:
 
     def __hash__(self):
         return hash(self._key)
+
+    # ------------------------------------------------------------------ checks
+    def light_problems(self, pixscale=None):
+        """``(errors, warnings)`` about the kernel as light on the sky, for a PSF from a
+        user's file: its light centroid more than :data:`CENTRE_TOL_PIX` image pixels
+        (``pixscale``; kernel pixels if None) off the central pixel, and negative pixels
+        holding more than :data:`NEGATIVE_MAX` (refused) or :data:`NEGATIVE_WARN` (warned)
+        of the light."""
+        k = self.kernel
+        errors, warns = [], []
+        off = np.arange(self.size) - self.half
+        dx, dy = float((k.sum(0) * off).sum()), float((k.sum(1) * off).sum())
+        unit = self.scale / pixscale if pixscale else 1.0
+        shift = np.hypot(dx, dy) * unit
+        if shift > CENTRE_TOL_PIX:
+            errors.append(f"the PSF's light centroid is ({1e3 * dx * self.scale:+.2f}, {1e3 * dy * self.scale:+.2f}) mas = "
+                          f"{shift:.3g} {'image ' if pixscale else 'kernel '}pixels off its central pixel (at most "
+                          f"{CENTRE_TOL_PIX:g} allowed): every ray lands where the kernel's centre is, so an "
+                          "off-centre PSF moves the lens against the galaxy; recentre it")
+        neg = float(-k[k < 0].sum())
+        if neg > 0:
+            what = (f"{int(np.sum(k < 0))} negative pixel(s) holding {neg:.3g} of the light (lowest "
+                    f"{k.min() / k.max():.3g} of the peak)")
+            if neg > NEGATIVE_MAX:
+                errors.append(f"the PSF has {what}, more than {NEGATIVE_MAX:g}: a PSF is light; subtract less "
+                              "background or clip it at 0")
+            elif neg > NEGATIVE_WARN:
+                warns.append(f"the PSF has {what}: fitted as given")
+        return errors, warns
 
     # ------------------------------------------------------------------ geometry
     @property

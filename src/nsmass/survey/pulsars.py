@@ -66,7 +66,9 @@ def pulsar_table(raw):
 
 def read_psrcat(psrcat, params=PARAMS):
     """The raw psrqpy table of ``params`` from a local ``psrcat.db`` file (checked)."""
-    from psrqpy import QueryATNF
+    from ..ephemeris import query_atnf
+
+    QueryATNF = query_atnf()
 
     path = Path(psrcat)
     if not path.exists():
@@ -88,7 +90,7 @@ def load_pulsars(psrcat=None):
     if psrcat is not None:
         raw = read_psrcat(psrcat)
     else:  # pragma: no cover - needs the network
-        from psrqpy import QueryATNF
+        from ..ephemeris import query_atnf
 
-        raw = QueryATNF(params=PARAMS).table
+        raw = query_atnf()(params=PARAMS).table
     return pulsar_table(raw)
