@@ -8,6 +8,7 @@ import pytest
 
 from nsmass.cli import main
 from nsmass.inference.source import NMAX_LADDER
+from nsmass.inference.systematics import load_systematic
 
 
 @pytest.fixture(scope="module")
@@ -42,6 +43,16 @@ def test_auto_reports_its_choice_and_the_misfit(image, capsys):
     # nsmass's own smooth galaxy is held: no misfit warning
     assert not res["misfit"]["significant"] and abs(res["best"]["chi2_sigma"]) < 3
     assert 0.004 < res["best"]["theta_e"] < 0.008
+    # the shipped systematic floor, added in quadrature per side (nsmass.inference.systematics)
+    sy, b = res["source_systematic"], res["best"]
+    if sy is None:
+        assert load_systematic("auto") is None and "err_minus_total" not in b
+    else:
+        assert sy["fraction"] == load_systematic("auto").fraction
+        floor = sy["fraction"] * b["theta_e"]
+        assert b["err_minus_total"] == pytest.approx(np.sqrt(b["err_minus"] ** 2 + floor**2), rel=1e-12)
+        assert b["err_plus_total"] == pytest.approx(np.sqrt(b["err_plus"] ** 2 + floor**2), rel=1e-12)
+        assert b["interval95"][1] == pytest.approx(b["theta_e"] + 1.96 * b["err_plus_total"], rel=1e-12)
 
 
 @pytest.mark.parametrize("argv, needle", [

@@ -204,16 +204,17 @@ def cmd_scan(a):
         problems.append(f"the scanned curve is lowest at its end point theta_E = {thetas[i_min]:.6g}\": "
                         "the grid may not contain the minimum")
     psf = frames[0].psf
+    systematic, total = _source_systematic(source, best)
     out = {"theta_e": thetas.tolist(), "neg2lnl": neg2lnl.tolist(), "chi2": chi2.tolist(),
            "best": {"theta_e": best.theta_e, "err_minus": best.err_minus, "err_plus": best.err_plus,
                     "neg2lnl": best.neg2lnl, "chi2": best.chi2, "dof": best.dof,
                     "sigma_laplace": best.sigma_laplace, "reduced_chi2": best.reduced_chi2,
                     "chi2_sigma": best.chi2_sigma,
-                    "at_grid_edge": best.at_edge, "lens_flux": flux, "lens_flux_err": flux_err},
+                    "at_grid_edge": best.at_edge, "lens_flux": flux, "lens_flux_err": flux_err, **total},
            "lens_pix": list(geo[0].lens_pix), "lens_radec": None if geo[0].lens_radec is None else list(geo[0].lens_radec),
            "beta": b.beta, "nmax": b.n_max, "basis": b.kind,
            "source": {"source": "shapelets", "prior_sigma": a.prior_sigma} if source is None else source.to_dict(),
-           "misfit": misfit,
+           "misfit": misfit, "source_systematic": systematic,
            "method": first.method, "method_reason": first.method_reason,
            "psf": None if psf is None else psf.name, "lens_light": a.lens_light,
            "bias_check": check, "psf_sampling": psf_sampling,
@@ -240,6 +241,11 @@ def cmd_scan(a):
               f"(curvature sigma {best.sigma_laplace:.6f}); chi2 = {best.chi2:.1f}, dof = {best.dof}, "
               f"chi2/dof = {best.reduced_chi2:.4f}" + ("  [AT THE GRID EDGE]" if best.at_edge else "")
               + (f"; {len(frames)} frames fitted together" if several else ""))
+        if total:
+            print(f"with the source model's systematic ({100 * systematic['fraction']:.2g} % of theta_E, calibrated on "
+                  f"{systematic['n_images']} real galaxies): theta_E = {best.theta_e:.6f} -{total['err_minus_total']:.6f} "
+                  f"+{total['err_plus_total']:.6f} arcsec; 95 % interval [{total['interval95'][0]:.6f}, "
+                  f"{total['interval95'][1]:.6f}]")
         for name, (fx, fe) in zip(names, fluxes):
             if fx is not None:
                 print(f"lens light{f' in {name}' if several else ''}: {fx:.1f} +- {fe:.1f} photons "
@@ -268,6 +274,20 @@ def _coarsest_psfs(frames, names):
                   f"{info['tried'][-1]['epsf_max_diff']:.1%}); --psf-sampling given keeps it", file=sys.stderr)
         out.append(f.with_psf(psf))
     return out, (None if all(i is None for i in infos) else infos)
+
+
+def _source_systematic(source, best):
+    """``(the shipped floor's dict or None, the best fit's total-error keys)`` for an
+    evidence-chosen source (:mod:`nsmass.inference.systematics`); none for the paper's set."""
+    from ..inference.systematics import load_systematic, total_errors
+
+    sy = None if source is None else load_systematic("auto")
+    if sy is None or not np.isfinite(best.theta_e):
+        return None, {}
+    em, ep = (float(v) for v in total_errors(best.theta_e, best.err_minus, best.err_plus, sy.fraction))
+    t = best.theta_e
+    return sy.to_dict(), {"err_minus_total": em, "err_plus_total": ep, "interval68": [t - em, t + ep],
+                          "interval95": [t - 1.96 * em, t + 1.96 * ep]}
 
 
 def _source_model(a, frames, geo, lo, hi, lens_light):

@@ -26,6 +26,7 @@ parameter ``eps = theta_E,max^2 / r_near * sqrt(2 n_max + 1) / beta`` stays belo
 ``eps_max``; the README and ``benchmarks/`` report |Delta(-2 ln L)| against the direct path.
 """
 
+import math
 from functools import partial
 from math import factorial
 from typing import NamedTuple
@@ -38,9 +39,15 @@ from ..model.core.lens import deflect
 from ..model.core.shapelets import shapelet_basis, shapelet_factors
 from .marginal import solve_normal
 
+DEFAULT_ORDER = 8  # far-field series order M of the fast path
+DEFAULT_EPS = 0.7  # the series' radius of convergence used: |u| <= eps at the near disc's edge
+
 __all__ = [
     "ExpansionTerms",
     "near_radius",
+    "near_count",
+    "DEFAULT_ORDER",
+    "DEFAULT_EPS",
     "near_pixels",
     "normal_series",
     "projection_series",
@@ -318,3 +325,10 @@ def fixed_weight_neg2lnl(tables, P_series, dWd, near_d):
     Ps = P * tables.scale
     u = jax.scipy.linalg.solve_triangular(tables.chol, Ps[..., None], lower=True)[..., 0]
     return dWd - jnp.sum(u * u, axis=1) + tables.logdet
+
+
+def near_count(grid, theta_e_max, basis, eps_max=DEFAULT_EPS):
+    """Upper bound on the exact near-field pixels of the fast path for ``theta_e_max``
+    (the disc of :func:`near_radius`, clipped to the grid)."""
+    r = near_radius(theta_e_max, basis.beta, basis.n_max, eps_max, pixscale=grid.pixscale) / grid.pixscale
+    return int(min(grid.npix, math.pi * (r + 1) ** 2))

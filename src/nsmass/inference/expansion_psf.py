@@ -33,7 +33,7 @@ import numpy as np
 
 from ..model.core.lens import deflect
 from ..model.core.shapelets import shapelet_basis, shapelet_factors
-from .expansion import RANGE_RTOL, _order_pairs, near_radius
+from .expansion import RANGE_RTOL, _order_pairs, near_count, near_radius
 from .marginal import solve_normal
 
 __all__ = ["PSFExpansionTerms", "NearWindow", "near_window", "near_response", "convolved_series", "convolved_parts",
@@ -154,8 +154,6 @@ def convolved_bytes(instrument, basis, order, theta_max, eps_max):
     """Peak bytes of the convolved fast path for ``theta_max``: the build
     (:func:`psf_expansion_bytes`) plus the near response ``R`` (near sub-pixels x window
     pixels), the window bounded from the near disc."""
-    from .fit import near_count
-
     n_near = near_count(instrument.padded, theta_max, basis, eps_max)
     nw = min(4 * n_near + instrument.grid.npix // 4, instrument.grid.npix)
     return psf_expansion_bytes(instrument, basis, order, nw) + 8 * n_near * instrument.supersample**2 * nw

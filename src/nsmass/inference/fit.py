@@ -19,7 +19,8 @@ from ..memory import memory_budget, require_memory
 from ..model.design import design_bytes, telescope_design
 from ..model.grid import validate_lens
 from ..model.shapelets import ShapeletBasis
-from .expansion import expansion_marginal, expansion_normal, expansion_terms, in_range, near_pixels, near_radius
+from .expansion import (DEFAULT_EPS, DEFAULT_ORDER, expansion_marginal, expansion_normal, expansion_terms, in_range,
+                        near_count, near_pixels, near_radius)
 from .marginal import check_conditioning, marginal_likelihood, normal_equations
 from .optimize import OPTIMISER_CONSTANTS
 from .rules import at_bracket_edge
@@ -31,8 +32,6 @@ METHODS = ("fast", "direct")
 # the near disc's share of the pixels above which the fast path is no faster than the dense
 # one (its series are built for nothing): a fine basis or a wide theta_E range
 NEAR_FRACTION_MAX = 0.25
-DEFAULT_ORDER = 8
-DEFAULT_EPS = 0.7
 # The misfit rule: a chi^2 whose upper-tail probability is that of a Gaussian beyond
 # MISFIT_SIGMA standard deviations says the model does not hold the data.
 MISFIT_SIGMA = 3.0
@@ -56,13 +55,6 @@ def chi2_sigma(chi2, dof):
         return float(norm.isf(p))
     q = 2.0 / (9.0 * dof)
     return float(((chi2 / dof) ** (1.0 / 3.0) - (1.0 - q)) / math.sqrt(q))
-
-
-def near_count(grid, theta_e_max, basis, eps_max=DEFAULT_EPS):
-    """Upper bound on the exact near-field pixels of the fast path for ``theta_e_max``
-    (the disc of :func:`~nsmass.inference.expansion.near_radius`, clipped to the grid)."""
-    r = near_radius(theta_e_max, basis.beta, basis.n_max, eps_max, pixscale=grid.pixscale) / grid.pixscale
-    return int(min(grid.npix, math.pi * (r + 1) ** 2))
 
 
 def likelihood_bytes(grid, basis, method="fast", theta_e_max=0.02, order=DEFAULT_ORDER, eps_max=DEFAULT_EPS):

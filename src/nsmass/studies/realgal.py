@@ -144,7 +144,9 @@ def fit_image(data, truth, model):
     return row
 
 
-def _summary(rows, model):
+def _summary(rows, model, seed=None):
+    from ..inference.systematics import coverage, load_systematic, total_errors
+
     t = np.array([r["truth"]["theta_e"] for r in rows])
     fits = [r["fits"][model] for r in rows]
     th = np.array([f["theta_e"] for f in fits])
@@ -158,6 +160,12 @@ def _summary(rows, model):
            "coverage95": float(np.mean(z < 1.96)), "mean_reduced_chi2": float(np.mean([f["reduced_chi2"] for f in fits])),
            "significant_misfit": int(np.sum(mis > 3)), "significant_misfit_unwarned": int(np.sum((mis > 3) & ~warned)),
            "mean_wall_s": float(np.mean([f["wall_s"] for f in fits]))}
+    sy = load_systematic(model)
+    if sy is not None:  # the shipped floor on theta_E's error: held out where this run's seed was not calibrated on
+        em, ep = total_errors(th, [f["err_minus"] for f in fits], [f["err_plus"] for f in fits], sy.fraction)
+        out.update({"systematic_fraction": sy.fraction, "systematic_seeds": list(sy.seeds),
+                    "held_out": seed is not None and seed not in sy.seeds,
+                    "coverage68_total": coverage(t, th, em, ep, 1.0), "coverage95_total": coverage(t, th, em, ep, 1.96)})
     fl = [(f["lens_flux"], f["lens_flux_err"], r["truth"]["lens_flux"]) for f, r in zip(fits, rows) if "lens_flux" in f]
     if fl:
         fz = np.array([(a - c) / b for a, b, c in fl])
@@ -166,9 +174,9 @@ def _summary(rows, model):
     return out
 
 
-def realgal_markdown(rows, quick):
+def realgal_markdown(rows, quick, seed=None):
     models = list(rows[0]["fits"])
-    S = [_summary(rows, m) for m in models]
+    S = [_summary(rows, m, seed) for m in models]
     out = ["# Real galaxies: theta_E by source model", "",
            "Written by `nsmass reproduce realgal` (nsmass.studies.realgal; do not edit by hand). Images rendered by "
            "lenstronomy 1.14, not by nsmass: HST AEGIS galaxies (F814W, F606W) rotated, flipped and spanning "
@@ -184,6 +192,14 @@ def realgal_markdown(rows, quick):
         out.append(f"| {s['model']} | {s['n']} | {s['mean_pull']:+.2f} | {s['rms_pull']:.2f} | {s['coverage68']:.0%} | "
                    f"{s['coverage95']:.0%} | {s['mean_reduced_chi2']:.3f} | {s['significant_misfit']} "
                    f"({s['significant_misfit_unwarned']}) | {flux} | {s['mean_wall_s']:.0f} |")
+    for s in S:
+        if "systematic_fraction" in s:
+            out += ["", f"With the shipped systematic floor of {s['model']} (sigma_total^2 = sigma_stat^2 + "
+                    f"({s['systematic_fraction']:.4f} theta_E)^2, calibrated on seeds "
+                    f"{', '.join(map(str, s['systematic_seeds']))}; docs/reproduction/source_systematic.md): 68 % "
+                    f"coverage {s['coverage68_total']:.0%}, 95 % coverage {s['coverage95_total']:.0%} -- "
+                    + ("images held out of the calibration (seed " + str(seed) + ")" if s["held_out"]
+                       else "**in-sample**: these images were part of the calibration")]
     out += ["", "Per image (theta_E true and fitted [mas], pull):", "",
             "| # | galaxy | band | span [\"] | lens light | true | " + " | ".join(models) + " |",
             "|---|---|---|---|---|---|" + "---|" * len(models)]
@@ -249,7 +265,7 @@ def run_realgal(out, n=24, seed=0, quick=False, galaxies=None, models=MODELS, pr
         rows.append({"index": i, "truth": truth, "fits": {m: fit_image(data, truth, m) for m in models}})
         atomic_write_text(log, "\n".join(json.dumps(x) for x in [key] + rows) + "\n")
     rows = sorted((r for r in rows if r["index"] < n), key=lambda r: r["index"])
-    md, summary = realgal_markdown(rows, quick)
+    md, summary = realgal_markdown(rows, quick, seed)
     atomic_write_text(out / "realgal.md", md)
     write_json(out / "realgal.json", {"summary": summary, "rows": rows, **key})
     _figure(rows, list(models), out / "realgal.png")
