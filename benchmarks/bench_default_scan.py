@@ -28,7 +28,7 @@ def image(npix, path):
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    from nsmass.io import write_fits
+    from nsmass.observation.io import write_fits
     from nsmass.studies.realgal import PIX, SKY, _stamp, band_psf
     from nsmass.studies.render import render_lensed, stamp_source
 

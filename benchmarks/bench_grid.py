@@ -39,9 +39,9 @@ def main():
 
     nsmass.enable_x64()
     nsmass.enable_compilation_cache()
-    from nsmass.grid import ResultStore, run_grid
-    from nsmass.grid.run import dask_client
-    from nsmass.grid.spec import parse_grid_spec
+    from nsmass.forecast import ResultStore, run_grid
+    from nsmass.forecast.run import dask_client
+    from nsmass.forecast.spec import parse_grid_spec
     import tomllib
 
     grid = parse_grid_spec(tomllib.loads(SPEC))

@@ -28,7 +28,7 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
-from nsmass.data import ImageData  # noqa: E402
+from nsmass.observation.exposure import ImageData  # noqa: E402
 from nsmass.inference.fit import LensLikelihood  # noqa: E402
 from nsmass.inference.montecarlo import CampaignSpec, _make_batch_fn  # noqa: E402
 from nsmass.model.shapelets import ShapeletBasis  # noqa: E402

@@ -28,7 +28,7 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
-from nsmass.data import ImageData  # noqa: E402
+from nsmass.observation.exposure import ImageData  # noqa: E402
 from nsmass.inference.fit import LensLikelihood  # noqa: E402
 from nsmass.model.instrument import Instrument  # noqa: E402
 from nsmass.model.psf import PSF  # noqa: E402

@@ -26,7 +26,7 @@ CALIBRATED = ("auto",)
 
 def main(dirs):
     from nsmass.inference.systematics import SYSTEMATIC_FILE, calibrate_fraction, coverage, total_errors
-    from nsmass.io import atomic_write_text
+    from nsmass.observation.io import atomic_write_text
 
     rows, seeds = [], []
     for d in dirs:

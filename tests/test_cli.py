@@ -41,9 +41,9 @@ def test_mc_json_keys_and_realisations_are_the_documented_draws(capsys):
     realisation 2 independently (simulator + best fit) and compare."""
     import jax
 
-    from nsmass.data import ImageData
+    from nsmass.observation.exposure import ImageData
     from nsmass.inference.fit import LensLikelihood
-    from nsmass.model.grid import PixelGrid
+    from nsmass.model.pixels import PixelGrid
     from nsmass.model.shapelets import ShapeletBasis
     from nsmass.model.simulate import SimulationConfig, simulate
 
@@ -127,7 +127,7 @@ def test_table1_paper_errors_match_the_paper_source(shared_dir):
     """The paper's Table 1 errors that nsmass compares with, read from the LaTeX source."""
     import re
 
-    from nsmass.reproduce import TABLE1
+    from nsmass.studies.paper import TABLE1
 
     tex = (shared_dir / "paper" / "tian_mao_2012.tex").read_text()
     row = tex[tex.index("$1\\sigma$ error &"):]
@@ -158,7 +158,7 @@ def test_simulate_sersic_n1_is_exponential(tmp_path):
     exp(-b_1 r/R_e), b_1 = 1.678 (scipy: gammaincinv(2, 0.5))."""
     from scipy.special import gammaincinv
 
-    from nsmass.model.grid import PixelGrid
+    from nsmass.model.pixels import PixelGrid
     from nsmass.model.simulate import SimulationConfig, SourceProfile, mean_counts
 
     cfg = SimulationConfig(theta_e=1e-9, lens_pix=(0.5, 0.5), grid=PixelGrid(21, 21, 0.004),

@@ -65,8 +65,8 @@ def test_sample_writes_the_contract_and_summarize_reads_it(telescope_image, tmp_
     assert spec["lens_light"] == "point" and spec["psf"].startswith("gaussian")
     assert "pixels from the central pixel" in p.attrs["units"] and "lens_flux photons" in p.attrs["units"]
     # the frame's sky position of the lens prior and its epoch travel into the attributes
-    from nsmass.io import read_fits
-    from nsmass.sky import offset_to_radec
+    from nsmass.observation.io import read_fits
+    from nsmass.observation.sky import offset_to_radec
 
     want = offset_to_radec(read_fits(image).wcs, (21, 21), 2.5, -2.5)
     ra, dec = (float(v) for v in p.attrs["nsmass_lens_radec_deg"].split())
@@ -132,7 +132,7 @@ def test_lens_prior_outside_the_field_is_refused(image, tmp_path, capsys):
 
 
 def test_poisson_needs_the_sky(tmp_path, capsys):
-    from nsmass.io import write_fits
+    from nsmass.observation.io import write_fits
 
     rng = np.random.default_rng(0)
     img = rng.normal(0, 10, (21, 21))

@@ -10,7 +10,7 @@ import pytest
 from astropy.io import fits
 
 from nsmass.cli import main
-from nsmass.sky import offset_to_radec
+from nsmass.observation.sky import offset_to_radec
 
 TINY = ["--npix", "21", "--photons", "2e6", "--theta-e", "0.006"]
 FIT = ["--grid", "0.002", "0.012", "6", "--nmax", "5", "--beta", "0.015", "--json", "--no-progress"]
@@ -140,7 +140,7 @@ def test_the_pulsar_from_the_catalogue_places_the_lens(shared_dir, tmp_path, cap
     the catalogue puts the pulsar on the frame's date sees it at (+2.5, -2.5) px."""
     from astropy.time import Time
 
-    from nsmass.ephemeris import from_psrcat
+    from nsmass.observation.ephemeris import from_psrcat
 
     db = shared_dir / "data" / "psrcat" / "psrcat-1.59.db"
     eph = from_psrcat("J0437-4715", db)
@@ -178,12 +178,12 @@ def test_reproduce_epochs_quick_realisations_are_the_documented_draws(tmp_path, 
     unlensed configuration independently (simulate + JointLikelihood through the J PSF)."""
     import jax
 
-    from nsmass.data import Exposure
-    from nsmass.epochs_study import _j_band, epoch_frames
+    from nsmass.observation.exposure import Exposure
+    from nsmass.studies.epochs import _j_band, epoch_frames
     from nsmass.inference.joint import JointLikelihood
     from nsmass.model.instrument import Instrument
     from nsmass.model.simulate import SourceProfile, simulate
-    from nsmass.reproduce import QUICK
+    from nsmass.studies.paper import QUICK
 
     out = tmp_path / "ep"
     assert main(["reproduce", "epochs", "--quick", "--realizations", "1", "--batch", "1", "--sources", "paper",
@@ -301,8 +301,8 @@ def test_scan_fits_the_registration_offsets(tmp_path, capsys):
             assert rc == 0, err
         return [(json.loads(out), err) for _, out, err in runs]
 
-    from nsmass.io import write_fits
-    from nsmass.model.grid import PixelGrid
+    from nsmass.observation.io import write_fits
+    from nsmass.model.pixels import PixelGrid
     from nsmass.model.simulate import SimulationConfig, SourceProfile, simulate
 
     grid, reg, lens = PixelGrid(21, 21, 0.004), (0.9, -0.6), [(2.5, -2.5), (1.5, -1.5)]

@@ -11,7 +11,7 @@ from astropy.io import fits
 
 from nsmass.cli import main
 from nsmass.errors import InputError
-from nsmass.io import write_psf
+from nsmass.observation.io import write_psf
 from nsmass.model.psf import CENTRE_TOL_PIX, NEGATIVE_MAX, PSF
 
 TINY = ["--npix", "21", "--photons", "2e6"]
@@ -103,7 +103,7 @@ def test_psf_file_off_centre_or_negative_is_refused_or_warned(image, tmp_path, c
     mild = tmp_path / "mild.fits"
     write_psf(mild, PSF(small, 0.002))
     with pytest.warns(UserWarning, match="negative pixel"):
-        from nsmass.io import read_psf
+        from nsmass.observation.io import read_psf
 
         read_psf(mild, 0.004)
     # the simulator refuses any negative pixel: it renders light
@@ -155,7 +155,7 @@ def test_a_negative_lens_flux_is_warned(tmp_path, capsys):
 def test_a_non_positive_parallax_falls_back_to_the_dm_with_a_warning():
     from astropy.time import Time
 
-    from nsmass.ephemeris import LensEphemeris
+    from nsmass.observation.ephemeris import LensEphemeris
 
     e = LensEphemeris(10.0, 20.0, ref_epoch=Time(55000.0, format="mjd", scale="tdb"), parallax_mas=-0.5, parallax_err_mas=0.3, dm=10.0, dist_dm_kpc=1.2, name="J0000+0000")
     with pytest.warns(UserWarning, match="not positive"):

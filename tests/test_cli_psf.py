@@ -8,7 +8,7 @@ import pytest
 from astropy.io import fits
 
 from nsmass.cli import main
-from nsmass.io import read_fits
+from nsmass.observation.io import read_fits
 
 SIM = ["simulate", "--theta-e", "0.008", "--lens-pix", "2.5", "-2.5", "--npix", "21", "--photons", "3e6",
        "--seed", "3", "--psf-preset", "airy"]

@@ -46,7 +46,7 @@ def compute():
 
     from nsmass.inference.montecarlo import CampaignSpec, _make_batch_fn, poisson_draws
     from nsmass.model.bayes import LensModelSpec, lens_model
-    from nsmass.model.grid import PixelGrid
+    from nsmass.model.pixels import PixelGrid
     from nsmass.model.instrument import Instrument
     from nsmass.model.priors import LensPrior, StrengthPrior
     from nsmass.model.psf import PSF

@@ -20,7 +20,7 @@ def quickstart():
              "import numpy as np\nimport matplotlib\nmatplotlib.use('Agg')\nimport matplotlib.pyplot as plt\n"
              "from nsmass.model import PixelGrid, ShapeletBasis\n"
              "from nsmass.model.simulate import SimulationConfig, simulate\n"
-             "from nsmass.data import ImageData\nfrom nsmass.inference.fit import LensLikelihood\n"
+             "from nsmass.observation.exposure import ImageData\nfrom nsmass.inference.fit import LensLikelihood\n"
              "from nsmass.units import mass_from_theta_e\n"
              "SMALL = os.environ.get('NSMASS_NOTEBOOK_FULL') is None"),
         md("## Simulate\nOffsets are in pixels from the central pixel: x along FITS axis 1 (columns), "
@@ -74,7 +74,7 @@ def posterior_diagnostics():
              "from nsmass.inference.nuts import SamplerConfig, sample_posterior\n"
              "from nsmass.inference.posterior import to_inference_data\n"
              "from nsmass.inference.diagnostics import summarize, format_table\n"
-             "from nsmass.posterior_plots import plot_residuals"),
+             "from nsmass.plots.posterior import plot_residuals"),
         md("## Simulate\nθ_E = 0.006″ (a 1.4 M☉ neutron star at ~350 pc), lens at (2.5, −2.5) pixels from the "
            "central pixel."),
         code("npix, nmax, beta, photons = (21, 6, 0.015, 8e5) if SMALL else (71, 21, 0.03, 3.5e6)\n"

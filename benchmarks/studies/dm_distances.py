@@ -5,11 +5,11 @@ Run (~30 s; needs ../shared and mwprop):
     .venv/bin/python benchmarks/studies/dm_distances.py
 
 Every pulsar of the ATNF catalogue copy in ``../shared`` (psrcat 1.59) with a parallax of at
-least ``MIN_SNR`` sigma and a DM: its NE2025 distance (mwprop, :func:`nsmass.dm_distance.
+least ``MIN_SNR`` sigma and a DM: its NE2025 distance (mwprop, :func:`nsmass.observation.distance.
 ne2025_distance_pc`) and the catalogue's YMW16 ``DIST_DM`` against ``1/PX``.  Reported:
 the median, the rms and the robust (1.4826 MAD) width of ``r = ln(D_DM PX)``, the rms with
 the parallaxes' own ``(sigma_PX/PX)^2`` taken out, and the 68/95 % points of ``|r|``.
-``nsmass.dm_distance.NE2025_SIGMA_LN`` and ``YMW16_SIGMA_LN`` are the rms from this run,
+``nsmass.observation.distance.NE2025_SIGMA_LN`` and ``YMW16_SIGMA_LN`` are the rms from this run,
 written to ``benchmarks/results/dm_distances.json``.  NE2025 was fitted to most of these
 parallaxes, so its number is in-sample.
 """
@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nsmass.dm_distance import ne2025_distance_pc
+from nsmass.observation.distance import ne2025_distance_pc
 from nsmass.errors import InputError
 from nsmass.survey.pulsars import read_psrcat
 

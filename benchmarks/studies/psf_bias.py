@@ -6,7 +6,7 @@ Run (a few minutes per paper-size configuration on a 2-core machine):
     .venv/bin/python benchmarks/studies/psf_bias.py paper 1 J,J_S0.4,J_S0.4:shp
 
 Arguments: set-up (``quick`` = 31x31, n_max = 8; ``paper`` = 71x71, n_max = 21), the Table 1
-case (1-4), and comma-separated configurations of ``nsmass.telescope.CONFIGS`` with
+case (1-4), and comma-separated configurations of ``nsmass.studies.telescope.CONFIGS`` with
 modifiers: ``shp`` (the source = the least-squares shapelet expansion of the galaxy over
 the padded field, exactly in the basis), ``ssK`` (the fit at K x K sub-pixels with the
 PSF at pixscale/K), ``sssK`` (K x K sub-pixels, the PSF kept at pixscale/2), ``priorF``
@@ -25,12 +25,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nsmass.data import Exposure
+from nsmass.observation.exposure import Exposure
 from nsmass.inference.fit import LensLikelihood
 from nsmass.model.instrument import Instrument
 from nsmass.model.simulate import SimulationConfig, mean_counts
-from nsmass.reproduce import PAPER_BASIS, QUICK, TABLE1
-from nsmass.telescope import CONFIGS
+from nsmass.studies.paper import PAPER_BASIS, QUICK, TABLE1
+from nsmass.studies.telescope import CONFIGS
 
 jax.config.update("jax_enable_x64", True)
 

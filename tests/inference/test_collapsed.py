@@ -7,7 +7,7 @@ import pytest
 from numpyro.infer.util import log_density
 from scipy import stats
 
-from nsmass.data import ImageData
+from nsmass.observation.exposure import ImageData
 from nsmass.inference.collapsed import CollapsedLikelihood, collapsed_lens_model
 from nsmass.inference.fit import LensLikelihood
 from nsmass.inference.marginal import data_constant, marginal_likelihood

@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
-from nsmass.data import ImageData
+from nsmass.observation.exposure import ImageData
 from nsmass.errors import InputError, MemoryBudgetError
 from nsmass.inference.beta import evidence_beta, refregier_beta
 from nsmass.inference.fit import LensLikelihood
 from nsmass.inference.montecarlo import CampaignSpec, run_campaign, summarise
-from nsmass.model.grid import PixelGrid
+from nsmass.model.pixels import PixelGrid
 from nsmass.model.shapelets import ShapeletBasis
 from nsmass.model.simulate import SimulationConfig, mean_counts, simulate
 

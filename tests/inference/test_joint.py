@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from nsmass.data import Exposure
+from nsmass.observation.exposure import Exposure
 from nsmass.errors import InputError
 from nsmass.inference.fit import LensLikelihood
 from nsmass.inference.joint import JointLikelihood
-from nsmass.model.grid import PixelGrid
+from nsmass.model.pixels import PixelGrid
 from nsmass.model.psf import PSF
 from nsmass.model.shapelets import ShapeletBasis
 from nsmass.model.simulate import SimulationConfig, SourceProfile, mean_counts, simulate

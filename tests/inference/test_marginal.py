@@ -9,7 +9,7 @@ import pytest
 from jax.test_util import check_grads
 from scipy import integrate
 
-from nsmass.data import ImageData
+from nsmass.observation.exposure import ImageData
 from nsmass.errors import IllConditionedError
 from nsmass.inference.fit import LensLikelihood
 from nsmass.inference.marginal import check_conditioning, data_constant, marginal_likelihood
@@ -82,7 +82,7 @@ def test_brute_force_integration_two_coefficients():
 
 
 def small_data(theta_e=0.005, seed=2, n=25, lens=(2.5, -1.5)):
-    from nsmass.model.grid import PixelGrid
+    from nsmass.model.pixels import PixelGrid
 
     cfg = SimulationConfig(theta_e=theta_e, lens_pix=lens, grid=PixelGrid(n, n, 0.004), photons=2e6)
     return ImageData.from_observation(simulate(cfg, seed)), cfg

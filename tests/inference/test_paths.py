@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from nsmass.data import ImageData
+from nsmass.observation.exposure import ImageData
 from nsmass.errors import InputError
 from nsmass.inference.collapsed import CollapsedLikelihood, strength_range
 from nsmass.inference.fit import LensLikelihood, near_count
@@ -16,7 +16,7 @@ from nsmass.inference.expansion import near_pixels, near_radius
 from nsmass.inference.montecarlo import CampaignSpec, ZeroCountError, _make_batch_fn, campaign_bytes, run_campaign
 from nsmass.inference.optimize import minimise_parabolic
 from nsmass.model.bayes import LensModelSpec
-from nsmass.model.grid import PixelGrid
+from nsmass.model.pixels import PixelGrid
 from nsmass.model.priors import LensPrior, StrengthPrior
 from nsmass.model.shapelets import ShapeletBasis
 from nsmass.model.simulate import SimulationConfig, simulate

@@ -12,9 +12,9 @@ import jax
 import numpy as np
 import pytest
 
-from nsmass.data import ImageData
+from nsmass.observation.exposure import ImageData
 from nsmass.inference.fit import LensLikelihood
-from nsmass.model.grid import PixelGrid
+from nsmass.model.pixels import PixelGrid
 from nsmass.model.instrument import Instrument
 from nsmass.model.psf import PSF
 from nsmass.model.shapelets import ShapeletBasis
@@ -127,7 +127,7 @@ def real_galaxy_fits():
     pedestal removed, smoothed by 1 stamp pixel, scaled so its 156-pixel stamp spans 0.3" --
     the 84-mas box holds its bulge and inner structure -- lensed on 6x6 sub-pixels and
     convolved with the simulator's own Airy rendering."""
-    from nsmass.io import read_real_galaxy
+    from nsmass.observation.io import read_real_galaxy
     from nsmass.model.sources import from_stamp
 
     stamp, meta = read_real_galaxy(GALAXIES / "AEGIS_F814w_catalog.fits", 1)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize
 
-from nsmass.data import ImageData
+from nsmass.observation.exposure import ImageData
 from nsmass.errors import InputError
 from nsmass.inference.fit import LensLikelihood, chi2_sigma
 from nsmass.inference.source import choose_source

@@ -15,9 +15,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
 
 from _lenstronomy_ref import lenstronomy_loglike_factory  # noqa: E402
 
-from nsmass.data import ImageData  # noqa: E402
+from nsmass.observation.exposure import ImageData  # noqa: E402
 from nsmass.inference.fit import LensLikelihood  # noqa: E402
-from nsmass.model.grid import PixelGrid  # noqa: E402
+from nsmass.model.pixels import PixelGrid  # noqa: E402
 from nsmass.model.shapelets import ShapeletBasis  # noqa: E402
 from nsmass.model.simulate import SimulationConfig, simulate  # noqa: E402
 

@@ -48,7 +48,7 @@ def test_an_image_of_rates_and_the_callers():
     from numpyro.infer import Predictive
 
     from nsmass.model.bayes import Poisson
-    from nsmass.model.grid import PixelGrid
+    from nsmass.model.pixels import PixelGrid
     from nsmass.model.simulate import SimulationConfig, mean_counts, simulate
 
     lam = jnp.asarray([[0.0, 3.0], [5e4, 2e5]])

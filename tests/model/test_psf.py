@@ -11,7 +11,7 @@ from scipy.special import erf
 from nsmass.errors import InputError
 from nsmass.model.core.shapelets import shapelet_basis
 from nsmass.model.design import lensed_design
-from nsmass.model.grid import PixelGrid
+from nsmass.model.pixels import PixelGrid
 from nsmass.model.instrument import Instrument
 from nsmass.model.psf import ARCSEC_PER_RAD, PSF
 from nsmass.model.shapelets import ShapeletBasis

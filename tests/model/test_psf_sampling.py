@@ -5,7 +5,7 @@ lenstronomy rendered with it."""
 import numpy as np
 import pytest
 
-from nsmass.data import ImageData
+from nsmass.observation.exposure import ImageData
 from nsmass.inference.fit import LensLikelihood
 from nsmass.model.psf import PSF
 from nsmass.model.psf_sampling import MIN_CELLS_PER_PIXEL, coarsest_sampling, resample

@@ -10,7 +10,7 @@ from scipy.special import gammaincinv
 
 from nsmass.errors import InputError
 from nsmass.model.core.profiles import sersic, sersic_bn
-from nsmass.model.grid import PixelGrid
+from nsmass.model.pixels import PixelGrid
 from nsmass.model.simulate import SimulationConfig, SourceProfile, mean_counts, simulate
 
 GALAXIES = Path(__file__).resolve().parents[1] / "data" / "galaxies"  # a copy of ../shared's
@@ -116,7 +116,7 @@ def test_image_source_interpolates_its_stamp_and_is_zero_outside():
 
 
 def test_real_galaxy_catalogue_is_read():
-    from nsmass.io import read_real_galaxy
+    from nsmass.observation.io import read_real_galaxy
 
     stamp, meta = read_real_galaxy(GALAXIES / "AEGIS_F814w_catalog.fits", 1)
     assert stamp.shape == (156, 142) and meta["IDENT"] == 14886 and meta["PIXEL_SCALE"] == pytest.approx(0.03)

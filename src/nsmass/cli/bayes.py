@@ -158,7 +158,7 @@ def _frame_attrs(a, data, lens_radec):
 def cmd_sample(a):
     from ..inference.nuts import sample_posterior
     from ..inference.posterior import to_inference_data
-    from ..io import read_fits
+    from ..observation.io import read_fits
 
     check_output_file(a.out, inputs=[("image", p) for p in a.image] + [("--psf", getattr(a, "psf", None))])
     check_output_dir(a.plots, "--plots")
@@ -192,7 +192,7 @@ def cmd_sample(a):
     _save_and_report(idata, a.out)
     print(f"posterior: {a.out}")
     if a.plots:
-        from ..posterior_plots import posterior_figures
+        from ..plots.posterior import posterior_figures
 
         paths = posterior_figures(idata, a.plots)
         print("plots: " + ", ".join(paths.values()))
@@ -220,10 +220,10 @@ def _sample_source(a, data, lens_at):
 
 def _frames_prior(a, frames, lens, extra_mas):
     """The frames' joint prior: with a pulsar ephemeris the lens positions tied by its
-    timing errors (:func:`nsmass.epochs.lens_covariance`; ``extra_mas``, each frame's own
+    timing errors (:func:`nsmass.observation.epochs.lens_covariance`; ``extra_mas``, each frame's own
     WCS error, independent); the registration offsets of ``--registration-err-mas``."""
-    from ..ephemeris import LensEphemeris
-    from ..epochs import lens_covariance
+    from ..observation.ephemeris import LensEphemeris
+    from ..observation.epochs import lens_covariance
     from ..model.frames import FramesPrior
 
     cov = None
@@ -245,7 +245,7 @@ def _frames_prior(a, frames, lens, extra_mas):
 def _sample_frames(a):
     """``sample A.fits B.fits ...``: one theta_E and galaxy, a lens position per frame."""
     from ..inference.frames_nuts import frames_inference_data, sample_frames
-    from ..io import read_fits
+    from ..observation.io import read_fits
     from ..model.bayes import default_coef_sigma
     from .fitting import _frame_psfs
     from .options import lens_geometry
@@ -307,7 +307,7 @@ def cmd_summarize(a):
         for w in warns:
             print(f"WARNING: {w}")
     if a.plots:
-        from ..posterior_plots import posterior_figures
+        from ..plots.posterior import posterior_figures
 
         paths = posterior_figures(idata, a.plots)
         print("plots: " + ", ".join(paths.values()), file=sys.stderr if a.json else sys.stdout)
@@ -321,8 +321,8 @@ def cmd_compare(a):
     from ..inference.comparison import (DISTANCE_SCENARIOS, TABLE1_CASES, compare_case, comparison_markdown,
                                         mass_budget, plot_comparison)
     from ..inference.nuts import SamplerConfig
-    from ..io import atomic_write_text, write_json
-    from ..model.grid import PixelGrid
+    from ..observation.io import atomic_write_text, write_json
+    from ..model.pixels import PixelGrid
     from ..model.shapelets import ShapeletBasis
 
     out = Path(check_output_dir(a.out))

@@ -12,8 +12,8 @@ MIN_STARS = 3  # an ePSF from fewer stars is warned
 
 
 def cmd_epsf(a):
-    from ..epsf import build_epsf, find_stars
-    from ..io import read_frame, write_psf
+    from ..observation.epsf import build_epsf, find_stars
+    from ..observation.io import read_frame, write_psf
 
     check_output_file(a.out, inputs=[("frame", a.frame)])
     check_output_file(a.plot, "--plot", inputs=[("frame", a.frame), ("--out", a.out)])

@@ -50,7 +50,7 @@ def telescope(a, cfg):
 
 def _sky_header(a, cfg):
     """``(WCS or None, Time or None)`` from ``--radec/--pa-deg/--date-obs``, checked before simulating."""
-    from ..sky import parse_radec, simple_wcs
+    from ..observation.sky import parse_radec, simple_wcs
 
     wcs = epoch = None
     if a.radec is not None:
@@ -67,7 +67,7 @@ def _sky_header(a, cfg):
 
 
 def cmd_simulate(a):
-    from ..io import write_fits
+    from ..observation.io import write_fits
     from ..model.simulate import simulate
 
     check_output_file(a.out, inputs=[("--psf", getattr(a, "psf", None))])
@@ -109,7 +109,7 @@ def _frame_psfs(a, frames, names):
 def cmd_scan(a):
     from ..inference.fit import LensLikelihood
     from ..inference.joint import JointLikelihood
-    from ..io import read_fits
+    from ..observation.io import read_fits
 
     lo, hi, n = grid_spec(a.grid)
     check_output_file(a.plot, "--plot", inputs=[("image", p) for p in a.image] + [("--psf", a.psf)])
@@ -404,7 +404,7 @@ def cmd_mc(a):
                         variance=a.variance, method=method, seed=a.seed, prior_sigma=a.prior_sigma,
                         psf=fit_psf, sim_psf=sim_psf, lens_light=None if a.lens_light == "none" else a.lens_light)
     if a.scheduler:
-        from ..grid.run import dask_client
+        from ..forecast.run import dask_client
 
         with dask_client(a.scheduler) as client:
             res = run_with_interrupt(lambda: run_campaign(spec, a.realizations, checkpoint=a.checkpoint,
@@ -432,7 +432,7 @@ def cmd_mc(a):
 # --------------------------------------------------------------------------- beta
 def cmd_beta(a):
     from ..inference.beta import evidence_beta, refregier_beta
-    from ..io import read_fits
+    from ..observation.io import read_fits
 
     data = read_fits(a.image)
     g = data.grid
@@ -466,14 +466,14 @@ def cmd_beta(a):
 
 # --------------------------------------------------------------------------- reproduce, demo
 def cmd_reproduce(a):
-    from ..reproduce import run_readings, run_table1
+    from ..studies.paper import run_readings, run_table1
 
     check_output_dir(a.out)
     cases = [k - 1 for k in (a.cases or [1, 2, 3, 4])]
     if any(not 0 <= k < 4 for k in cases):
         raise InputError(f"--cases are Table 1 rows 1..4, got {a.cases}")
     if a.what == "telescope":
-        from ..telescope import CONFIGS, run_telescope
+        from ..studies.telescope import CONFIGS, run_telescope
 
         configs = a.configs or list(CONFIGS)
         unknown = [c for c in configs if c not in CONFIGS]
@@ -484,7 +484,7 @@ def cmd_reproduce(a):
         print((Path(a.out) / "telescope.md").read_text())
         return
     if a.what == "epochs":
-        from ..epochs_study import CONFIGS, SOURCES, run_epochs
+        from ..studies.epochs import CONFIGS, SOURCES, run_epochs
 
         configs = a.configs or list(CONFIGS)
         unknown = [c for c in configs if c not in CONFIGS]
@@ -518,7 +518,7 @@ def cmd_reproduce(a):
 
 def cmd_demo(a):
     """Paper Fig. 1 case: simulate, fit, print theta_E with its error, write figures."""
-    from ..reproduce import figure_case
+    from ..studies.paper import figure_case
 
     out = check_output_dir(a.out)
     fit = figure_case(out, seed=a.seed)

@@ -8,9 +8,9 @@ __all__ = ["add_parsers", "cmd_grid"]
 
 
 def cmd_grid(a):
-    from ..grid import ResultStore, grid_table, plot_map, read_grid_spec, run_grid, write_table
-    from ..grid.run import require_grid_memory
-    from ..io import write_json
+    from ..forecast import ResultStore, grid_table, plot_map, read_grid_spec, run_grid, write_table
+    from ..forecast.run import require_grid_memory
+    from ..observation.io import write_json
 
     check_output_dir(a.out)
     grid = read_grid_spec(a.spec)
@@ -52,7 +52,7 @@ def add_parsers(sub, fmt):
                        formatter_class=fmt)
     s.add_argument("spec", help="grid specification (TOML: [grid] axes theta_e [arcsec], lens_pix [pixels], psf, "
                                 "photons, sky_ratio, beta [arcsec], nmax; [image]; realizations, seed, chunk; see "
-                                "nsmass.grid.spec)")
+                                "nsmass.forecast.spec)")
     s.add_argument("--out", required=True, help="results folder (rerun to resume; another grid's folder is refused)")
     g = s.add_mutually_exclusive_group()
     g.add_argument("--scheduler", default=None,

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from ..errors import InputError
-from ..io import json_safe
+from ..observation.io import json_safe
 
 PAPER = "(Tian & Mao 2012 default: %(default)s)"
 SEED_MAX = 2**32 - 1
@@ -191,10 +191,10 @@ def add_sim_args(p, theta_required=True):
 
 
 def sim_config(a):
-    from ..model.grid import PixelGrid
+    from ..model.pixels import PixelGrid
     from ..model.simulate import SimulationConfig, SourceProfile
 
-    from ..model.grid import validate_lens
+    from ..model.pixels import validate_lens
 
     grid = PixelGrid(a.npix, a.npix, a.pixscale)
     if not getattr(a, "lens_off_frame", False):  # a lens off the frame is deliberate (one epoch of several)
@@ -353,7 +353,7 @@ def psf_preset(a):
 def psf_from_args(a, pixscale, data_psf=None):
     """The PSF the fit uses: ``--psf FILE``, else a preset at pixscale/--psf-oversample,
     else the image's own PSF extension, else None."""
-    from ..io import read_psf
+    from ..observation.io import read_psf
 
     if getattr(a, "psf", None) and getattr(a, "psf_preset", None):
         raise InputError("give either --psf FILE or --psf-preset, not both")
@@ -399,9 +399,9 @@ def add_lens_position_args(p, what="lens offset from the central pixel [pixels]"
 
 
 def add_dm_model_arg(p, when="for a pulsar without a parallax"):
-    """``--dm-model``: which DM distance a pulsar without a parallax gets (``nsmass.ephemeris``)."""
-    from ..dm_distance import NE2025_SIGMA_LN, YMW16_SIGMA_LN
-    from ..ephemeris import DM_MODELS
+    """``--dm-model``: which DM distance a pulsar without a parallax gets (``nsmass.observation.ephemeris``)."""
+    from ..observation.distance import NE2025_SIGMA_LN, YMW16_SIGMA_LN
+    from ..observation.ephemeris import DM_MODELS
 
     p.add_argument("--dm-model", choices=DM_MODELS, default="auto",
                    help=f"{when}: the DM distance from NE2025 (through mwprop, log-normal sigma_ln = "
@@ -425,14 +425,14 @@ def _epoch(text, flag):
 
 def lens_spec(a):
     """What ``frames_geometry`` takes from the lens flags: pixel offsets, a fixed
-    ``SkyCoord`` or a :class:`~nsmass.ephemeris.LensEphemeris`."""
-    from ..ephemeris import LensEphemeris, from_psrcat
-    from ..sky import parse_radec
+    ``SkyCoord`` or a :class:`~nsmass.observation.ephemeris.LensEphemeris`."""
+    from ..observation.ephemeris import LensEphemeris, from_psrcat
+    from ..observation.sky import parse_radec
 
     pm = getattr(a, "pm_mas_yr", None)
     px = getattr(a, "parallax_mas", None)
     if getattr(a, "par", None):
-        from ..ephemeris import from_par
+        from ..observation.ephemeris import from_par
 
         if pm is not None or a.pos_epoch is not None:
             raise InputError("--par takes the proper motion and its epoch from the timing solution: drop "
@@ -479,7 +479,7 @@ def lens_moves_with_frame(lens):
     """A lens placed from the sky (a position or an ephemeris) is placed through each
     frame's WCS, so a registration offset of the frame moves it too; a ``--lens-pix`` lens
     (``lens`` None) is where it was given in that frame's pixels."""
-    from ..ephemeris import LensEphemeris
+    from ..observation.ephemeris import LensEphemeris
 
     return lens is not None and (isinstance(lens, LensEphemeris) or hasattr(lens, "ra"))
 
@@ -492,9 +492,9 @@ def add_registration_arg(p, what):
 
 
 def lens_geometry(a, exposures, names, extra_err_mas=0.0):
-    """Each frame's :class:`~nsmass.epochs.FrameGeometry` from the lens flags (said on stderr)
+    """Each frame's :class:`~nsmass.observation.epochs.FrameGeometry` from the lens flags (said on stderr)
     and the lens spec (an ephemeris carries the distance)."""
-    from ..epochs import frames_geometry
+    from ..observation.epochs import frames_geometry
 
     lens = lens_spec(a)
     geo = frames_geometry(exposures, lens, names=names, frame_tie_mas=a.frame_tie_mas, extra_err_mas=extra_err_mas)

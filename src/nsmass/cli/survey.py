@@ -40,7 +40,7 @@ def _epoch(text):
 
 
 def cmd_pairs(a):
-    from ..io import atomic_write_text
+    from ..observation.io import atomic_write_text
     from ..survey.crossmatch import find_pairs
     from ..survey.galaxies import read_galaxies
     from ..survey.pulsars import load_pulsars
@@ -138,7 +138,7 @@ def cmd_exptime(a):
 def _forecast_one(a, theta_e, lens_pix, mag_j, distance_frac_err, desc="forecast"):
     """One MC forecast campaign: the JSON-able result and its warnings."""
     from ..inference.montecarlo import CampaignSpec, run_campaign
-    from ..model.grid import PixelGrid
+    from ..model.pixels import PixelGrid
     from ..model.shapelets import ShapeletBasis
     from ..model.simulate import SimulationConfig
     from ..survey.exptime import photons_in_time
@@ -227,8 +227,8 @@ def _forecast_pairs(a):
     pulsar's distance (psrcat parallax or DM) and --mass, and the forecast mass precision."""
     from astropy.table import Table
 
-    from ..ephemeris import from_psrcat
-    from ..io import atomic_write_text
+    from ..observation.ephemeris import from_psrcat
+    from ..observation.io import atomic_write_text
     from ..units import theta_e_from_mass
 
     t = _read_pairs(a.pairs)
@@ -307,8 +307,8 @@ def _forecast_pairs(a):
 def cmd_distance(a):
     """Every distance the timing and the DM give for one pulsar, their log-normal widths, and
     the prior ``sample`` would take from them (the same rule, ``--dm-model`` included)."""
-    from ..dm_distance import NE2025_SIGMA_LN, YMW16_SIGMA_LN, ne2025_distance_pc
-    from ..ephemeris import from_par, from_psrcat
+    from ..observation.distance import NE2025_SIGMA_LN, YMW16_SIGMA_LN, ne2025_distance_pc
+    from ..observation.ephemeris import from_par, from_psrcat
     from ..units import theta_e_from_mass
 
     if a.par is not None and a.psrcat is not None:

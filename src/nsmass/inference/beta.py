@@ -21,7 +21,7 @@ from scipy.optimize import minimize_scalar
 from ..errors import IllConditionedError, InputError
 from ..memory import require_memory
 from ..model.design import design_bytes
-from ..model.grid import validate_lens
+from ..model.pixels import validate_lens
 from ..model.shapelets import ShapeletBasis
 from .fit import prior_precision
 from .marginal import check_conditioning, solve_normal

@@ -27,11 +27,11 @@ import jax.numpy as jnp
 import numpy as np
 import numpyro
 
-from ..data import ImageData
 from ..errors import InputError
 from ..memory import require_memory
 from ..model.bayes import sample_lens_parameters
 from ..model.design import design_bytes, telescope_design
+from ..observation.exposure import ImageData
 from .expansion import expansion_marginal, expansion_normal, expansion_terms, projection_series
 from .fit import LensLikelihood, prior_precision
 from .marginal import (data_constant, gaussian_amplitudes, marginal_likelihood, marginal_neg2lnl, normal_equations,

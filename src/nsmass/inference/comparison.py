@@ -19,12 +19,12 @@ import time
 
 import numpy as np
 
-from ..data import ImageData
 from ..model.bayes import LensModelSpec, default_coef_sigma
-from ..model.grid import PixelGrid
+from ..model.pixels import PixelGrid
 from ..model.priors import DistancePrior, LensPrior, StrengthPrior
 from ..model.shapelets import ShapeletBasis
 from ..model.simulate import SimulationConfig, simulate
+from ..observation.exposure import ImageData
 from ..units import theta_e_from_mass
 from .fit import LensLikelihood
 from .montecarlo import CampaignSpec, run_campaign

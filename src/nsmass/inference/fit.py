@@ -17,7 +17,7 @@ from scipy.optimize import brentq, minimize_scalar
 from ..errors import InputError
 from ..memory import memory_budget, require_memory
 from ..model.design import design_bytes, telescope_design
-from ..model.grid import validate_lens
+from ..model.pixels import validate_lens
 from ..model.shapelets import ShapeletBasis
 from .expansion import (DEFAULT_EPS, DEFAULT_ORDER, expansion_marginal, expansion_normal, expansion_terms, in_range,
                         near_count, near_pixels, near_radius)
@@ -469,7 +469,7 @@ def choose_method(grid, basis, theta_e_max, instrument=None, lens_light=None, bu
 
 
 class LensLikelihood(ThetaFit):
-    """-2 ln L(theta_E) of an :class:`~nsmass.data.ImageData` for a point lens at
+    """-2 ln L(theta_E) of an :class:`~nsmass.observation.exposure.ImageData` for a point lens at
     ``lens_pix`` (pixels from the central pixel), shapelet coefficients marginalised.
 
     ``method="fast"`` (default): exact rows near the lens + far-field series, valid for

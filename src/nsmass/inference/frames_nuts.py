@@ -15,11 +15,11 @@ import jax.numpy as jnp
 import numpy as np
 import numpyro
 
-from ..data import Exposure
 from ..errors import InputError
-from ..model.frames import check_frame_specs, frames_lens_model, sample_frame_lenses
 from ..model.bayes import sample_strength
 from ..model.core.poisson import poisson
+from ..model.frames import check_frame_specs, frames_lens_model, sample_frame_lenses
+from ..observation.exposure import Exposure
 from .collapsed import CollapsedLikelihood, strength_range
 from .fit import LensLikelihood, prior_precision
 from .joint import JointLikelihood, joint_normal, search_offsets

@@ -419,7 +419,7 @@ def checkpoint_count(path):
 def _save_checkpoint(path, spec, done):
     import io as _io
 
-    from ..io import atomic_write_bytes
+    from ..observation.io import atomic_write_bytes
 
     idx = np.array(sorted(done), dtype=np.int64)
     vals = np.array([done[i] for i in idx], dtype=float).reshape(-1, 3)

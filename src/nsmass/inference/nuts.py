@@ -27,11 +27,11 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 from numpyro.infer import MCMC, NUTS
 
-from ..data import ImageData
 from ..errors import IllConditionedError, InputError
 from ..memory import require_memory
 from ..model.bayes import lens_model
 from ..model.priors import theta_e_from_mass_jax
+from ..observation.exposure import ImageData
 from .collapsed import CollapsedLikelihood, collapsed_lens_model, strength_range
 from .fit import LensLikelihood, likelihood_bytes
 

@@ -21,7 +21,6 @@ Groups written:
 
 import json
 import os
-import tempfile
 
 import arviz as az
 import jax
@@ -31,10 +30,10 @@ from numpyro.infer import Predictive
 
 from .. import __version__
 from ..errors import InputError
-from ..io import file_mode
 from ..model.bayes import RATE_FLOOR, lens_model
 from ..model.core.poisson import poisson
 from ..model.design import telescope_design
+from ..observation.io import atomic_file
 from .marginal import gaussian_amplitudes, normal_equations
 
 __all__ = ["tree_depth", "to_inference_data", "save_netcdf", "load_netcdf", "posterior_predictive", "conditional_coefficients",
@@ -187,20 +186,9 @@ def to_inference_data(result, ppc_draws=200, seed=1, extra_attrs=None):
 
 
 def save_netcdf(idata, path):
-    """Write atomically: a temporary file in the target folder, then ``os.replace``."""
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".nsmass-", suffix=".nc", dir=folder)
-    os.close(fd)
-    try:
+    """Write atomically (:func:`~nsmass.observation.io.atomic_file`)."""
+    with atomic_file(path) as tmp:
         idata.to_netcdf(tmp, engine="h5netcdf")
-        os.chmod(tmp, file_mode())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
     return path
 
 

@@ -38,7 +38,7 @@ from ..memory import memory_budget
 from ..model.core.lens import deflect
 from ..model.core.shapelets import shapelet_basis
 from ..model.design import design_bytes
-from ..model.grid import validate_lens
+from ..model.pixels import validate_lens
 from ..model.shapelets import ShapeletBasis
 from ..model.source_prior import OrderPrior
 

@@ -7,7 +7,7 @@ The probabilistic model built on it, ``bayes`` (the NumPyro generative model) an
 imported only when asked for, never by this package's ``__init__``.
 """
 
-from .grid import PixelGrid
+from .pixels import PixelGrid
 from .shapelets import ShapeletBasis, basis_indices, n_coefficients
 
 __all__ = ["PixelGrid", "ShapeletBasis", "basis_indices", "n_coefficients"]

@@ -31,8 +31,8 @@ import numpyro.distributions as dist
 
 from ..errors import InputError
 from .core.poisson import poisson
-from .grid import PixelGrid
 from .image import lensed_image
+from .pixels import PixelGrid
 from .priors import DistancePrior, LensPrior, SkyPrior, StrengthPrior, mass_from_theta_e_jax, theta_e_from_mass_jax
 from .shapelets import ShapeletBasis
 
@@ -130,7 +130,7 @@ class LensModelSpec:
     def from_exposure(cls, exposure, basis, coef_sigma, lens, strength=None, distance=None, *, sky=None,
                       source_distance_pc=None, likelihood="poisson", lens_light=None, lens_flux_sigma=None,
                       supersample=None):
-        """The model of one :class:`~nsmass.data.Exposure`: its grid, variance, mask and
+        """The model of one :class:`~nsmass.observation.exposure.Exposure`: its grid, variance, mask and
         instrument (the exposure's PSF + pixel response) come with it.  ``sky``: a known
         level or a :class:`SkyPrior` (default: the exposure's own ``sky``, else 0)."""
         if sky is None:

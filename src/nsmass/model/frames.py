@@ -17,7 +17,7 @@ known sky, lens prior and the shared basis centred on the galaxy's position in t
 
 ``S`` is a square root of the lens positions' prior covariance: diagonal (each frame's own
 ``sigma_pix``) by default, or the full ``(2F, 2F)`` covariance of :class:`FramesPrior`
-(:func:`nsmass.epochs.lens_covariance`: a pulsar's timing errors at the reference epoch
+(:func:`nsmass.observation.epochs.lens_covariance`: a pulsar's timing errors at the reference epoch
 move the lens in all frames together -- the positions tied by the proper motion).
 
 A registration offset ``reg_k`` is where frame ``k``'s pixel grid really lies relative to

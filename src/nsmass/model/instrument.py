@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..errors import InputError
-from .grid import PixelGrid
+from .pixels import PixelGrid
 from .psf import PSF
 
 __all__ = ["Instrument"]

@@ -21,7 +21,7 @@ import numpyro.distributions as dist
 
 from ..errors import InputError
 from ..units import THETA_E_1MSUN_1PC
-from .grid import validate_lens
+from .pixels import validate_lens
 
 __all__ = [
     "DistancePrior",

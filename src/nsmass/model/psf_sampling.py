@@ -23,7 +23,7 @@ limit (tests/model/test_psf_sampling.py).
 import numpy as np
 
 from ..errors import InputError
-from .grid import PixelGrid
+from .pixels import PixelGrid
 from .psf import PSF
 
 __all__ = ["resample", "coarsest_sampling", "CELLS_PER_FWHM", "EPSF_TOL"]

@@ -24,7 +24,7 @@ from ..memory import require_memory
 from .core.lens import deflect
 from .core.poisson import poisson
 from .core.profiles import de_vaucouleurs_core, sersic
-from .grid import PixelGrid, validate_lens
+from .pixels import PixelGrid, validate_lens
 
 __all__ = ["SourceProfile", "SimulationConfig", "lensed_brightness", "mean_counts", "simulate", "Observation"]
 

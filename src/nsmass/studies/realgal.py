@@ -27,14 +27,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ..data import ImageData
 from ..errors import InputError
 from ..inference.fit import LensLikelihood
 from ..inference.source import choose_source
-from ..io import atomic_write_text, read_real_galaxy, write_json
 from ..model.psf import PSF
 from ..model.shapelets import ShapeletBasis
 from ..model.sources import from_stamp
+from ..observation.exposure import ImageData
+from ..observation.io import atomic_write_text, read_real_galaxy, write_json
 from .render import pad_to_pixels, render_lensed, stamp_source
 
 __all__ = ["BANDS", "MODELS", "draw_image", "fit_image", "run_realgal", "realgal_markdown"]

@@ -66,7 +66,7 @@ def pulsar_table(raw):
 
 def read_psrcat(psrcat, params=PARAMS):
     """The raw psrqpy table of ``params`` from a local ``psrcat.db`` file (checked)."""
-    from ..ephemeris import query_atnf
+    from ..observation.ephemeris import query_atnf
 
     QueryATNF = query_atnf()
 
@@ -90,7 +90,7 @@ def load_pulsars(psrcat=None):
     if psrcat is not None:
         raw = read_psrcat(psrcat)
     else:  # pragma: no cover - needs the network
-        from ..ephemeris import query_atnf
+        from ..observation.ephemeris import query_atnf
 
         raw = query_atnf()(params=PARAMS).table
     return pulsar_table(raw)

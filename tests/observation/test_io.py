@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from astropy.io import fits
 
-from nsmass.data import ImageData
+from nsmass.observation.exposure import ImageData
 from nsmass.errors import InputError
-from nsmass.io import read_fits, write_fits
+from nsmass.observation.io import read_fits, write_fits
 
 
 def _write_foreign(path, image, variance, pixscale=0.004, mask=None, where="image"):
@@ -81,7 +81,7 @@ def test_atomic_writes_get_the_permissions_of_a_plain_write(tmp_path):
     user's group: outputs must get 0666 less the umask, as open(path, "w") gives."""
     import os
 
-    from nsmass.io import atomic_write_text
+    from nsmass.observation.io import atomic_write_text
 
     old = os.umask(0o022)
     try:

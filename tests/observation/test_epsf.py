@@ -13,8 +13,8 @@ from scipy.special import erf
 pytest.importorskip("photutils", reason="photutils (the optional 'psf' extra) is needed for nsmass epsf")
 
 from nsmass.cli import main  # noqa: E402
-from nsmass.epsf import build_epsf, find_stars  # noqa: E402
-from nsmass.io import read_psf  # noqa: E402
+from nsmass.observation.epsf import build_epsf, find_stars  # noqa: E402
+from nsmass.observation.io import read_psf  # noqa: E402
 
 SIGMA_PIX = 1.1  # a 10.4-mas FWHM on 4-mas pixels: barely sampled, like a 30-m J-band core
 NPIX = 201

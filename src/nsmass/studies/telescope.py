@@ -24,11 +24,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .inference.montecarlo import CampaignSpec, run_campaign
-from .io import atomic_write_text, write_json
-from .model.psf import PSF
-from .model.simulate import SimulationConfig
-from .reproduce import PAPER_BASIS, QUICK, TABLE1
+from ..inference.montecarlo import CampaignSpec, run_campaign
+from ..inference.rules import at_bracket_edge
+from ..model.psf import PSF
+from ..model.simulate import SimulationConfig
+from ..observation.io import atomic_write_text, write_json
+from .paper import PAPER_BASIS, QUICK, TABLE1
 
 __all__ = ["CONFIGS", "run_telescope", "telescope_markdown"]
 
@@ -107,7 +108,7 @@ def run_telescope(out, n=300, seed=0, quick=False, cases=None, configs=None, bat
                          "sigma_curv": float(np.median(np.sqrt(2.0 / h[h > 0]))) if np.any(h > 0) else float("nan"),
                          "bias": float(best.mean() - case["theta_e"]),
                          "bias_se": float((best.mean() - case["theta_e"]) / se) if se > 0 else float("nan"),
-                         "at_bracket_edge": int(np.sum((best <= lo * 1.0001) | (best >= hi * 0.9999))),
+                         "at_bracket_edge": int(np.sum(at_bracket_edge(best, lo, hi))),
                          "psf": None if spec.psf is None else spec.psf.name, "method": spec.method})
     md = "# Table 1 with a telescope: θ_E precision and bias through the PSF\n\n" + telescope_markdown(rows, n, quick)
     atomic_write_text(out / "telescope.md", md)
@@ -117,26 +118,7 @@ def run_telescope(out, n=300, seed=0, quick=False, cases=None, configs=None, bat
 
 
 def _figure(rows, path):
-    import matplotlib
+    from ..plots import plot_scatter_and_bias
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    cases = sorted({r["case"] for r in rows})
-    configs = list(dict.fromkeys(r["config"] for r in rows))
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    w = 0.8 / max(1, len(configs))
-    for j, c in enumerate(configs):
-        sel = [next((r for r in rows if r["case"] == k and r["config"] == c), None) for k in cases]
-        x = np.arange(len(cases)) + j * w
-        axes[0].bar(x, [r["std"] / r["theta_e"] if r else np.nan for r in sel], w, label=c)
-        axes[1].bar(x, [r["bias"] / r["theta_e"] if r else np.nan for r in sel], w, label=c)
-    for ax, lab in zip(axes, ("MC scatter σ/θ_E", "bias / θ_E")):
-        ax.set_xticks(np.arange(len(cases)) + 0.4 - w / 2)
-        ax.set_xticklabels([f"case {k}" for k in cases])
-        ax.set_ylabel(lab)
-    axes[1].axhline(0, color="k", lw=0.5)
-    axes[0].legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    plot_scatter_and_bias(rows, "config", "case", path, x_order=sorted({r["case"] for r in rows}),
+                          x_label=lambda k: f"case {k}")

@@ -105,10 +105,10 @@ class GridSpec:
         simulator's own route (5x5 sub-pixels through a PSF), the fit with the PSF sampled at
         half the pixel -- as ``nsmass reproduce telescope``."""
         from ..inference.montecarlo import CampaignSpec
-        from ..model.grid import PixelGrid
+        from ..model.pixels import PixelGrid
         from ..model.shapelets import ShapeletBasis
         from ..model.simulate import SimulationConfig
-        from ..telescope import CONFIGS
+        from ..studies.telescope import CONFIGS
 
         im = self.image
         grid = PixelGrid(im["npix"], im["npix"], im["pixscale"])
@@ -156,7 +156,7 @@ def _table(raw, name, known):
 
 def _psf_file(v, key, base, pixscale):
     """The optical PSF read from the file ``v`` (relative to ``base``) for the grid axis ``key``."""
-    from ..io import read_psf
+    from ..observation.io import read_psf
 
     path = Path(v) if Path(v).is_absolute() or base is None else Path(base) / v
     if not path.is_file():

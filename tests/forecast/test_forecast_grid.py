@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from nsmass.cli import main
-from nsmass.grid import ResultStore, read_grid_spec
+from nsmass.forecast import ResultStore, read_grid_spec
 from nsmass.inference.montecarlo import run_campaign
 
 SPEC = """realizations = 4
@@ -212,7 +212,7 @@ def test_the_basis_is_a_grid_axis(tmp_path):
     """``nmax``/``beta`` lists in [grid] are axes (4 configurations from 2 x 2, each with its
     own basis); given in both [grid] and [image] they are refused."""
     from nsmass.errors import InputError
-    from nsmass.grid.spec import parse_grid_spec
+    from nsmass.forecast.spec import parse_grid_spec
     import tomllib
 
     raw = tomllib.loads(SPEC.replace("nmax = 3\n", "").replace("beta = 0.015\n", "")
@@ -235,11 +235,11 @@ def test_a_psf_file_is_a_grid_axis(tmp_path, capsys):
     files are refused naming the key."""
     import jax
 
-    from nsmass.data import ImageData
+    from nsmass.observation.exposure import ImageData
     from nsmass.errors import InputError
     from nsmass.inference.fit import LensLikelihood
-    from nsmass.io import write_psf
-    from nsmass.model.grid import PixelGrid
+    from nsmass.observation.io import write_psf
+    from nsmass.model.pixels import PixelGrid
     from nsmass.model.psf import PSF
     from nsmass.model.shapelets import ShapeletBasis
     from nsmass.model.simulate import SimulationConfig, simulate
@@ -265,7 +265,7 @@ def test_a_psf_file_is_a_grid_axis(tmp_path, capsys):
     assert read_grid_spec(spec).digest() != grid.digest()
     assert main(["grid", str(spec), "--out", str(tmp_path / "out"), "--serial", "--no-progress"]) == 2
     assert "grid" in capsys.readouterr().err
-    from nsmass.grid.spec import parse_grid_spec
+    from nsmass.forecast.spec import parse_grid_spec
     import tomllib
 
     def refused(value, match, base=tmp_path):

@@ -8,7 +8,7 @@ are the frames' pixel axes, so the frames must share one orientation (rotate/res
 first otherwise).
 
 The lens is placed per frame from pixel offsets (one for all frames, or one each) or from
-a :class:`~nsmass.ephemeris.LensEphemeris` propagated to each frame's epoch.  A frame in
+a :class:`~nsmass.observation.ephemeris.LensEphemeris` propagated to each frame's epoch.  A frame in
 which the lens lies off the field is an unlensed image of the galaxy; a lens off every
 frame is refused.
 """
@@ -16,7 +16,7 @@ frame is refused.
 import math
 from dataclasses import dataclass
 
-from .errors import InputError
+from ..errors import InputError
 
 __all__ = ["FrameGeometry", "frames_geometry", "lens_covariance", "ROTATION_TOL_PIX"]
 
@@ -80,11 +80,11 @@ def _check_frames(exposures, names):
 def frames_geometry(exposures, lens, *, names=None, source_radec=None, frame_tie_mas=None, extra_err_mas=0.0):
     """:class:`FrameGeometry` of each exposure.
 
-    ``lens``: a :class:`~nsmass.ephemeris.LensEphemeris`, an astropy ``SkyCoord`` (a lens
+    ``lens``: a :class:`~nsmass.observation.ephemeris.LensEphemeris`, an astropy ``SkyCoord`` (a lens
     that does not move), or pixel offsets -- one ``(x, y)`` for every frame or a list with
     one per frame.  ``source_radec``: the galaxy's sky position (``SkyCoord``; default the
     first frame's central pixel).  ``frame_tie_mas`` (default
-    :data:`~nsmass.ephemeris.FRAME_TIE_MAS`) and ``extra_err_mas`` (the WCS's own error)
+    :data:`~nsmass.observation.ephemeris.FRAME_TIE_MAS`) and ``extra_err_mas`` (the WCS's own error)
     add in quadrature to an ephemeris's errors."""
     from .ephemeris import FRAME_TIE_MAS, LensEphemeris
     from .sky import offset_to_radec, radec_to_offset
@@ -188,7 +188,7 @@ def lens_covariance(exposures, ephemeris, *, frame_tie_mas=None, frame_err_mas=0
     pixel positions with respect to parameter ``k`` (central differences through the same
     propagation and WCS that place the lens; exact for these linear maps to ~1e-9).  The
     radio-to-optical frame tie (``frame_tie_mas``, default
-    :data:`~nsmass.ephemeris.FRAME_TIE_MAS`) is one offset of the timing frame and is
+    :data:`~nsmass.observation.ephemeris.FRAME_TIE_MAS`) is one offset of the timing frame and is
     common to all frames too; ``frame_err_mas``, each frame's own WCS registration (the
     CLI's ``--lens-err-mas``), is independent from frame to frame.  Its diagonal is the
     per-frame ``lens_err_mas`` of :func:`frames_geometry` in quadrature with the parallax

@@ -51,7 +51,7 @@ def grid_table(grid, store):
 
 def write_table(rows, path):
     """The tidy table as CSV (atomic)."""
-    from ..io import atomic_write_text
+    from ..observation.io import atomic_write_text
 
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=list(TABLE_COLUMNS), lineterminator="\n")

@@ -10,8 +10,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .errors import InputError
-from .model.grid import PixelGrid
+from ..errors import InputError
+from ..model.pixels import PixelGrid
 
 __all__ = ["Exposure", "ImageData"]
 
@@ -22,7 +22,7 @@ class Exposure:
     is boolean with True = bad pixel (excluded); ``pixscale`` in arcsec; ``psf`` the
     :class:`~nsmass.model.psf.PSF` of this exposure (None: no PSF in the model); ``sky``
     the level subtracted from ``image`` [counts/pixel] where known (``SKYPIX``); ``meta``
-    the header keywords nsmass reads.  :func:`nsmass.io.read_fits` builds one from a file,
+    the header keywords nsmass reads.  :func:`nsmass.observation.io.read_fits` builds one from a file,
     :meth:`from_observation` from the simulator; :class:`~nsmass.inference.fit.LensLikelihood`
     and :meth:`nsmass.model.bayes.LensModelSpec.from_exposure` take it whole."""
 
@@ -93,7 +93,7 @@ class Exposure:
                 raise InputError(f"PIXSCALE = {self.pixscale:.6g}\" disagrees with the WCS's pixel scale {ws:.6g}\": "
                                  "fix one of them")
         if self.psf is not None:
-            from .model.psf import PSF
+            from ..model.psf import PSF
 
             if not isinstance(self.psf, PSF):
                 raise InputError("an exposure's psf must be a nsmass.model.psf.PSF")
@@ -145,7 +145,7 @@ class Exposure:
         exposure, or None without a PSF."""
         if self.psf is None:
             return None
-        from .model.instrument import Instrument
+        from ..model.instrument import Instrument
 
         return Instrument(self.grid, self.psf, supersample=supersample)
 

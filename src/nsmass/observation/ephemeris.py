@@ -6,7 +6,7 @@ the proper motion, the parallax and their errors, from the command line
 (``--lens-radec`` with ``--pm-mas-yr``), the ATNF catalogue (:func:`from_psrcat`) or a
 timing ``.par`` file read by PINT (:func:`from_par`; ecliptic solutions converted to ICRS
 by PINT).  :meth:`LensEphemeris.position` propagates it to a frame's epoch
-with astropy (:func:`nsmass.sky.propagate`: rigorous space motion plus the annual
+with astropy (:func:`nsmass.observation.sky.propagate`: rigorous space motion plus the annual
 parallax); :meth:`LensEphemeris.error_mas` is the position's uncertainty there: the
 timing errors of the position and proper motion (``sigma_pos (+) sigma_mu |t - t_0|``)
 combined in quadrature with the radio-to-optical frame tie.
@@ -27,8 +27,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from .dm_distance import NE2025_SIGMA_LN, YMW16_SIGMA_LN, ne2025_available, ne2025_distance_pc
-from .errors import InputError
+from ..errors import InputError
+from .distance import NE2025_SIGMA_LN, YMW16_SIGMA_LN, ne2025_available, ne2025_distance_pc
 
 __all__ = ["LensEphemeris", "FRAME_TIE_MAS", "DM_MODELS", "NE2025_SIGMA_LN", "YMW16_SIGMA_LN", "from_psrcat",
            "from_par"]
@@ -123,12 +123,12 @@ class LensEphemeris:
         """``(DistancePrior, description)`` from the timing: the parallax where it is measured
         (``PX`` +- error), else the dispersion-measure distance as a log-normal, else None.
 
-        ``dm_model``: ``"ne2025"`` (the DM through NE2025, :func:`nsmass.dm_distance.
+        ``dm_model``: ``"ne2025"`` (the DM through NE2025, :func:`nsmass.observation.distance.
         ne2025_distance_pc`, width :data:`NE2025_SIGMA_LN`), ``"ymw16"`` (the catalogue's
         ``DIST_DM``, width :data:`YMW16_SIGMA_LN`) or ``"auto"``: NE2025 where mwprop is
         installed, else the catalogue's YMW16 distance.  Both widths are measured against
-        parallaxes (see :mod:`nsmass.dm_distance`)."""
-        from .model.priors import DistancePrior
+        parallaxes (see :mod:`nsmass.observation.distance`)."""
+        from ..model.priors import DistancePrior
 
         if dm_model not in DM_MODELS:
             raise InputError(f"the DM model must be one of {', '.join(DM_MODELS)}, got {dm_model!r}")
@@ -179,7 +179,7 @@ PSRCAT_PARAMS = ["PSRJ", "PSRB", "RAJ", "DECJ", "PMRA", "PMDEC", "POSEPOCH", "PX
 def _catalogue(path):
     """The catalogue's table of :data:`PSRCAT_PARAMS` (read once per file and session: psrqpy
     parses the whole database, ~1 s)."""
-    from .survey.pulsars import read_psrcat
+    from ..survey.pulsars import read_psrcat
 
     return read_psrcat(path, PSRCAT_PARAMS)
 

@@ -1,5 +1,5 @@
 """Run a forecast grid on Dask: every chunk of realisations of every configuration is one
-task; results stream back to the client and into the :class:`~nsmass.grid.store.ResultStore`.
+task; results stream back to the client and into the :class:`~nsmass.forecast.store.ResultStore`.
 
 * Deterministic: realisation ``i`` of a configuration is ``fold_in(PRNGKey(seed), i)`` in
   one compiled batch of fixed shape (:func:`~nsmass.inference.montecarlo.campaign_realisations`),

@@ -1,4 +1,4 @@
-"""Sky coordinates of a frame (``nsmass.sky``, ``read_fits``, ``--lens-radec``): offsets
+"""Sky coordinates of a frame (``nsmass.observation.sky``, ``read_fits``, ``--lens-radec``): offsets
 against a gnomonic projection written out by hand, the WCS and epoch through the FITS
 layout, and every malformed input refused with a message."""
 
@@ -15,8 +15,8 @@ from astropy.wcs import WCS
 
 from nsmass.cli import main
 from nsmass.errors import InputError
-from nsmass.io import read_fits, write_fits
-from nsmass.sky import (frame_epoch, frame_wcs, offset_to_radec, parse_radec, radec_to_offset, simple_wcs,
+from nsmass.observation.io import read_fits, write_fits
+from nsmass.observation.sky import (frame_epoch, frame_wcs, offset_to_radec, parse_radec, radec_to_offset, simple_wcs,
                         wcs_pixscale, wcs_rotation)
 
 RA0, DEC0 = 201.365, -43.019  # deg: a southern field, where cos(Dec) matters
@@ -188,7 +188,7 @@ def test_proper_motion_and_parallax_against_the_textbook_formulae():
     the Earth's barycentric position (X, Y, Z) [au] at the epoch."""
     from astropy.coordinates import get_body_barycentric
 
-    from nsmass.sky import propagate
+    from nsmass.observation.sky import propagate
 
     t0, t1 = Time(55000.0, format="mjd", scale="tdb"), Time("2026-05-04T03:00:00", scale="utc")
     years = (t1.tdb - t0).to_value(u.yr)

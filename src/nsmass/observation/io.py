@@ -14,6 +14,7 @@ FITS layout read and written by nsmass (any file in this layout works):
 * files nsmass writes also carry the simulation truth (``TRUE_TE``, ``LENS_X``, ...).
 """
 
+import contextlib
 import json
 import math
 import os
@@ -24,10 +25,10 @@ from pathlib import Path
 import numpy as np
 from astropy.io import fits
 
-from .data import Exposure
-from .errors import InputError
+from ..errors import InputError
+from .exposure import Exposure
 
-__all__ = ["write_fits", "read_fits", "read_psf", "read_frame", "write_psf", "psf_from_hdu", "atomic_write_bytes", "atomic_write_text", "write_json", "json_safe",
+__all__ = ["atomic_file", "write_fits", "read_fits", "read_psf", "read_frame", "write_psf", "psf_from_hdu", "atomic_write_bytes", "atomic_write_text", "write_json", "json_safe",
            "TRUTH_KEYS", "PIXSCALE_RANGE"]
 
 # plausible pixel scales [arcsec]: below 10 micro-arcsec is a unit error (degrees?), above
@@ -62,24 +63,33 @@ def file_mode():
     return 0o666 & ~mask
 
 
-def atomic_write_bytes(path, data):
-    """Write ``data`` to ``path`` through a temporary file in the same folder and
-    ``os.replace``, so a crash never leaves a half-written file (permissions as a plain
-    write would set them)."""
+@contextlib.contextmanager
+def atomic_file(path):
+    """Yield a temporary path in ``path``'s folder to write; on success it replaces ``path``
+    (``os.replace``, permissions as a plain write would set them), on any failure it is
+    removed -- so a crash never leaves a half-written file.  Every writer of nsmass goes
+    through here (text, FITS, NetCDF, Parquet)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
     try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
+        yield tmp
         os.chmod(tmp, file_mode())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def atomic_write_bytes(path, data):
+    """Write ``data`` to ``path`` atomically (:func:`atomic_file`), flushed to disk."""
+    with atomic_file(path) as tmp:
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
 
 
 def atomic_write_text(path, text):
@@ -201,7 +211,7 @@ def _open_fits(path):
 
 
 def read_fits(path):
-    """Read an image in the nsmass layout into a validated :class:`~nsmass.data.Exposure`
+    """Read an image in the nsmass layout into a validated :class:`~nsmass.observation.exposure.Exposure`
     (its ``PSF`` extension and ``SKYPIX`` sky level with it)."""
     path = Path(path)
     hdul, names = _open_fits(path)
@@ -240,7 +250,7 @@ def read_fits(path):
 
 def psf_from_hdu(hdu, pixscale, where):
     """A :class:`~nsmass.model.psf.PSF` from a FITS HDU with ``PSFSCALE`` [and ``PSFTYPE``]."""
-    from .model.psf import PSF
+    from ..model.psf import PSF
 
     try:
         data = hdu.data
@@ -281,7 +291,7 @@ def read_psf(path, pixscale=None):
 
 
 def read_frame(path, pixscale=None):
-    """A plain image for calibration (e.g. the stars for :func:`nsmass.epsf.build_epsf`):
+    """A plain image for calibration (e.g. the stars for :func:`nsmass.observation.epsf.build_epsf`):
     extension ``IMAGE`` if present, else the primary HDU; ``(image, pixscale, mask)``.
     ``pixscale`` [arcsec] replaces the header's ``PIXSCALE``; a disagreement is an error."""
     path = Path(path)

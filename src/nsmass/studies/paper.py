@@ -10,15 +10,16 @@ from pathlib import Path
 
 import numpy as np
 
-from .data import ImageData
-from .inference.fit import LensLikelihood
-from .inference.montecarlo import CampaignSpec, run_campaign
-from .io import atomic_write_text, write_json
-from .model.grid import PixelGrid
-from .model.shapelets import ShapeletBasis
-from .model.simulate import SimulationConfig, simulate
-from .plots import plot_chi2_curve, plot_lensed_image, plot_mc_histogram
-from .survey.exptime import box_fraction
+from ..inference.fit import LensLikelihood
+from ..inference.montecarlo import CampaignSpec, run_campaign
+from ..inference.rules import at_bracket_edge
+from ..model.pixels import PixelGrid
+from ..model.shapelets import ShapeletBasis
+from ..model.simulate import SimulationConfig, simulate
+from ..observation.exposure import ImageData
+from ..observation.io import atomic_write_text, write_json
+from ..plots import plot_chi2_curve, plot_lensed_image, plot_mc_histogram
+from ..survey.exptime import box_fraction
 
 __all__ = ["TABLE1", "run_table1", "figure_case", "table1_markdown"]
 
@@ -96,7 +97,7 @@ def run_table1(out, n=300, seed=0, method="fast", batch=8, progress=True, varian
         h = res.curvature
         sig = np.sqrt(2.0 / h[h > 0])
         lo, hi = spec.bracket
-        at_edge = int(np.sum((res.best <= lo * 1.0001) | (res.best >= hi * 0.9999)))
+        at_edge = int(np.sum(at_bracket_edge(res.best, lo, hi)))
         rows.append({**case, "case": k + 1, "lens_pix": list(case["lens_pix"]),
                      "paper_err": list(case["paper_err"]), **s,
                      "sigma_curv": float(np.median(sig)), "at_bracket_edge": at_edge, "bracket": [lo, hi],
@@ -124,8 +125,8 @@ def run_readings(out, n=100, seed=0, progress=True):
     """MC errors of the Fig. 1 case (theta_E = 0.005", lens (2.5, -2.5)) under the
     plausible readings of the paper's text, and the chi^2 of one realisation under the
     readings of 'minimum chi^2 = 6873, reduced 1.5'."""
-    from .inference.montecarlo import CampaignSpec
-    from .model.simulate import SourceProfile
+    from ..inference.montecarlo import CampaignSpec
+    from ..model.simulate import SourceProfile
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -152,7 +153,7 @@ def run_readings(out, n=100, seed=0, progress=True):
                            desc=f"reading {k + 1}/{len(readings)}")
         s = res.summary()
         lo, hi = bracket
-        edge = int(np.sum((res.best <= lo * 1.0001) | (res.best >= hi * 0.9999)))
+        edge = int(np.sum(at_bracket_edge(res.best, lo, hi)))
         rows.append({"reading": label, **s, "at_bracket_edge": edge})
     chi2_rows = _chi2_readings()
     md = ["# Readings of Tian & Mao (2012) Sect. 3 (Fig. 1 case: θ_E = 0.005″, lens (2.5, −2.5))\n",
@@ -171,8 +172,8 @@ def run_readings(out, n=100, seed=0, progress=True):
 
 
 def _chi2_readings():
-    from .inference.fit import LensLikelihood as LL
-    from .model.simulate import mean_counts
+    from ..inference.fit import LensLikelihood as LL
+    from ..model.simulate import mean_counts
 
     case = TABLE1[1]
     cfg = SimulationConfig(theta_e=case["theta_e"], lens_pix=case["lens_pix"])

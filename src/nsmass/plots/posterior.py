@@ -5,7 +5,7 @@ import os
 
 import numpy as np
 
-from .plots import _plt, _save
+from . import _plt, _save
 
 __all__ = ["posterior_figures", "plot_residuals"]
 

@@ -4,9 +4,9 @@ import io
 
 import numpy as np
 
-from .io import atomic_write_bytes
+from ..observation.io import atomic_write_bytes
 
-__all__ = ["plot_lensed_image", "plot_chi2_curve", "plot_mc_histogram", "plot_psf"]
+__all__ = ["plot_lensed_image", "plot_chi2_curve", "plot_mc_histogram", "plot_psf", "plot_scatter_and_bias"]
 
 
 def _plt():
@@ -92,3 +92,33 @@ def plot_psf(psf, path, title=None):
     ax[1].set(xlabel="offset [mas]", ylabel="PSF / peak", title=f"FWHM {fwhm:.2f} mas")
     ax[1].legend()
     _save(fig, path)
+
+
+def plot_scatter_and_bias(rows, series_key, x_key, path, *, series_label=None, x_label=None, x_order=None,
+                          title=None):
+    """Two bar panels, the Monte-Carlo scatter ``std / theta_e`` and ``bias / theta_e`` of
+    study ``rows`` (dicts), one bar group per ``x_key`` value and one bar per ``series_key``
+    value in it (``series_label(value)``, ``x_label(value)`` name them; missing rows are gaps)."""
+    plt = _plt()
+    series = list(dict.fromkeys(r[series_key] for r in rows))
+    xs = list(x_order) if x_order is not None else list(dict.fromkeys(r[x_key] for r in rows))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    w = 0.8 / max(1, len(series))
+    for j, s in enumerate(series):
+        sel = [next((r for r in rows if r[series_key] == s and r[x_key] == x), None) for x in xs]
+        pos = np.arange(len(xs)) + j * w
+        lab = series_label(s) if series_label else str(s)
+        axes[0].bar(pos, [r["std"] / r["theta_e"] if r and r["std"] is not None else np.nan for r in sel], w,
+                    label=lab)
+        axes[1].bar(pos, [r["bias"] / r["theta_e"] if r else np.nan for r in sel], w, label=lab)
+    for ax, lab in zip(axes, ("MC scatter σ/θ_E", "bias / θ_E")):
+        ax.set_xticks(np.arange(len(xs)) + 0.4 - w / 2)
+        ax.set_xticklabels([x_label(x) if x_label else str(x) for x in xs])
+        ax.set_ylabel(lab)
+        ax.axhline(0, color="k", lw=0.5)
+        ax.legend(fontsize=7)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    _save(fig, path)
+

@@ -6,7 +6,7 @@ import math
 import pytest
 from astropy.time import Time
 
-from nsmass.ephemeris import FRAME_TIE_MAS, YMW16_SIGMA_LN, LensEphemeris, from_psrcat
+from nsmass.observation.ephemeris import FRAME_TIE_MAS, YMW16_SIGMA_LN, LensEphemeris, from_psrcat
 from nsmass.errors import InputError
 
 
@@ -46,7 +46,7 @@ def test_position_error_grows_with_the_time_from_the_position_epoch(db):
 def test_distance_prior_parallax_then_dm_then_none(db):
     prior, why = from_psrcat("J0437-4715", db).distance_prior()
     assert (prior.kind, prior.value, prior.error) == ("parallax", 6.37, 0.09) and "parallax" in why
-    # no parallax, a YMW16 DM distance of 1.78 kpc in the catalogue (NE2025's is tested in test_dm_distance)
+    # no parallax, a YMW16 DM distance of 1.78 kpc in the catalogue (NE2025's is tested in test_distance)
     prior, why = from_psrcat("J0014+4746", db).distance_prior("ymw16")
     assert (prior.kind, prior.value, prior.error) == ("lognormal", 1780.0, YMW16_SIGMA_LN) and "YMW16" in why
     e = from_psrcat("J0002+6216", db)  # neither a parallax nor a DM in psrcat 1.59
@@ -98,7 +98,7 @@ UNITS          TDB
 
 def test_par_file_read_by_pint_equals_the_catalogue_and_pint_propagates_as_we_do(db, tmp_path):
     """A .par with psrcat's J0437-4715 numbers: PINT's reading = from_psrcat's, and PINT's own
-    propagation to 2026 (coords_as_ICRS, proper motion only) = nsmass.sky.propagate without
+    propagation to 2026 (coords_as_ICRS, proper motion only) = nsmass.observation.sky.propagate without
     the parallax, to 1 uas."""
     from dataclasses import replace
 
@@ -106,7 +106,7 @@ def test_par_file_read_by_pint_equals_the_catalogue_and_pint_propagates_as_we_do
 
     par = tmp_path / "j0437.par"
     par.write_text(J0437_PAR)
-    from nsmass.ephemeris import from_par
+    from nsmass.observation.ephemeris import from_par
 
     e, c = from_par(par), from_psrcat("J0437-4715", db)
     for k in ("ra_deg", "dec_deg", "pmra", "pmdec", "parallax_mas", "parallax_err_mas", "pmra_err", "dm"):
@@ -122,7 +122,7 @@ def test_par_file_read_by_pint_equals_the_catalogue_and_pint_propagates_as_we_do
 
 
 def test_par_file_without_a_position_is_refused(tmp_path):
-    from nsmass.ephemeris import from_par
+    from nsmass.observation.ephemeris import from_par
 
     bad = tmp_path / "nopos.par"
     bad.write_text("PSRJ J0000+0000\nF0 1.0 1\nPEPOCH 54500\n")

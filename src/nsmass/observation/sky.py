@@ -15,7 +15,7 @@ import warnings
 
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
 
 __all__ = ["frame_wcs", "wcs_pixscale", "wcs_rotation", "frame_epoch", "parse_radec", "radec_to_offset",
            "offset_to_radec", "simple_wcs", "propagate", "SQUARE_TOL"]

@@ -5,10 +5,10 @@ one by one."""
 import numpy as np
 import pytest
 
-from nsmass.data import Exposure, ImageData
+from nsmass.observation.exposure import Exposure, ImageData
 from nsmass.errors import InputError
 from nsmass.inference.fit import LensLikelihood
-from nsmass.io import read_fits, write_fits
+from nsmass.observation.io import read_fits, write_fits
 from nsmass.model import PixelGrid, ShapeletBasis
 from nsmass.model.bayes import LensModelSpec
 from nsmass.model.instrument import Instrument

@@ -16,9 +16,9 @@ axis 1 (columns), y along axis 2 (rows).
 
 import numpy as np
 
-from .errors import InputError
-from .model.grid import PixelGrid
-from .model.psf import PSF
+from ..errors import InputError
+from ..model.pixels import PixelGrid
+from ..model.psf import PSF
 
 __all__ = ["build_epsf", "find_stars"]
 

@@ -1,5 +1,5 @@
 """The lens positions of several frames tied by the pulsar's timing errors
-(:func:`nsmass.epochs.lens_covariance`, issue 10 point 3): against the covariance written
+(:func:`nsmass.observation.epochs.lens_covariance`, issue 10 point 3): against the covariance written
 by hand for north-up frames, and against a Monte-Carlo of the timing solution propagated
 by astropy and placed through a rotated WCS."""
 
@@ -11,11 +11,11 @@ from astropy import units as u
 from astropy.coordinates import SkyCoord
 from astropy.time import Time
 
-from nsmass.data import Exposure
-from nsmass.ephemeris import LensEphemeris
-from nsmass.epochs import lens_covariance
+from nsmass.observation.exposure import Exposure
+from nsmass.observation.ephemeris import LensEphemeris
+from nsmass.observation.epochs import lens_covariance
 from nsmass.errors import InputError
-from nsmass.sky import radec_to_offset, simple_wcs
+from nsmass.observation.sky import radec_to_offset, simple_wcs
 
 PS = 0.004
 SHAPE = (21, 21)
@@ -87,7 +87,7 @@ def test_parallax_error_enters_through_the_parallax_factor():
     """A parallax known to +- 1 mas: the extra variance at each epoch is (1 mas x the
     parallax displacement per mas)^2, the displacement computed here as the difference of
     two propagations 1 mas apart in parallax."""
-    from nsmass.sky import propagate
+    from nsmass.observation.sky import propagate
 
     eph = LensEphemeris(150.0, 10.0, pmra=10.0, pmdec=5.0, ref_epoch=T0, parallax_mas=5.0, parallax_err_mas=1.0)
     base = LensEphemeris(150.0, 10.0, pmra=10.0, pmdec=5.0, ref_epoch=T0, parallax_mas=5.0)

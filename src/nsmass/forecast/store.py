@@ -9,12 +9,12 @@ grid's results is refused.
 """
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError
+from ..observation.io import atomic_file
 
 __all__ = ["ResultStore", "COLUMNS"]
 
@@ -22,10 +22,10 @@ COLUMNS = ("config", "index", "theta_hat", "neg2lnl", "curvature")
 
 
 class ResultStore:
-    """The results folder of one grid (``spec``: a :class:`~nsmass.grid.spec.GridSpec`)."""
+    """The results folder of one grid (``spec``: a :class:`~nsmass.forecast.spec.GridSpec`)."""
 
     def __init__(self, out, spec):
-        from ..io import write_json
+        from ..observation.io import write_json
 
         self.out = Path(out)
         if self.out.exists() and not self.out.is_dir():
@@ -76,10 +76,8 @@ class ResultStore:
                           "theta_hat": np.asarray(theta_hat, float), "neg2lnl": np.asarray(neg2lnl, float),
                           "curvature": np.asarray(curvature, float)})
         path = self.chunk_path(config, int(indices.min()), int(indices.max()))
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        pq.write_table(table, tmp)
-        os.replace(tmp, path)
+        with atomic_file(path) as tmp:
+            pq.write_table(table, tmp)
         return path
 
     def read(self, config, n=None):

@@ -4,7 +4,7 @@
 of NE2001, Cordes & Lazio 2002) along the sightline with ``mwprop``, the authors' Python
 implementation (optional: ``pip install mwprop``, or the ``dm`` extra; GPL-3.0, imported
 only when a DM distance is asked for).  The ATNF catalogue's own ``DIST_DM`` is YMW16
-(Yao, Manchester & Wang 2017), read by :mod:`nsmass.ephemeris`.
+(Yao, Manchester & Wang 2017), read by :mod:`nsmass.observation.ephemeris`.
 
 Neither model states a per-sightline uncertainty, so the width of the log-normal distance
 prior is measured (``benchmarks/studies/dm_distances.py``, ``benchmarks/results/
@@ -24,7 +24,7 @@ import math
 import warnings
 from functools import lru_cache
 
-from .errors import InputError
+from ..errors import InputError
 
 __all__ = ["NE2025_SIGMA_LN", "YMW16_SIGMA_LN", "ne2025_available", "ne2025_distance_pc"]
 

@@ -29,11 +29,12 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from .errors import InputError
-from .io import atomic_write_text, write_json
-from .model.psf import PSF
-from .model.simulate import SimulationConfig, mean_counts
-from .reproduce import PAPER_BASIS, QUICK
+from ..errors import InputError
+from ..inference.rules import at_bracket_edge
+from ..model.psf import PSF
+from ..model.simulate import SimulationConfig, mean_counts
+from ..observation.io import atomic_write_text, write_json
+from .paper import PAPER_BASIS, QUICK
 
 __all__ = ["CONFIGS", "SOURCES", "run_epochs", "epoch_frames", "epochs_markdown"]
 
@@ -57,12 +58,12 @@ def _j_band(scale):
 
 
 def _source(name, shared):
-    from .model.simulate import SourceProfile
+    from ..model.simulate import SourceProfile
 
     if name == "paper":
         return SourceProfile()
-    from .io import read_real_galaxy
-    from .model.sources import from_stamp
+    from ..observation.io import read_real_galaxy
+    from ..model.sources import from_stamp
 
     cat = Path(shared) / "data" / "galaxies" / "AEGIS_F814w_catalog.fits"
     if not cat.exists():
@@ -81,12 +82,12 @@ def epoch_frames(config, source, *, theta_e=0.01, quick=False, photons=3.5e6):
 
 def _batch_fn(frames, basis, bracket, *, order=8, eps_max=0.7, n_grid=11, n_iter=6):
     """``keys (B, 2) -> (best, curvature, rcond, n_zero)``: joint fits of B realisations."""
-    from .inference.expansion_psf import convolved_parts, psf_expansion_normal
-    from .inference.joint import joint_normal
-    from .inference.marginal import solve_normal
-    from .inference.montecarlo import poisson_draws
-    from .inference.optimize import minimise_parabolic
-    from .model.instrument import Instrument
+    from ..inference.expansion_psf import convolved_parts, psf_expansion_normal
+    from ..inference.joint import joint_normal
+    from ..inference.marginal import solve_normal
+    from ..inference.montecarlo import poisson_draws
+    from ..inference.optimize import minimise_parabolic
+    from ..model.instrument import Instrument
 
     lo, hi = bracket
     parts, Fs = [], []
@@ -131,7 +132,7 @@ def run_config(config, source_name, *, n, seed=0, quick=False, theta_e=0.01, sha
                out=None):
     """One configuration's campaign (its result cached as JSON in ``out/runs``: a rerun
     skips it); returns the row."""
-    from .inference.marginal import check_conditioning
+    from ..inference.marginal import check_conditioning
 
     cache = None if out is None else Path(out) / "runs" / f"{source_name}_{config}_{n}_{seed}.json"
     if cache is not None and cache.exists():
@@ -164,7 +165,7 @@ def run_config(config, source_name, *, n, seed=0, quick=False, theta_e=0.01, sha
            "mean": float(best.mean()), "std": float(best.std(ddof=1)) if n > 1 else float("nan"),
            "sigma_curv": float(np.median(np.sqrt(2.0 / curv[curv > 0]))) if np.any(curv > 0) else float("nan"),
            "bias": float(best.mean() - theta_e), "bias_se": float((best.mean() - theta_e) / se) if se > 0 else None,
-           "at_bracket_edge": int(np.sum((best <= lo * 1.0001) | (best >= hi * 0.9999))),
+           "at_bracket_edge": int(np.sum(at_bracket_edge(best, lo, hi))),
            "zero_count_pixels": int(nz.sum()), "best": best.tolist()}
     if cache is not None:
         write_json(cache, row)
@@ -211,29 +212,8 @@ def run_epochs(out, n=100, seed=0, quick=False, sources=SOURCES, configs=None, t
 
 
 def _figure(rows, path):
-    import matplotlib
+    from ..plots import plot_scatter_and_bias
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    sources = list(dict.fromkeys(r["source"] for r in rows))
-    configs = list(dict.fromkeys(r["config"] for r in rows))
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    w = 0.8 / max(1, len(sources))
-    for j, s in enumerate(sources):
-        sel = [next((r for r in rows if r["source"] == s and r["config"] == c), None) for c in configs]
-        x = np.arange(len(configs)) + j * w
-        name = next(r["source_name"] for r in rows if r["source"] == s)
-        axes[0].bar(x, [r["std"] / r["theta_e"] if r and r["std"] is not None else np.nan for r in sel], w,
-                    label=name)
-        axes[1].bar(x, [r["bias"] / r["theta_e"] if r else np.nan for r in sel], w, label=name)
-    for ax, lab in zip(axes, ("MC scatter σ/θ_E", "bias / θ_E")):
-        ax.set_xticks(np.arange(len(configs)) + 0.4 - w / 2)
-        ax.set_xticklabels(configs)
-        ax.set_ylabel(lab)
-        ax.axhline(0, color="k", lw=0.5)
-        ax.legend(fontsize=8)
-    fig.suptitle("equal total exposure, 30-m J band")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    names = {r["source"]: r["source_name"] for r in rows}
+    plot_scatter_and_bias(rows, "source", "config", path, series_label=names.get,
+                          title="equal total exposure, 30-m J band")

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from nsmass.dm_distance import NE2025_SIGMA_LN, ne2025_distance_pc
-from nsmass.ephemeris import YMW16_SIGMA_LN, from_par, from_psrcat
+from nsmass.observation.distance import NE2025_SIGMA_LN, ne2025_distance_pc
+from nsmass.observation.ephemeris import YMW16_SIGMA_LN, from_par, from_psrcat
 from nsmass.errors import InputError
 
 pytest.importorskip("mwprop", reason="mwprop (NE2025) is not installed: pip install mwprop")
@@ -91,7 +91,7 @@ def test_sample_takes_a_par_files_dm_through_ne2025(db, tmp_path, monkeypatch):
     prior, why = c.distance_prior("ymw16")
     assert (prior.value, prior.error) == (830.0, YMW16_SIGMA_LN) and "YMW16" in why
     # without mwprop: auto falls back to the catalogue's YMW16; a .par has none, and the error says why
-    monkeypatch.setattr("nsmass.ephemeris.ne2025_available", lambda: False)
+    monkeypatch.setattr("nsmass.observation.ephemeris.ne2025_available", lambda: False)
     assert "YMW16" in c.distance_prior()[1]
     with pytest.raises(InputError, match="pip install mwprop"):
         _distance_prior(ns, e)
