@@ -33,7 +33,7 @@ def main():
         nc = d / f"{method}.nc"
         t = time.perf_counter()
         subprocess.run([NSMASS, "sample", str(img), "--lens-pix", "2.5", "-2.5", "--nmax", "8", "--beta", "0.02",
-                        "--distance-pc", "200", "--distance-err-pc", "20", "--model", a.model, "--chains", "4", "--warmup", "300", "--samples", "300", "--chain-method",
+                        "--distance-pc", "200", "--distance-err", "20pc", "--model", a.model, "--chains", "4", "--warmup", "300", "--samples", "300", "--chain-method",
                         method, "--ppc-draws", "0", "--no-progress", "--out", str(nc)], check=True, capture_output=True)
         wall = time.perf_counter() - t
         post = az.from_netcdf(nc).posterior

@@ -40,7 +40,7 @@ def test_sample_writes_the_contract_and_summarize_reads_it(telescope_image, tmp_
     the PSF and lens light in the stored spec."""
     image = telescope_image
     post = tmp_path / "post.nc"
-    assert main(["sample", str(image), "--lens-pix", "2.5", "-2.5", "--lens-err-pix", "0.2", "--lens-light", "point",
+    assert main(["sample", str(image), "--lens-pix", "2.5", "-2.5", "--lens-err", "0.2pix", "--lens-light", "point",
                  "--parallax-mas", "6.25", "--parallax-err-mas", "0.3", "--out", str(post)] + TINY) == 0
     printed = capsys.readouterr().out
     idata = az.from_netcdf(post)
@@ -105,8 +105,8 @@ def test_sample_writes_the_contract_and_summarize_reads_it(telescope_image, tmp_
 
 def test_collapsed_model_from_the_cli(image, tmp_path, capsys):
     post = tmp_path / "c.nc"
-    assert main(["sample", str(image), "--lens-pix", "2.5", "-2.5", "--distance-pc", "1700", "--distance-err-pc",
-                 "340", "--distance-kind", "lognormal", "--model", "collapsed", "--out", str(post)] + ONE_CHAIN) == 0
+    assert main(["sample", str(image), "--lens-pix", "2.5", "-2.5", "--distance-pc", "1700", "--distance-err",
+                 "340pc", "--distance-kind", "lognormal", "--model", "collapsed", "--out", str(post)] + ONE_CHAIN) == 0
     capsys.readouterr()
     p = az.from_netcdf(post).posterior
     assert "coef" not in p.data_vars and float(np.ptp(p["lens_x"].values)) == 0.0
@@ -115,9 +115,9 @@ def test_collapsed_model_from_the_cli(image, tmp_path, capsys):
 
 @pytest.mark.parametrize("extra, message", [
     (["--parallax-mas", "-1", "--parallax-err-mas", "0.5"], "non-positive parallax"),
-    (["--distance-pc", "160", "--distance-err-pc", "0"], "distance error"),
-    (["--distance-pc", "-160", "--distance-err-pc", "10"], "distance must be finite and > 0"),
-    (["--distance-pc", "160"], "needs --distance-err-pc"),
+    (["--distance-pc", "160", "--distance-err", "0pc"], "distance error"),
+    (["--distance-pc", "-160", "--distance-err", "10pc"], "distance must be finite and > 0"),
+    (["--distance-pc", "160"], "needs --distance-err"),
 ])
 def test_bad_priors_exit_2_with_a_message(image, tmp_path, capsys, extra, message):
     assert main(["sample", str(image), "--lens-pix", "2.5", "-2.5", "--out", str(tmp_path / "x.nc")] + extra + TINY) == 2
@@ -126,8 +126,8 @@ def test_bad_priors_exit_2_with_a_message(image, tmp_path, capsys, extra, messag
 
 
 def test_lens_prior_outside_the_field_is_refused(image, tmp_path, capsys):
-    assert main(["sample", str(image), "--lens-pix", "30", "0.5", "--lens-err-pix", "1", "--distance-pc", "160",
-                 "--distance-err-pc", "16", "--out", str(tmp_path / "x.nc")] + TINY) == 2
+    assert main(["sample", str(image), "--lens-pix", "30", "0.5", "--lens-err", "1pix", "--distance-pc", "160",
+                 "--distance-err", "16pc", "--out", str(tmp_path / "x.nc")] + TINY) == 2
     assert "outside the 21x21 field" in capsys.readouterr().err
 
 
@@ -138,7 +138,7 @@ def test_poisson_needs_the_sky(tmp_path, capsys):
     img = rng.normal(0, 10, (21, 21))
     path = tmp_path / "nosky.fits"
     write_fits(path, img, np.full((21, 21), 100.0), 0.004)
-    assert main(["sample", str(path), "--lens-pix", "2.5", "-2.5", "--distance-pc", "160", "--distance-err-pc", "16",
+    assert main(["sample", str(path), "--lens-pix", "2.5", "-2.5", "--distance-pc", "160", "--distance-err", "16pc",
                  "--out", str(tmp_path / "x.nc")] + TINY) == 2
     assert "--sky" in capsys.readouterr().err
 
@@ -156,8 +156,8 @@ def test_sample_with_the_evidence_source_agrees_with_scan(image, tmp_path, capsy
 
     post = tmp_path / "auto.nc"
     short = ["--chains", "1", "--warmup", "100", "--samples", "150", "--no-progress", "--ppc-draws", "5"]
-    assert main(["sample", str(image), "--lens-pix", "2.5", "-2.5", "--distance-pc", "1700", "--distance-err-pc",
-                 "340", "--model", "collapsed", "--source", "auto", "--theta-e-max", "0.012", "--out", str(post)]
+    assert main(["sample", str(image), "--lens-pix", "2.5", "-2.5", "--distance-pc", "1700", "--distance-err",
+                 "340pc", "--model", "collapsed", "--source", "auto", "--theta-e-max", "0.012", "--out", str(post)]
                 + short) == 0
     err = capsys.readouterr().err
     assert "nsmass sample: source: shapelets with an order-law prior" in err
@@ -171,6 +171,6 @@ def test_sample_with_the_evidence_source_agrees_with_scan(image, tmp_path, capsy
     t = p["theta_e"].values
     assert abs(t.mean() - best["theta_e"]) < 0.5 * best["sigma_laplace"] + 2 * t.std() / np.sqrt(50)
     assert t.std() == pytest.approx(best["sigma_laplace"], rel=0.3)
-    assert main(["sample", str(image), "--lens-pix", "2.5", "-2.5", "--distance-pc", "1700", "--distance-err-pc",
-                 "340", "--source", "auto", "--coef-sigma", "3", "--out", str(tmp_path / "x.nc")] + short) == 2
+    assert main(["sample", str(image), "--lens-pix", "2.5", "-2.5", "--distance-pc", "1700", "--distance-err",
+                 "340pc", "--source", "auto", "--coef-sigma", "3", "--out", str(tmp_path / "x.nc")] + short) == 2
     assert "--source shapelets with --coef-sigma" in capsys.readouterr().err

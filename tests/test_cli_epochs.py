@@ -186,7 +186,7 @@ def test_reproduce_epochs_quick_realisations_are_the_documented_draws(tmp_path, 
     from nsmass.studies.paper import QUICK
 
     out = tmp_path / "ep"
-    assert main(["reproduce", "epochs", "--quick", "--realizations", "1", "--batch", "1", "--sources", "paper",
+    assert main(["reproduce", "epochs", "--quick", "--realizations", "1", "--chunk", "1", "--sources", "paper",
                  "--configs", "unlensed", "--seed", "3", "--out", str(out), "--no-progress"]) == 0
     assert "one lensed + one unlensed frame" in capsys.readouterr().out
     res = json.loads((out / "epochs.json").read_text())
@@ -217,7 +217,7 @@ def test_sample_two_epochs_from_the_command_line(epochs, tmp_path, capsys):
     a, b, _, lens2 = epochs
     lens = ["--lens-pix", "2.5", "-2.5", "--lens-pix", repr(lens2[0]), repr(lens2[1])]
     post = tmp_path / "post.nc"
-    assert main(["sample", str(a), str(b)] + lens + ["--distance-pc", "200", "--distance-err-pc", "20",
+    assert main(["sample", str(a), str(b)] + lens + ["--distance-pc", "200", "--distance-err", "20pc",
                  "--model", "collapsed", "--nmax", "5", "--beta", "0.015", "--warmup", "100", "--samples", "200",
                  "--chains", "2", "--no-progress", "--out", str(post)]) == 0
     out = capsys.readouterr().out
@@ -237,7 +237,7 @@ def test_sample_two_epochs_from_the_command_line(epochs, tmp_path, capsys):
 def test_sample_ties_the_lens_positions_and_samples_registration_offsets(epochs, tmp_path, capsys):
     """`sample A B --lens-radec --pm-mas-yr ... --registration-err-mas`: the lens prior of the
     two frames is one covariance -- for a position known exactly at POSEPOCH, the common
-    frame tie (1 mas) plus each frame's own --lens-err-mas (0.5 mas), by hand
+    frame tie (1 mas) plus each frame's own --lens-err (0.5 mas), by hand
     (tie^2 + own^2 [same frame]) / (4 mas)^2 -- stored with the posterior, and frame 2's
     registration offset is sampled (dimension ``frame_reg``)."""
     import arviz as az
@@ -245,8 +245,8 @@ def test_sample_ties_the_lens_positions_and_samples_registration_offsets(epochs,
     a, b, radec, _ = epochs
     post = tmp_path / "tied.nc"
     argv = ["sample", str(a), str(b), "--lens-radec", *radec, "--pm-mas-yr", *map(str, PM), "--pos-epoch", T1,
-            "--frame-tie-mas", "1", "--lens-err-mas", "0.5", "--registration-err-mas", "2", "--distance-pc", "200",
-            "--distance-err-pc", "20", "--model", "full", "--nmax", "3", "--beta", "0.015", "--warmup", "30",
+            "--frame-tie-mas", "1", "--lens-err", "0.5mas", "--registration-err-mas", "2", "--distance-pc", "200",
+            "--distance-err", "20pc", "--model", "full", "--nmax", "3", "--beta", "0.015", "--warmup", "30",
             "--samples", "30", "--chains", "1", "--no-progress", "--ppc-draws", "0", "--out", str(post)]
     assert main(argv) == 0, capsys.readouterr().err
     err = capsys.readouterr().err

@@ -96,7 +96,7 @@ def test_summarize_a_netcdf_that_is_not_a_posterior(tmp_path, capsys):
     (["forecast", "--mag-j", "nan", "--hours", "1"], "--mag-j: must be finite"),
     (["forecast", "--mag-j", "20", "--hours", "0"], "--hours: must be > 0"),
     (["swept-area", "--per-pulsar", "--mass", "-1"], "--mass: must be > 0"),
-    (["mc", "--theta-e", "0.005", "--batch", "0"], "--batch: must be an integer >= 1"),
+    (["mc", "--theta-e", "0.005", "--chunk", "0"], "--chunk: must be an integer >= 1"),
     (["mc", "--theta-e", "0.005", "--realizations", "0"], "--realizations: must be an integer >= 1"),
     (["sample", "x.fits", "--lens-pix", "2.5", "-2.5", "--distance-pc", "160", "--chains", "0", "--out", "p.nc"],
      "--chains: must be an integer >= 1"),
@@ -128,9 +128,9 @@ def test_simulate_refuses_zero_counts_with_the_raw_count_variance(tmp_path, caps
     ["mc", "--theta-e", "0.005", "--nmax", "100000", "--realizations", "2", "--no-progress"],
     ["forecast", "--mag-j", "20", "--hours", "1", "--nmax", "100000", "--no-progress"],
     ["scan", "--source", "shapelets", "--method", "fast", "{image}", "--lens-pix", "2.5", "-2.5", "--grid", "0.002", "0.01", "5", "--nmax", "100000"],
-    ["sample", "{image}", "--lens-pix", "2.5", "-2.5", "--distance-pc", "160", "--distance-err-pc", "16",
+    ["sample", "{image}", "--lens-pix", "2.5", "-2.5", "--distance-pc", "160", "--distance-err", "16pc",
      "--nmax", "100000", "--out", "{tmp}/p.nc"],
-    ["sample", "{image}", "--lens-pix", "2.5", "-2.5", "--distance-pc", "160", "--distance-err-pc", "16",
+    ["sample", "{image}", "--lens-pix", "2.5", "-2.5", "--distance-pc", "160", "--distance-err", "16pc",
      "--nmax", "100000", "--model", "collapsed", "--out", "{tmp}/p.nc"],
 ])
 def test_memory_budget_is_checked_in_every_command(image, tmp_path, capsys, argv):
@@ -151,7 +151,7 @@ def test_output_paths_are_checked_first(tmp_path, capsys):
                    "--plot", d], "--plot", "is a directory")
     fails(capsys, ["mc", "--theta-e", 0.005, "--checkpoint", tmp_path / "afile" / "c.npz"] + TINY, "--checkpoint")
     fails(capsys, ["sample", tmp_path / "missing.fits", "--lens-pix", 2.5, -2.5, "--distance-pc", 160,
-                   "--distance-err-pc", 16, "--out", d], "is a directory")
+                   "--distance-err", "16pc", "--out", d], "is a directory")
     fails(capsys, ["reproduce", "table1", "--out", tmp_path / "afile"], "is a file, not a folder")
     fails(capsys, ["demo", "--out", tmp_path / "afile" / "sub"], "is a file, not a folder")
 
@@ -192,7 +192,7 @@ def test_ctrl_c_during_mc_says_how_to_resume(tmp_path, capsys, monkeypatch):
             raise KeyboardInterrupt
 
     monkeypatch.setattr(montecarlo, "_save_checkpoint", save_then_interrupt)
-    argv = ["mc", "--theta-e", 0.006, "--lens-pix", 2.5, -2.5, "--realizations", 3, "--batch", 1, "--seed", 4,
+    argv = ["mc", "--theta-e", 0.006, "--lens-pix", 2.5, -2.5, "--realizations", 3, "--chunk", 1, "--seed", 4,
             "--checkpoint", ckpt, "--no-progress", "--json"] + TINY + FIT
     err = fails(capsys, argv, "interrupted after 1 of 3", str(ckpt), "again to resume", code=130)
     assert "KeyboardInterrupt" not in err
@@ -252,7 +252,7 @@ def test_pairs_refuses_bad_tables_and_quantities(tmp_path, capsys):
     fails(capsys, ["pairs", "--galaxies", blank], "row 1")  # an empty cell is not RA = 0
     fails(capsys, ["pairs", "--galaxies", blank, "--radius", "foo"], "--radius", "not a quantity")
     fails(capsys, ["pairs", "--galaxies", blank, "--radius", "3yr"], "--radius needs a positive angle")
-    fails(capsys, ["pairs", "--galaxies", blank, "--epoch", "yesterday"], "--epoch", "not a date")
+    fails(capsys, ["pairs", "--galaxies", blank, "--epoch", "yesterday"], "--epoch", "neither an MJD")
 
 
 def test_help_states_every_default():

@@ -67,7 +67,7 @@ def test_a_frame_given_twice_is_refused(image, tmp_path, capsys):
     copy = tmp_path / "copy.fits"
     shutil.copy(image, copy)
     fails(capsys, ["scan", image, copy, *LENS, *SCAN], "byte-identical copy")
-    fails(capsys, ["sample", image, copy, *LENS, "--distance-pc", "300", "--distance-err-pc", "30", "--out",
+    fails(capsys, ["sample", image, copy, *LENS, "--distance-pc", "300", "--distance-err", "30pc", "--out",
                    tmp_path / "p.nc"], "byte-identical copy")
 
 

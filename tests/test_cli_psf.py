@@ -115,7 +115,7 @@ def test_negative_lens_flux_is_refused(tmp_path, capsys):
 
 
 MC = ["mc", "--theta-e", "0.008", "--npix", "21", "--photons", "3e6", "--nmax", "6", "--beta", "0.02",
-      "--psf-preset", "airy", "--bracket", "0.003", "0.013", "--batch", "4", "--no-progress"]
+      "--psf-preset", "airy", "--bracket", "0.003", "0.013", "--chunk", "4", "--no-progress"]
 
 
 def test_mc_with_a_psf_is_unbiased_and_its_scatter_is_the_fit_error(telescope_image, tmp_path, capsys):

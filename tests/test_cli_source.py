@@ -59,7 +59,7 @@ def test_auto_reports_its_choice_and_the_misfit(image, capsys):
     (["--source", "pixels"], "invalid choice: 'pixels'"),
     (["--decay-range", "2", "1"], "decay range"),
     (["--beta-range", "0.03", "0.01"], "beta range"),
-    (["--prior-sigma", "5"], "--source shapelets with --prior-sigma"),
+    (["--coef-sigma", "5"], "--source shapelets with --coef-sigma"),
 ])
 def test_bad_source_options_are_refused(image, capsys, argv, needle):
     capsys.readouterr()

@@ -130,7 +130,7 @@ def test_a_rerun_computes_only_the_missing_chunks(spec_file, tmp_path, capsys):
 
 def test_mc_on_a_scheduler_gives_the_serial_numbers(dask_cluster, capsys):
     argv = ["mc", "--theta-e", "0.006", "--npix", "15", "--nmax", "3", "--beta", "0.015", "--realizations", "5",
-            "--batch", "2", "--seed", "4", "--json", "--no-progress"]
+            "--chunk", "2", "--seed", "4", "--json", "--no-progress"]
     assert main(argv) == 0
     serial = json.loads(capsys.readouterr().out)
     assert main(argv + ["--scheduler", dask_cluster]) == 0

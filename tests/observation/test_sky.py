@@ -166,8 +166,8 @@ def test_scan_with_the_lens_radec_is_the_scan_at_its_pixels(tmp_path, capsys):
     capsys.readouterr()
     assert main(["scan", "--source", "shapelets", "--method", "fast", str(plain), "--lens-radec", f"{ra:.6f}", f"{dec:.6f}"] + FIT) == 2
     assert "needs a celestial WCS" in capsys.readouterr().err
-    assert main(["sample", str(plain), "--lens-radec", f"{ra:.6f}", f"{dec:.6f}", "--lens-err-mas", "1",
-                 "--distance-pc", "160", "--distance-err-pc", "16", "--out", str(tmp_path / "p.nc")]) == 2
+    assert main(["sample", str(plain), "--lens-radec", f"{ra:.6f}", f"{dec:.6f}", "--lens-err", "1mas",
+                 "--distance-pc", "160", "--distance-err", "16pc", "--out", str(tmp_path / "p.nc")]) == 2
     assert "needs a celestial WCS" in capsys.readouterr().err
     assert main(["scan", "--source", "shapelets", "--method", "fast", str(plain), "--lens-pix", "2.5", "-2.5", "--lens-radec", "1", "2"] + FIT) == 2
 

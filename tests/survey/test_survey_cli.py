@@ -53,7 +53,7 @@ def test_forecast_tiny(capsys):
     from nsmass.survey.exptime import photons_in_time
 
     assert main(["forecast", "--mag-j", "18", "--hours", "2", "--box", "0.084", "--nmax", "6", "--beta", "0.02",
-                 "--theta-e", "0.006", "--realizations", "3", "--distance-frac-err", "0.2", "--json",
+                 "--theta-e", "0.006", "--realizations", "3", "--distance-err", "0.2", "--json",
                  "--no-progress"]) == 0
     r = json.loads(capsys.readouterr().out)
     assert r["n"] == 3 and r["photons"] == pytest.approx(photons_in_time(18, 7200, "tmt", box_arcsec=0.084))

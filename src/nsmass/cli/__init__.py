@@ -21,6 +21,7 @@ from .. import __version__, enable_compilation_cache, enable_x64
 from ..errors import NsmassError
 from . import bayes, calibration, fitting, grid, survey
 from .options import HelpFormatter
+from .vocabulary import resolve_aliases
 
 __all__ = ["main", "build_parser"]
 
@@ -81,6 +82,7 @@ def main(argv=None):
     enable_x64()
     enable_compilation_cache()
     try:
+        resolve_aliases(args, args.command)
         with _nsmass_warnings_as_lines():
             args.func(args)
     except NsmassError as exc:

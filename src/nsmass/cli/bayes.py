@@ -11,6 +11,7 @@ from .options import (add_dm_model_arg, add_lens_position_args, add_psf_args, ad
                       add_sampler_args, basis, check_distinct_frames, check_output_dir, check_output_file, finite_float,
                       lens_moves_with_frame, lens_offset, nonneg_float, nonneg_int, positive_float, positive_int,
                       print_json, psf_from_args)
+from .vocabulary import alias, canonical, lens_err_mas_or_pix, quantity
 
 __all__ = ["add_parsers"]
 
@@ -22,7 +23,7 @@ def _distance_prior(a, lens=None):
         dm_model = getattr(a, "dm_model", "auto")
         got = lens.distance_prior(dm_model) if hasattr(lens, "distance_prior") else None
         if got is None:
-            raise InputError("a distance prior is needed: give --distance-pc (with --distance-err-pc) or "
+            raise InputError("a distance prior is needed: give --distance-pc (with --distance-err) or "
                              "--parallax-mas (with --parallax-err-mas)"
                              + (f"; {lens.no_distance_reason(dm_model)}" if hasattr(lens, "no_distance_reason")
                                 else ""))
@@ -32,6 +33,27 @@ def _distance_prior(a, lens=None):
     return prior, f"{prior.kind} {prior.value:g} +- {prior.error:g} {unit} (command line)"
 
 
+def _q(value, unit):
+    from astropy import units as u
+
+    return float(value) * u.Unit(unit)
+
+
+def _distance_err_pc(q, distance_pc):
+    """``--distance-err`` in pc: a length as given, a fraction (10%) of the distance."""
+    from astropy import units as u
+
+    if q.unit.is_equivalent(u.pc):
+        return float(q.to_value(u.pc))
+    return float(q.to_value(u.dimensionless_unscaled)) * float(distance_pc)
+
+
+def _lens_err_flags(a):
+    """``--lens-err`` as the mas / pixel numbers the specs read."""
+    a.lens_err_mas, pix = lens_err_mas_or_pix(a.lens_err)
+    a.lens_err_arcsec, a.lens_err_pix = None, 0.0 if pix is None else pix
+
+
 def _distance_prior_from_flags(a):
     from ..model.priors import DistancePrior
 
@@ -39,8 +61,9 @@ def _distance_prior_from_flags(a):
         if a.parallax_err_mas is None:
             raise InputError("--parallax-mas needs --parallax-err-mas")
         return DistancePrior.parallax(a.parallax_mas, a.parallax_err_mas)
-    if a.distance_err_pc is None:
-        raise InputError("--distance-pc needs --distance-err-pc")
+    if a.distance_err is None:
+        raise InputError("--distance-pc needs --distance-err (e.g. 30pc or 10%)")
+    a.distance_err_pc = _distance_err_pc(a.distance_err, a.distance_pc)
     if a.distance_kind == "lognormal":
         if not (a.distance_pc > 0):
             raise InputError(f"distance must be finite and > 0 pc, got {a.distance_pc!r}")
@@ -162,6 +185,7 @@ def cmd_sample(a):
 
     check_output_file(a.out, inputs=[("image", p) for p in a.image] + [("--psf", getattr(a, "psf", None))])
     check_output_dir(a.plots, "--plots")
+    _lens_err_flags(a)
     _host_devices(a)
     check_distinct_frames(a.image)
     if len(a.image) > 1:
@@ -341,7 +365,7 @@ def cmd_compare(a):
     for c in cases:
         print(f"case theta_E={c['theta_e']}\", lens {c['lens_pix']} ...", file=sys.stderr)
         results.append(compare_case(c["theta_e"], c["lens_pix"], grid=grid, basis=basis, photons=a.photons,
-                                    seed=a.seed + 1, mc_realizations=a.mc, sampler=sampler, full=not a.no_full,
+                                    seed=a.seed + 1, mc_realizations=a.realizations, sampler=sampler, full=not a.no_full,
                                     progress=not a.no_progress))
         write_json(out / "comparison.json", ({"cases": results, "mass": budgets}))
     if not a.no_mass:
@@ -365,18 +389,19 @@ def add_parsers(sub, fmt):
                    help="FITS with IMAGE, VARIANCE (optional MASK) and PIXSCALE; several frames of one galaxy are "
                         "sampled together (shared coefficients and theta_E, one lens position per frame)")
     add_lens_position_args(s, "lens prior centre, offset from the central pixel [pixels]", parallax=False)
-    s.add_argument("--lens-err-pix", type=nonneg_float, default=0.0,
-                   help="astrometric 1-sigma of the lens position [pixels]; 0 = fixed (default: %(default)s)")
-    s.add_argument("--lens-err-arcsec", type=nonneg_float, default=None,
-                   help="the same in arcsec (overrides --lens-err-pix) (default: none)")
-    s.add_argument("--lens-err-mas", type=nonneg_float, default=None,
-                   help="the same in mas (overrides --lens-err-pix and --lens-err-arcsec) (default: none)")
+    s.add_argument("--lens-err", type=quantity(("mas", "pix"), "2mas, 0.5pix"), default=None, metavar="Q",
+                   help="astrometric 1-sigma of the lens position per axis, with its unit (2mas, 0.002arcsec, 0.5pix); "
+                        "with a catalogue or timing position, added in quadrature to its own error (default: 0, fixed)")
+    for unit in ("pix", "arcsec", "mas"):
+        alias(s, f"--lens-err-{unit}", "--lens-err", convert=lambda v, a, unit=unit: _q(v, unit), type=nonneg_float)
     add_registration_arg(s, "sample")
     g = s.add_mutually_exclusive_group(required=False)
-    g.add_argument("--distance-pc", type=finite_float, help="lens distance [pc] (with --distance-err-pc)")
+    g.add_argument("--distance-pc", type=finite_float, help="lens distance [pc] (with --distance-err)")
     g.add_argument("--parallax-mas", type=finite_float, help="lens parallax [mas] (with --parallax-err-mas)")
-    s.add_argument("--distance-err-pc", type=finite_float, default=None,
-                   help="1-sigma distance error [pc] (required with --distance-pc)")
+    s.add_argument("--distance-err", type=quantity(("pc", "%"), "30pc, 10%"), default=None, metavar="Q",
+                   help="1-sigma error of --distance-pc, with its unit: a length (30pc, 0.03kpc) or a fraction of "
+                        "the distance (10%%) (required with --distance-pc)")
+    alias(s, "--distance-err-pc", "--distance-err", convert=lambda v, a: _q(v, "pc"), type=finite_float)
     s.add_argument("--distance-kind", choices=("gaussian", "lognormal"), default="gaussian",
                    help="gaussian in D, or lognormal (a DM distance; fractional error = err/D) (default: %(default)s)")
     s.add_argument("--parallax-err-mas", type=finite_float, default=None,
@@ -445,7 +470,8 @@ def add_parsers(sub, fmt):
     s.add_argument("--nmax", type=nonneg_int, default=21, help="maximum shapelet order per axis (default: %(default)s)")
     s.add_argument("--photons", type=positive_float, default=3.5e6,
                    help="galaxy photons in the field [count] (default: %(default)s)")
-    s.add_argument("--mc", type=nonneg_int, default=100, help="MC realisations per case (0: skip) (default: %(default)s)")
+    canonical(s, "--realizations", 100, type=nonneg_int, help="MC realisations per case (0: skip) (default: 100)")
+    alias(s, "--mc", "--realizations", type=nonneg_int)
     add_sampler_args(s, seed_help="random seed")
     s.add_argument("--no-full", action="store_true", help="skip full NUTS")
     s.add_argument("--no-mass", action="store_true", help="skip the mass budget with distance priors")

@@ -13,6 +13,7 @@ from ..errors import InputError, NsmassError
 from .options import (PAPER, add_basis_args, add_lens_position_args, add_psf_args, add_registration_arg, add_sim_args,
                       basis, check_distinct_frames, check_output_dir, check_output_file, finite_float, grid_spec,
                       lens_geometry, lens_moves_with_frame, lens_offset, nonneg_float, positive_float, positive_int, print_json, psf_from_args, psf_preset, seed_int, sim_config, warn)
+from .vocabulary import alias, canonical
 
 
 class Interrupted(NsmassError):
@@ -57,12 +58,9 @@ def _sky_header(a, cfg):
         c = parse_radec(*a.radec)
         wcs = simple_wcs(cfg.grid.shape, cfg.grid.pixscale, c.ra.deg, c.dec.deg, a.pa_deg)
     if a.date_obs is not None:
-        from astropy.time import Time
+        from .vocabulary import parse_epoch
 
-        try:
-            epoch = Time(str(a.date_obs), scale="utc")
-        except ValueError as exc:
-            raise InputError(f"--date-obs {a.date_obs!r} is not an ISO date (YYYY-MM-DD[Thh:mm:ss])") from exc
+        epoch = parse_epoch(a.date_obs, "--date-obs")
     return wcs, epoch
 
 
@@ -297,8 +295,8 @@ def _source_model(a, frames, geo, lo, hi, lens_light):
     if a.source == "shapelets":
         return basis(a, frames[0].grid), a.prior_sigma, None
     if a.prior_sigma is not None:
-        raise InputError("--prior-sigma sets one width for every coefficient by hand, while --source auto chooses "
-                         "the prior by the evidence: give --source shapelets with --prior-sigma, or drop it")
+        raise InputError("--coef-sigma sets one width for every coefficient by hand, while --source auto chooses "
+                         "the prior by the evidence: give --source shapelets with --coef-sigma, or drop it")
     from ..inference.source import choose_source
 
     k = next(i for i, g in enumerate(geo) if g.on_frame)
@@ -598,7 +596,8 @@ def add_parsers(sub, fmt):
                    help="theta_E search range [arcsec] (default: 0.5 and 1.5 x true)")
     s.add_argument("--checkpoint", default=None,
                    help="checkpoint .npz: resume a killed run without repeats (default: none)")
-    s.add_argument("--batch", type=positive_int, default=8, help="realisations per compiled batch (default: %(default)s)")
+    canonical(s, "--chunk", 8, dest="batch", type=positive_int, help="realisations per compiled batch (default: 8)")
+    alias(s, "--batch", "--chunk", new_dest="batch", type=positive_int)
     s.add_argument("--scheduler", default=None,
                    help="run the batches on this Dask scheduler (tcp://host:8786) as tasks; same numbers as "
                         "serially (default: in this process)")
@@ -640,7 +639,8 @@ def add_parsers(sub, fmt):
     s.add_argument("--seed", type=seed_int, default=0, help="random seed (default: %(default)s)")
     s.add_argument("--method", choices=("fast", "direct"), default="fast",
                    help="likelihood path (default: %(default)s)")
-    s.add_argument("--batch", type=positive_int, default=8, help="realisations per compiled batch (default: %(default)s)")
+    canonical(s, "--chunk", 8, dest="batch", type=positive_int, help="realisations per compiled batch (default: 8)")
+    alias(s, "--batch", "--chunk", new_dest="batch", type=positive_int)
     s.add_argument("--quick", action="store_true",
                    help="table1/telescope on a 31x31 field with n_max = 8: checks the pipeline, not the paper's "
                         "numbers")

@@ -262,8 +262,11 @@ def add_basis_args(p, method=True, prior=True, source=False):
         p.add_argument("--method", choices=("fast", "direct"), default="fast",
                        help="likelihood path: far-field expansion (fast) or dense design matrix (default: %(default)s)")
     if prior:
-        p.add_argument("--prior-sigma", type=positive_float, default=None,
+        from .vocabulary import alias
+
+        p.add_argument("--coef-sigma", dest="prior_sigma", type=positive_float, default=None,
                        help="Gaussian prior sigma on every shapelet coefficient [count arcsec] (default: flat prior)")
+        alias(p, "--prior-sigma", "--coef-sigma", new_dest="prior_sigma", type=positive_float)
 
 
 def basis(a, grid):
@@ -410,23 +413,11 @@ def add_dm_model_arg(p, when="for a pulsar without a parallax"):
                         "docs/conventions.md) (default: %(default)s)")
 
 
-def _epoch(text, flag):
-    from astropy.time import Time
-
-    try:
-        v = float(text)
-    except ValueError:
-        v = None
-    try:
-        return Time(v, format="mjd", scale="tdb") if v is not None else Time(str(text), scale="utc")
-    except ValueError:
-        raise InputError(f"{flag} {text!r} is neither an MJD nor an ISO date (YYYY-MM-DD[Thh:mm:ss])") from None
-
-
 def lens_spec(a):
     """What ``frames_geometry`` takes from the lens flags: pixel offsets, a fixed
     ``SkyCoord`` or a :class:`~nsmass.observation.ephemeris.LensEphemeris`."""
     from ..observation.ephemeris import LensEphemeris, from_psrcat
+    from .vocabulary import parse_epoch
     from ..observation.sky import parse_radec
 
     pm = getattr(a, "pm_mas_yr", None)
@@ -472,7 +463,7 @@ def lens_spec(a):
         raise InputError("a moving lens needs --pos-epoch, the epoch of --lens-radec")
     pmra, pmdec = pm
     return LensEphemeris(float(coord.ra.deg), float(coord.dec.deg), pmra=float(pmra), pmdec=float(pmdec),
-                         ref_epoch=_epoch(a.pos_epoch, "--pos-epoch"), parallax_mas=px or None)
+                         ref_epoch=parse_epoch(a.pos_epoch, "--pos-epoch"), parallax_mas=px or None)
 
 
 def lens_moves_with_frame(lens):

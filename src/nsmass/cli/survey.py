@@ -9,6 +9,7 @@ import numpy as np
 from ..errors import InputError
 from .options import (PAPER, add_dm_model_arg, add_psf_args, check_output_file, finite_float, nonneg_float,
                       positive_float, positive_int, print_json, seed_int, warn)
+from .vocabulary import alias, canonical, parse_epoch, quantity
 
 
 def _print_table(t, fmt=None):
@@ -29,16 +30,6 @@ def _quantity(text, kind, flag, example):
     return q
 
 
-def _epoch(text):
-    from astropy.time import Time
-
-    try:
-        return Time(text)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"--epoch {text!r} is not a date astropy understands (e.g. J2000, 2025-06-01, "
-                         "or an MJD with format mjd)") from exc
-
-
 def cmd_pairs(a):
     from ..observation.io import atomic_write_text
     from ..survey.crossmatch import find_pairs
@@ -47,7 +38,7 @@ def cmd_pairs(a):
 
     radius = _quantity(a.radius, "angle", "--radius", "3arcsec")
     horizon = _quantity(a.horizon, "time", "--horizon", "100yr")
-    epoch = _epoch(a.epoch)
+    epoch = parse_epoch(a.epoch, "--epoch")
     check_output_file(a.out)
     gal = read_galaxies(a.galaxies, ra=a.ra_col, dec=a.dec_col, mag=a.mag_col, size=a.size_col, name=a.name_col,
                         format=a.galaxy_format)
@@ -171,8 +162,11 @@ def _forecast_one(a, theta_e, lens_pix, mag_j, distance_frac_err, desc="forecast
 
 
 def cmd_forecast(a):
+    from astropy import units as u
+
+    a.distance_frac_err = float(a.distance_err.to_value(u.dimensionless_unscaled))
     if a.distance_frac_err < 0:
-        raise InputError(f"--distance-frac-err must be >= 0, got {a.distance_frac_err}")
+        raise InputError(f"--distance-err must be >= 0, got {a.distance_err}")
     if a.pairs is not None:
         return _forecast_pairs(a)
     if a.mag_j is None:
@@ -362,6 +356,8 @@ def cmd_distance(a):
 
 
 def add_parsers(sub, fmt):
+    from astropy import units as u
+
     s = sub.add_parser("distance", help="a pulsar's distances (timing parallax, NE2025 from its DM, psrcat's "
                                         "YMW16) and the distance prior sample takes from them", formatter_class=fmt)
     g = s.add_mutually_exclusive_group(required=True)
@@ -433,10 +429,12 @@ def add_parsers(sub, fmt):
     s.add_argument("--theta-e", type=positive_float, default=0.005, help="true theta_E [arcsec] (default: %(default)s)")
     s.add_argument("--lens-pix", type=finite_float, nargs=2, default=(2.5, -2.5), metavar=("X", "Y"),
                    help="lens offset from the central pixel [pixels] " + PAPER)
-    s.add_argument("--distance-frac-err", type=finite_float, default=0.1,
-                   help="fractional 1-sigma error of the lens distance, added in quadrature to 2 sigma_theta/theta "
-                        "for the mass error (default: %(default)s, a VLBI-parallax distance; ~0.2-0.4 for a DM "
-                        "distance)")
+    canonical(s, "--distance-err", 0.1 * u.dimensionless_unscaled, type=quantity(("%",), "10%, 0.1"), metavar="Q",
+              help="1-sigma error of the lens distance as a fraction (10%%, or 0.1), added in quadrature to 2 "
+                   "sigma_theta/theta for the mass error (default: 10%%, a VLBI-parallax distance; 20-40%% for a DM "
+                   "distance)")
+    alias(s, "--distance-frac-err", "--distance-err", convert=lambda v, a: v * u.dimensionless_unscaled,
+          type=finite_float)
     s.add_argument("--pixscale", type=positive_float, default=0.004, help="pixel size [arcsec] " + PAPER)
     s.add_argument("--beta", type=positive_float, default=0.03, help="shapelet scale [arcsec] " + PAPER)
     s.add_argument("--nmax", type=positive_int, default=21, help="maximum shapelet order per axis " + PAPER)

@@ -17,7 +17,7 @@ whose orientation relative to the ICRF is known to a few tenths of a mas, while 
 image's WCS is tied to Gaia (Gaia-CRF3, aligned with ICRF3 to ~0.02 mas); pulsars with
 both timing and VLBI positions differ by up to about a mas.  1 mas covers that; the
 registration of the frame's own WCS to Gaia stars (often a few mas on a small AO field)
-is the user's to add with ``--lens-err-mas``.
+is the user's to add with ``--lens-err``.
 """
 
 import math

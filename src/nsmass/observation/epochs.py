@@ -190,7 +190,7 @@ def lens_covariance(exposures, ephemeris, *, frame_tie_mas=None, frame_err_mas=0
     radio-to-optical frame tie (``frame_tie_mas``, default
     :data:`~nsmass.observation.ephemeris.FRAME_TIE_MAS`) is one offset of the timing frame and is
     common to all frames too; ``frame_err_mas``, each frame's own WCS registration (the
-    CLI's ``--lens-err-mas``), is independent from frame to frame.  Its diagonal is the
+    CLI's ``--lens-err``), is independent from frame to frame.  Its diagonal is the
     per-frame ``lens_err_mas`` of :func:`frames_geometry` in quadrature with the parallax
     error's (usually negligible) displacement, converted to pixels."""
     import numpy as np
