@@ -10,7 +10,7 @@ from nsmass.inference.fit import LensLikelihood
 from nsmass.model.psf import PSF
 from nsmass.model.psf_sampling import MIN_CELLS_PER_PIXEL, coarsest_sampling, resample
 from nsmass.model.shapelets import ShapeletBasis
-from nsmass.studies.realgal import band_psf
+from nsmass.model.bands import adaptive_optics as band_psf
 from nsmass.studies.render import render_lensed, shapelet_source
 
 

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from ..errors import InputError
+from ..model.bands import BANDS_UM, DIAMETER_M
 from ..observation.io import json_safe
 
 PAPER = "(Tian & Mao 2012 default: %(default)s)"
@@ -300,8 +301,8 @@ def add_psf_args(p, presets=False):
 PRESET_FLAGS = (
     ("--psf-fwhm", positive_float, 0.01, "gaussian/moffat FWHM [arcsec]"),
     ("--psf-moffat-beta", positive_float, 3.0, "Moffat power index (> 1)"),
-    ("--psf-diameter", positive_float, 30.0, "airy/strehl aperture diameter [m]"),
-    ("--psf-wavelength", positive_float, 1.25, "airy/tmt/strehl wavelength [um] (J band)"),
+    ("--psf-diameter", positive_float, DIAMETER_M, "airy/strehl aperture diameter [m]"),
+    ("--psf-wavelength", positive_float, BANDS_UM["J"], "airy/tmt/strehl wavelength [um] (J band)"),
     ("--psf-obscuration", nonneg_float, 0.0, "airy/strehl linear central obscuration [fraction of the diameter]"),
     ("--psf-strehl", positive_float, 0.5, "Strehl ratio of the strehl preset"),
     ("--psf-halo-fwhm", positive_float, 0.06, "halo FWHM of the strehl preset [arcsec]"),

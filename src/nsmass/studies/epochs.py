@@ -31,7 +31,7 @@ from tqdm.auto import tqdm
 
 from ..errors import InputError
 from ..inference.rules import at_bracket_edge
-from ..model.psf import PSF
+from ..model.bands import diffraction_limited
 from ..model.simulate import SimulationConfig, mean_counts
 from ..observation.io import atomic_write_text, write_json
 from .paper import PAPER_BASIS, QUICK
@@ -54,7 +54,7 @@ SOURCES = ("paper", "aegis")
 
 
 def _j_band(scale):
-    return PSF.airy(30.0, 1.25, scale)
+    return diffraction_limited("J", scale)
 
 
 def _source(name, shared):

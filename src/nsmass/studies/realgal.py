@@ -30,7 +30,7 @@ import numpy as np
 from ..errors import InputError
 from ..inference.fit import LensLikelihood
 from ..inference.source import choose_source
-from ..model.psf import PSF
+from ..model.bands import BANDS_UM, adaptive_optics
 from ..model.shapelets import ShapeletBasis
 from ..model.sources import from_stamp
 from ..observation.exposure import ImageData
@@ -41,25 +41,14 @@ __all__ = ["BANDS", "MODELS", "draw_image", "fit_image", "run_realgal", "realgal
 
 PIX, NPIX, QUICK_NPIX = 0.004, 41, 21
 PHOTONS, SKY, LENS_FLUX = 2e6, 8680.0, 3e4
-RMS_NM = 193.0
-BANDS = {"J": 1.25, "H": 1.65, "K": 2.2}
+BANDS = BANDS_UM
 MODELS = ("auto", "shapelets")  # shapelets: the paper's flat prior, beta 0.03", n_max 12 (8 with --quick)
 GALAXIES = [("F814w", i) for i in range(5)] + [("F606w", i) for i in range(5)]
 
 
-def marechal(wavelength_um, rms_nm=RMS_NM):
-    """Strehl ``exp(-(2 pi sigma / lambda)^2)``."""
-    return float(np.exp(-(2 * np.pi * rms_nm * 1e-3 / wavelength_um) ** 2))
-
-
 def band_psf(band, scale, half_arcsec=0.1):
-    """The band's NFIRAOS-like PSF sampled at ``scale`` [arcsec]."""
-    lam = BANDS[band]
-    half = int(np.ceil(half_arcsec / scale))
-    core = PSF.airy(30.0, lam, scale, obscuration=0.1, half=half).kernel
-    halo = PSF.moffat(0.06, 2.5, scale, half=half).kernel
-    s = marechal(lam)
-    return PSF(s * core + (1 - s) * halo, scale, "optical", f"{band}: Strehl {s:.2f} Airy + Moffat halo")
+    """The band's NFIRAOS-like PSF sampled at ``scale`` [arcsec] (:func:`nsmass.model.bands.adaptive_optics`)."""
+    return adaptive_optics(band, scale, half_arcsec)
 
 
 def _stamp(galaxies, band, index):

@@ -26,6 +26,7 @@ import numpy as np
 
 from ..inference.montecarlo import CampaignSpec, run_campaign
 from ..inference.rules import at_bracket_edge
+from ..model.bands import HALO_FWHM, diffraction_limited
 from ..model.psf import PSF
 from ..model.simulate import SimulationConfig
 from ..observation.io import atomic_write_text, write_json
@@ -33,26 +34,23 @@ from .paper import PAPER_BASIS, QUICK, TABLE1
 
 __all__ = ["CONFIGS", "run_telescope", "telescope_markdown"]
 
-HALO = 0.06  # arcsec, seeing-halo FWHM of the AO presets
+def _airy(band, factor=1.0):
+    return lambda s: diffraction_limited(band, s, factor)
 
 
-def _airy(wavelength, factor=1.0):
-    return lambda s: PSF.airy(30.0, wavelength * factor, s)
-
-
-def _strehl(wavelength, strehl):
-    return lambda s: PSF.strehl_mix(PSF.airy(30.0, wavelength, s), strehl, HALO)
+def _strehl(band, strehl):
+    return lambda s: PSF.strehl_mix(diffraction_limited(band, s), strehl, HALO_FWHM)
 
 
 # name -> (simulator's PSF, fit's PSF; None = no PSF), description
 CONFIGS = {
     "none": (None, None, "no PSF (the paper's Table 1)"),
-    "J": (_airy(1.25), _airy(1.25), "30 m, J (1.25 um), diffraction-limited"),
-    "J_S0.4": (_strehl(1.25, 0.4), _strehl(1.25, 0.4), "J, Strehl 0.4 + 60-mas halo"),
-    "K_S0.7": (_strehl(2.2, 0.7), _strehl(2.2, 0.7), "30 m, K (2.2 um), Strehl 0.7 + 60-mas halo"),
-    "J_ignored": (_airy(1.25), None, "images through J, fitted without a PSF"),
-    "J_wide5": (_airy(1.25), _airy(1.25, 1.05), "images through J, fitted with a PSF 5 % too wide"),
-    "J_narrow5": (_airy(1.25), _airy(1.25, 0.95), "images through J, fitted with a PSF 5 % too narrow"),
+    "J": (_airy("J"), _airy("J"), "30 m, J (1.25 um), diffraction-limited"),
+    "J_S0.4": (_strehl("J", 0.4), _strehl("J", 0.4), "J, Strehl 0.4 + 60-mas halo"),
+    "K_S0.7": (_strehl("K", 0.7), _strehl("K", 0.7), "30 m, K (2.2 um), Strehl 0.7 + 60-mas halo"),
+    "J_ignored": (_airy("J"), None, "images through J, fitted without a PSF"),
+    "J_wide5": (_airy("J"), _airy("J", 1.05), "images through J, fitted with a PSF 5 % too wide"),
+    "J_narrow5": (_airy("J"), _airy("J", 0.95), "images through J, fitted with a PSF 5 % too narrow"),
 }
 
 
