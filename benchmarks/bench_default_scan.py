@@ -63,14 +63,8 @@ def run(npix):
                 "warnings": out["warnings"]}
 
 
-if __name__ == "__main__":
-    sizes = [int(v) for v in sys.argv[1:]] or [41]
-    res_path = ROOT / "benchmarks" / "results" / "default_scan.json"
-    rows = json.loads(res_path.read_text()) if res_path.exists() else {}
-    for n in sizes:
-        rows[str(n)] = run(n)
-        print(rows[str(n)], flush=True)
-    res_path.write_text(json.dumps(rows, indent=1) + "\n")
+def markdown(rows):
+    """The table of ``default_scan.md`` from the rows of ``default_scan.json``."""
     lines = ["# A default `nsmass scan` of a real galaxy through an AO PSF given at 0.8 mas", "",
              "Written by `benchmarks/bench_default_scan.py` (do not edit by hand): the whole command in a fresh "
              "process, compilation cache off, this project's 2-core machine. Targets (issue 28): 41 x 41 in <= 20 s, "
@@ -81,6 +75,17 @@ if __name__ == "__main__":
         lines.append(f"| {r['npix']} x {r['npix']} | {r['wall_s']:.0f} | {r['cpu_s']:.0f} | {r['max_rss_gib']:.2f} | "
                      f"{r['nmax']} ({r['coefficients']}) | {r['method']} | {r['psf_sampling_mas']:.2f} | "
                      f"{r['theta_e']:.5f} +- {r['sigma']:.5f} |")
-    text = "\n".join(lines) + "\n"
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    sizes = [int(v) for v in sys.argv[1:]] or [41]
+    res_path = ROOT / "benchmarks" / "results" / "default_scan.json"
+    rows = json.loads(res_path.read_text()) if res_path.exists() else {}
+    for n in sizes:
+        rows[str(n)] = run(n)
+        print(rows[str(n)], flush=True)
+    res_path.write_text(json.dumps(rows, indent=1) + "\n")
+    text = markdown(rows)
     (ROOT / "benchmarks" / "results" / "default_scan.md").write_text(text)
     print(text)

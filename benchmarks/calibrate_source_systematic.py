@@ -24,6 +24,23 @@ ROOT = Path(__file__).resolve().parents[1]
 CALIBRATED = ("auto",)
 
 
+def markdown(cal):
+    """``source_systematic.md`` from the JSON it is written with."""
+    seeds = sorted({s for d in cal.values() for s in d["seeds"]})
+    md = ["# The source model's systematic floor on theta_E", "",
+          "Written by `benchmarks/calibrate_source_systematic.py` (do not edit by hand) from the "
+          f"`nsmass reproduce realgal` runs of seeds {', '.join(map(str, seeds))}: "
+          "sigma_total^2 = sigma_stat^2 + (f theta_E)^2, f the smallest fraction for which the 68 % (1 sigma) and "
+          "95 % (1.96 sigma) intervals both cover their share of these images (nsmass.inference.systematics). "
+          "A run with another seed checks it on images it was not calibrated on (docs/reproduction/realgal.md).", "",
+          "| source model | images | f | 68 % coverage, stat / total | 95 % coverage, stat / total |",
+          "|---|---|---|---|---|"]
+    for model, d in cal.items():
+        md.append(f"| {model} | {d['n_images']} | {d['fraction']:.4f} | {d['coverage68_stat']:.0%} / "
+                  f"{d['coverage68']:.0%} | {d['coverage95_stat']:.0%} / {d['coverage95']:.0%} |")
+    return "\n".join(md) + "\n"
+
+
 def main(dirs):
     from nsmass.inference.systematics import SYSTEMATIC_FILE, calibrate_fraction, coverage, total_errors
     from nsmass.observation.io import atomic_write_text
@@ -38,14 +55,7 @@ def main(dirs):
         rows += body
     if len(set(seeds)) != len(seeds):
         raise SystemExit(f"two runs with the same seed ({seeds}): the same images twice")
-    out, md = {}, ["# The source model's systematic floor on theta_E", "",
-                   "Written by `benchmarks/calibrate_source_systematic.py` (do not edit by hand) from the "
-                   f"`nsmass reproduce realgal` runs of seeds {', '.join(map(str, seeds))}: "
-                   "sigma_total^2 = sigma_stat^2 + (f theta_E)^2, f the smallest fraction for which the 68 % (1 sigma) and "
-                   "95 % (1.96 sigma) intervals both cover their share of these images "
-                   "(nsmass.inference.systematics).", "",
-                   "| source model | images | f | 68 % coverage, stat / total | 95 % coverage, stat / total |",
-                   "|---|---|---|---|---|"]
+    out = {}
     for model in CALIBRATED:
         use = [r for r in rows if model in r["fits"]]
         if not use:
@@ -56,14 +66,14 @@ def main(dirs):
         em, ep = np.array([x["err_minus"] for x in f]), np.array([x["err_plus"] for x in f])
         frac = calibrate_fraction(t, th, em, ep)
         tm, tp = total_errors(th, em, ep, frac)
-        c = {k: (coverage(t, th, em, ep, s), coverage(t, th, tm, tp, s)) for k, s in ((68, 1.0), (95, 1.96))}
-        out[model] = {"fraction": frac, "n_images": len(use), "seeds": seeds, "coverage68": c[68][1],
-                      "coverage95": c[95][1], "written_by": "benchmarks/calibrate_source_systematic.py"}
-        md.append(f"| {model} | {len(use)} | {frac:.4f} | {c[68][0]:.0%} / {c[68][1]:.0%} | "
-                  f"{c[95][0]:.0%} / {c[95][1]:.0%} |")
+        out[model] = {"fraction": frac, "n_images": len(use), "seeds": seeds,
+                      "coverage68": coverage(t, th, tm, tp, 1.0), "coverage95": coverage(t, th, tm, tp, 1.96),
+                      "coverage68_stat": coverage(t, th, em, ep, 1.0), "coverage95_stat": coverage(t, th, em, ep, 1.96),
+                      "written_by": "benchmarks/calibrate_source_systematic.py"}
     atomic_write_text(SYSTEMATIC_FILE, json.dumps(out, indent=2) + "\n")
-    atomic_write_text(ROOT / "docs" / "reproduction" / "source_systematic.md", "\n".join(md) + "\n")
-    print("\n".join(md))
+    text = markdown(out)
+    atomic_write_text(ROOT / "docs" / "reproduction" / "source_systematic.md", text)
+    print(text)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,66 @@
+"""Every table quoted in docs/ and benchmarks/results/ is what its script renders from the
+JSON it wrote beside it: a number edited by hand, or a renderer changed without re-rendering,
+fails here (issue 29: numbers that cannot drift)."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+REPRO = ROOT / "docs" / "reproduction"
+
+
+def _load(path):
+    return json.loads(Path(path).read_text())
+
+
+def _script(name):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_table1():
+    from nsmass.studies.paper import table1_markdown
+
+    assert table1_markdown(_load(REPRO / "table1.json")["cases"]) in (REPRO / "table1.md").read_text()
+
+
+@pytest.mark.parametrize("name", ["telescope_quick", "telescope_paper"])
+def test_telescope(name):
+    from nsmass.studies.telescope import telescope_markdown
+
+    j = _load(REPRO / f"{name}.json")
+    assert telescope_markdown(j["rows"], j["n"], j["quick"]) in (REPRO / f"{name}.md").read_text()
+
+
+def test_epochs():
+    from nsmass.studies.epochs import epochs_markdown
+
+    j = _load(REPRO / "epochs_quick.json")
+    assert epochs_markdown(j["rows"], j["quick"]) in (REPRO / "epochs_quick.md").read_text()
+
+
+def test_realgal_with_the_shipped_systematic():
+    from nsmass.studies.realgal import realgal_markdown
+
+    j = _load(REPRO / "realgal.json")
+    md, _ = realgal_markdown(j["rows"], j["quick"], j["seed"])
+    assert md == (REPRO / "realgal.md").read_text()
+
+
+def test_default_scan_benchmark():
+    rows = _load(ROOT / "benchmarks" / "results" / "default_scan.json")
+    assert _script("bench_default_scan").markdown(rows) == (ROOT / "benchmarks" / "results" / "default_scan.md").read_text()
+
+
+def test_source_systematic():
+    from nsmass.inference.systematics import SYSTEMATIC_FILE
+
+    if not SYSTEMATIC_FILE.exists():
+        pytest.skip("no calibration shipped yet")
+    md = REPRO / "source_systematic.md"
+    assert _script("calibrate_source_systematic").markdown(_load(SYSTEMATIC_FILE)) == md.read_text()
