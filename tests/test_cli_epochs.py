@@ -174,8 +174,10 @@ def test_the_pulsar_from_the_catalogue_places_the_lens(shared_dir, tmp_path, cap
 
 def test_reproduce_epochs_quick_realisations_are_the_documented_draws(tmp_path, capsys):
     """Realisation i, frame k is Poisson(model + sky) with fold_in(fold_in(PRNGKey(seed), i), k),
-    the model from the simulator's own J-band route: refit realisation 0 of the lensed +
-    unlensed configuration independently (simulate + JointLikelihood through the J PSF)."""
+    the model from the simulator's own J-band route: realisation 0 of the lensed + unlensed
+    configuration redrawn and refitted by hand (simulate + JointLikelihood through the J
+    PSF) -- a check of the study's seeds and wiring, not of the joint fit, whose numbers are
+    checked against numpy in tests/inference/test_joint.py."""
     import jax
 
     from nsmass.observation.exposure import Exposure

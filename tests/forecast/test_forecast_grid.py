@@ -112,6 +112,30 @@ def test_grid_on_dask_equals_the_serial_run_bit_for_bit(spec_file, dask_cluster,
     assert (tmp_path / "local" / "map.png").stat().st_size > 0
 
 
+def test_summary_numbers_by_hand(tmp_path, capsys):
+    """summary.csv's sigma/theta, bias, bias_se and mass error from the stored fits, by numpy
+    (the 16-84 half range / truth; mean - truth; over sd/sqrt(n); hypot(2 sigma/theta, 0.1))."""
+    import csv
+
+    spec = tmp_path / "spec.toml"
+    spec.write_text("distance_rel_err = 0.1\n" + SPEC)
+    _grid(capsys, spec, tmp_path / "out", "--serial")
+    ref, grid = _stored(tmp_path / "out", spec)
+    rows = list(csv.DictReader((tmp_path / "out" / "summary.csv").open()))
+    assert len(rows) == len(grid.points()) == 2
+    for r in rows:
+        _, best, _, _ = ref[r["config"]]
+        t = float(r["theta_e"])
+        p16, p84 = np.percentile(best, [16, 84])
+        sig = (p84 - p16) / 2 / t
+        bias = best.mean() - t
+        assert float(r["sigma_rel"]) == pytest.approx(sig, rel=1e-9)
+        assert float(r["bias"]) == pytest.approx(bias, rel=1e-9, abs=1e-15)
+        assert float(r["bias_se"]) == pytest.approx(bias / (best.std(ddof=1) / np.sqrt(best.size)), rel=1e-9)
+        assert float(r["mass_rel"]) == pytest.approx(np.hypot(2 * sig, 0.1), rel=1e-9)
+        assert int(r["n"]) == 4
+
+
 def test_a_rerun_computes_only_the_missing_chunks(spec_file, tmp_path, capsys):
     out = tmp_path / "g"
     _grid(capsys, spec_file, out, "--serial")
@@ -230,8 +254,9 @@ def test_the_basis_is_a_grid_axis(tmp_path):
 def test_a_psf_file_is_a_grid_axis(tmp_path, capsys):
     """``psf = ["g.fits"]`` (relative to the spec): the simulator renders at the file's
     sampling (pixscale/3, 3 x 3 sub-pixels) through it and the fit uses it; realisation 1 of
-    the grid equals an independent simulate + fit of the same draw through the same PSF
-    (to 0.02 sigma).  An edited file is another grid; missing, effective or badly sampled
+    the grid equals simulate + fit called by hand on the same draw through the same PSF
+    (to 0.02 sigma) -- the grid's wiring of the file into both, not an independent check of
+    the fit (that is tests/inference/test_vs_lenstronomy.py and test_psf_fit.py).  An edited file is another grid; missing, effective or badly sampled
     files are refused naming the key."""
     import jax
 

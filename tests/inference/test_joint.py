@@ -92,9 +92,12 @@ def test_psf_and_lens_light_fast_joint_equals_direct_joint():
     assert fast.flags == (True, True, False) and fast.n_linear == 36 + 2
     for t in (0.004, 0.007):
         assert float(fast.evaluate(t).neg2lnl) == pytest.approx(float(direct.evaluate(t).neg2lnl), rel=1e-8)
-    f0, e0 = fast.lens_flux(0.006, 0)
-    f1, e1 = direct.lens_flux(0.006, 1)
-    assert np.isfinite(f0) and e0 > 0 and np.isfinite(f1) and e1 > 0
+    # each frame's flux and error: the convolved series and the dense design are two codes for
+    # the same normal equations, so they agree to the series' precision (measured ~1e-9 of e)
+    for k in (0, 1):
+        (ff, fe), (df, de) = fast.lens_flux(0.006, k), direct.lens_flux(0.006, k)
+        assert de > 0 and fe == pytest.approx(de, rel=1e-6)
+        assert ff == pytest.approx(df, abs=1e-4 * de)
     with pytest.raises(InputError, match="no lens light"):
         fast.lens_flux(0.006, 2)
 
