@@ -49,3 +49,12 @@ def shared_dir():
     if not SHARED.exists():
         pytest.skip(f"../shared is absent ({SHARED}): the paper/data it holds are needed for this test")
     return SHARED
+
+
+PSRCAT_SUBSET = Path(__file__).resolve().parent / "data" / "psrcat" / "psrcat-1.59-subset.db"
+
+
+@pytest.fixture(scope="session")
+def psrcat_subset():
+    """Seven pulsars' entries of psrcat 1.59, verbatim (tests/data/psrcat/README.md)."""
+    return PSRCAT_SUBSET

@@ -135,14 +135,14 @@ def test_bad_epoch_input_is_refused(epochs, tmp_path, capsys):
     assert "different bands" in capsys.readouterr().err
 
 
-def test_the_pulsar_from_the_catalogue_places_the_lens(shared_dir, tmp_path, capsys):
+def test_the_pulsar_from_the_catalogue_places_the_lens(psrcat_subset, tmp_path, capsys):
     """--pulsar J0437-4715 --psrcat: a frame centred 10 mas east and 10 mas north of where
     the catalogue puts the pulsar on the frame's date sees it at (+2.5, -2.5) px."""
     from astropy.time import Time
 
     from nsmass.observation.ephemeris import from_psrcat
 
-    db = shared_dir / "data" / "psrcat" / "psrcat-1.59.db"
+    db = psrcat_subset
     eph = from_psrcat("J0437-4715", db)
     t = Time(T1, scale="utc")
     c = eph.position(t)

@@ -15,8 +15,8 @@ pytest.importorskip("mwprop", reason="mwprop (NE2025) is not installed: pip inst
 
 
 @pytest.fixture(scope="module")
-def db(shared_dir):
-    return shared_dir / "data" / "psrcat" / "psrcat-1.59.db"
+def db(psrcat_subset):
+    return psrcat_subset
 
 
 # psrcat 1.59: the four pulsars with the most significant parallaxes (PX / PX_ERR > 40)
@@ -79,7 +79,7 @@ def test_sample_takes_a_par_files_dm_through_ne2025(db, tmp_path, monkeypatch):
     par = tmp_path / "j1022.par"
     par.write_text(PAR_NO_PX)
     e = from_par(par)
-    ns = argparse.Namespace(parallax_mas=None, parallax_err_mas=None, distance_pc=None, distance_err_pc=None,
+    ns = argparse.Namespace(parallax_mas=None, parallax_err_mas=None, distance_pc=None, distance_err=None,
                             distance_kind="gaussian", dm_model="auto")
     prior, why = _distance_prior(ns, e)
     assert (prior.kind, prior.error) == ("lognormal", NE2025_SIGMA_LN) and "NE2025" in why

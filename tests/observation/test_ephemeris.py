@@ -11,8 +11,8 @@ from nsmass.errors import InputError
 
 
 @pytest.fixture(scope="module")
-def db(shared_dir):
-    return shared_dir / "data" / "psrcat" / "psrcat-1.59.db"
+def db(psrcat_subset):
+    return psrcat_subset
 
 
 def test_psrcat_entry_by_hand(db):
@@ -58,12 +58,14 @@ def test_distance_prior_parallax_then_dm_then_none(db):
 def test_sample_takes_the_distance_from_the_flags_first_then_the_pulsar(db):
     from nsmass.cli.bayes import _distance_prior
 
-    ns = dict(parallax_mas=None, parallax_err_mas=None, distance_pc=None, distance_err_pc=None,
+    import astropy.units as u
+
+    ns = dict(parallax_mas=None, parallax_err_mas=None, distance_pc=None, distance_err=None,
               distance_kind="gaussian")
     psr = from_psrcat("J0437-4715", db)
     prior, why = _distance_prior(argparse.Namespace(**ns), psr)
     assert prior.kind == "parallax" and "psrcat" in why
-    flags = argparse.Namespace(**{**ns, "distance_pc": 200.0, "distance_err_pc": 20.0})
+    flags = argparse.Namespace(**{**ns, "distance_pc": 200.0, "distance_err": 20.0 * u.pc})
     prior, why = _distance_prior(flags, psr)
     assert (prior.kind, prior.value) == ("gaussian", 200.0) and why == "gaussian 200 +- 20 pc (command line)"
     with pytest.raises(InputError, match="neither a parallax nor a DM"):

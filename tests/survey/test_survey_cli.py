@@ -100,7 +100,7 @@ def test_forecast_carries_the_lens_light(capsys):
     assert abs(out["bias_standard_errors"]) < 3, out
 
 
-def test_pairs_feed_forecast(tmp_path, capsys, shared_dir):
+def test_pairs_feed_forecast(tmp_path, capsys, psrcat_subset):
     """A pairs table (the columns nsmass pairs writes) into forecast --pairs: J0437-4715's
     parallax 6.37 +- 0.09 mas gives D = 157 pc and theta_E = sqrt(4 G M / (c^2 D)) for
     1.4 Msun (by hand with astropy's constants); a pair passing outside the box and a pulsar
@@ -108,7 +108,7 @@ def test_pairs_feed_forecast(tmp_path, capsys, shared_dir):
     import astropy.constants as const
     import astropy.units as u
 
-    db = shared_dir / "data" / "psrcat" / "psrcat-1.59.db"
+    db = psrcat_subset
     pairs = tmp_path / "pairs.ecsv"
     Table({"pulsar": ["J0437-4715", "J0437-4715", "J0002+6216"], "galaxy": ["g1", "g2", "g3"],
            "status": ["promising", "existing", "promising"], "sep_now": [1.0, 2.0, 1.0],
