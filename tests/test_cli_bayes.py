@@ -170,6 +170,21 @@ def test_sample_with_the_evidence_source_agrees_with_scan(image, tmp_path, capsy
     best = json.loads(capsys.readouterr().out)["best"]
     t = p["theta_e"].values
     assert abs(t.mean() - best["theta_e"]) < 0.5 * best["sigma_laplace"] + 2 * t.std() / np.sqrt(50)
+    # summarize folds the shipped source systematic in: the 68 % half-width of theta_E * (1 + f z)
+    # is ~ hypot(posterior sd, f theta_E) (Gaussian draws; 150 of them: within 15 %)
+    from nsmass.inference.systematics import load_systematic
+
+    assert main(["summarize", str(post), "--json"]) == 0
+    sy_out = json.loads(capsys.readouterr().out)["with_source_systematic"]
+    sy = load_systematic("auto")
+    if sy is None:
+        assert sy_out is None
+    else:
+        q = sy_out["intervals"]["theta_e"]
+        want = np.hypot(t.std(), sy.fraction * t.mean())
+        assert 0.5 * (q["p84"] - q["p16"]) == pytest.approx(want, rel=0.15)
+        m = sy_out["intervals"]["mass"]
+        assert m["p16"] < np.median(p["mass"].values) < m["p84"]
     assert t.std() == pytest.approx(best["sigma_laplace"], rel=0.3)
     assert main(["sample", str(image), "--lens-pix", "2.5", "-2.5", "--distance-pc", "1700", "--distance-err",
                  "340pc", "--source", "auto", "--coef-sigma", "3", "--out", str(tmp_path / "x.nc")] + short) == 2

@@ -210,6 +210,11 @@ def cmd_sample(a):
     attrs = _frame_attrs(a, data, lens_radec)
     attrs["nsmass_distance_prior"] = distance_from
     attrs["nsmass_source"] = json.dumps({"source": "shapelets"} if source is None else source.to_dict())
+    if source is not None:
+        from ..inference.systematics import load_systematic
+
+        sy = load_systematic("auto")
+        attrs["nsmass_source_systematic"] = json.dumps(None if sy is None else sy.to_dict())
     if hasattr(lens, "to_attrs"):
         attrs["nsmass_lens_ephemeris"] = json.dumps(lens.to_attrs())
     idata = to_inference_data(res, ppc_draws=a.ppc_draws, seed=a.seed + 1, extra_attrs=attrs)
@@ -319,8 +324,10 @@ def cmd_summarize(a):
     idata = load_netcdf(a.posterior)
     rows, warns = summarize(idata)
     attrs = idata.posterior.attrs
+    systematic = _with_source_systematic(idata)
     if a.json:
         out = {"variables": rows, "warnings": warns, "model": attrs.get("nsmass_model"),
+               "with_source_systematic": systematic,
                "grad_evals_warmup": json.loads(attrs.get("nsmass_grad_evals_warmup", "null")),
                "grad_evals_sampling": json.loads(attrs.get("nsmass_grad_evals_sampling", "null")),
                "wall_s": json.loads(attrs.get("nsmass_wall_s", "null")),
@@ -328,6 +335,11 @@ def cmd_summarize(a):
         print_json(out)
     else:
         print(format_table(rows))
+        if systematic is not None:
+            for name, q in systematic["intervals"].items():
+                print(f"{name} with the source model's systematic ({100 * systematic['fraction']:.2g} % of theta_E, "
+                      f"calibrated on {systematic['n_images']} real galaxies): median {q['median']:.6g}, 68 % "
+                      f"[{q['p16']:.6g}, {q['p84']:.6g}], 95 % [{q['p2.5']:.6g}, {q['p97.5']:.6g}]")
         for w in warns:
             print(f"WARNING: {w}")
     if a.plots:
@@ -335,6 +347,28 @@ def cmd_summarize(a):
 
         paths = posterior_figures(idata, a.plots)
         print("plots: " + ", ".join(paths.values()), file=sys.stderr if a.json else sys.stdout)
+
+
+def _with_source_systematic(idata, seed=0):
+    """theta_E's and the mass's intervals with the calibrated source systematic folded in
+    (``nsmass_source_systematic``, stored by ``sample --source auto``): each draw scaled by
+    ``1 + f z``, ``z ~ N(0, 1)`` (the mass, ``M ~ theta_E^2``, by its square); None without one."""
+    raw = idata.posterior.attrs.get("nsmass_source_systematic")
+    sy = json.loads(raw) if raw else None
+    if not sy:
+        return None
+    post = idata.posterior
+    rng = np.random.default_rng(seed)
+    z = 1.0 + sy["fraction"] * rng.standard_normal(post["theta_e"].shape)
+    out = {}
+    for name, power in (("theta_e", 1), ("mass", 2)):
+        if name not in post:
+            continue
+        v = (np.asarray(post[name]) * z**power).ravel()
+        p = np.percentile(v, [2.5, 16, 50, 84, 97.5])
+        out[name] = {"median": float(p[2]), "p16": float(p[1]), "p84": float(p[3]), "p2.5": float(p[0]),
+                     "p97.5": float(p[4])}
+    return {**sy, "intervals": out}
 
 
 def cmd_compare(a):
