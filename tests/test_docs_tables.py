@@ -17,10 +17,7 @@ def _load(path):
 
 
 def _script(name):
-    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return _script_at(name)
 
 
 def test_table1():
@@ -64,3 +61,18 @@ def test_source_systematic():
         pytest.skip("no calibration shipped yet")
     md = REPRO / "source_systematic.md"
     assert _script("calibrate_source_systematic").markdown(_load(SYSTEMATIC_FILE)) == md.read_text()
+
+
+def test_source_prior_bias_study():
+    path = REPRO / "source_prior_bias.json"
+    if not path.exists():
+        pytest.skip("the study has not been run")
+    md = _script_at("studies/source_prior_bias").markdown(_load(path))
+    assert md == (REPRO / "source_prior_bias.md").read_text()
+
+
+def _script_at(rel):
+    spec = importlib.util.spec_from_file_location(rel.replace("/", "_"), ROOT / "benchmarks" / f"{rel}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
