@@ -117,3 +117,24 @@ def test_no_path_within_the_memory_budget_is_refused_naming_the_knobs(image, cap
     assert main(["scan", str(image), *SCAN, "--source", source]) == 2
     err = capsys.readouterr().err
     assert "over the memory budget" in err and "NSMASS_MEMORY_BUDGET" in err and "--nmax" in err
+
+
+def test_realgal_knots_sources_are_galsim_randomknots():
+    """``--sources knots``: GalSim's RandomKnots galaxies. The stamp holds the light GalSim
+    puts inside its 5.76-half-light-radius box (an exponential disc keeps 97.6 % there, the
+    knots drawn from it the same in expectation), and the study's default draws are unchanged."""
+    pytest.importorskip("galsim")
+    import galsim
+
+    from nsmass.studies.realgal import draw_image, knots_stamp
+
+    a, name = knots_stamp(3)
+    assert name == "GalSim RandomKnots 3" and a.min() >= 0
+    disc = galsim.Exponential(half_light_radius=1.0).drawImage(nx=96, ny=96, scale=0.06, method="no_pixel").array
+    assert a.sum() == pytest.approx(disc.sum(), abs=0.03)  # the knots' 40 % scatter about the disc's share
+    gal = __import__("pathlib").Path(__file__).parent / "data" / "galaxies"
+    _, t = draw_image(1, 0, gal, quick=True, sources=("knots",))
+    assert t["galaxy"].startswith("GalSim RandomKnots") and 0.004 <= t["theta_e"] <= 0.012
+    # the AEGIS-only draws of earlier runs are kept: image 0 of seed 0 (docs/reproduction/realgal.json)
+    _, t0 = draw_image(0, 0, gal)
+    assert t0["galaxy"] == "AEGIS 17038 F606W" and t0["theta_e"] == pytest.approx(0.01050616191360218, rel=1e-15)

@@ -502,7 +502,8 @@ def cmd_reproduce(a):
 
         shared = Path(a.shared) if a.shared else Path(__file__).resolve().parents[3].parent / "shared"
         run_realgal(a.out, n=a.realizations, seed=a.seed, quick=a.quick,
-                    galaxies=a.galaxies or shared / "data" / "galaxies", progress=not a.no_progress)
+                    galaxies=a.galaxies or shared / "data" / "galaxies", progress=not a.no_progress,
+                    sources=tuple(a.sources or ("aegis",)))
         print((Path(a.out) / "realgal.md").read_text())
         return
     if a.what == "readings":
@@ -651,7 +652,8 @@ def add_parsers(sub, fmt):
                         "epochs: of one half mu50 mu100 unlensed (default: all)")
     s.add_argument("--sources", nargs="+", default=None, metavar="NAME",
                    help="epochs: paper (the cored de Vaucouleurs galaxy) and/or aegis (a real HST galaxy from "
-                        "../shared/data/galaxies) (default: both)")
+                        "../shared/data/galaxies) (default: both); realgal: aegis (the HST stamps) and/or knots "
+                        "(GalSim's clumpy RandomKnots galaxies) (default: aegis)")
     s.add_argument("--shared", default=None,
                    help="epochs, realgal: the shared data folder holding data/galaxies (default: ../shared of the "
                         "checkout)")

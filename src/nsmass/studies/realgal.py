@@ -44,6 +44,8 @@ PHOTONS, SKY, LENS_FLUX = 2e6, 8680.0, 3e4
 BANDS = BANDS_UM
 MODELS = ("auto", "shapelets")  # shapelets: the paper's flat prior, beta 0.03", n_max 12 (8 with --quick)
 GALAXIES = [("F814w", i) for i in range(5)] + [("F606w", i) for i in range(5)]
+KNOTS = [("knots", j) for j in range(10)]  # GalSim RandomKnots galaxies (--sources knots)
+SOURCE_SETS = {"aegis": GALAXIES, "knots": KNOTS}
 
 
 def band_psf(band, scale, half_arcsec=0.1):
@@ -59,11 +61,31 @@ def _stamp(galaxies, band, index):
     return from_stamp(stamp, 1.0, sky=meta["NOISE_MEAN"], smooth_pix=1.0, name=name).stamp, name
 
 
-def draw_image(i, seed, galaxies, quick=False):
-    """Image ``i`` of the study: ``(ImageData, truth dict)``."""
+def knots_stamp(j, npix=96):
+    """GalSim's clumpy star-forming galaxy ``j``: 40 % of the light in 30-60 knots
+    (``RandomKnots`` drawn from an exponential disc, each a Gaussian of sigma 0.08 half-light
+    radii), 60 % in
+    the disc, sheared to an axis ratio 0.4-1; a noise-free stamp spanning 5.8 half-light radii,
+    and its name."""
+    import galsim
+
+    r = np.random.default_rng([7, j])
+    knots = galsim.RandomKnots(npoints=int(r.integers(30, 61)), rng=galsim.BaseDeviate(100 + j),
+                               profile=galsim.Exponential(half_light_radius=1.0, flux=0.4))
+    knots = galsim.Convolve(knots, galsim.Gaussian(sigma=0.08))
+    disc = galsim.Exponential(half_light_radius=1.0, flux=0.6)
+    gal = (knots + disc).shear(q=float(r.uniform(0.4, 1.0)), beta=float(r.uniform(0, np.pi)) * galsim.radians)
+    return gal.drawImage(nx=npix, ny=npix, scale=5.76 / npix, method="no_pixel").array.astype(float), \
+        f"GalSim RandomKnots {j}"
+
+
+def draw_image(i, seed, galaxies, quick=False, sources=("aegis",)):
+    """Image ``i`` of the study: ``(ImageData, truth dict)``.  ``sources``: the source sets
+    drawn from (:data:`SOURCE_SETS`; the AEGIS stamps alone keep the draws of earlier runs)."""
     rng = np.random.default_rng([seed, i])
-    band_g, idx = GALAXIES[rng.integers(len(GALAXIES))]
-    stamp, name = _stamp(galaxies, band_g, idx)
+    pool = [g for name in sources for g in SOURCE_SETS[name]]
+    band_g, idx = pool[rng.integers(len(pool))]
+    stamp, name = knots_stamp(idx) if band_g == "knots" else _stamp(galaxies, band_g, idx)
     if rng.random() < 0.5:
         stamp = stamp[:, ::-1]
     band = list(BANDS)[rng.integers(3)]
@@ -229,17 +251,23 @@ def _figure(rows, models, path):
     plt.close(fig)
 
 
-def run_realgal(out, n=24, seed=0, quick=False, galaxies=None, models=MODELS, progress=True):
-    """Draw and fit ``n`` images (resuming from ``out/realgal.jsonl``); write the tables."""
+def run_realgal(out, n=24, seed=0, quick=False, galaxies=None, models=MODELS, progress=True, sources=("aegis",)):
+    """Draw and fit ``n`` images (resuming from ``out/realgal.jsonl``) from the source sets
+    ``sources`` (:data:`SOURCE_SETS`); write the tables."""
+    bad = [v for v in sources if v not in SOURCE_SETS]
+    if bad or not sources:
+        raise InputError(f"unknown source set(s) {', '.join(bad) or '(none)'}: choose from {', '.join(SOURCE_SETS)}")
     from tqdm.auto import tqdm
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     galaxies = Path(galaxies)
-    if not (galaxies / "AEGIS_F814w_catalog.fits").exists():
+    if "aegis" in sources and not (galaxies / "AEGIS_F814w_catalog.fits").exists():
         raise InputError(f"the real galaxies are not in {galaxies} (AEGIS_F814w_catalog.fits): give --shared")
     log = out / "realgal.jsonl"
     key = {"seed": seed, "quick": bool(quick), "models": list(models)}
+    if tuple(sources) != ("aegis",):  # (runs of the AEGIS stamps alone keep their earlier key)
+        key["sources"] = list(sources)
     rows = []
     if log.exists():
         lines = [json.loads(s) for s in log.read_text().splitlines() if s.strip()]
@@ -250,7 +278,7 @@ def run_realgal(out, n=24, seed=0, quick=False, galaxies=None, models=MODELS, pr
     for i in tqdm(range(n), disable=not progress, desc="realgal", unit="image"):
         if i in done:
             continue
-        data, truth = draw_image(i, seed, galaxies, quick)
+        data, truth = draw_image(i, seed, galaxies, quick, sources)
         rows.append({"index": i, "truth": truth, "fits": {m: fit_image(data, truth, m) for m in models}})
         atomic_write_text(log, "\n".join(json.dumps(x) for x in [key] + rows) + "\n")
     rows = sorted((r for r in rows if r["index"] < n), key=lambda r: r["index"])
