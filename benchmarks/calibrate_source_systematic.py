@@ -4,8 +4,8 @@
 
 Each RUN_DIR is the ``--out`` of ``nsmass reproduce realgal`` (its ``realgal.jsonl``).  For
 each source model the runs fitted, the smallest fraction ``f`` for which
-``sigma_total^2 = sigma_stat^2 + (f theta_E)^2`` makes both the 68 % (1 sigma) and the 95 %
-(1.96 sigma) intervals cover their share of all the images
+``sigma_total^2 = sigma_stat^2 + (f theta_E)^2`` makes the 68 % (1 sigma_total) interval cover
+68 % of all the images, and ``f95`` for the 95 % (1.96 sigma_total) interval
 (:func:`nsmass.inference.systematics.calibrate_fraction`).  The paper's flat-prior
 shapelets are not calibrated (their misfit is warned instead).  Writes
 ``src/nsmass/inference/source_systematic.json`` (what ``scan`` reads) and
@@ -30,13 +30,15 @@ def markdown(cal):
     md = ["# The source model's systematic floor on theta_E", "",
           "Written by `benchmarks/calibrate_source_systematic.py` (do not edit by hand) from the "
           f"`nsmass reproduce realgal` runs of seeds {', '.join(map(str, seeds))}: "
-          "sigma_total^2 = sigma_stat^2 + (f theta_E)^2, f the smallest fraction for which the 68 % (1 sigma) and "
-          "95 % (1.96 sigma) intervals both cover their share of these images (nsmass.inference.systematics). "
+          "sigma_total^2 = sigma_stat^2 + (f theta_E)^2, f the smallest fraction for which the 68 % interval "
+          "(1 sigma_total) covers 68 % of these images and f95 the same for the 95 % interval (1.96 sigma_total) "
+          "(nsmass.inference.systematics). "
           "A run with another seed checks it on images it was not calibrated on (docs/reproduction/realgal.md).", "",
-          "| source model | images | f | 68 % coverage, stat / total | 95 % coverage, stat / total |",
-          "|---|---|---|---|---|"]
+          "| source model | images | f | f95 | 68 % coverage, stat / total | 95 % coverage, stat / total |",
+          "|---|---|---|---|---|---|"]
     for model, d in cal.items():
-        md.append(f"| {model} | {d['n_images']} | {d['fraction']:.4f} | {d['coverage68_stat']:.0%} / "
+        md.append(f"| {model} | {d['n_images']} | {d['fraction']:.4f} | {d['fraction95']:.4f} | "
+                  f"{d['coverage68_stat']:.0%} / "
                   f"{d['coverage68']:.0%} | {d['coverage95_stat']:.0%} / {d['coverage95']:.0%} |")
     return "\n".join(md) + "\n"
 
@@ -64,10 +66,12 @@ def main(dirs):
         f = [r["fits"][model] for r in use]
         th = np.array([x["theta_e"] for x in f])
         em, ep = np.array([x["err_minus"] for x in f]), np.array([x["err_plus"] for x in f])
-        frac = calibrate_fraction(t, th, em, ep)
+        frac = calibrate_fraction(t, th, em, ep, levels=((0.68, 1.0),))
+        frac95 = calibrate_fraction(t, th, em, ep, levels=((0.95, 1.96),))
         tm, tp = total_errors(th, em, ep, frac)
-        out[model] = {"fraction": frac, "n_images": len(use), "seeds": seeds,
-                      "coverage68": coverage(t, th, tm, tp, 1.0), "coverage95": coverage(t, th, tm, tp, 1.96),
+        tm95, tp95 = total_errors(th, em, ep, frac95)
+        out[model] = {"fraction": frac, "fraction95": frac95, "n_images": len(use), "seeds": seeds,
+                      "coverage68": coverage(t, th, tm, tp, 1.0), "coverage95": coverage(t, th, tm95, tp95, 1.96),
                       "coverage68_stat": coverage(t, th, em, ep, 1.0), "coverage95_stat": coverage(t, th, em, ep, 1.96),
                       "written_by": "benchmarks/calibrate_source_systematic.py"}
     atomic_write_text(SYSTEMATIC_FILE, json.dumps(out, indent=2) + "\n")

@@ -183,6 +183,8 @@ def test_sample_with_the_evidence_source_agrees_with_scan(image, tmp_path, capsy
         q = sy_out["intervals"]["theta_e"]
         want = np.hypot(t.std(), sy.fraction * t.mean())
         assert 0.5 * (q["p84"] - q["p16"]) == pytest.approx(want, rel=0.15)
+        want95 = np.hypot(t.std(), sy.fraction95 * t.mean())
+        assert 0.5 * (q["p97.5"] - q["p2.5"]) == pytest.approx(1.96 * want95, rel=0.2)
         m = sy_out["intervals"]["mass"]
         assert m["p16"] < np.median(p["mass"].values) < m["p84"]
     assert t.std() == pytest.approx(best["sigma_laplace"], rel=0.3)

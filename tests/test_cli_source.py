@@ -52,7 +52,8 @@ def test_auto_reports_its_choice_and_the_misfit(image, capsys):
         floor = sy["fraction"] * b["theta_e"]
         assert b["err_minus_total"] == pytest.approx(np.sqrt(b["err_minus"] ** 2 + floor**2), rel=1e-12)
         assert b["err_plus_total"] == pytest.approx(np.sqrt(b["err_plus"] ** 2 + floor**2), rel=1e-12)
-        assert b["interval95"][1] == pytest.approx(b["theta_e"] + 1.96 * b["err_plus_total"], rel=1e-12)
+        floor95 = sy["fraction95"] * b["theta_e"]
+        assert b["interval95"][1] == pytest.approx(b["theta_e"] + 1.96 * np.hypot(b["err_plus"], floor95), rel=1e-12)
 
 
 @pytest.mark.parametrize("argv, needle", [

@@ -22,6 +22,10 @@ def test_floor_is_the_order_statistic_when_the_statistical_errors_vanish():
     want = max(s[67], s[94] / 1.96)
     got = calibrate_fraction(truth, theta, tiny, tiny, tol=1e-9)
     assert got == pytest.approx(want, rel=1e-6)
+    # one level at a time (the shipped f and f95)
+    assert calibrate_fraction(truth, theta, tiny, tiny, levels=((0.68, 1.0),), tol=1e-9) == pytest.approx(s[67], rel=1e-6)
+    assert calibrate_fraction(truth, theta, tiny, tiny, levels=((0.95, 1.96),), tol=1e-9) == pytest.approx(s[94] / 1.96,
+                                                                                                           rel=1e-6)
     em, ep = total_errors(theta, tiny, tiny, got)
     assert coverage(truth, theta, em, ep, 1.0) >= 0.68 and coverage(truth, theta, em, ep, 1.96) >= 0.95
 
@@ -45,7 +49,7 @@ def test_the_shipped_calibration_is_what_its_script_wrote():
         pytest.skip("no calibration shipped (benchmarks/calibrate_source_systematic.py writes it)")
     raw = json.loads(SYSTEMATIC_FILE.read_text())
     sy = load_systematic("auto")
-    assert sy.fraction == raw["auto"]["fraction"] and 0 < sy.fraction < 0.5
+    assert sy.fraction == raw["auto"]["fraction"] and 0 < sy.fraction < 0.5 and sy.fraction95 == raw["auto"]["fraction95"]
     assert sy.n_images >= 24 and sy.coverage68 >= 0.68 and sy.coverage95 >= 0.95
     assert sy.written_by == "benchmarks/calibrate_source_systematic.py"
     assert load_systematic("shapelets") is None

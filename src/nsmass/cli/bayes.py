@@ -352,22 +352,25 @@ def cmd_summarize(a):
 def _with_source_systematic(idata, seed=0):
     """theta_E's and the mass's intervals with the calibrated source systematic folded in
     (``nsmass_source_systematic``, stored by ``sample --source auto``): each draw scaled by
-    ``1 + f z``, ``z ~ N(0, 1)`` (the mass, ``M ~ theta_E^2``, by its square); None without one."""
+    ``1 + f z``, ``z ~ N(0, 1)`` (the mass, ``M ~ theta_E^2``, by its square; ``f95`` for the 95 %
+    interval); None without one."""
     raw = idata.posterior.attrs.get("nsmass_source_systematic")
     sy = json.loads(raw) if raw else None
     if not sy:
         return None
     post = idata.posterior
-    rng = np.random.default_rng(seed)
-    z = 1.0 + sy["fraction"] * rng.standard_normal(post["theta_e"].shape)
+    g = np.random.default_rng(seed).standard_normal(post["theta_e"].shape)
     out = {}
     for name, power in (("theta_e", 1), ("mass", 2)):
         if name not in post:
             continue
-        v = (np.asarray(post[name]) * z**power).ravel()
-        p = np.percentile(v, [2.5, 16, 50, 84, 97.5])
-        out[name] = {"median": float(p[2]), "p16": float(p[1]), "p84": float(p[3]), "p2.5": float(p[0]),
-                     "p97.5": float(p[4])}
+        # the 68 % interval (and the median) with f, the 95 % one with f95 (the same normal draws)
+        v68, v95 = ((np.asarray(post[name]) * (1.0 + f * g) ** power).ravel() for f in (sy["fraction"],
+                                                                                       sy["fraction95"]))
+        p16, p50, p84 = np.percentile(v68, [16, 50, 84])
+        p2, p97 = np.percentile(v95, [2.5, 97.5])
+        out[name] = {"median": float(p50), "p16": float(p16), "p84": float(p84), "p2.5": float(p2),
+                     "p97.5": float(p97)}
     return {**sy, "intervals": out}
 
 

@@ -240,7 +240,8 @@ def cmd_scan(a):
               f"chi2/dof = {best.reduced_chi2:.4f}" + ("  [AT THE GRID EDGE]" if best.at_edge else "")
               + (f"; {len(frames)} frames fitted together" if several else ""))
         if total:
-            print(f"with the source model's systematic ({100 * systematic['fraction']:.2g} % of theta_E, calibrated on "
+            print(f"with the source model's systematic ({100 * systematic['fraction']:.2g} % of theta_E; "
+                  f"{100 * systematic['fraction95']:.2g} % for the 95 % interval; calibrated on "
                   f"{systematic['n_images']} real galaxies): theta_E = {best.theta_e:.6f} -{total['err_minus_total']:.6f} "
                   f"+{total['err_plus_total']:.6f} arcsec; 95 % interval [{total['interval95'][0]:.6f}, "
                   f"{total['interval95'][1]:.6f}]")
@@ -277,15 +278,12 @@ def _coarsest_psfs(frames, names):
 def _source_systematic(source, best):
     """``(the shipped floor's dict or None, the best fit's total-error keys)`` for an
     evidence-chosen source (:mod:`nsmass.inference.systematics`); none for the paper's set."""
-    from ..inference.systematics import load_systematic, total_errors
+    from ..inference.systematics import load_systematic
 
     sy = None if source is None else load_systematic("auto")
     if sy is None or not np.isfinite(best.theta_e):
         return None, {}
-    em, ep = (float(v) for v in total_errors(best.theta_e, best.err_minus, best.err_plus, sy.fraction))
-    t = best.theta_e
-    return sy.to_dict(), {"err_minus_total": em, "err_plus_total": ep, "interval68": [t - em, t + ep],
-                          "interval95": [t - 1.96 * em, t + 1.96 * ep]}
+    return sy.to_dict(), sy.intervals(best.theta_e, best.err_minus, best.err_plus)
 
 
 def _source_model(a, frames, geo, lo, hi, lens_light):

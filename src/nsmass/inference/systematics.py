@@ -10,9 +10,12 @@ theta_E is added in quadrature::
 
     sigma_total^2 = sigma_stat^2 + (f theta_E)^2
 
-with ``f`` the smallest fraction for which the 68 % (1 sigma_total) and the 95 %
-(1.96 sigma_total) intervals both cover their share of a calibration set of study images
-(:func:`calibrate_fraction`).  The fraction and the images it came from are shipped in
+with ``f`` the smallest fraction for which the 68 % interval (1 sigma_total) covers 68 % of a
+calibration set of study images (:func:`calibrate_fraction`).  The real-galaxy pulls have
+heavier tails than a Gaussian (a few galaxies are fitted far off), so the 95 % interval gets
+its own fraction ``f95``, the smallest for which 1.96 sigma_total covers 95 %: one Gaussian
+floor cannot do both without over-covering at 68 %.  The fractions and the images they came
+from are shipped in
 ``source_systematic.json`` (written by ``benchmarks/calibrate_source_systematic.py``
 from study runs; never by hand) and checked on images it was not calibrated on.
 
@@ -39,7 +42,8 @@ class SourceSystematic:
     """A calibrated fractional floor on theta_E's error for one source model."""
 
     model: str
-    fraction: float
+    fraction: float  # f: the 68 % interval's, and sigma_total's
+    fraction95: float  # the 95 % interval's
     n_images: int
     seeds: tuple
     coverage68: float  # on the calibration images, with the floor
@@ -49,8 +53,16 @@ class SourceSystematic:
     def to_dict(self):
         d = asdict(self)
         d["seeds"] = list(self.seeds)
-        d["rule"] = "sigma_total^2 = sigma_stat^2 + (fraction * theta_E)^2, per side"
+        d["rule"] = ("sigma_total^2 = sigma_stat^2 + (fraction * theta_E)^2 per side (the 68 % interval); the 95 % "
+                     "interval is 1.96 x the same with fraction95")
         return d
+
+    def intervals(self, theta, err_minus, err_plus):
+        """``{err_minus_total, err_plus_total, interval68, interval95}`` of one fit."""
+        em, ep = (float(v) for v in total_errors(theta, err_minus, err_plus, self.fraction))
+        em95, ep95 = (float(v) for v in total_errors(theta, err_minus, err_plus, self.fraction95))
+        return {"err_minus_total": em, "err_plus_total": ep, "interval68": [theta - em, theta + ep],
+                "interval95": [theta - 1.96 * em95, theta + 1.96 * ep95]}
 
 
 def load_systematic(model="auto", path=SYSTEMATIC_FILE):
@@ -61,7 +73,7 @@ def load_systematic(model="auto", path=SYSTEMATIC_FILE):
     d = json.loads(path.read_text()).get(model)
     if d is None:
         return None
-    return SourceSystematic(model, float(d["fraction"]), int(d["n_images"]), tuple(d["seeds"]),
+    return SourceSystematic(model, float(d["fraction"]), float(d["fraction95"]), int(d["n_images"]), tuple(d["seeds"]),
                             float(d["coverage68"]), float(d["coverage95"]), str(d["written_by"]))
 
 

@@ -173,10 +173,13 @@ def _summary(rows, model, seed=None):
            "mean_wall_s": float(np.mean([f["wall_s"] for f in fits]))}
     sy = load_systematic(model)
     if sy is not None:  # the shipped floor on theta_E's error: held out where this run's seed was not calibrated on
-        em, ep = total_errors(th, [f["err_minus"] for f in fits], [f["err_plus"] for f in fits], sy.fraction)
-        out.update({"systematic_fraction": sy.fraction, "systematic_seeds": list(sy.seeds),
-                    "held_out": seed is not None and seed not in sy.seeds,
-                    "coverage68_total": coverage(t, th, em, ep, 1.0), "coverage95_total": coverage(t, th, em, ep, 1.96)})
+        e = ([f["err_minus"] for f in fits], [f["err_plus"] for f in fits])
+        em, ep = total_errors(th, *e, sy.fraction)
+        em95, ep95 = total_errors(th, *e, sy.fraction95)
+        out.update({"systematic_fraction": sy.fraction, "systematic_fraction95": sy.fraction95,
+                    "systematic_seeds": list(sy.seeds), "held_out": seed is not None and seed not in sy.seeds,
+                    "coverage68_total": coverage(t, th, em, ep, 1.0),
+                    "coverage95_total": coverage(t, th, em95, ep95, 1.96)})
     fl = [(f["lens_flux"], f["lens_flux_err"], r["truth"]["lens_flux"]) for f, r in zip(fits, rows) if "lens_flux" in f]
     if fl:
         fz = np.array([(a - c) / b for a, b, c in fl])
@@ -206,7 +209,8 @@ def realgal_markdown(rows, quick, seed=None):
     for s in S:
         if "systematic_fraction" in s:
             out += ["", f"With the shipped systematic floor of {s['model']} (sigma_total^2 = sigma_stat^2 + "
-                    f"({s['systematic_fraction']:.4f} theta_E)^2, calibrated on seeds "
+                    f"(f theta_E)^2, f = {s['systematic_fraction']:.4f} for the 68 % and "
+                    f"{s['systematic_fraction95']:.4f} for the 95 % interval, calibrated on seeds "
                     f"{', '.join(map(str, s['systematic_seeds']))}; docs/reproduction/source_systematic.md): 68 % "
                     f"coverage {s['coverage68_total']:.0%}, 95 % coverage {s['coverage95_total']:.0%} -- "
                     + ("images held out of the calibration (seed " + str(seed) + ")" if s["held_out"]
