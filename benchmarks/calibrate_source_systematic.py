@@ -2,7 +2,9 @@
 
     .venv/bin/python benchmarks/calibrate_source_systematic.py RUN_DIR [RUN_DIR ...]
 
-Each RUN_DIR is the ``--out`` of ``nsmass reproduce realgal`` (its ``realgal.jsonl``).  For
+Each RUN_DIR is the ``--out`` of ``nsmass reproduce realgal`` (its ``realgal.jsonl``, or the
+``realgal.json`` it wrote: the shipped calibration is
+``calibrate_source_systematic.py docs/reproduction docs/reproduction/realgal_seed1``).  For
 each source model the runs fitted, the smallest fraction ``f`` for which
 ``sigma_total^2 = sigma_stat^2 + (f theta_E)^2`` makes the 68 % (1 sigma_total) interval cover
 68 % of all the images, and ``f95`` for the 95 % (1.96 sigma_total) interval
@@ -33,7 +35,7 @@ def markdown(cal):
           "sigma_total^2 = sigma_stat^2 + (f theta_E)^2, f the smallest fraction for which the 68 % interval "
           "(1 sigma_total) covers 68 % of these images and f95 the same for the 95 % interval (1.96 sigma_total) "
           "(nsmass.inference.systematics). "
-          "A run with another seed checks it on images it was not calibrated on (docs/reproduction/realgal.md).", "",
+          "A run with another seed checks it on images it was not calibrated on (docs/reproduction/realgal_heldout/).", "",
           "| source model | images | f | f95 | 68 % coverage, stat / total | 95 % coverage, stat / total |",
           "|---|---|---|---|---|---|"]
     for model, d in cal.items():
@@ -49,8 +51,13 @@ def main(dirs):
 
     rows, seeds = [], []
     for d in dirs:
-        lines = [json.loads(s) for s in (Path(d) / "realgal.jsonl").read_text().splitlines() if s.strip()]
-        head, body = lines[0], lines[1:]
+        log = Path(d) / "realgal.jsonl"
+        if log.exists():  # a run folder
+            lines = [json.loads(s) for s in log.read_text().splitlines() if s.strip()]
+            head, body = lines[0], lines[1:]
+        else:  # a folder of docs/reproduction: the run's realgal.json
+            j = json.loads((Path(d) / "realgal.json").read_text())
+            head, body = {"seed": j["seed"], "quick": j["quick"]}, j["rows"]
         if head.get("quick"):
             raise SystemExit(f"{d} is a --quick run (21x21): calibrate on the full study")
         seeds.append(int(head["seed"]))

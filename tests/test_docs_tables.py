@@ -41,12 +41,13 @@ def test_epochs():
     assert epochs_markdown(j["rows"], j["quick"]) in (REPRO / "epochs_quick.md").read_text()
 
 
-def test_realgal_with_the_shipped_systematic():
+@pytest.mark.parametrize("folder", [".", "realgal_seed1", "realgal_heldout"])
+def test_realgal_with_the_shipped_systematic(folder):
     from nsmass.studies.realgal import realgal_markdown
 
-    j = _load(REPRO / "realgal.json")
+    j = _load(REPRO / folder / "realgal.json")
     md, _ = realgal_markdown(j["rows"], j["quick"], j["seed"])
-    assert md == (REPRO / "realgal.md").read_text()
+    assert md == (REPRO / folder / "realgal.md").read_text()
 
 
 def test_default_scan_benchmark():
