@@ -77,3 +77,11 @@ def _script_at(rel):
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
+
+
+def test_wide_prior_study():
+    path = REPRO / "wide_prior.json"
+    if not path.exists():
+        pytest.skip("the study has not been run")
+    j = _load(path)
+    assert _script_at("studies/wide_prior").markdown(j["summary"], j["seeds"]) == (REPRO / "wide_prior.md").read_text()

@@ -1,12 +1,12 @@
 r"""The source model's systematic error on theta_E, calibrated on real galaxies.
 
 A shapelet source with the evidence's prior (``--source auto``) does not hold a real
-galaxy exactly, and the structure it misses near the lens moves theta_E by more than the
-statistical error says: on lenstronomy-rendered HST galaxies (``nsmass reproduce
-realgal``), noise-free images refit 1-3.5 sigma away from the truth, and the 68 % / 95 %
-intervals cover 42 % / 58 %.  No setting of the prior removes it (a tighter one pulls
-theta_E, a flat one overfits), so the error is calibrated: a floor proportional to
-theta_E is added in quadrature::
+galaxy exactly: the prior, fitted to the galaxy as a whole, is too tight for the structure
+near the lens, and its pull moves theta_E by more than the statistical error says (on
+lenstronomy-rendered HST galaxies, ``nsmass reproduce realgal``, noise-free images refit
+sigma's away from the truth; ``benchmarks/studies/source_prior_bias.py``).  Until a wider
+prior is chosen and measured as the default (``benchmarks/studies/wide_prior.py``), the error
+is calibrated: a floor proportional to theta_E is added in quadrature::
 
     sigma_total^2 = sigma_stat^2 + (f theta_E)^2
 
