@@ -122,6 +122,9 @@ def test_summary_numbers_by_hand(tmp_path, capsys):
     _grid(capsys, spec, tmp_path / "out", "--serial")
     ref, grid = _stored(tmp_path / "out", spec)
     rows = list(csv.DictReader((tmp_path / "out" / "summary.csv").open()))
+    from nsmass.inference.rules import RULES
+
+    assert json.loads((tmp_path / "out" / "run.json").read_text())["rules"] == RULES
     assert len(rows) == len(grid.points()) == 2
     for r in rows:
         _, best, _, _ = ref[r["config"]]

@@ -31,7 +31,10 @@ def cmd_grid(a):
     maps = [plot_map(rows, store.out / "map.png")]
     if grid.distance_rel_err is not None:
         maps.append(plot_map(rows, store.out / "mass_map.png", quantity="mass_rel"))
-    write_json(store.out / "run.json", {**stats, "configurations": n_cfg, "realizations": grid.realizations})
+    from ..inference.rules import RULES
+
+    write_json(store.out / "run.json", {**stats, "configurations": n_cfg, "realizations": grid.realizations,
+                                        "rules": RULES})
     print(f"computed {stats['tasks']} tasks ({stats['skipped']} already stored), {stats['compiles']} compilations on "
           f"{len(stats['worker_pids'])} process(es), {stats['wall_s']:.1f} s", file=sys.stderr)
     from ..inference.rules import BIAS_SE_WARN
