@@ -236,7 +236,7 @@ def cmd_scan(a):
         for t, v, c in zip(thetas, neg2lnl, chi2):
             print(f"{t:16.6f} {v:14.3f} {c:14.3f} {c / lk.dof:9.4f}")
         print(f"best theta_E = {best.theta_e:.6f} -{best.err_minus:.6f} +{best.err_plus:.6f} arcsec "
-              f"(curvature sigma {best.sigma_laplace:.6f}); chi2 = {best.chi2:.1f}, dof = {best.dof}, "
+              f"(curvature sigma {best.sigma_laplace:.6f}); chi2 = {best.chi2:.1f}, dof = {best.dof:.6g}, "
               f"chi2/dof = {best.reduced_chi2:.4f}" + ("  [AT THE GRID EDGE]" if best.at_edge else "")
               + (f"; {len(frames)} frames fitted together" if several else ""))
         if total:
