@@ -58,6 +58,7 @@ def refit(run_json, seed, lo, hi, out):
 
 
 def summary(rows, runs):
+    from nsmass.inference.rules import at_bracket_edge
     from nsmass.inference.systematics import coverage
 
     out = {}
@@ -70,11 +71,15 @@ def summary(rows, runs):
             em.append(f["err_minus"])
             ep.append(f["err_plus"])
             s.append(f["sigma"])
-        t, th, em, ep, s = map(np.asarray, (t, th, em, ep, s))
-        pull = (th - t) / s
-        out[key] = {"n": int(t.size), "mean_pull": float(pull.mean()), "rms_pull": float(np.sqrt(np.mean(pull**2))),
+        t, th, em, ep, s = map(lambda v: np.asarray(v, float), (t, th, em, ep, s))
+        edge = at_bracket_edge(th, 0.002, 0.018)  # the study's search range: such a fit counts as not covered
+        ok = ~edge & np.isfinite(s)
+        pull = (th[ok] - t[ok]) / s[ok]
+        em, ep = np.where(ok, em, 0.0), np.where(ok, ep, 0.0)
+        out[key] = {"n": int(t.size), "at_edge": int(np.sum(~ok)), "mean_pull": float(pull.mean()),
+                    "rms_pull": float(np.sqrt(np.mean(pull**2))),
                     "coverage68": coverage(t, th, em, ep, 1.0), "coverage95": coverage(t, th, em, ep, 1.96),
-                    "median_sigma_rel": float(np.median(s / t))}
+                    "median_sigma_rel": float(np.median(s[ok] / t[ok]))}
     return out
 
 
@@ -82,12 +87,15 @@ def markdown(summ, seeds):
     lines = ["# The evidence's source model with a wider prior", "",
              "Written by `benchmarks/studies/wide_prior.py` (do not edit by hand). Images of `nsmass reproduce "
              f"realgal` (seeds {', '.join(map(str, seeds))}) refitted with the basis the evidence chose and its "
-             "order-law prior's widths times W; statistical errors only (no systematic floor).", "",
-             "| prior | images | mean pull | rms pull | 68 % coverage | 95 % coverage | median sigma / theta_E |",
-             "|---|---|---|---|---|---|---|"]
+             "order-law prior's widths times W; statistical errors only (no systematic floor). A fit on the edge "
+             "of the searched range (0.002-0.018\") is left out of the pulls and counted as not covered.", "",
+             "| prior | images | at the range's edge | mean pull | rms pull | 68 % coverage | 95 % coverage | "
+             "median sigma / theta_E |",
+             "|---|---|---|---|---|---|---|---|"]
     for key, v in summ.items():
         name = "the evidence's (W = 1)" if key == "W1" else f"W = {key[1:]}"
-        lines.append(f"| {name} | {v['n']} | {v['mean_pull']:+.2f} | {v['rms_pull']:.2f} | {v['coverage68']:.0%} | "
+        lines.append(f"| {name} | {v['n']} | {v['at_edge']} | {v['mean_pull']:+.2f} | {v['rms_pull']:.2f} | "
+                     f"{v['coverage68']:.0%} | "
                      f"{v['coverage95']:.0%} | {100 * v['median_sigma_rel']:.2f} % |")
     return "\n".join(lines) + "\n"
 

@@ -4,9 +4,10 @@ A shapelet source with the evidence's prior (``--source auto``) does not hold a 
 galaxy exactly: the prior, fitted to the galaxy as a whole, is too tight for the structure
 near the lens, and its pull moves theta_E by more than the statistical error says (on
 lenstronomy-rendered HST galaxies, ``nsmass reproduce realgal``, noise-free images refit
-sigma's away from the truth; ``benchmarks/studies/source_prior_bias.py``).  Until a wider
-prior is chosen and measured as the default (``benchmarks/studies/wide_prior.py``), the error
-is calibrated: a floor proportional to theta_E is added in quadrature::
+sigma's away from the truth; ``benchmarks/studies/source_prior_bias.py``).  A globally wider
+prior removes that pull without noise but leaves theta_E unconstrained with it
+(``benchmarks/studies/wide_prior.py``), so until a source model with local freedom is built,
+the error is calibrated: a floor proportional to theta_E is added in quadrature::
 
     sigma_total^2 = sigma_stat^2 + (f theta_E)^2
 
