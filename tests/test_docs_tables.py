@@ -41,10 +41,13 @@ def test_epochs():
     assert epochs_markdown(j["rows"], j["quick"]) in (REPRO / "epochs_quick.md").read_text()
 
 
-@pytest.mark.parametrize("folder", [".", "realgal_seed1", "realgal_heldout"])
+@pytest.mark.parametrize("folder", [".", "realgal_seed1", "realgal_heldout", "realgal_knots/seed3",
+                                    "realgal_knots/seed4"])
 def test_realgal_with_the_shipped_systematic(folder):
     from nsmass.studies.realgal import realgal_markdown
 
+    if not (REPRO / folder / "realgal.json").exists():
+        pytest.skip(f"docs/reproduction/{folder} has not been run")
     j = _load(REPRO / folder / "realgal.json")
     md, _ = realgal_markdown(j["rows"], j["quick"], j["seed"])
     assert md == (REPRO / folder / "realgal.md").read_text()

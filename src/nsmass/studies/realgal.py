@@ -191,9 +191,12 @@ def _summary(rows, model, seed=None):
 def realgal_markdown(rows, quick, seed=None):
     models = list(rows[0]["fits"])
     S = [_summary(rows, m, seed) for m in models]
+    kinds = {"knots" if r["truth"]["galaxy"].startswith("GalSim") else "aegis" for r in rows}
+    what = " and ".join(k for k, v in (("HST AEGIS galaxies (F814W, F606W)", "aegis"),
+                                       ("GalSim's clumpy RandomKnots galaxies", "knots")) if v in kinds)
     out = ["# Real galaxies: theta_E by source model", "",
            "Written by `nsmass reproduce realgal` (nsmass.studies.realgal; do not edit by hand). Images rendered by "
-           "lenstronomy 1.14, not by nsmass: HST AEGIS galaxies (F814W, F606W) rotated, flipped and spanning "
+           f"lenstronomy 1.14, not by nsmass: {what} rotated, flipped and spanning "
            "0.15-0.35\", lensed by theta_E in [0.004, 0.012]\", through 30-m J/H/K PSFs (Marechal Strehl of 193 nm "
            f"RMS + a Moffat halo), {'21x21 (--quick)' if quick else '41x41'} pixels of 4 mas, {PHOTONS:.3g} "
            f"galaxy photons, sky {SKY:g} per pixel, half the lenses with {LENS_FLUX:.3g} photons of their own. "
