@@ -10,6 +10,7 @@ __all__ = ["add_parsers", "cmd_grid"]
 def cmd_grid(a):
     from ..forecast import ResultStore, grid_table, plot_map, read_grid_spec, run_grid, write_table
     from ..forecast.run import require_grid_memory
+    from ..inference.rules import BIAS_SE_WARN, RULES
     from ..observation.io import write_json
 
     check_output_dir(a.out)
@@ -31,14 +32,10 @@ def cmd_grid(a):
     maps = [plot_map(rows, store.out / "map.png")]
     if grid.distance_rel_err is not None:
         maps.append(plot_map(rows, store.out / "mass_map.png", quantity="mass_rel"))
-    from ..inference.rules import RULES
-
     write_json(store.out / "run.json", {**stats, "configurations": n_cfg, "realizations": grid.realizations,
                                         "rules": RULES})
     print(f"computed {stats['tasks']} tasks ({stats['skipped']} already stored), {stats['compiles']} compilations on "
           f"{len(stats['worker_pids'])} process(es), {stats['wall_s']:.1f} s", file=sys.stderr)
-    from ..inference.rules import BIAS_SE_WARN
-
     for r in rows:
         if abs(r.get("bias_se", 0.0)) > BIAS_SE_WARN:  # (nan compares False)
             print(f"nsmass grid: WARNING: theta_E {r['theta_e']:g}\" lens ({r['lens_x']:g}, {r['lens_y']:g}) px, PSF "

@@ -16,6 +16,7 @@ grid; ``--pos-epoch`` is the epoch of a catalogue position, ``--date-obs`` the o
 date written into a simulated frame (both read by :func:`parse_epoch`).
 """
 
+import math
 import sys
 
 from ..errors import InputError
@@ -93,7 +94,7 @@ def quantity(units, example, nonneg=True):
         else:
             raise argparse.ArgumentTypeError(f"{text!r} needs a unit convertible to {' or '.join(units)} (e.g. "
                                              f"{example})")
-        if not (q.value == q.value and abs(q.value) != float("inf")) or (nonneg and q.value < 0):
+        if not math.isfinite(q.value) or (nonneg and q.value < 0):
             raise argparse.ArgumentTypeError(f"must be finite{' and >= 0' if nonneg else ''}, got {text!r}")
         return q
     parse.__name__ = "quantity"
