@@ -70,22 +70,26 @@ def test_bad_source_options_are_refused(image, capsys, argv, needle):
 
 
 def test_reproduce_realgal_quick_writes_its_tables_and_resumes(tmp_path, capsys):
-    """One --quick image (21x21, lenstronomy-rendered AEGIS galaxy): the tables and figure
-    are written, each model's row holds its fit, and a second run resumes without fitting."""
+    """One --quick image (21x21, lenstronomy-rendered AEGIS galaxy) fitted with the paper's
+    shapelets and with the patch (which runs auto's evidence search first): the tables and
+    figure are written, each model's row holds its fit, and a second run resumes without fitting."""
     from pathlib import Path
 
     gal = Path(__file__).parent / "data" / "galaxies"
     argv = ["reproduce", "realgal", "--quick", "--realizations", "1", "--galaxies", str(gal), "--out",
-            str(tmp_path), "--no-progress"]
+            str(tmp_path), "--no-progress", "--models", "shapelets", "patch"]
     assert main(argv) == 0
     out = json.loads((tmp_path / "realgal.json").read_text())
-    assert [s["model"] for s in out["summary"]] == ["auto", "shapelets"]
+    assert [s["model"] for s in out["summary"]] == ["shapelets", "patch"]
     row = out["rows"][0]
-    assert set(row["fits"]) == {"auto", "shapelets"} and row["truth"]["npix"] == 21
+    assert set(row["fits"]) == {"shapelets", "patch"} and row["truth"]["npix"] == 21
     assert 0.004 <= row["truth"]["theta_e"] <= 0.012
     for f in row["fits"].values():
         assert np.isfinite(f["theta_e"]) and f["sigma"] > 0
-    assert (tmp_path / "realgal.png").stat().st_size > 0 and "| auto | 1 |" in (tmp_path / "realgal.md").read_text()
+    p = row["fits"]["patch"]
+    assert p["chosen"]["patch_sigma"] > 0 and p["chosen"]["nmax"] > 0 and "evidence_gain" in p["chosen"]
+    assert p["theta_e"] - 1.96 * p["err_minus"] < p["theta_e"] < p["interval95"][1]
+    assert (tmp_path / "realgal.png").stat().st_size > 0 and "| patch | 1 |" in (tmp_path / "realgal.md").read_text()
     before = (tmp_path / "realgal.jsonl").read_text()
     capsys.readouterr()
     assert main(argv) == 0
@@ -139,3 +143,37 @@ def test_realgal_knots_sources_are_galsim_randomknots():
     # the AEGIS-only draws of earlier runs are kept: image 0 of seed 0 (docs/reproduction/realgal.json)
     _, t0 = draw_image(0, 0, gal)
     assert t0["galaxy"] == "AEGIS 17038 F606W" and t0["theta_e"] == pytest.approx(0.01050616191360218, rel=1e-15)
+
+
+def test_patch_reports_its_posterior_and_keeps_the_shapelets_fit(image, capsys):
+    """``--source patch`` (wiring; the numbers are tested in tests/inference/test_local_source.py):
+    ``best`` carries the patch posterior's theta_E and intervals, ``patch`` the hyperparameters
+    and the evidence gain, ``patch.shapelets_best`` the shapelets' fit; no calibrated floor.
+    With n_max held at 6 the shapelets cannot hold nsmass's galaxy (reduced chi^2 3.6, theta_E
+    6.80 mas for 6.00, both warned); the evidence wants the patch (gain 643 in -2 ln Z), whose
+    fit is closer (6.44 mas, reduced chi^2 1.76)."""
+    capsys.readouterr()
+    assert main(["scan", str(image), *SCAN, "--source", "patch", "--nmax", "6", "--beta", "0.015", "--json"]) == 0
+    cap = capsys.readouterr()
+    res = json.loads(cap.out)
+    p, b = res["patch"], res["best"]
+    assert "plus a local patch" in cap.err and p["source"] == "shapelets+patch"
+    assert b["theta_e"] == p["theta_e"] and b["interval95"] == p["interval95"] and b["source"] == "shapelets+patch"
+    assert b["interval95"][0] < b["interval68"][0] < b["theta_e"] < b["interval68"][1] < b["interval95"][1]
+    assert res["source_systematic"] is None and "err_minus_total" not in b
+    assert p["patch"]["nodes_per_axis"] == 19 and p["evidence_gain"] > 10
+    sh = p["shapelets_best"]
+    assert abs(b["theta_e"] - 0.006) < abs(sh["theta_e"] - 0.006) and p["reduced_chi2"] < b["reduced_chi2"]
+
+
+def test_patch_refuses_several_frames(image, tmp_path, capsys):
+    other = tmp_path / "other.fits"
+    assert main(["simulate", "--theta-e", "0.006", "--seed", "3", "--npix", "21", "--out", str(other)]) == 0
+    assert main(["scan", str(image), str(other), *SCAN, "--source", "patch"]) == 2
+    assert "--source patch fits one frame" in capsys.readouterr().err
+
+
+def test_reproduce_realgal_refuses_an_unknown_model(tmp_path, capsys):
+    assert main(["reproduce", "realgal", "--quick", "--realizations", "1", "--out", str(tmp_path),
+                 "--models", "pixels"]) == 2
+    assert "unknown --models pixels: choose from auto, shapelets, patch" in capsys.readouterr().err

@@ -88,3 +88,21 @@ def test_wide_prior_study():
         pytest.skip("the study has not been run")
     j = _load(path)
     assert _script_at("studies/wide_prior").markdown(j["summary"], j["seeds"]) == (REPRO / "wide_prior.md").read_text()
+
+
+def test_local_patch_study():
+    path = REPRO / "local_patch.json"
+    if not path.exists():
+        pytest.skip("the study has not been run")
+    j = _load(path)
+    mod = _script_at("studies/local_patch")
+    by_set = {k: (v.pop("seeds"), v) for k, v in j["summary"].items()}
+    assert mod.markdown(by_set) == (REPRO / "local_patch.md").read_text()
+    # the table's numbers are the rows' (recomputed from them)
+    runs = {}
+    for folder in REPRO.glob("**/realgal.json"):
+        r = _load(folder)
+        runs.update({(r["seed"], x["index"]): x for x in r["rows"]})
+    for name, (_, summ) in by_set.items():
+        rows = [r for r in j["rows"] if mod._set(r) == name]
+        assert mod.summary(rows, runs) == pytest.approx(summ)

@@ -120,6 +120,8 @@ def cmd_scan(a):
     method = a.method
     lens_light = None if a.lens_light == "none" else a.lens_light
     several = len(frames) > 1
+    if a.source == "patch" and several:
+        raise InputError("--source patch fits one frame: give one image, or --source auto for several")
     registration = None
     if a.registration_err_mas and not several:
         raise InputError("--registration-err-mas needs several frames (frame 1 is the reference)")
@@ -202,7 +204,11 @@ def cmd_scan(a):
         problems.append(f"the scanned curve is lowest at its end point theta_E = {thetas[i_min]:.6g}\": "
                         "the grid may not contain the minimum")
     psf = frames[0].psf
-    systematic, total = _source_systematic(source, best)
+    patch = None
+    if a.source == "patch" and np.isfinite(best.theta_e):
+        patch, best_patch = _patch_fit(frames[0], geo[0].lens_pix, source, best, lo, hi, lens_light)
+        problems += [f"source patch: {w}" for w in patch["warnings"]]
+    systematic, total = _source_systematic(source if a.source == "auto" else None, best)
     out = {"theta_e": thetas.tolist(), "neg2lnl": neg2lnl.tolist(), "chi2": chi2.tolist(),
            "best": {"theta_e": best.theta_e, "err_minus": best.err_minus, "err_plus": best.err_plus,
                     "neg2lnl": best.neg2lnl, "chi2": best.chi2, "dof": best.dof,
@@ -212,7 +218,7 @@ def cmd_scan(a):
            "lens_pix": list(geo[0].lens_pix), "lens_radec": None if geo[0].lens_radec is None else list(geo[0].lens_radec),
            "beta": b.beta, "nmax": b.n_max, "basis": b.kind,
            "source": {"source": "shapelets", "prior_sigma": a.prior_sigma} if source is None else source.to_dict(),
-           "misfit": misfit, "source_systematic": systematic,
+           "misfit": misfit, "source_systematic": systematic, "patch": patch,
            "method": first.method, "method_reason": first.method_reason,
            "psf": None if psf is None else psf.name, "lens_light": a.lens_light,
            "bias_check": check, "psf_sampling": psf_sampling,
@@ -222,6 +228,8 @@ def cmd_scan(a):
            "lens": lens.to_attrs() if hasattr(lens, "to_attrs") else None,
            "registration": registration,
            "warnings": problems}
+    if patch is not None:  # best: theta_E and its intervals from the patch's posterior; the shapelets' kept
+        out["best"].update(best_patch)
     for p in problems:
         warn("scan", p)
     if a.plot:
@@ -239,6 +247,10 @@ def cmd_scan(a):
               f"(curvature sigma {best.sigma_laplace:.6f}); chi2 = {best.chi2:.1f}, dof = {best.dof:.6g}, "
               f"chi2/dof = {best.reduced_chi2:.4f}" + ("  [AT THE GRID EDGE]" if best.at_edge else "")
               + (f"; {len(frames)} frames fitted together" if several else ""))
+        if patch is not None:
+            print(f"with the local patch: theta_E = {patch['theta_e']:.6f} -{patch['err_minus']:.6f} "
+                  f"+{patch['err_plus']:.6f} arcsec; 95 % interval [{patch['interval95'][0]:.6f}, "
+                  f"{patch['interval95'][1]:.6f}] (evidence gain {patch['evidence_gain']:.1f} in -2 ln Z)")
         if total:
             print(f"with the source model's systematic ({100 * systematic['fraction']:.2g} % of theta_E; "
                   f"{100 * systematic['fraction95']:.2g} % for the 95 % interval; calibrated on "
@@ -273,6 +285,23 @@ def _coarsest_psfs(frames, names):
                   f"{info['tried'][-1]['epsf_max_diff']:.1%}); --psf-sampling given keeps it", file=sys.stderr)
         out.append(f.with_psf(psf))
     return out, (None if all(i is None for i in infos) else infos)
+
+
+def _patch_fit(data, lens_pix, source, best, lo, hi, lens_light):
+    """``scan --source patch``: the evidence's shapelets plus a local GP patch about the lens
+    (:func:`~nsmass.inference.local_source.fit_with_patch`), piloted at the shapelets' best
+    fit.  Returns ``(the JSON's 'patch', the keys of 'best' it replaces)``."""
+    from ..inference.local_source import fit_with_patch
+
+    f = fit_with_patch(data, lens_pix, source.basis, source.prior, best.theta_e, (lo, hi), lens_light=lens_light)
+    print(f"nsmass scan: source: plus a local patch ({f.patch.n} x {f.patch.n} B-spline nodes of "
+          f"{1e3 * f.patch.h:.3g} mas about the lens, Matern-3/2 prior): sigma = {f.sigma:.3g}, ell = "
+          f"{1e3 * f.ell:.3g} mas, evidence gain {f.evidence_gain:.1f} in -2 ln Z", file=sys.stderr)
+    d = f.to_dict()
+    d["shapelets_best"] = {"theta_e": best.theta_e, "err_minus": best.err_minus, "err_plus": best.err_plus}
+    keys = {"theta_e": f.theta_e, "err_minus": f.err_minus, "err_plus": f.err_plus,
+            "interval68": list(f.interval68), "interval95": list(f.interval95), "source": "shapelets+patch"}
+    return d, keys
 
 
 def _source_systematic(source, best):
@@ -496,12 +525,16 @@ def cmd_reproduce(a):
         print((Path(a.out) / "epochs.md").read_text())
         return
     if a.what == "realgal":
-        from ..studies.realgal import run_realgal
+        from ..studies.realgal import ALL_MODELS, MODELS, run_realgal
 
+        models = a.models or list(MODELS)
+        bad = [m for m in models if m not in ALL_MODELS]
+        if bad:
+            raise InputError(f"unknown --models {', '.join(bad)}: choose from {', '.join(ALL_MODELS)}")
         shared = Path(a.shared) if a.shared else Path(__file__).resolve().parents[3].parent / "shared"
         run_realgal(a.out, n=a.realizations, seed=a.seed, quick=a.quick,
                     galaxies=a.galaxies or shared / "data" / "galaxies", progress=not a.no_progress,
-                    sources=tuple(a.sources or ("aegis",)))
+                    sources=tuple(a.sources or ("aegis",)), models=tuple(models))
         print((Path(a.out) / "realgal.md").read_text())
         return
     if a.what == "readings":
@@ -657,6 +690,8 @@ def add_parsers(sub, fmt):
                         "checkout)")
     s.add_argument("--galaxies", default=None,
                    help="realgal: the folder of the AEGIS stamps and catalogues (default: SHARED/data/galaxies)")
+    s.add_argument("--models", nargs="+", default=None, metavar="NAME",
+                   help="realgal: source models, of auto shapelets patch (default: auto shapelets)")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_reproduce)
 

@@ -230,7 +230,9 @@ def add_basis_args(p, method=True, prior=True, source=False):
         p.add_argument("--source", choices=SOURCES, default="auto",
                        help="source model: auto = shapelets whose scale beta, order n_max and Gaussian prior "
                             "sigma_n = A (1+n)^-decay (n = n1+n2) are chosen by the evidence (reported on stderr "
-                            "and in the JSON's 'source'); shapelets = the paper's flat-prior set with --beta/--nmax "
+                            "and in the JSON's 'source'); patch = auto plus a local patch of B-splines about the "
+                            "lens with a Matern GP prior chosen by the evidence, theta_E from its posterior (one "
+                            "frame; the JSON's 'patch'); shapelets = the paper's flat-prior set with --beta/--nmax "
                             "(default: %(default)s)")
         p.add_argument("--beta-range", type=positive_float, nargs=2, default=None, metavar=("LO", "HI"),
                        help="--source auto: the evidence's search range of beta [arcsec] (default: one pixel to "

@@ -45,7 +45,7 @@ from ..model.source_prior import OrderPrior
 __all__ = ["SOURCES", "SourceChoice", "choose_source", "optimise_order_prior", "order_prior_neg2lnz",
            "NMAX_LADDER", "DECAY_BOUNDS", "STOP_GAIN"]
 
-SOURCES = ("auto", "shapelets")
+SOURCES = ("auto", "patch", "shapelets")  # patch: auto plus a local GP patch (inference.local_source)
 NMAX_LADDER = (6, 10, 14, 18, 22, 26, 30)
 DECAY_BOUNDS = (0.0, 3.0)
 AMPLITUDE_BOUNDS = (1e-3, 1e2)  # times the largest coefficient fitted alone
@@ -125,13 +125,17 @@ def optimise_order_prior(A, P, dWd, basis, *, amplitude_bounds=None, decay_bound
 
 
 # --------------------------------------------------------------------------- normal equations
-@partial(jax.jit, static_argnames=("n1", "n2", "n_max", "instrument"))
-def normal_at_beta(beta, x, y, d, w, zx, zy, theta_e, point, *, n1, n2, n_max, instrument=None):
+@partial(jax.jit, static_argnames=("n1", "n2", "n_max", "instrument", "patch"))
+def normal_at_beta(beta, x, y, d, w, zx, zy, theta_e, point, *, n1, n2, n_max, instrument=None, patch=None):
     """``(A, P, d'Wd)`` of the dense design through the telescope, ``beta`` traced: one
     compilation serves every beta.  ``x, y``: pixel centres (no instrument) or the
-    instrument's sub-pixels; ``point``: the lens's light column (N,) or None."""
+    instrument's sub-pixels; ``point``: the lens's light column (N,) or None; ``patch``: a
+    :class:`~nsmass.model.source_grid.NodeGrid` whose B-spline columns follow the shapelets'
+    (:mod:`~nsmass.inference.local_source`), or None."""
     px, py, at_lens = deflect(x, y, zx, zy, theta_e * theta_e)
     L = shapelet_basis(px, py, beta, np.asarray(n1), np.asarray(n2), n_max)
+    if patch is not None:
+        L = jnp.concatenate([L, patch.evaluate(px, py)], axis=1)
     L = jnp.where(at_lens[:, None], 0.0, L)
     if instrument is not None:
         K = L.shape[-1]

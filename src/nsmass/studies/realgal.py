@@ -37,12 +37,13 @@ from ..observation.exposure import ImageData
 from ..observation.io import atomic_write_text, read_real_galaxy, write_json
 from .render import pad_to_pixels, render_lensed, stamp_source
 
-__all__ = ["BANDS", "MODELS", "draw_image", "fit_image", "run_realgal", "realgal_markdown"]
+__all__ = ["BANDS", "MODELS", "ALL_MODELS", "draw_image", "fit_image", "run_realgal", "realgal_markdown"]
 
 PIX, NPIX, QUICK_NPIX = 0.004, 41, 21
 PHOTONS, SKY, LENS_FLUX = 2e6, 8680.0, 3e4
 BANDS = BANDS_UM
 MODELS = ("auto", "shapelets")  # shapelets: the paper's flat prior, beta 0.03", n_max 12 (8 with --quick)
+ALL_MODELS = MODELS + ("patch",)  # patch: auto plus a local GP patch about the lens (inference.local_source)
 GALAXIES = [("F814w", i) for i in range(5)] + [("F606w", i) for i in range(5)]
 KNOTS = [("knots", j) for j in range(10)]  # GalSim RandomKnots galaxies (--sources knots)
 SOURCE_SETS = {"aegis": GALAXIES, "knots": KNOTS}
@@ -140,8 +141,11 @@ def fit_image(data, truth, model):
                          "decay": ch.prior.decay, "warnings": ch.warnings}
     elif model == "shapelets":
         basis, sigma = ShapeletBasis(0.03 if truth["npix"] == NPIX else 0.02, 12 if truth["npix"] == NPIX else 8), None
-    else:
-        raise InputError(f"unknown source model {model!r}: choose from {', '.join(MODELS)}")
+    elif model != "patch":
+        raise InputError(f"unknown source model {model!r}: choose from {', '.join(ALL_MODELS)}")
+    if model == "patch":
+        ch = choose_source(data, truth["lens_pix"], math.sqrt(lo * hi), lens_light=lens_light, theta_range=(lo, hi))
+        basis, sigma = ch.basis, ch.prior_sigma
     lk = LensLikelihood(data, basis, truth["lens_pix"], theta_e_max=hi, prior_sigma=sigma, method="direct",
                         lens_light=lens_light)
     f = lk.best_fit(lo, hi, n_grid=12)
@@ -149,6 +153,16 @@ def fit_image(data, truth, model):
     row.update({"theta_e": f.theta_e, "err_minus": f.err_minus, "err_plus": f.err_plus, "sigma": f.sigma_laplace,
                 "reduced_chi2": f.reduced_chi2, "chi2_sigma": f.chi2_sigma, "near_sigma": m["sigma"],
                 "warned": bool(f.problems() or lk.misfit_problems(m))})
+    if model == "patch":  # theta_E and its errors from the patch posterior; the misfit tests stay the shapelets'
+        from ..inference.local_source import fit_with_patch
+
+        pf = fit_with_patch(data, truth["lens_pix"], basis, ch.prior, f.theta_e, (lo, hi), lens_light=lens_light)
+        row["chosen"] = {"nmax": basis.n_max, "beta": basis.beta, "amplitude": ch.prior.amplitude,
+                         "decay": ch.prior.decay, "patch_sigma": pf.sigma, "patch_ell": pf.ell,
+                         "evidence_gain": pf.evidence_gain, "warnings": ch.warnings + pf.warnings}
+        row.update({"theta_e": pf.theta_e, "err_minus": pf.err_minus, "err_plus": pf.err_plus,
+                    "sigma": 0.5 * (pf.interval68[1] - pf.interval68[0]), "interval95": list(pf.interval95),
+                    "reduced_chi2": pf.reduced_chi2})
     if lens_light:
         row["lens_flux"], row["lens_flux_err"] = lk.lens_flux(f.theta_e, f.sigma_laplace)
     row["wall_s"] = time.time() - t0
