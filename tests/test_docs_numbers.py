@@ -1,7 +1,7 @@
 """Numbers quoted in prose in docs/ are the ones their scripts wrote to JSON.
 
 The generated tables are re-rendered in tests/test_docs_tables.py; the pages written by hand
-(docs/benchmarks.md) quote figures from ``benchmarks/results/*.json``.  Each quoted figure is
+(docs/benchmarks.md, docs/telescope.md, docs/reproduction.md) quote figures from ``benchmarks/results/*.json``.  Each quoted figure is
 listed here with the JSON value it came from and how the page prints it: re-running a
 benchmark that moves a number fails this test until the page says the new one."""
 
@@ -116,6 +116,23 @@ BENCHMARKS_MD = [
     ("dm_distances", "ymw16/rms", lambda v: f"YMW16 {v:.2f}"),
 ]
 
+TELESCOPE_MD = [
+    ("psf", "eval/nsmass_fast_triangular21/median_s", lambda v: f"| {ms(v)} | 1.0× |"),
+    ("psf", "eval/nsmass_direct_triangular21/median_s", lambda v: f"| {ms(v, '{:.0f}')} |"),
+    ("psf", "eval/lenstronomy_tri21/median_s", lambda v: f"| {ms(v, '{:.0f}')} |"),
+    ("psf", "eval/nsmass_fast_square21/median_s", lambda v: f"| {ms(v, '{:.0f}')} |"),
+    ("psf", "eval/nsmass_direct_square21/median_s", lambda v: f"| {ms(v, '{:.0f}')} |"),
+    ("psf", "eval/fast_vs_direct_triangular_max_abs_delta", lambda v: f"{sci(v, 1)} (triangular)"),
+    ("psf", "eval/fast_vs_direct_square_max_abs_delta", lambda v: f"{sci(v, 1)} (square)"),
+    ("psf", "eval/lenstronomy_minus_nsmass_direct_tri21_spread", lambda v: f"dependence: {sci(v, 1)}"),
+    ("psf", "eval/fast_triangular_first_build_s", lambda v: f"{v:.1f} s (triangular)"),
+    ("psf", "eval/fast_square_first_build_s", lambda v: f"{v:.1f} s (square) for the first"),
+    ("psf", "eval/fast_triangular_build_s", lambda v: f"{v:.2f} s (triangular)"),
+    ("psf", "eval/fast_square_build_s", lambda v: f"{v:.2f} s (square) instead"),
+    ("psf", "scan100/nsmass_fast_tri21_s", lambda v: f"nsmass {v:.1f} s (build"),
+    ("psf", "scan100/lenstronomy_tri21_s", lambda v: f"lenstronomy {v:.1f} s —"),
+]
+
 
 def _value(name, path):
     v = json.loads((RESULTS / f"{name}.json").read_text())
@@ -129,3 +146,33 @@ def test_benchmarks_page_quotes_the_results(name, path, quoted):
     text = " ".join((ROOT / "docs" / "benchmarks.md").read_text().split())
     want = " ".join(quoted(_value(name, path)).split())
     assert want in text, f"docs/benchmarks.md should quote {name}.json's {path} as {want!r}"
+
+
+def _rows(text, header_start):
+    """The body rows (cells) of the markdown table whose header line starts with ``header_start``."""
+    lines = text.splitlines()
+    i = next(k for k, s in enumerate(lines) if s.startswith(header_start))
+    rows = []
+    for s in lines[i + 2:]:
+        if not s.startswith("|"):
+            break
+        rows.append([c.strip().replace("−", "-") for c in s.strip("|").split("|")])
+    return rows
+
+
+def test_reproduction_page_quotes_table1_and_the_readings_as_written():
+    """docs/reproduction.md's Table 1 is the one `nsmass reproduce table1` wrote
+    (docs/reproduction/table1.md), and its readings' errors are those of readings.md, row by row."""
+    page = (ROOT / "docs" / "reproduction.md").read_text()
+    repro = ROOT / "docs" / "reproduction"
+    assert _rows(page, "| θ_E (″) | lens (pix)") == _rows((repro / "table1.md").read_text(), "| θ_E (″) | lens (pix)")
+    quoted = _rows(page, "| reading | nsmass −/+")
+    written = _rows((repro / "readings.md").read_text(), "| reading | median")
+    assert [r[1].split(" (")[0] for r in quoted] == [r[2] for r in written]
+
+
+@pytest.mark.parametrize("name, path, quoted", TELESCOPE_MD, ids=[f"{n}:{p}" for n, p, _ in TELESCOPE_MD])
+def test_telescope_page_quotes_the_psf_results(name, path, quoted):
+    text = " ".join((ROOT / "docs" / "telescope.md").read_text().split())
+    want = " ".join(quoted(_value(name, path)).split())
+    assert want in text, f"docs/telescope.md should quote {name}.json's {path} as {want!r}"
