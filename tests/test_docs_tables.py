@@ -105,4 +105,7 @@ def test_local_patch_study():
         runs.update({(r["seed"], x["index"]): x for x in r["rows"]})
     for name, (_, summ) in by_set.items():
         rows = [r for r in j["rows"] if mod._set(r) == name]
-        assert mod.summary(rows, runs) == pytest.approx(summ)
+        again = mod.summary(rows, runs)
+        assert set(again) == set(summ)
+        for model, v in summ.items():
+            assert again[model] == pytest.approx(v)

@@ -1,6 +1,7 @@
 """Study: the evidence's shapelets plus a local GP patch about the lens, on real-galaxy study images.
 
     .venv/bin/python benchmarks/studies/local_patch.py RUN_JSON LO HI PARTS.jsonl   # fit images LO..HI-1
+    .venv/bin/python benchmarks/studies/local_patch.py RUN_JSON LO HI PARTS.jsonl marginal   # sigma integrated
     .venv/bin/python benchmarks/studies/local_patch.py --render PARTS.jsonl [...]   # write the table
 
 Each image of a ``nsmass reproduce realgal`` run (its ``realgal.json``: seed, source sets,
@@ -8,7 +9,8 @@ the truth and the evidence's choice of beta, n_max, amplitude and decay) is redr
 seed (rendered by lenstronomy) and refitted with :func:`nsmass.inference.local_source.fit_with_patch`:
 the basis and order-law prior the evidence chose, plus a patch of cubic B-splines on
 one-pixel nodes within 8 pixels of the lens with a Matérn-3/2 GP prior whose amplitude and
-length maximise the evidence (the amplitude profiled at every theta_E).  ``--render`` writes
+length maximise the evidence (the amplitude profiled at every theta_E; with ``marginal``,
+integrated under a log-uniform prior).  ``--render`` writes
 ``docs/reproduction/local_patch.{json,md}``: per source set, the evidence's shapelets alone
 (from the run, statistical errors) beside shapelets + patch: the fits on the edge of the
 searched range, mean and rms pull, 68/95 % coverage, how often the evidence wanted the
@@ -27,7 +29,7 @@ RANGE = (0.002, 0.018)  # the study's theta_E search range [arcsec]
 GAIN = 10.0  # -2 ln Z gain that counts as "the data want the patch" (a Bayes factor of e^5)
 
 
-def refit(run_json, lo, hi, out):
+def refit(run_json, lo, hi, out, amplitude="profile"):
     import jax
 
     jax.config.update("jax_enable_x64", True)
@@ -53,9 +55,10 @@ def refit(run_json, lo, hi, out):
             t0 = time.time()
             f = fit_with_patch(data, truth["lens_pix"], ShapeletBasis(ch["beta"], ch["nmax"], "triangular"),
                                OrderPrior(ch["amplitude"], ch["decay"]), a["theta_e"], RANGE,
-                               lens_light="point" if truth["lens_flux"] else None)
+                               lens_light="point" if truth["lens_flux"] else None, amplitude=amplitude)
+            key = "patch" if amplitude == "profile" else "patch_marginal"
             res = {"index": i, "seed": seed, "galaxy": truth["galaxy"], "truth": truth["theta_e"],
-                   "patch": {**f.to_dict(), "wall_s": time.time() - t0}}
+                   key: {**f.to_dict(), "wall_s": time.time() - t0}}
             fh.write(json.dumps(res) + "\n")
             fh.flush()
             print(f"seed {seed} image {i}: truth {truth['theta_e']:.5f} shapelets {a['theta_e']:.5f} patch "
@@ -68,7 +71,8 @@ def summary(rows, runs):
     from nsmass.inference.systematics import coverage
 
     out = {}
-    for key in ("shapelets", "patch"):
+    keys = ["shapelets", "patch"] + (["patch_marginal"] if all("patch_marginal" in r for r in rows) else [])
+    for key in keys:
         t, th, lo68, hi68, lo95, hi95, s, wall = ([] for _ in range(8))
         for r in rows:
             tt = r["truth"]
@@ -79,7 +83,7 @@ def summary(rows, runs):
                 i95 = (f["theta_e"] - 1.96 * em, f["theta_e"] + 1.96 * ep)
                 sig = f["sigma"]
             else:
-                f = r["patch"]
+                f = r[key]
                 i68, i95 = f["interval68"], f["interval95"]
                 sig = 0.5 * (i68[1] - i68[0])
             t.append(tt)
@@ -96,8 +100,8 @@ def summary(rows, runs):
              "coverage68": float(np.mean(ok & (lo68 <= t) & (t <= hi68))),
              "coverage95": float(np.mean(ok & (lo95 <= t) & (t <= hi95))),
              "median_sigma_rel": float(np.median(s[ok] / t[ok])), "mean_wall_s": float(np.mean(wall))}
-        if key == "patch":
-            gains = np.array([r["patch"]["evidence_gain"] for r in rows])
+        if key != "shapelets":
+            gains = np.array([r[key]["evidence_gain"] for r in rows])
             v["patch_wanted"] = int(np.sum(gains > GAIN))
             v["median_gain"] = float(np.median(gains))
         out[key] = v
@@ -113,13 +117,17 @@ def markdown(by_set):
              "by the evidence (`nsmass.inference.local_source`). Statistical intervals only (no systematic floor): "
              "the shapelets' from their Delta(-2 ln L) errors, the patch's the 16-84 / 2.5-97.5 % points of theta_E's "
              "posterior. A fit on the edge of the searched range (0.002-0.018\") counts as not covered and is left "
-             f"out of the pulls. \"Patch wanted\": its evidence gain in -2 ln Z exceeds {GAIN:g}.", "",
+             f"out of the pulls. \"Patch wanted\": its evidence gain in -2 ln Z exceeds {GAIN:g} (at the mode). "
+             "Wall per image: the shapelets' whole fit (the evidence's search included, from the run); the patch's "
+             "refit alone, on top of it. \"sigma marginalised\": the patch amplitude integrated under a log-uniform "
+             "prior over 1e-5-1 x the peak pixel instead of profiled.", "",
              "| galaxies (seeds) | source model | images | at the range's edge | mean pull | rms pull | 68 % coverage | "
              "95 % coverage | median sigma / theta_E | patch wanted | wall per image |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, (seeds, summ) in by_set.items():
         for key, v in summ.items():
-            model = "evidence's shapelets" if key == "shapelets" else "shapelets + patch"
+            model = {"shapelets": "evidence's shapelets", "patch": "shapelets + patch (sigma profiled)",
+                     "patch_marginal": "shapelets + patch (sigma marginalised)"}[key]
             wanted = f"{v['patch_wanted']} of {v['n']}" if "patch_wanted" in v else ""
             lines.append(f"| {name} ({', '.join(map(str, seeds))}) | {model} | {v['n']} | {v['at_edge']} | "
                          f"{v['mean_pull']:+.2f} | {v['rms_pull']:.2f} | {v['coverage68']:.0%} | {v['coverage95']:.0%} | "
@@ -132,7 +140,14 @@ def _set(row):
 
 
 def render(parts):
-    rows = [json.loads(s) for p in parts for s in Path(p).read_text().splitlines() if s.strip()]
+    merged = {}  # one row per image: the profiled and the marginalised fits may come from different files
+    for p in parts:
+        for s in Path(p).read_text().splitlines():
+            if s.strip():
+                r = json.loads(s)
+                merged.setdefault((r["seed"], r["index"]), {}).update(r)
+    rows = sorted(merged.values(), key=lambda r: (r["seed"], r["index"]))
+    rows = [r for r in rows if "patch" in r]
     runs = {}
     for folder in (ROOT / "docs" / "reproduction").glob("**/realgal.json"):
         j = json.loads(folder.read_text())
@@ -155,4 +170,5 @@ if __name__ == "__main__":
     if sys.argv[1] == "--render":
         render(sys.argv[2:])
     else:
-        refit(sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), sys.argv[4])
+        refit(sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), sys.argv[4],
+              "marginal" if sys.argv[5:] == ["marginal"] else "profile")

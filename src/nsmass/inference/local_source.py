@@ -1,20 +1,22 @@
 r"""Shapelets plus a local GP patch: a source with freedom where theta_E is measured.
 
 The evidence's shapelet source (:mod:`~nsmass.inference.source`) describes the galaxy as a
-whole; near the lens real structure has more power than its order law allows, and the
-prior's pull on it moves theta_E (``benchmarks/studies/source_prior_bias.py``).  Widening
-the whole prior frees the lensing too (``benchmarks/studies/wide_prior.py``).  This model
-keeps the evidence's shapelets and prior and adds a :class:`~nsmass.model.source_grid.NodeGrid`
-patch of cubic B-splines about the lens with a Matérn-3/2 GP prior
-``w ~ N(0, sigma^2 R(ell))``.  Written in whitened weights ``w = chol(R) u``,
-``u ~ N(0, sigma^2 I)``, the prior is diagonal again and the evidence is the same formula
-(:func:`~nsmass.inference.source.order_prior_neg2lnz`); ``sigma`` and ``ell`` maximise it
-(Brent on ``ln ell``, inside it Brent on ``ln sigma``), ``sigma -> 0`` is the shapelet model
-alone, so the gain in ``-2 ln Z`` says whether the data want the patch.
+whole, and a shapelet set centred on it resolves fine scales only near its centre; compact
+structure beside the lens is then turned into "lensing".  Widening the whole prior frees the
+lensing too (``benchmarks/studies/wide_prior.py``).  This model keeps the evidence's shapelets
+and prior and adds a :class:`~nsmass.model.source_grid.NodeGrid` patch of cubic B-splines
+about the lens with a Matérn-3/2 GP prior ``w ~ N(0, sigma^2 R(ell))``.  In whitened weights
+``w = chol(R) u``, ``u ~ N(0, sigma^2 I)``, the prior is diagonal again and the evidence is
+the same formula (:func:`~nsmass.inference.source.order_prior_neg2lnz`); with the shapelets
+eliminated once (:class:`PatchSystem`) it costs one eigen-decomposition per ``ell`` and
+O(K_patch) per ``sigma``.  ``sigma`` and ``ell`` maximise it; ``sigma -> 0`` is the shapelet
+model alone, so the gain in ``-2 ln Z`` says whether the data want the patch.
 
-theta_E's posterior is the evidence on a grid with ``sigma`` profiled at every theta_E
-(``ell`` held at the pilot's), a flat prior on theta_E; its 16/84 and 2.5/97.5 % points
-are the intervals.
+theta_E's posterior is the evidence on a grid with ``sigma`` profiled (or integrated) at
+every theta_E (``ell`` held at the pilot's), a flat prior on theta_E; its 16/84 and
+2.5/97.5 % points are the intervals.  Measured on the study's held-out galaxies
+(``benchmarks/studies/local_patch.py``): the evidence rarely wants the patch on the AEGIS
+stamps, more often on GalSim's clumpy RandomKnots, where it shrinks the pulls.
 """
 
 import math
@@ -23,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve, cholesky
 from scipy.optimize import minimize_scalar
+from scipy.special import logsumexp
 
 from ..errors import InputError
 from ..model.source_grid import NodeGrid
@@ -34,6 +37,7 @@ __all__ = ["PatchFit", "PatchSystem", "fit_with_patch", "patch_neg2lnz", "optimi
 PATCH_RADIUS_PIX = 8.0  # the patch's half-width in pixels about the lens (holds the theta_E information)
 ELL_BOUNDS_H = (0.5, 30.0)  # the Matérn length, in node spacings
 SIGMA_BOUNDS = (1e-5, 1.0)  # the patch amplitude, times the image's peak pixel
+SIGMA_MARGINAL_POINTS = 101  # ln sigma grid of amplitude="marginal"
 JITTER = 1e-8
 
 
@@ -151,6 +155,7 @@ class PatchFit:
                 "err_plus": self.err_plus, "interval68": list(self.interval68), "interval95": list(self.interval95),
                 "patch": {**self.patch.to_dict(), "sigma": self.sigma, "ell": self.ell},
                 "neg2lnz": self.neg2lnz, "evidence_gain": self.evidence_gain, "reduced_chi2": self.reduced_chi2,
+                "grid": [float(v) for v in self.grid], "neg2lnz_grid": [float(v) for v in self.neg2lnz_grid],
                 "warnings": self.warnings}
 
 
@@ -162,13 +167,16 @@ def _quantiles(t, v, qs):
 
 
 def fit_with_patch(data, lens_pix, basis, prior, theta_pilot, theta_range, *, instrument=None, lens_light=None,
-                   radius_pix=PATCH_RADIUS_PIX, spacing=None, n_grid=9, refine=15):
+                   radius_pix=PATCH_RADIUS_PIX, spacing=None, n_grid=9, refine=15, amplitude="profile"):
     """theta_E with the evidence's shapelet source (``basis``, ``prior``: an
     :class:`~nsmass.model.source_prior.OrderPrior`, as :func:`~nsmass.inference.source.choose_source`
     returns) plus a local GP patch about the lens (spacing default one pixel).  The patch's
     hyperparameters maximise the evidence at ``theta_pilot``; theta_E's posterior is then the
     evidence, ``sigma`` profiled: ``n_grid`` points over ``theta_range``, Brent for the mode
-    in the best bracket (and about ``theta_pilot``, where a narrow peak can hide between them), ``refine`` points over +-5 widths (a parabola's) about it.  Returns a :class:`PatchFit`."""
+    in the best bracket (and about ``theta_pilot``, where a narrow peak can hide between them),
+    ``refine`` points over +-5 widths (a parabola's) about it.  ``amplitude="marginal"``: sigma
+    integrated over its range under a log-uniform prior instead of profiled (``ell`` stays the
+    pilot's).  Returns a :class:`PatchFit`."""
     lo, hi = (float(v) for v in theta_range)
     if not (0 < lo < hi):
         raise InputError(f"the theta_E range must satisfy 0 < lo < hi arcsec, got [{lo:g}, {hi:g}]")
@@ -194,10 +202,20 @@ def fit_with_patch(data, lens_pix, basis, prior, theta_pilot, theta_range, *, in
     sigma, ell, _, warns = optimise_patch(PatchSystem.build(A, P, float(dWd), lam_s, ks, kp), patch, sb, eb)
     chol = _chol(patch, ell)
 
+    if amplitude not in ("profile", "marginal"):
+        raise InputError(f"amplitude must be 'profile' or 'marginal', got {amplitude!r}")
+    log_sigmas = np.linspace(math.log(sb[0]), math.log(sb[1]), SIGMA_MARGINAL_POINTS)
+
     def at(t):
         A, P, dWd = normal(t)
         system = PatchSystem.build(A, P, float(dWd), lam_s, ks, kp)
-        s, v = _best_sigma(system, *system.spectrum(chol), sb)
+        e, q = system.spectrum(chol)
+        if amplitude == "profile":
+            s, v = _best_sigma(system, e, q, sb)
+        else:  # a log-uniform prior on sigma over its range, integrated on a grid
+            vs = np.array([system.neg2lnz(math.exp(ls), e, q) for ls in log_sigmas])
+            s = math.exp(float(log_sigmas[np.argmin(vs)]))
+            v = float(-2.0 * (logsumexp(-0.5 * vs) - math.log(len(vs))))
         return v, s, (A, P, float(dWd), system.c0)
 
     memo = {}
