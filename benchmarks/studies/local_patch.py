@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/studies/local_patch.py RUN_JSON LO HI PARTS.jsonl   # fit images LO..HI-1
     .venv/bin/python benchmarks/studies/local_patch.py RUN_JSON LO HI PARTS.jsonl marginal   # sigma integrated
+    .venv/bin/python benchmarks/studies/local_patch.py RUN_JSON LO HI PARTS.jsonl radius=12  # a wider patch
     .venv/bin/python benchmarks/studies/local_patch.py --render PARTS.jsonl [...]   # write the table
 
 Each image of a ``nsmass reproduce realgal`` run (its ``realgal.json``: seed, source sets,
@@ -29,7 +30,7 @@ RANGE = (0.002, 0.018)  # the study's theta_E search range [arcsec]
 GAIN = 10.0  # -2 ln Z gain that counts as "the data want the patch" (a Bayes factor of e^5)
 
 
-def refit(run_json, lo, hi, out, amplitude="profile"):
+def refit(run_json, lo, hi, out, amplitude="profile", radius=None):
     import jax
 
     jax.config.update("jax_enable_x64", True)
@@ -55,8 +56,9 @@ def refit(run_json, lo, hi, out, amplitude="profile"):
             t0 = time.time()
             f = fit_with_patch(data, truth["lens_pix"], ShapeletBasis(ch["beta"], ch["nmax"], "triangular"),
                                OrderPrior(ch["amplitude"], ch["decay"]), a["theta_e"], RANGE,
-                               lens_light="point" if truth["lens_flux"] else None, amplitude=amplitude)
-            key = "patch" if amplitude == "profile" else "patch_marginal"
+                               lens_light="point" if truth["lens_flux"] else None, amplitude=amplitude,
+                               **({} if radius is None else {"radius_pix": radius}))
+            key = ("patch" if amplitude == "profile" else "patch_marginal") + ("" if radius is None else f"_r{radius:g}")
             res = {"index": i, "seed": seed, "galaxy": truth["galaxy"], "truth": truth["theta_e"],
                    key: {**f.to_dict(), "wall_s": time.time() - t0}}
             fh.write(json.dumps(res) + "\n")
@@ -71,7 +73,8 @@ def summary(rows, runs):
     from nsmass.inference.systematics import coverage
 
     out = {}
-    keys = ["shapelets", "patch"] + (["patch_marginal"] if all("patch_marginal" in r for r in rows) else [])
+    extra = sorted({k for r in rows for k in r if k.startswith("patch_")})
+    keys = ["shapelets", "patch"] + [k for k in extra if all(k in r for r in rows)]
     for key in keys:
         t, th, lo68, hi68, lo95, hi95, s, wall = ([] for _ in range(8))
         for r in rows:
@@ -127,7 +130,9 @@ def markdown(by_set):
     for name, (seeds, summ) in by_set.items():
         for key, v in summ.items():
             model = {"shapelets": "evidence's shapelets", "patch": "shapelets + patch (sigma profiled)",
-                     "patch_marginal": "shapelets + patch (sigma marginalised)"}[key]
+                     "patch_marginal": "shapelets + patch (sigma marginalised)"}.get(key)
+            if model is None:  # patch_r12: a wider patch
+                model = f"shapelets + patch of radius {key.split('_r')[1]} pixels (sigma profiled)"
             wanted = f"{v['patch_wanted']} of {v['n']}" if "patch_wanted" in v else ""
             lines.append(f"| {name} ({', '.join(map(str, seeds))}) | {model} | {v['n']} | {v['at_edge']} | "
                          f"{v['mean_pull']:+.2f} | {v['rms_pull']:.2f} | {v['coverage68']:.0%} | {v['coverage95']:.0%} | "
@@ -170,5 +175,7 @@ if __name__ == "__main__":
     if sys.argv[1] == "--render":
         render(sys.argv[2:])
     else:
+        opts = sys.argv[5:]
+        radius = next((float(o.split("=")[1]) for o in opts if o.startswith("radius=")), None)
         refit(sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), sys.argv[4],
-              "marginal" if sys.argv[5:] == ["marginal"] else "profile")
+              "marginal" if "marginal" in opts else "profile", radius)
