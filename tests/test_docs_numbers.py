@@ -141,12 +141,14 @@ def _value(name, path):
     return v
 
 
-@pytest.mark.parametrize("name, path, quoted", BENCHMARKS_MD, ids=[f"{n}:{p}" for n, p, _ in BENCHMARKS_MD])
-def test_benchmarks_page_quotes_the_results(name, path, quoted):
-    text = " ".join((ROOT / "docs" / "benchmarks.md").read_text().split())
-    want = " ".join(quoted(_value(name, path)).split())
-    assert want in text, f"docs/benchmarks.md should quote {name}.json's {path} as {want!r}"
+QUOTED = [("benchmarks", *q) for q in BENCHMARKS_MD] + [("telescope", *q) for q in TELESCOPE_MD]
 
+
+@pytest.mark.parametrize("page, name, path, quoted", QUOTED, ids=[f"{pg}:{n}:{p}" for pg, n, p, _ in QUOTED])
+def test_pages_quote_the_results(page, name, path, quoted):
+    text = " ".join((ROOT / "docs" / f"{page}.md").read_text().split())
+    want = " ".join(quoted(_value(name, path)).split())
+    assert want in text, f"docs/{page}.md should quote {name}.json's {path} as {want!r}"
 
 def _rows(text, header_start):
     """The body rows (cells) of the markdown table whose header line starts with ``header_start``."""
@@ -170,9 +172,3 @@ def test_reproduction_page_quotes_table1_and_the_readings_as_written():
     written = _rows((repro / "readings.md").read_text(), "| reading | median")
     assert [r[1].split(" (")[0] for r in quoted] == [r[2] for r in written]
 
-
-@pytest.mark.parametrize("name, path, quoted", TELESCOPE_MD, ids=[f"{n}:{p}" for n, p, _ in TELESCOPE_MD])
-def test_telescope_page_quotes_the_psf_results(name, path, quoted):
-    text = " ".join((ROOT / "docs" / "telescope.md").read_text().split())
-    want = " ".join(quoted(_value(name, path)).split())
-    assert want in text, f"docs/telescope.md should quote {name}.json's {path} as {want!r}"

@@ -70,7 +70,6 @@ def refit(run_json, lo, hi, out, amplitude="profile", radius=None):
 
 def summary(rows, runs):
     from nsmass.inference.rules import at_bracket_edge
-    from nsmass.inference.systematics import coverage
 
     out = {}
     extra = sorted({k for r in rows for k in r if k.startswith("patch_")})
@@ -108,7 +107,6 @@ def summary(rows, runs):
             v["patch_wanted"] = int(np.sum(gains > GAIN))
             v["median_gain"] = float(np.median(gains))
         out[key] = v
-    _ = coverage  # the realgal tables' coverage rule (pull-side errors) equals the interval one for these fits
     return out
 
 

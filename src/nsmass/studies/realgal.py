@@ -134,18 +134,15 @@ def fit_image(data, truth, model):
     lens_light = "point" if truth["lens_flux"] else None
     t0 = time.time()
     row = {}
-    if model == "auto":
+    if model in ("auto", "patch"):  # the patch starts from the evidence's shapelets
         ch = choose_source(data, truth["lens_pix"], math.sqrt(lo * hi), lens_light=lens_light, theta_range=(lo, hi))
         basis, sigma = ch.basis, ch.prior_sigma
         row["chosen"] = {"nmax": basis.n_max, "beta": basis.beta, "amplitude": ch.prior.amplitude,
                          "decay": ch.prior.decay, "warnings": ch.warnings}
     elif model == "shapelets":
         basis, sigma = ShapeletBasis(0.03 if truth["npix"] == NPIX else 0.02, 12 if truth["npix"] == NPIX else 8), None
-    elif model != "patch":
+    else:
         raise InputError(f"unknown source model {model!r}: choose from {', '.join(ALL_MODELS)}")
-    if model == "patch":
-        ch = choose_source(data, truth["lens_pix"], math.sqrt(lo * hi), lens_light=lens_light, theta_range=(lo, hi))
-        basis, sigma = ch.basis, ch.prior_sigma
     lk = LensLikelihood(data, basis, truth["lens_pix"], theta_e_max=hi, prior_sigma=sigma, method="direct",
                         lens_light=lens_light)
     f = lk.best_fit(lo, hi, n_grid=12)
@@ -157,9 +154,8 @@ def fit_image(data, truth, model):
         from ..inference.local_source import fit_with_patch
 
         pf = fit_with_patch(data, truth["lens_pix"], basis, ch.prior, f.theta_e, (lo, hi), lens_light=lens_light)
-        row["chosen"] = {"nmax": basis.n_max, "beta": basis.beta, "amplitude": ch.prior.amplitude,
-                         "decay": ch.prior.decay, "patch_sigma": pf.sigma, "patch_ell": pf.ell,
-                         "evidence_gain": pf.evidence_gain, "warnings": ch.warnings + pf.warnings}
+        row["chosen"].update({"patch_sigma": pf.sigma, "patch_ell": pf.ell, "evidence_gain": pf.evidence_gain,
+                              "warnings": ch.warnings + pf.warnings})
         row.update({"theta_e": pf.theta_e, "err_minus": pf.err_minus, "err_plus": pf.err_plus,
                     "sigma": 0.5 * (pf.interval68[1] - pf.interval68[0]), "interval95": list(pf.interval95),
                     "reduced_chi2": pf.reduced_chi2})
