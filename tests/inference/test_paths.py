@@ -261,7 +261,8 @@ def test_near_response_is_the_instrument_operator_on_each_near_sub_pixel(psf, su
     unit[np.arange(rows.size), sub[rows]] = 1.0
     images = np.asarray(inst.apply(jnp.asarray(unit.reshape((rows.size,) + inst.sub_shape))))
     want = images.reshape(rows.size, -1)[:, out_img]
-    np.testing.assert_allclose(R[rows], want, rtol=0, atol=1e-15 * np.abs(want).max())
+    # to the FFT's rounding, ~eps log2(N) of the largest value (the operator's FFTs have ~10^5 points)
+    np.testing.assert_allclose(R[rows], want, rtol=0, atol=50 * np.finfo(float).eps * np.abs(want).max())
     assert np.abs(want).max() > 0
 
 

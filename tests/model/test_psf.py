@@ -109,6 +109,28 @@ def test_convolution_matches_scipy():
     np.testing.assert_allclose(got, fftconvolve(v, psf.kernel, mode="same"), atol=1e-12)
 
 
+@pytest.mark.parametrize("grid, scale, supersample", [(PixelGrid(13, 9, 0.004), 0.002, 2),
+                                                      (PixelGrid(11, 11, 0.004), 0.002, 4),
+                                                      (PixelGrid(9, 12, 0.004), 0.004 / 3, 3)])
+def test_operator_is_scipys_whole_convolution_binned_and_cropped(grid, scale, supersample):
+    """``apply`` convolves on a circular FFT just larger than the padded field (not field +
+    kernel) and bins in Fourier space: on the box it must equal scipy's whole linear
+    convolution of the padded sub-pixels, then the m x m and pixel block means and the crop --
+    a PSF whose halo reaches the pad's edge (radius ~ pad), random sky, rectangular fields,
+    2 and 3 PSF cells per pixel, the sky sub-sampled below the PSF's cells."""
+    psf = PSF.moffat(0.012, 2.5, scale, half=round(0.05 / scale))  # 0.05": 14 pixels of pad
+    inst = Instrument(grid, psf, supersample=supersample)
+    k = round(0.004 / scale)
+    m, p = supersample // k, inst.pad
+    v = np.random.default_rng(1).normal(size=inst.sub_shape)
+    cells = v.reshape(v.shape[0] // m, m, v.shape[1] // m, m).mean(axis=(1, 3))
+    full = fftconvolve(cells, psf.kernel, mode="same")
+    want = full.reshape(full.shape[0] // k, k, full.shape[1] // k, k).mean(axis=(1, 3))[p:-p, p:-p]
+    got = np.asarray(inst.apply(jnp.asarray(v)))
+    assert got.shape == (grid.ny, grid.nx)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * np.abs(want).max())
+
+
 def test_gaussian_shapelet_through_a_gaussian_psf_is_the_analytic_gaussian():
     """B_00 of scale beta convolved with a Gaussian of sigma, integrated over pixels:
     a Gaussian of sigma_t^2 = beta^2 + sigma^2 integrated over each pixel (erf)."""

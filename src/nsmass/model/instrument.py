@@ -161,14 +161,60 @@ class Instrument:
         if v.shape[-2:] != self.sub_shape:
             raise InputError(f"sub-pixel samples must have shape {self.sub_shape}, got {v.shape[-2:]}")
         v = self._block_mean(v, self._m)
-        if self.psf is not None:
-            v = self.convolve(v)
         k = self.supersample // self._m  # PSF cells per detector pixel
-        v = self._block_mean(v, k)
         p = self.pad
+        if self.psf is not None:
+            return self._convolve_bin(v)
+        v = self._block_mean(v, k)
         if p:
             v = v[..., p:-p, p:-p]
         return v
+
+    @cached_property
+    def _bin_fft(self):
+        """What :meth:`_convolve_bin` needs: the PSF's FFT times the pixel box's and the crop's
+        phase, the FFT sizes ``(N0, N1)`` and ``(M0, M1) = N / k``, and the gather that folds
+        the half spectrum's last axis."""
+        k = self.supersample // self._m  # PSF cells per pixel
+        h, w = (n // self._m for n in self.sub_shape)
+        c, keep = self.psf.half, self.pad * k
+        o = keep + c  # the first kept entry of the whole linear convolution
+        M = [_fft_size(-(-max(n, n + c - keep) // k)) for n in (h, w)]
+        N = [k * m for m in M]
+
+        def factor(n, u):  # the k-cell box (mean over cells j..j+k-1) and the shift by o
+            return np.exp(2j * np.pi * u * o / n) * np.sum([np.exp(2j * np.pi * u * a / n) for a in range(k)],
+                                                           axis=0) / (k * k)
+
+        u0, u1 = np.fft.fftfreq(N[0]) * N[0], np.arange(N[1] // 2 + 1)
+        g = np.fft.rfft2(self.psf.kernel, s=N) * factor(N[0], u0)[:, None] * factor(N[1], u1)[None, :]
+        cols = np.arange(M[1] // 2 + 1)[None, :] + M[1] * np.arange(k)[:, None]  # (k, M1/2+1)
+        direct = cols <= N[1] // 2
+        src = np.where(direct, cols, N[1] - cols)
+        return g, tuple(N), tuple(M), src, direct, (-np.arange(M[0])) % M[0]
+
+    def _convolve_bin(self, v):
+        """PSF, pixel response and crop of ``(..., H, W)`` PSF-cell samples in one circular FFT.
+
+        The linear convolution ``y`` is needed only on the box, entries ``[o, H - keep + c)``
+        with ``o = keep + c`` (``keep = pad k`` cells cropped per side, ``c`` the kernel's half
+        width): a circular convolution of size ``N`` is ``y`` aliased, ``y_N[j] = sum_m
+        y[j + m N]``, and ``y`` vanishes beyond ``H + 2c - 1``, so ``N >= H + c - keep`` (and
+        ``>= H``) leaves the box exact -- padded by the PSF's radius, ``keep > c``, so N is
+        about H rather than the H + 2c of a whole convolution.  The k x k pixel mean at stride
+        k is then a sampling of the box-filtered ``y`` at ``o + k I``: with ``N = k M`` its
+        DFT is the filtered spectrum folded onto M frequencies, ``F[u] = sum_j Z[u + j M]
+        e^(2 pi i (u + jM) o / N)`` (the last axis's half spectrum completed by Hermitian
+        symmetry), so the inverse FFT runs on the pixel grid, k^2 times fewer points.  Every
+        design column goes through here (tests/model/test_psf.py checks it against scipy's
+        whole convolution, binned and cropped)."""
+        g, N, M, src, direct, flip = self._bin_fft
+        k = N[0] // M[0]
+        Z = jnp.fft.rfft2(v, s=N) * g
+        W = Z.reshape(Z.shape[:-2] + (k, M[0], Z.shape[-1])).sum(axis=-3)  # axis 0 folded: (..., M0, N1/2+1)
+        F = jnp.where(direct, W[..., src], jnp.conj(W[..., flip, :][..., src])).sum(axis=-2)
+        ny, nx = self.grid.ny, self.grid.nx
+        return jnp.fft.irfft2(F, s=M)[..., :ny, :nx]
 
     def point_source(self, x0, y0):
         """Detector image ``(ny, nx)`` of a unit-flux point source at ``(x0, y0)`` arcsec
@@ -204,5 +250,5 @@ class Instrument:
         """Bytes of one design column through the operator (samples + FFT buffers)."""
         if self.psf is None:
             return self.n_sub * 8 * 2
-        _, (fh, fw) = self._kernel_fft
+        _, (fh, fw), *_ = self._bin_fft
         return self.n_sub * 8 * 2 + fh * fw * 8 * 3
