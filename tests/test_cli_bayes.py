@@ -14,6 +14,8 @@ SIM = ["simulate", "--theta-e", "0.006", "--lens-pix", "2.5", "-2.5", "--seed", 
        "--photons", "1e6"]
 TINY = ["--nmax", "4", "--beta", "0.015", "--chains", "2", "--warmup", "100", "--samples", "150", "--no-progress",
         "--ppc-draws", "10"]
+CONTRACT = ["--nmax", "4", "--beta", "0.015", "--chains", "2", "--warmup", "60", "--samples", "100", "--no-progress",
+            "--ppc-draws", "10"]  # two chains (the contract's chain axis), few draws
 ONE_CHAIN = ["--nmax", "4", "--beta", "0.015", "--chains", "1", "--warmup", "60", "--samples", "60", "--no-progress",
              "--ppc-draws", "5"]  # contract checks only
 
@@ -41,7 +43,7 @@ def test_sample_writes_the_contract_and_summarize_reads_it(telescope_image, tmp_
     image = telescope_image
     post = tmp_path / "post.nc"
     assert main(["sample", str(image), "--lens-pix", "2.5", "-2.5", "--lens-err", "0.2pix", "--lens-light", "point",
-                 "--parallax-mas", "6.25", "--parallax-err-mas", "0.3", "--out", str(post)] + TINY) == 0
+                 "--parallax-mas", "6.25", "--parallax-err-mas", "0.3", "--out", str(post)] + CONTRACT) == 0
     printed = capsys.readouterr().out
     idata = az.from_netcdf(post)
     # the posterior-predictive p-value, recomputed from the stored groups, printed and kept
@@ -55,7 +57,7 @@ def test_sample_writes_the_contract_and_summarize_reads_it(telescope_image, tmp_
     p = idata.posterior
     for name in ("theta_e", "mass", "distance", "lens_x", "lens_y", "parallax", "coef", "lens_flux"):
         assert name in p.data_vars
-    assert p.sizes["chain"] == 2 and p.sizes["draw"] == 150 and p.sizes["shapelet"] == 25 and int(p["n1"][7]) == 1 and int(p["n2"][7]) == 2
+    assert p.sizes["chain"] == 2 and p.sizes["draw"] == 100 and p.sizes["shapelet"] == 25 and int(p["n1"][7]) == 1 and int(p["n2"][7]) == 2
     np.testing.assert_allclose(p["distance"], 1000.0 / p["parallax"], rtol=1e-12)
     np.testing.assert_allclose(p["mass"], mass_from_theta_e(p["theta_e"].values, p["distance"].values), rtol=1e-10)
     assert idata.observed_data["counts"].shape == (21, 21)
@@ -75,7 +77,7 @@ def test_sample_writes_the_contract_and_summarize_reads_it(telescope_image, tmp_
     assert p.attrs["nsmass_distance_prior"] == "parallax 6.25 +- 0.3 mas (command line)"
     # the posterior theta_E and flux agree with the analytic best fit of the same image (the
     # same PSF, from the file) at the prior lens position; freeing the lens (0.2 pix) can only
-    # widen theta_E (up to the MC error of 2 x 150 draws)
+    # widen theta_E (up to the MC error of 2 x 100 draws)
     assert main(["scan", "--source", "shapelets", "--method", "fast", str(image), "--lens-pix", "2.5", "-2.5", "--grid", "0.003", "0.009", "7", "--nmax", "4",
                  "--beta", "0.015", "--lens-light", "point", "--json"]) == 0
     best = json.loads(capsys.readouterr().out)["best"]
@@ -94,7 +96,7 @@ def test_sample_writes_the_contract_and_summarize_reads_it(telescope_image, tmp_
                 "mcse_mean", "mcse_sd"):
         assert key in row
     assert row["mean"] == pytest.approx(float(t.mean()), rel=1e-12)
-    assert out["chains"] == 2 and out["draws"] == 150
+    assert out["chains"] == 2 and out["draws"] == 100
     # the ESS warnings are exactly the rows below 100 per chain (2 chains: 200)
     low = {name for name, r in out["variables"].items() if not r["fixed"] and r["ess_bulk"] < 200}
     warned = {w.split(":")[0] for w in out["warnings"] if "bulk ESS" in w}

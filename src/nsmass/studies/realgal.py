@@ -153,7 +153,9 @@ def fit_image(data, truth, model):
     if model == "patch":  # theta_E and its errors from the patch posterior; the misfit tests stay the shapelets'
         from ..inference.local_source import fit_with_patch
 
-        pf = fit_with_patch(data, truth["lens_pix"], basis, ch.prior, f.theta_e, (lo, hi), lens_light=lens_light)
+        coarse = {} if truth["npix"] == NPIX else {"n_grid": 5, "refine": 7}  # --quick: the pipeline, not the numbers
+        pf = fit_with_patch(data, truth["lens_pix"], basis, ch.prior, f.theta_e, (lo, hi), lens_light=lens_light,
+                            **coarse)
         row["chosen"].update({"patch_sigma": pf.sigma, "patch_ell": pf.ell, "evidence_gain": pf.evidence_gain,
                               "warnings": ch.warnings + pf.warnings})
         row.update({"theta_e": pf.theta_e, "err_minus": pf.err_minus, "err_plus": pf.err_plus,
