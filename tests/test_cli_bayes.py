@@ -115,6 +115,36 @@ def test_collapsed_model_from_the_cli(image, tmp_path, capsys):
     assert json.loads(p.attrs["nsmass_spec"])["distance"] == {"kind": "lognormal", "value": 1700.0, "error": 0.2}
 
 
+def test_full_model_with_the_evidence_source_samples_its_hyperparameters(image, tmp_path, capsys):
+    """``sample --source auto --model full`` (``--nmax``, ``--beta`` given: held, the prior's
+    hyperparameters chosen by the evidence): the order law's amplitude and decay are sampled
+    (the posterior holds them, inside the hyperprior stated on stderr and in nsmass_source);
+    that they are the quadrature posterior's is tests/inference/test_nuts.py's.  Several
+    frames with --source auto are refused (the evidence chooses on one frame)."""
+    from nsmass.observation.io import write_fits
+
+    post = tmp_path / "h.nc"
+    assert main(["sample", str(image), "--lens-pix", "2.5", "-2.5", "--distance-pc", "1700", "--distance-err",
+                 "340pc", "--source", "auto", "--theta-e-max", "0.012", "--out", str(post)] + ONE_CHAIN) == 0
+    err = capsys.readouterr().err
+    assert "hyperparameters are sampled: ln amplitude ~ U(" in err
+    p = az.from_netcdf(post).posterior
+    src = json.loads(p.attrs["nsmass_source"])
+    hyper = src["hyperparameters"]
+    assert hyper["treatment"] == "sampled (full model)" and (src["nmax"], src["beta"]) == (4, pytest.approx(0.015))
+    assert p.sizes["shapelet"] == 15  # triangular: n1 + n2 <= 4
+    assert json.loads(p.attrs["nsmass_spec"])["coef_hyperprior"]["decay"] == hyper["decay"]
+    _, ulo, uhi = hyper["log_amplitude"]
+    u, dec = p["source_log_amplitude"].values, p["source_decay"].values
+    assert ulo < u.min() and u.max() < uhi and hyper["decay"][1] < dec.min() and dec.max() < hyper["decay"][2]
+    assert uhi - ulo == pytest.approx(6.0) and float(np.ptp(dec)) > 0  # +-3 e-folds; the decay moves
+    other = tmp_path / "other.fits"
+    write_fits(other, np.random.default_rng(0).normal(0, 10, (21, 21)), np.full((21, 21), 100.0), 0.004)
+    assert main(["sample", str(image), str(other), "--lens-pix", "2.5", "-2.5", "--source", "auto", "--out",
+                 str(tmp_path / "x.nc")] + ONE_CHAIN) == 2
+    assert "chooses the source on one frame" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("extra, message", [
     (["--parallax-mas", "-1", "--parallax-err-mas", "0.5"], "non-positive parallax"),
     (["--distance-pc", "160", "--distance-err", "0pc"], "distance error"),

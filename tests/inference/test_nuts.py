@@ -188,6 +188,79 @@ def test_collapsed_nuts_through_a_psf_with_lens_light_recovers_theta(psf_problem
     _check(flux.values, exact["flux_mean"], exact["flux_sd"])
 
 
+HYPER_BASIS = ShapeletBasis(0.012, 4, "triangular")  # 15 coefficients, orders 0..4
+_hyper_design = jax.jit(lambda t: lensed_design(*_XY, HYPER_BASIS, 1.5 * 0.004, -1.5 * 0.004, t))
+
+
+@pytest.fixture(scope="module")
+def hyper_problem():
+    """A galaxy drawn from the order law (amplitude 40, decay 1.2), Gaussian noise, lens
+    fixed: with the hyperparameters sampled, the exact posterior of (theta_E, ln amplitude,
+    decay) is the evidence ``Z`` times the uniform priors, integrated by quadrature on a
+    41 x 61 x 61 grid, spacings <= 0.3 of each marginal's sd (the coefficients integrate out
+    exactly at each point)."""
+    from nsmass.model.source_prior import OrderHyperprior, OrderPrior
+
+    law = OrderPrior(40.0, 1.2)
+    rng = np.random.default_rng(12)
+    coef = rng.normal(0.0, law.sigma(HYPER_BASIS))
+    mu = np.asarray(_hyper_design(THETA)) @ coef
+    var = np.maximum(mu + SKY, 1.0)
+    counts = (mu + SKY + rng.normal(0, np.sqrt(var))).reshape(GRID.shape)
+    hyper = OrderHyperprior.around(law)
+    spec = LensModelSpec(GRID, HYPER_BASIS, law.sigma(HYPER_BASIS), LensPrior(1.5, -1.5),
+                         StrengthPrior("theta_e", 0.0, 0.02), sky=SKY, likelihood="gaussian",
+                         variance=var.reshape(GRID.shape), coef_hyperprior=hyper)
+    d, w = counts.ravel() - SKY, 1.0 / var
+    (alo, ahi), (dlo, dhi) = hyper.amplitude_bounds, hyper.decay_bounds
+    us, decays = np.linspace(np.log(alo), np.log(ahi), 61), np.linspace(dlo, dhi, 61)
+    log1n = OrderHyperprior.log1n(HYPER_BASIS)
+    lam = np.exp(-2.0 * (us[:, None, None] - decays[None, :, None] * log1n))  # (61, 61, K)
+
+    def neg2lnz(t):  # -2 ln Z over the (u, decay) grid at theta_E = t, up to a constant
+        L = np.asarray(_hyper_design(t))
+        A, P = L.T @ (L * w[:, None]), L.T @ (w * d)
+        M = A + lam[..., :, None] * np.eye(HYPER_BASIS.size)
+        a = np.linalg.solve(M, np.broadcast_to(P, lam.shape)[..., None])[..., 0]
+        return np.sum(w * d * d) - np.einsum("...k,k->...", a, P) + np.linalg.slogdet(M)[1] - np.log(lam).sum(-1)
+
+    from scipy.optimize import minimize_scalar
+
+    coarse = np.linspace(0.002, 0.012, 41)
+    i = int(np.argmin([neg2lnz(t).min() for t in coarse]))
+    t0 = minimize_scalar(lambda t: neg2lnz(t).min(), bounds=(coarse[i - 1], coarse[i + 1]), method="bounded",
+                         options={"xatol": 1e-9}).x
+    h = 1e-3 * t0  # theta_E's width from the profile's curvature at its mode, then +-6 widths
+    curv = (neg2lnz(t0 + h).min() - 2 * neg2lnz(t0).min() + neg2lnz(t0 - h).min()) / h**2
+    thetas = np.linspace(t0 - 6 * np.sqrt(2 / curv), t0 + 6 * np.sqrt(2 / curv), 41)
+    v = np.array([neg2lnz(t) for t in thetas])  # (41, 61, 61)
+    p = np.exp(-0.5 * (v - v.min()))
+    p /= p.sum()
+    assert p[[0, -1]].sum() < 1e-6 * p.max() * p[0].size  # theta_E's grid holds the posterior
+    mom = {}
+    for name, axis, x in (("theta", (1, 2), thetas), ("u", (0, 2), us), ("decay", (0, 1), decays)):
+        q = p.sum(axis=axis)
+        m = q @ x
+        mom[name] = (m, np.sqrt(q @ x**2 - m**2))
+    return spec, counts, mom
+
+
+HYPER_CFG = SamplerConfig(chains=2, warmup=150, samples=200, seed=11, progress=False)
+
+
+def test_full_nuts_samples_the_source_hyperparameters_of_the_quadrature_posterior(hyper_problem):
+    """``coef_hyperprior``: ``source_log_amplitude`` and ``source_decay`` sampled with the
+    coefficients; their marginals and theta_E's are the quadrature's."""
+    spec, counts, mom = hyper_problem
+    res = sample_posterior(spec, counts, model="full", config=HYPER_CFG)
+    s = res.samples()
+    assert "adapted during warmup" in " ".join(res.notes)
+    _check(s["theta_e"], *mom["theta"])
+    _check(s["source_log_amplitude"], *mom["u"])
+    _check(s["source_decay"], *mom["decay"])
+    assert int(res.extra_fields()["diverging"].sum()) == 0
+
+
 def test_chain_methods_fall_back_and_match_numpyros_route():
     """Parallel chains without the devices for them say so and run one after another (the
     vmapped route samples the model in test_full_nuts_recovers_theta_and_coefficients)."""

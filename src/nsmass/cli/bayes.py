@@ -200,6 +200,9 @@ def cmd_sample(a):
     source = _sample_source(a, data, lens_at)
     spec = _spec_from_args(a, data, lens_at, _lens_err(a, geo), distance,
                            **({} if source is None else {"shapelets": source.basis, "coef_sigma": source.prior_sigma}))
+    hyper = _source_hyperparameters(a, source)
+    if hyper is not None:
+        spec = spec.replace(coef_hyperprior=hyper)
     counts = data.raw_counts(float(spec.sky) if spec.sky_known else float(spec.sky.mean))
     cfg = _sampler_config(a)
     print(f"nsmass sample: {a.model} model, {spec.basis.size} {spec.basis.kind} shapelets (beta={spec.basis.beta:g}\", "
@@ -209,7 +212,9 @@ def cmd_sample(a):
                            variance=data.variance if a.model == "collapsed" else None)
     attrs = _frame_attrs(a, data, lens_radec)
     attrs["nsmass_distance_prior"] = distance_from
-    attrs["nsmass_source"] = json.dumps({"source": "shapelets"} if source is None else source.to_dict())
+    attrs["nsmass_source"] = json.dumps({"source": "shapelets"} if source is None else source.to_dict() | {
+        "hyperparameters": ({"treatment": "profiled at the evidence's maximum (collapsed model)"} if hyper is None
+                            else {"treatment": "sampled (full model)"} | hyper.to_dict())})
     if source is not None:
         from ..inference.systematics import load_systematic
 
@@ -241,10 +246,29 @@ def _sample_source(a, data, lens_at):
 
     hi = a.theta_e_max if a.param == "theta_e" else 0.05
     lens_light = None if a.lens_light == "none" else a.lens_light
-    ch = choose_source(data, lens_at, hi / 4, lens_light=lens_light, theta_range=(hi / 50, hi),
-                       progress=not a.no_progress)
+    ch = choose_source(data, lens_at, hi / 4, lens_light=lens_light, n_max=a.nmax, beta=a.beta,
+                       kind=a.basis or "triangular", theta_range=(hi / 50, hi), progress=not a.no_progress)
     print(f"nsmass sample: source: {ch.summary()}", file=sys.stderr)
     return ch
+
+
+def _source_hyperparameters(a, source):
+    """``--source auto`` with the full model: the order law's hyperparameters sampled, ``ln
+    amplitude`` uniform within :data:`~nsmass.model.source_prior.HYPER_E_FOLDS` of the
+    evidence's and ``decay`` over the evidence search's range (an
+    :class:`~nsmass.model.source_prior.OrderHyperprior`, said on stderr); None otherwise
+    (the collapsed model profiles them: its coefficients are integrated out at the
+    evidence's widths)."""
+    if source is None or a.model != "full":
+        return None
+    from ..inference.source import DECAY_BOUNDS
+    from ..model.source_prior import HYPER_E_FOLDS, OrderHyperprior
+
+    h = OrderHyperprior.around(source.prior, HYPER_E_FOLDS, DECAY_BOUNDS)
+    (alo, ahi), (dlo, dhi) = h.amplitude_bounds, h.decay_bounds
+    print(f"nsmass sample: the source prior's hyperparameters are sampled: ln amplitude ~ U(ln {alo:.3g}, ln {ahi:.3g}) "
+          f"[count arcsec], decay ~ U({dlo:g}, {dhi:g}) (sites source_log_amplitude, source_decay)", file=sys.stderr)
+    return h
 
 
 def _frames_prior(a, frames, lens, extra_mas):
@@ -281,6 +305,9 @@ def _sample_frames(a):
 
     if a.sample_sky:
         raise InputError("--sample-sky is not supported with several frames: each frame's sky must be known")
+    if a.source != "shapelets":
+        raise InputError(f"--source {a.source} chooses the source on one frame: give --source shapelets (with --nmax, "
+                         "--beta) to sample several frames")
     names = [str(p) for p in a.image]
     frames = _frame_psfs(a, [read_fits(p) for p in a.image], names)
     extra = a.lens_err_mas if a.lens_err_mas is not None else (
@@ -465,16 +492,19 @@ def add_parsers(sub, fmt):
     s.add_argument("--source", choices=("shapelets", "auto"), default="shapelets",
                    help="shapelets: --nmax/--beta/--basis with one --coef-sigma for every coefficient; auto: the "
                         "basis and order-law prior sigma_n = A (1+n)^-decay that maximise the evidence (as scan's "
-                        "default, at the best theta_E of the prior's range), held fixed while NUTS samples (the "
-                        "hyperparameters profiled; stored in the NetCDF's nsmass_source) (default: %(default)s)")
+                        "default, at the best theta_E of the prior's range); the full model then samples its amplitude and decay "
+                        "(source_log_amplitude, source_decay), the collapsed one holds them at the evidence's choice; "
+                        "stored in the NetCDF's nsmass_source; one frame (default: %(default)s)")
     s.add_argument("--coef-sigma", type=positive_float, default=None,
                    help="coefficient prior sd [count arcsec] (default: the image's L2 norm x pixel scale)")
     s.add_argument("--beta", type=positive_float, default=None,
                    help="shapelet scale [arcsec] (default: sqrt(pixel*field) to 1 significant figure, 0.03 for the "
-                        "paper)")
-    s.add_argument("--nmax", type=nonneg_int, default=21, help="maximum shapelet order per axis (default: %(default)s)")
-    s.add_argument("--basis", choices=("square", "triangular"), default="square",
-                   help="shapelet index set (default: %(default)s)")
+                        "paper; with --source auto chosen by the evidence, held at this value if given)")
+    s.add_argument("--nmax", type=nonneg_int, default=None,
+                   help="maximum shapelet order (default: 21 per axis with --source shapelets; with --source auto "
+                        "chosen by the evidence, held at this value if given)")
+    s.add_argument("--basis", choices=("square", "triangular"), default=None,
+                   help="shapelet index set (default: square with --source shapelets, triangular with --source auto)")
     add_psf_args(s)
     s.add_argument("--lens-light", choices=("none", "point"), default="none",
                    help="the lens's own light: a sampled lens_flux [photons] times the PSF at the lens, prior "

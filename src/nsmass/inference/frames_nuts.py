@@ -16,7 +16,7 @@ import numpy as np
 import numpyro
 
 from ..errors import InputError
-from ..model.bayes import sample_strength
+from ..model.bayes import HYPER_SITES, initial_coefficients, sample_strength
 from ..model.core.poisson import poisson
 from ..model.frames import check_frame_specs, frames_lens_model, sample_frame_lenses
 from ..observation.exposure import Exposure
@@ -191,7 +191,7 @@ def sample_frames(specs, counts, *, model="collapsed", config=SamplerConfig(), v
     if model == "full":
         a = np.asarray(jl.evaluate(theta).coef if lk is None else
                        jax.jit(lk.marginal)(theta, *_lens_at(specs, prior, rx, ry), rx, ry).coef)
-        init["coef"] = a[: specs[0].basis.size]
+        init.update(initial_coefficients(specs[0], a[: specs[0].basis.size]))
         if any(jl.flags):
             init["lens_flux"] = a[specs[0].basis.size:]
         model_fn, kwargs = frames_lens_model, {"specs": specs, "data": [jnp.asarray(c) for c in counts],
@@ -211,10 +211,12 @@ def sample_frames(specs, counts, *, model="collapsed", config=SamplerConfig(), v
         elif variances is not None:  # the start used raw-count variances; sample with the given ones
             lk = FramesCollapsedLikelihood(specs, counts, variances, registration=True)
         model_fn, kwargs = frames_collapsed_model, {"specs": specs, "likelihood": lk, "prior": prior}
-    z_map, H, order, pot, constrain = find_map(model_fn, kwargs, init)
+    hyper = model == "full" and specs[0].coef_hyperprior is not None
+    z_map, H, order, pot, constrain = find_map(model_fn, kwargs, init, hold=HYPER_SITES if hyper else ())
     map_values = {k: np.asarray(v) for k, v in constrain(z_map).items()}
     wall["map_s"] = time.perf_counter() - t0
-    cov, mcmc, n_warm, split, t1, t3 = run_nuts(pot, constrain, z_map, H, config, forward=model == "collapsed")
+    cov, mcmc, n_warm, split, t1, t3 = run_nuts(pot, constrain, z_map, H, config, forward=model == "collapsed",
+                                                adapt=hyper)
     wall.update({"warmup_s": split - t1, "sampling_s": t3 - split} if split else {"chains_s": t3 - t1})
     notes = []
     if lk is not None and lk.theta_max < strength_range(specs[0]):

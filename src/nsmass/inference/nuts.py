@@ -29,7 +29,7 @@ from numpyro.infer import MCMC, NUTS
 
 from ..errors import IllConditionedError, InputError
 from ..memory import require_memory
-from ..model.bayes import lens_model
+from ..model.bayes import HYPER_SITES, initial_coefficients, lens_model
 from ..model.priors import theta_e_from_mass_jax
 from ..observation.exposure import ImageData
 from .collapsed import CollapsedLikelihood, collapsed_lens_model, strength_range
@@ -182,7 +182,7 @@ def initial_values(spec, counts, variance=None, model="full"):
         values["sky"] = sky
     if model == "full":
         a = np.asarray(lk.evaluate(theta).coef)
-        values["coef"] = a[:spec.basis.size]
+        values.update(initial_coefficients(spec, a[:spec.basis.size]))
         if spec.lens_light is not None:
             values["lens_flux"] = float(a[-1])
     return values, fit
@@ -210,19 +210,27 @@ def _compiled_model(model_fn, model_kwargs):
     return pot, unconstrain, constrain
 
 
-def find_map(model_fn, model_kwargs, init, *, max_iter=30):
+HELD_SD = 0.5  # a held site's width in the mass matrix [unconstrained units]: adaptation refines it
+
+
+def find_map(model_fn, model_kwargs, init, *, max_iter=30, hold=()):
     """Damped-Newton MAP in numpyro's unconstrained space.
 
     Returns ``(z_map dict, hessian (D, D), site_order, potential_fn, constrain_fn)``;
     raises :class:`~nsmass.errors.IllConditionedError` if the Hessian is not positive
     definite at the end.  The potential, its gradient and Hessian are compiled once; the
-    Newton arithmetic is numpy (no per-operation compilation).
+    Newton arithmetic is numpy (no per-operation compilation).  ``hold``: sites kept at
+    their ``init`` values (the source prior's hyperparameters, whose joint mode with the
+    coefficients is a funnel's neck, not a posterior summary); their rows and columns of
+    the Hessian are replaced by ``1 / HELD_SD^2`` on the diagonal.
     """
     from scipy.linalg import cho_solve
 
     pot, unconstrain, constrain = _compiled_model(model_fn, model_kwargs)
     z0 = unconstrain({k: jnp.asarray(v) for k, v in init.items()})
     q0, unravel = ravel_pytree(z0)
+    held = np.asarray(ravel_pytree({k: jnp.full(jnp.shape(v), k in hold, float) for k, v in z0.items()})[0]) > 0.5
+    free = ~held
 
     def u(q):
         return pot(unravel(q))
@@ -234,10 +242,15 @@ def find_map(model_fn, model_kwargs, init, *, max_iter=30):
 
     def value_grad(q):
         f, g = vg(jnp.asarray(q))
-        return float(f), np.asarray(g)
+        return float(f), np.where(free, np.asarray(g), 0.0)
+
+    def full_hessian(q):
+        H = np.asarray(hess(jnp.asarray(q)))
+        H = np.where(free[:, None] & free[None, :], H, 0.0)
+        return H + np.diag(np.where(held, 1.0 / HELD_SD**2, 0.0))
 
     def factor(q):
-        H = np.asarray(hess(jnp.asarray(q)))
+        H = full_hessian(q)
         try:
             return np.linalg.cholesky(0.5 * (H + H.T))
         except np.linalg.LinAlgError:
@@ -269,7 +282,7 @@ def find_map(model_fn, model_kwargs, init, *, max_iter=30):
         q, f, g = q + t * step, f_new, g_new
         if c is None or t < 0.5:
             c = factor(q)
-    H = np.asarray(hess(jnp.asarray(q)))
+    H = full_hessian(q)
     H = 0.5 * (H + H.T)
     evals = np.linalg.eigvalsh(H)
     if not (np.all(np.isfinite(evals)) and evals.min() > 0):
@@ -280,17 +293,19 @@ def find_map(model_fn, model_kwargs, init, *, max_iter=30):
     return unravel(jnp.asarray(q)), H, order, pot, constrain
 
 
-def run_nuts(pot, constrain, z_map, H, config, forward=False):
+def run_nuts(pot, constrain, z_map, H, config, forward=False, adapt=False):
     """NUTS on a compiled potential from the MAP ``z_map`` (Laplace mass matrix ``H^-1`` by
-    default); ``forward``: forward-mode gradients (few parameters, a Cholesky inside).
-    Returns ``(cov, mcmc, n_warmup_steps, split_time, t_start, t_end)``."""
+    default; ``adapt``: as the start of a dense adaptation, for posteriors the Laplace
+    approximation misses, e.g. with sampled source hyperparameters); ``forward``:
+    forward-mode gradients (few parameters, a Cholesky inside).  Returns ``(cov, mcmc,
+    n_warmup_steps, split_time, t_start, t_end)``."""
     cov = None
     common = dict(potential_fn=pot, target_accept_prob=config.target_accept, max_tree_depth=config.max_tree_depth,
                   forward_mode_differentiation=forward)
     if config.mass_matrix == "laplace":
         cov = np.linalg.inv(H)
         cov = 0.5 * (cov + cov.T)
-        kernel = NUTS(dense_mass=True, inverse_mass_matrix=jnp.asarray(cov), adapt_mass_matrix=False, **common)
+        kernel = NUTS(dense_mass=True, inverse_mass_matrix=jnp.asarray(cov), adapt_mass_matrix=bool(adapt), **common)
     else:
         kernel = NUTS(dense_mass=config.mass_matrix == "dense", **common)
     # NUTS samples the compiled potential; postprocess_fn maps its draws to the model's sites
@@ -367,14 +382,19 @@ def sample_posterior(spec, counts, *, model="full", config=SamplerConfig(), vari
     t0 = time.perf_counter()
     init, fit = initial_values(spec, counts, variance, model)
     model_fn, kwargs, lk = _model_and_kwargs(spec, counts, model, variance, fit)
-    z_map, H, order, pot, constrain = find_map(model_fn, kwargs, init)
+    hyper = model == "full" and spec.coef_hyperprior is not None
+    z_map, H, order, pot, constrain = find_map(model_fn, kwargs, init, hold=HYPER_SITES if hyper else ())
     map_values = {k: np.asarray(v) for k, v in constrain(z_map).items()}
     notes = []
+    if hyper and config.mass_matrix == "laplace":
+        notes.append("source hyperparameters sampled: the MAP holds them at the evidence's values and the Laplace "
+                     "mass matrix is adapted during warmup")
     if "lens_x" in map_values and not spec.lens.fixed:
         if spec.grid.distance_to_nearest_centre(float(map_values["lens_x"]), float(map_values["lens_y"])) < 1e-3:
             notes.append("the MAP lens position is within 1e-3 pixel of a pixel centre")
     wall["map_s"] = time.perf_counter() - t0
-    cov, mcmc, n_warm, split, t1, t3 = run_nuts(pot, constrain, z_map, H, config, forward=model == "collapsed")
+    cov, mcmc, n_warm, split, t1, t3 = run_nuts(pot, constrain, z_map, H, config, forward=model == "collapsed",
+                                                adapt=hyper)
     # compilation included; one loop runs both phases, so they are timed together
     wall.update({"warmup_s": split - t1, "sampling_s": t3 - split} if split else {"chains_s": t3 - t1})
     if lk is not None and lk.theta_max < strength_range(spec):

@@ -40,14 +40,14 @@ from ..model.core.shapelets import shapelet_basis
 from ..model.design import design_bytes
 from ..model.pixels import validate_lens
 from ..model.shapelets import ShapeletBasis
-from ..model.source_prior import OrderPrior
+from ..model.source_prior import DECAY_RANGE, OrderPrior
 
 __all__ = ["SOURCES", "SourceChoice", "choose_source", "optimise_order_prior", "order_prior_neg2lnz",
            "NMAX_LADDER", "DECAY_BOUNDS", "STOP_GAIN"]
 
 SOURCES = ("auto", "patch", "shapelets")  # patch: auto plus a local GP patch (inference.local_source)
 NMAX_LADDER = (6, 10, 14, 18, 22, 26, 30)
-DECAY_BOUNDS = (0.0, 3.0)
+DECAY_BOUNDS = DECAY_RANGE  # (0, 3): the hyperprior's too (nsmass.model.source_prior)
 AMPLITUDE_BOUNDS = (1e-3, 1e2)  # times the largest coefficient fitted alone
 STOP_GAIN = 10.0  # -2 ln Z gain below which the n_max ladder stops (Bayes factor e^5)
 BETA_XATOL = 0.01  # in ln beta

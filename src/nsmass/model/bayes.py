@@ -5,6 +5,8 @@ lens strength, position, distance and sky from their priors and a Poisson image)
 conditions (``data`` = the raw counts, image + sky, shape ``(ny, nx)``)::
 
     coef     ~ Normal(0, coef_sigma)                 K shapelet coefficients [count arcsec]
+               (or, with coef_hyperprior, Normal(0, amplitude (1+n1+n2)^-decay) with
+               source_log_amplitude, source_decay ~ Uniform: the order law's hyperparameters)
     theta_e  ~ StrengthPrior  (or mass ~ ..., theta_e derived)
     distance ~ DistancePrior  (optional; mass = deterministic)
     lens_x, lens_y ~ Normal(prior centre, sigma)     pixels from the central pixel
@@ -22,6 +24,7 @@ negative where the shapelet model dips below ``-sky``; it is floored at
 :data:`RATE_FLOOR` there (such a model is rejected by the data anyway).
 """
 
+import math
 from dataclasses import dataclass, field
 
 import jax.numpy as jnp
@@ -37,7 +40,7 @@ from .priors import DistancePrior, LensPrior, SkyPrior, StrengthPrior, mass_from
 from .shapelets import ShapeletBasis
 
 __all__ = ["LensModelSpec", "lens_model", "sample_lens_parameters", "sample_strength", "frame_image", "observe",
-           "default_coef_sigma", "RATE_FLOOR"]
+           "sample_coefficients", "initial_coefficients", "HYPER_SITES", "default_coef_sigma", "RATE_FLOOR"]
 
 RATE_FLOOR = 1e-6  # counts per pixel
 LIKELIHOODS = ("poisson", "gaussian")
@@ -79,6 +82,9 @@ class LensModelSpec:
     lens_flux_sigma: float = None
     # one frame of several (nsmass.model.frames): the lens may lie off this frame
     lens_off_frame: bool = False
+    # the order law's hyperparameters sampled (an OrderHyperprior; the full model only):
+    # coef ~ Normal(0, amplitude (1+n)^-decay), coef_sigma then the widths at its start
+    coef_hyperprior: object = None
 
     def __post_init__(self):
         if not isinstance(self.basis, ShapeletBasis):
@@ -123,6 +129,11 @@ class LensModelSpec:
             f = self.lens_flux_sigma
             if f is None or not (np.isfinite(f) and f > 0):
                 raise InputError(f"lens light needs a prior width lens_flux_sigma > 0 photons, got {f!r}")
+        if self.coef_hyperprior is not None:
+            from .source_prior import OrderHyperprior
+
+            if not isinstance(self.coef_hyperprior, OrderHyperprior):
+                raise InputError("coef_hyperprior must be a nsmass.model.source_prior.OrderHyperprior")
         if self.mask is not None and np.asarray(self.mask).shape != self.grid.shape:
             raise InputError(f"MASK shape {np.asarray(self.mask).shape} does not match the grid {self.grid.shape}")
 
@@ -168,6 +179,7 @@ class LensModelSpec:
             "supersample": None if self.instrument is None else self.instrument.supersample,
             "lens_light": self.lens_light,
             "lens_flux_sigma": self.lens_flux_sigma,
+            "coef_hyperprior": None if self.coef_hyperprior is None else self.coef_hyperprior.to_dict(),
         }
 
 
@@ -246,10 +258,36 @@ def observe(spec, mu, sky, data, name="counts"):
     return numpyro.sample(name, obs_dist.to_event(2), obs=None if data is None else jnp.asarray(data, float))
 
 
+def sample_coefficients(spec):
+    """The shapelet coefficients (K,) [count arcsec]: ``coef ~ Normal(0, coef_sigma)``, or with
+    ``coef_hyperprior`` ``Normal(0, amplitude (1+n1+n2)^-decay)`` with the order law's
+    hyperparameters sampled (sites ``source_log_amplitude``, ``source_decay``)."""
+    h = spec.coef_hyperprior
+    if h is None:
+        sigma = jnp.broadcast_to(jnp.asarray(spec.coef_sigma, float), (spec.basis.size,))
+    else:
+        (alo, ahi), (dlo, dhi) = h.amplitude_bounds, h.decay_bounds
+        u = numpyro.sample("source_log_amplitude", dist.Uniform(math.log(alo), math.log(ahi)))
+        decay = numpyro.sample("source_decay", dist.Uniform(float(dlo), float(dhi)))
+        sigma = jnp.exp(u - decay * jnp.asarray(h.log1n(spec.basis)))
+    return numpyro.sample("coef", dist.Normal(0.0, sigma).to_event(1))
+
+
+HYPER_SITES = ("source_log_amplitude", "source_decay")
+
+
+def initial_coefficients(spec, coef):
+    """The coefficients' (and sampled hyperparameters') starting values: a dict."""
+    h = spec.coef_hyperprior
+    if h is None:
+        return {"coef": coef}
+    u, decay = h.interior_start()
+    return {"coef": coef, "source_log_amplitude": u, "source_decay": decay}
+
+
 def lens_model(spec, data=None):
     """NumPyro model; ``data``: raw counts (image + sky) ``(ny, nx)`` or None to simulate."""
-    sigma = jnp.broadcast_to(jnp.asarray(spec.coef_sigma, float), (spec.basis.size,))
-    coef = numpyro.sample("coef", dist.Normal(0.0, sigma).to_event(1))
+    coef = sample_coefficients(spec)
     theta_e, zx, zy, sky = sample_lens_parameters(spec)
     flux = None
     if spec.lens_light is not None:

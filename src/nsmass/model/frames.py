@@ -4,7 +4,8 @@ One :class:`~nsmass.model.bayes.LensModelSpec` per frame -- its grid, PSF, varia
 known sky, lens prior and the shared basis centred on the galaxy's position in that frame
 -- and one model over all of them::
 
-    coef     ~ Normal(0, coef_sigma)                  shared (the galaxy is fixed on the sky)
+    coef     ~ Normal(0, coef_sigma)                  shared (the galaxy is fixed on the sky;
+                                                      or the order law of coef_hyperprior)
     theta_e  ~ StrengthPrior (mass, distance)         shared
     plate over frames:
         lens_x_std, lens_y_std ~ Normal(0, 1)         (only when some frame's lens is free)
@@ -37,7 +38,7 @@ import numpyro
 import numpyro.distributions as dist
 
 from ..errors import InputError
-from .bayes import LensModelSpec, frame_image, observe, sample_strength
+from .bayes import LensModelSpec, frame_image, observe, sample_coefficients, sample_strength
 
 __all__ = ["FramesPrior", "check_frame_specs", "sample_frame_lenses", "frames_lens_model"]
 
@@ -114,6 +115,8 @@ def check_frame_specs(specs):
         if not np.array_equal(np.broadcast_to(np.asarray(s.coef_sigma, float), (b.size,)),
                               np.broadcast_to(np.asarray(s0.coef_sigma, float), (b.size,))):
             raise InputError(f"frame {i} has a different coefficient prior from frame 1's")
+        if s.coef_hyperprior != s0.coef_hyperprior:
+            raise InputError(f"frame {i} has a different coefficient hyperprior from frame 1's")
         d = None if s.distance is None else s.distance.to_dict()
         d0 = None if s0.distance is None else s0.distance.to_dict()
         if (s.strength.to_dict(), d, s.source_distance_pc) != (s0.strength.to_dict(), d0, s0.source_distance_pc):
@@ -161,8 +164,7 @@ def frames_lens_model(specs, data=None, prior=None, images=False):
     ``prior``: a :class:`FramesPrior` (default: independent lens positions, no registration
     offsets); ``images``: record each frame's model image (``model_image_1``, ...)."""
     s0 = specs[0]
-    sigma = jnp.broadcast_to(jnp.asarray(s0.coef_sigma, float), (s0.basis.size,))
-    coef = numpyro.sample("coef", dist.Normal(0.0, sigma).to_event(1))
+    coef = sample_coefficients(s0)
     theta_e = sample_strength(s0)
     lens_x, lens_y, reg_x, reg_y = sample_frame_lenses(specs, prior)
     lit = [k for k, s in enumerate(specs) if s.lens_light is not None]
