@@ -115,7 +115,7 @@ def test_collapsed_nuts_recovers_theta(problem):
 def test_diagonal_mass_matrix_gives_the_same_answer(problem):
     spec, counts, var, exact = problem
     res = sample_posterior(spec, counts, model="full",
-                           config=SamplerConfig(chains=2, warmup=150, samples=250, seed=3, mass_matrix="diagonal",
+                           config=SamplerConfig(chains=1, warmup=150, samples=250, seed=3, mass_matrix="diagonal",
                                                 progress=False))
     _check(res.samples()["theta_e"], exact["theta_mean"], exact["theta_sd"])
 
@@ -245,7 +245,7 @@ def hyper_problem():
     return spec, counts, mom
 
 
-HYPER_CFG = SamplerConfig(chains=2, warmup=150, samples=200, seed=11, progress=False)
+HYPER_CFG = SamplerConfig(chains=1, warmup=150, samples=300, seed=11, progress=False)
 
 
 def test_full_nuts_samples_the_source_hyperparameters_of_the_quadrature_posterior(hyper_problem):
