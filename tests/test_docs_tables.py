@@ -109,3 +109,13 @@ def test_local_patch_study():
         assert set(again) == set(summ)
         for model, v in summ.items():
             assert again[model] == pytest.approx(v)
+
+
+def test_suite_time_table():
+    """benchmarks/results/suite_time.md is the script's table of its JSON, and
+    docs/development.md's two quoted runs are rows of it."""
+    rows = _load(ROOT / "benchmarks" / "results" / "suite_time.json")
+    assert _script_at("suite_time").markdown(rows) == (ROOT / "benchmarks" / "results" / "suite_time.md").read_text()
+    cpu = {r["commit"]: (r["suite"]["user_s"] + r["suite"]["sys_s"]) / 60 for r in rows}
+    dev = (ROOT / "docs" / "development.md").read_text()
+    assert f"{cpu['2244d04']:.1f} and {cpu['1f3f97a']:.1f} CPU-min" in dev
