@@ -35,16 +35,7 @@ from nsmass.model import ShapeletBasis  # noqa: E402
 from nsmass.model.bayes import LensModelSpec, default_coef_sigma, lens_model  # noqa: E402
 from nsmass.model.priors import LensPrior, StrengthPrior  # noqa: E402
 from nsmass.model.simulate import SimulationConfig, simulate  # noqa: E402
-
-
-def median_time(fn, repeat=7):
-    jax.block_until_ready(fn())
-    ts = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts))
+from _timing import median_time  # noqa: E402
 
 
 def main():

@@ -35,20 +35,10 @@ from numpyro.infer.util import initialize_model  # noqa: E402
 from nsmass.inference import nuts  # noqa: E402
 from nsmass.model import PixelGrid, ShapeletBasis  # noqa: E402
 from nsmass.model.bayes import LensModelSpec, default_coef_sigma  # noqa: E402
+from _timing import median_time  # noqa: E402
 from nsmass.model.image import lensed_image  # noqa: E402
 from nsmass.model.priors import LensPrior, StrengthPrior  # noqa: E402
 from nsmass.model.simulate import SimulationConfig, simulate  # noqa: E402
-
-
-def best_time(fn, repeat=30):
-    fn()
-    fn()
-    ts = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts))
 
 
 def ess_rates(res):
@@ -91,8 +81,8 @@ def main():
     x, y = (jnp.asarray(v) for v in grid.coordinates())
     coef = jnp.asarray(init["coef"])
     fwd = jax.jit(lambda a, t: lensed_image(x, y, spec.basis, a, 0.01, -0.01, t))
-    t_vg = best_time(lambda: vg(q0))
-    t_fwd = best_time(lambda: fwd(coef, 0.005))
+    t_vg = median_time(lambda: vg(q0), 30, warm=2)
+    t_fwd = median_time(lambda: fwd(coef, 0.005), 30, warm=2)
     out["gradient_cost"] = {"value_and_grad_ms": 1e3 * t_vg, "forward_image_ms": 1e3 * t_fwd, "ratio": t_vg / t_fwd}
     print(json.dumps(out["gradient_cost"]))
 

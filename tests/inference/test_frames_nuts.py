@@ -19,6 +19,7 @@ from nsmass.model import PixelGrid, ShapeletBasis
 from nsmass.model.bayes import LensModelSpec
 from nsmass.model.design import lensed_design
 from nsmass.model.priors import LensPrior, SkyPrior, StrengthPrior
+from mcse import check_moments
 
 GRID = PixelGrid(17, 17, 0.004)
 BASIS = ShapeletBasis(0.012, 2)
@@ -76,23 +77,13 @@ def problem():
     return specs, frames, joint, single
 
 
-def _check(x, mean, sd, n_mcse=4.0):
-    import arviz as az
-
-    mcse_mean = float(np.ravel(az.mcse(x, method="mean"))[0])
-    ess = float(np.ravel(az.ess((x - x.mean()) ** 2, method="mean"))[0])
-    mcse_sd = float(np.std((x - x.mean()) ** 2, ddof=1) / np.sqrt(ess) / (2 * x.std()))
-    assert abs(x.mean() - mean) < n_mcse * mcse_mean, (x.mean(), mean, mcse_mean)
-    assert abs(x.std(ddof=1) - sd) < n_mcse * mcse_sd, (x.std(ddof=1), sd, mcse_sd)
-
-
 @pytest.mark.parametrize("model", ["collapsed", "full"])
 def test_two_frame_nuts_is_the_joint_quadrature_posterior(problem, model):
     specs, frames, (mean, sd), single = problem
     res = sample_frames(specs, [c for c, _ in frames], model=model, config=CFG,
                         variances=[v for _, v in frames] if model == "collapsed" else None)
     t = res.samples()["theta_e"]
-    _check(t, mean, sd)
+    check_moments(t, mean, sd)
     assert t.std() < 0.9 * min(s[1] for s in single)
     # the joint analytic curvature agrees with the posterior width (theta_E is near-Gaussian)
     assert res.joint_fit.sigma_laplace == pytest.approx(sd, rel=0.1)
@@ -214,9 +205,9 @@ def test_registration_offsets_nuts_is_the_3d_quadrature_posterior(registered):
     res = sample_frames(specs, [c for c, _ in frames], model="collapsed", config=cfg,
                         variances=[v for _, v in frames], prior=prior)
     s = res.samples()
-    _check(s["theta_e"], *want["theta_e"])
-    _check(s["reg_x"][..., 0], *want["reg_x"])
-    _check(s["reg_y"][..., 0], *want["reg_y"])
+    check_moments(s["theta_e"], *want["theta_e"])
+    check_moments(s["reg_x"][..., 0], *want["reg_x"])
+    check_moments(s["reg_y"][..., 0], *want["reg_y"])
     for i, name in enumerate(("reg_x", "reg_y")):  # and the truth is recovered
         assert abs(want[name][0] - REG[i]) < 4 * want[name][1]
     idata = frames_inference_data(res)

@@ -5,10 +5,9 @@ Gaussian likelihood the coefficients integrate out exactly, so the theta_E poste
 ``exp(-neg2lnl/2)`` on a grid (uniform prior) and each coefficient's posterior mean and
 variance follow from the law of total variance over that grid:
 ``E[a] = sum p(t) a_hat(t)``, ``Var[a] = sum p(t) [C(t) + a_hat(t)^2] - E[a]^2``.
-Tolerances: 4 Monte-Carlo standard errors (ArviZ MCSE of the mean / of the sd).
+Tolerances: 4 Monte-Carlo standard errors (ArviZ MCSE of the mean / of the sd; tests/mcse.py).
 """
 
-import arviz as az
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -22,6 +21,7 @@ from nsmass.model import PixelGrid, ShapeletBasis
 from nsmass.model.bayes import LensModelSpec
 from nsmass.model.design import lensed_design
 from nsmass.model.priors import LensPrior, StrengthPrior
+from mcse import check_moments
 
 GRID = PixelGrid(17, 17, 0.004)
 BASIS = ShapeletBasis(0.012, 2)
@@ -72,14 +72,6 @@ def problem():
     return spec, counts, var.reshape(GRID.shape), exact
 
 
-def _check(x, mean, sd, n_mcse=4.0):
-    mcse_mean = float(np.ravel(az.mcse(x, method="mean"))[0])
-    ess = float(np.ravel(az.ess((x - x.mean()) ** 2, method="mean"))[0])
-    mcse_sd = float(np.std((x - x.mean()) ** 2, ddof=1) / np.sqrt(ess) / (2 * x.std()))
-    assert abs(x.mean() - mean) < n_mcse * mcse_mean, (x.mean(), mean, mcse_mean)
-    assert abs(x.std(ddof=1) - sd) < n_mcse * mcse_sd, (x.std(ddof=1), sd, mcse_sd)
-
-
 CFG = SamplerConfig(chains=2, warmup=200, samples=450, seed=11, progress=False)  # checks scale with the MCSE
 
 
@@ -91,9 +83,9 @@ def test_full_nuts_recovers_theta_and_coefficients(problem):
                                                                               "chain_method": "vectorized"}))
     assert res.mcmc.chain_method == "vectorized" and res.samples()["theta_e"].shape == (2, 450)
     s = res.samples()
-    _check(s["theta_e"], exact["theta_mean"], exact["theta_sd"])
+    check_moments(s["theta_e"], exact["theta_mean"], exact["theta_sd"])
     for k in (0, 3, 8):
-        _check(s["coef"][..., k], exact["coef_mean"][k], exact["coef_sd"][k])
+        check_moments(s["coef"][..., k], exact["coef_mean"][k], exact["coef_sd"][k])
     assert int(res.extra_fields()["diverging"].sum()) == 0
     idata = to_inference_data(res, ppc_draws=20)
     rows, warns = summarize(idata)
@@ -103,7 +95,7 @@ def test_full_nuts_recovers_theta_and_coefficients(problem):
 def test_collapsed_nuts_recovers_theta(problem):
     spec, counts, var, exact = problem
     res = sample_posterior(spec, counts, model="collapsed", config=CFG, variance=var)
-    _check(res.samples()["theta_e"], exact["theta_mean"], exact["theta_sd"])
+    check_moments(res.samples()["theta_e"], exact["theta_mean"], exact["theta_sd"])
     # posterior predictive of the collapsed model draws coefficients from their conditional
     idata = to_inference_data(res, ppc_draws=40)
     mu = np.asarray(idata.posterior_predictive["model_image"]).reshape(-1, GRID.npix)
@@ -117,7 +109,7 @@ def test_diagonal_mass_matrix_gives_the_same_answer(problem):
     res = sample_posterior(spec, counts, model="full",
                            config=SamplerConfig(chains=1, warmup=150, samples=250, seed=3, mass_matrix="diagonal",
                                                 progress=False))
-    _check(res.samples()["theta_e"], exact["theta_mean"], exact["theta_sd"])
+    check_moments(res.samples()["theta_e"], exact["theta_mean"], exact["theta_sd"])
 
 
 @pytest.fixture(scope="module")
@@ -169,8 +161,8 @@ PSF_CFG = SamplerConfig(chains=2, warmup=120, samples=240, seed=5, progress=Fals
 def test_full_nuts_through_a_psf_with_lens_light_recovers_the_quadrature_posterior(psf_problem):
     spec, counts, var, exact = psf_problem
     s = sample_posterior(spec, counts, model="full", config=PSF_CFG).samples()
-    _check(s["theta_e"], exact["theta_mean"], exact["theta_sd"])
-    _check(s["lens_flux"], exact["flux_mean"], exact["flux_sd"])
+    check_moments(s["theta_e"], exact["theta_mean"], exact["theta_sd"])
+    check_moments(s["lens_flux"], exact["flux_mean"], exact["flux_sd"])
 
 
 def test_collapsed_nuts_through_a_psf_with_lens_light_recovers_theta(psf_problem):
@@ -180,12 +172,12 @@ def test_collapsed_nuts_through_a_psf_with_lens_light_recovers_theta(psf_problem
     flux marginal."""
     spec, counts, var, exact = psf_problem
     res = sample_posterior(spec, counts, model="collapsed", config=PSF_CFG, variance=var)
-    _check(res.samples()["theta_e"], exact["theta_mean"], exact["theta_sd"])
+    check_moments(res.samples()["theta_e"], exact["theta_mean"], exact["theta_sd"])
     idata = to_inference_data(res, ppc_draws=10)  # the predictive goes through the instrument too
     assert idata.posterior_predictive["model_image"].shape[-2:] == spec.grid.shape
     flux = idata.posterior["lens_flux"]
     assert flux.shape == res.samples()["theta_e"].shape
-    _check(flux.values, exact["flux_mean"], exact["flux_sd"])
+    check_moments(flux.values, exact["flux_mean"], exact["flux_sd"])
 
 
 HYPER_BASIS = ShapeletBasis(0.012, 4, "triangular")  # 15 coefficients, orders 0..4
@@ -255,9 +247,9 @@ def test_full_nuts_samples_the_source_hyperparameters_of_the_quadrature_posterio
     res = sample_posterior(spec, counts, model="full", config=HYPER_CFG)
     s = res.samples()
     assert "adapted during warmup" in " ".join(res.notes)
-    _check(s["theta_e"], *mom["theta"])
-    _check(s["source_log_amplitude"], *mom["u"])
-    _check(s["source_decay"], *mom["decay"])
+    check_moments(s["theta_e"], *mom["theta"])
+    check_moments(s["source_log_amplitude"], *mom["u"])
+    check_moments(s["source_decay"], *mom["decay"])
     assert int(res.extra_fields()["diverging"].sum()) == 0
 
 

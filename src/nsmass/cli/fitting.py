@@ -10,7 +10,7 @@ import numpy as np
 
 from .. import __version__
 from ..errors import InputError, NsmassError
-from .options import (PAPER, add_basis_args, add_lens_position_args, add_psf_args, add_registration_arg, add_sim_args,
+from .options import (PAPER, add_basis_args, add_campaign_light_args, add_lens_position_args, add_psf_args, add_registration_arg, add_sim_args,
                       basis, check_distinct_frames, check_output_dir, check_output_file, finite_float, grid_spec,
                       lens_geometry, lens_moves_with_frame, lens_offset, nonneg_float, positive_float, positive_int, print_json, psf_from_args, psf_preset, seed_int, sim_config, warn)
 from .vocabulary import alias, canonical
@@ -634,10 +634,7 @@ def add_parsers(sub, fmt):
                    help="run the batches on this Dask scheduler (tcp://host:8786) as tasks; same numbers as "
                         "serially (default: in this process)")
     add_psf_args(s, presets=True)
-    s.add_argument("--lens-flux", type=nonneg_float, default=0.0,
-                   help="photons from the lens itself in the simulated images (default: %(default)s, a dark lens)")
-    s.add_argument("--lens-light", choices=("none", "point"), default="none",
-                   help="fit the lens's light as a point source (its flux marginalised) (default: %(default)s)")
+    add_campaign_light_args(s)
     s.add_argument("--json", action="store_true", help="JSON on stdout")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_mc)

@@ -284,6 +284,14 @@ def basis(a, grid):
 PSF_PRESETS = ("gaussian", "moffat", "airy", "tmt", "strehl")
 
 
+def add_campaign_light_args(p):
+    """A campaign's lens light: the photons simulated and whether the fit models them (mc, forecast)."""
+    p.add_argument("--lens-flux", type=nonneg_float, default=0.0,
+                   help="photons from the lens itself in the simulated images (default: %(default)s, a dark lens)")
+    p.add_argument("--lens-light", choices=("none", "point"), default="none",
+                   help="fit the lens's light as a point source (its flux marginalised) (default: %(default)s)")
+
+
 def add_psf_args(p, presets=False):
     p.add_argument("--psf", default=None,
                    help="PSF FITS file (primary HDU or extension PSF; keyword PSFSCALE [arcsec], optional PSFTYPE "

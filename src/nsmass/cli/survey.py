@@ -7,8 +7,8 @@ import sys
 import numpy as np
 
 from ..errors import InputError
-from .options import (PAPER, add_dm_model_arg, add_psf_args, check_output_file, finite_float, nonneg_float,
-                      positive_float, positive_int, print_json, seed_int, warn)
+from .options import (PAPER, add_campaign_light_args, add_dm_model_arg, add_psf_args, check_output_file, finite_float,
+                      nonneg_float, positive_float, positive_int, print_json, seed_int, warn)
 from .vocabulary import alias, canonical, parse_epoch, quantity
 
 
@@ -441,10 +441,7 @@ def add_parsers(sub, fmt):
     s.add_argument("--realizations", type=positive_int, default=100, help="noise realisations (default: %(default)s)")
     s.add_argument("--seed", type=seed_int, default=0, help="random seed (default: %(default)s)")
     add_psf_args(s, presets=True)
-    s.add_argument("--lens-flux", type=nonneg_float, default=0.0,
-                   help="photons from the lens itself in the simulated images (default: %(default)s, a dark lens)")
-    s.add_argument("--lens-light", choices=("none", "point"), default="none",
-                   help="fit the lens's light as a point source (its flux marginalised) (default: %(default)s)")
+    add_campaign_light_args(s)
     s.add_argument("--json", action="store_true", help="JSON on stdout")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_forecast)
