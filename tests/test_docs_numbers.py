@@ -1,7 +1,7 @@
 """Numbers quoted in prose in docs/ are the ones their scripts wrote to JSON.
 
 The generated tables are re-rendered in tests/test_docs_tables.py; the pages written by hand
-(docs/benchmarks.md, docs/telescope.md, docs/reproduction.md) quote figures from ``benchmarks/results/*.json``.  Each quoted figure is
+(docs/benchmarks.md, docs/telescope.md, docs/bayesian.md's gradient costs, docs/reproduction.md) quote figures from ``benchmarks/results/*.json``.  Each quoted figure is
 listed here with the JSON value it came from and how the page prints it: re-running a
 benchmark that moves a number fails this test until the page says the new one."""
 
@@ -141,7 +141,13 @@ def _value(name, path):
     return v
 
 
-QUOTED = [("benchmarks", *q) for q in BENCHMARKS_MD] + [("telescope", *q) for q in TELESCOPE_MD]
+BAYESIAN_MD = [
+    ("free_lens", "collapsed_free_grad_s", lambda v: f"{ms(v, '{:.0f}')} ms per gradient at the paper's size"),
+    ("free_lens", "collapsed_free_dense_grad_s", lambda v: f"vs {ms(v, '{:.0f}')} ms dense"),
+    ("free_lens", "collapsed_fixed_grad_s", lambda v: f"(fixed lens: {ms(v, '{:.0f}')} ms per gradient"),
+]
+QUOTED = ([("benchmarks", *q) for q in BENCHMARKS_MD] + [("telescope", *q) for q in TELESCOPE_MD]
+          + [("bayesian", *q) for q in BAYESIAN_MD])
 
 
 @pytest.mark.parametrize("page, name, path, quoted", QUOTED, ids=[f"{pg}:{n}:{p}" for pg, n, p, _ in QUOTED])
