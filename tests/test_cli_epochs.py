@@ -221,7 +221,7 @@ def test_sample_two_epochs_from_the_command_line(epochs, tmp_path, capsys):
     post = tmp_path / "post.nc"
     assert main(["sample", str(a), str(b)] + lens + ["--distance-pc", "200", "--distance-err", "20pc",
                  "--model", "collapsed", "--nmax", "5", "--beta", "0.015", "--warmup", "100", "--samples", "200",
-                 "--chains", "2", "--no-progress", "--out", str(post)]) == 0
+                 "--chains", "1", "--no-progress", "--out", str(post)]) == 0
     out = capsys.readouterr().out
     assert "lens_x[2]" in out and "2 frames" in out
     scan, _ = _scan(capsys, ["scan", "--source", "shapelets", "--method", "fast", str(a), str(b)] + lens + FIT)

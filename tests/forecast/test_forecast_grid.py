@@ -94,15 +94,16 @@ def test_grid_on_dask_equals_the_serial_run_bit_for_bit(spec_file, dask_cluster,
         np.testing.assert_array_equal(idx, np.arange(4))
         np.testing.assert_array_equal(best, res.best)
         np.testing.assert_array_equal(h, res.curvature)
-    local, err = _grid(capsys, spec_file, tmp_path / "local", "--workers", "2", progress=True)
-    # the embedded cluster says what it started and where its dashboard is (bokeh is in the
-    # lock), and shows progress
-    assert re.search(r"local Dask cluster of 2 worker processes; dashboard: http://127\.0\.0\.1:\d+/status", err), err
+    # the embedded cluster (one worker process: that tasks spread over several workers and
+    # still give the serial numbers is the remote cluster's check below) says what it started
+    # and where its dashboard is (bokeh is in the lock), and shows progress
+    local, err = _grid(capsys, spec_file, tmp_path / "local", "--workers", "1", progress=True)
+    assert re.search(r"local Dask cluster of 1 worker processes; dashboard: http://127\.0\.0\.1:\d+/status", err), err
     assert "grid chunks" in err
     remote = _grid(capsys, spec_file, tmp_path / "remote", "--scheduler", dask_cluster)
-    for run, name in ((local, "local"), (remote, "remote")):
+    for run, name, workers in ((local, "local", 1), (remote, "remote", 2)):
         got, _ = _stored(tmp_path / name, spec_file)
-        assert run["tasks"] == 4 and len(run["worker_pids"]) == 2  # both workers took tasks
+        assert run["tasks"] == 4 and len(run["worker_pids"]) == workers  # every worker took tasks
         assert run["compiles"] <= 2 * len(grid.points())  # once per worker and configuration at most
         for k in ref:
             for a, b in zip(ref[k], got[k]):
