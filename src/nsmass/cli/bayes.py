@@ -261,10 +261,9 @@ def _source_hyperparameters(a, source):
     evidence's widths)."""
     if source is None or a.model != "full":
         return None
-    from ..inference.source import DECAY_BOUNDS
-    from ..model.source_prior import HYPER_E_FOLDS, OrderHyperprior
+    from ..model.source_prior import OrderHyperprior
 
-    h = OrderHyperprior.around(source.prior, HYPER_E_FOLDS, DECAY_BOUNDS)
+    h = OrderHyperprior.around(source.prior)
     (alo, ahi), (dlo, dhi) = h.amplitude_bounds, h.decay_bounds
     print(f"nsmass sample: the source prior's hyperparameters are sampled: ln amplitude ~ U(ln {alo:.3g}, ln {ahi:.3g}) "
           f"[count arcsec], decay ~ U({dlo:g}, {dhi:g}) (sites source_log_amplitude, source_decay)", file=sys.stderr)

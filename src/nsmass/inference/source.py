@@ -40,7 +40,7 @@ from ..model.core.shapelets import shapelet_basis
 from ..model.design import design_bytes
 from ..model.pixels import validate_lens
 from ..model.shapelets import ShapeletBasis
-from ..model.source_prior import DECAY_RANGE, OrderPrior
+from ..model.source_prior import DECAY_RANGE, OrderHyperprior, OrderPrior
 
 __all__ = ["SOURCES", "SourceChoice", "choose_source", "optimise_order_prior", "order_prior_neg2lnz",
            "NMAX_LADDER", "DECAY_BOUNDS", "STOP_GAIN"]
@@ -89,8 +89,7 @@ def optimise_order_prior(A, P, dWd, basis, *, amplitude_bounds=None, decay_bound
     A, P = np.asarray(A, float), np.asarray(P, float)
     K = basis.size
     n_flat = len(P) - K
-    n1, n2 = basis.indices
-    log1n = np.log1p(n1 + n2)
+    log1n = OrderHyperprior.log1n(basis)
     if amplitude_bounds is None:
         scale = float(np.max(np.abs(P[:K]) / np.diag(A)[:K]))
         amplitude_bounds = (AMPLITUDE_BOUNDS[0] * scale, AMPLITUDE_BOUNDS[1] * scale)

@@ -161,14 +161,11 @@ class Instrument:
         if v.shape[-2:] != self.sub_shape:
             raise InputError(f"sub-pixel samples must have shape {self.sub_shape}, got {v.shape[-2:]}")
         v = self._block_mean(v, self._m)
-        k = self.supersample // self._m  # PSF cells per detector pixel
-        p = self.pad
         if self.psf is not None:
             return self._convolve_bin(v)
-        v = self._block_mean(v, k)
-        if p:
-            v = v[..., p:-p, p:-p]
-        return v
+        v = self._block_mean(v, self.supersample)  # no PSF: m = 1, the pixel mean alone
+        p = self.pad
+        return v[..., p:-p, p:-p] if p else v
 
     @cached_property
     def _bin_fft(self):
