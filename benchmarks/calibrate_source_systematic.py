@@ -1,55 +1,43 @@
-"""Calibrate the source model's systematic floor on theta_E from real-galaxy study runs.
+"""Calibrate the source model's systematic error on theta_E from real-galaxy study runs.
 
-    .venv/bin/python benchmarks/calibrate_source_systematic.py RUN_DIR [RUN_DIR ...]
+    .venv/bin/python benchmarks/calibrate_source_systematic.py RUN_DIR [RUN_DIR ...] [--check RUN_DIR ...]
 
 Each RUN_DIR is the ``--out`` of ``nsmass reproduce realgal`` (its ``realgal.jsonl``, or the
-``realgal.json`` it wrote: the shipped calibration is
-``calibrate_source_systematic.py docs/reproduction docs/reproduction/realgal_seed1``).  For
-each source model the runs fitted, the smallest fraction ``f`` for which
-``sigma_total^2 = sigma_stat^2 + (f theta_E)^2`` makes the 68 % (1 sigma_total) interval cover
-68 % of all the images, and ``f95`` for the 95 % (1.96 sigma_total) interval
-(:func:`nsmass.inference.systematics.calibrate_fraction`).  The paper's flat-prior
-shapelets are not calibrated (their misfit is warned instead).  Writes
-``src/nsmass/inference/source_systematic.json`` (what ``scan`` reads) and
-``docs/reproduction/source_systematic.md``.  Check the result on a run with another seed:
-``nsmass reproduce realgal`` reports the coverage with the shipped floor and says whether
-its images were among the calibration's.
+``realgal.json`` it wrote).  The shipped calibration is::
+
+    calibrate_source_systematic.py docs/reproduction docs/reproduction/realgal_seed1 \\
+        --check docs/reproduction/realgal_heldout docs/reproduction/realgal_knots/seed3 \\
+                docs/reproduction/realgal_knots/seed4 docs/reproduction/realgal_mixed
+
+For each source model the runs fitted, the smallest factor ``s`` for which
+``sigma_total = s sigma_stat`` makes the 68 % (1 sigma_total) interval cover 68 % of the
+calibration images, and ``s95`` for the 95 % (1.96 s95 sigma_stat) interval
+(:func:`nsmass.inference.systematics.calibrate_scale`).  The paper's flat-prior shapelets are
+not calibrated (their misfit is warned instead).
+
+The ``--check`` runs (other seeds: images the factors never saw) measure the coverage the factors
+give, next to what the rule shipped before gives -- a floor ``f theta_E`` added in quadrature,
+calibrated on the same images -- and the pulls' and relative errors' spread by theta_E and by
+galaxy population over every run given: why the rule is a scale.  Writes
+``src/nsmass/inference/source_systematic.json`` (what ``scan`` reads),
+``docs/reproduction/source_systematic_check.json`` and ``docs/reproduction/source_systematic.md``.
 """
 
+import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 CALIBRATED = ("auto",)
+CHECK_FILE = ROOT / "docs" / "reproduction" / "source_systematic_check.json"
+THETA_BINS = (0.0, 0.006, 0.009, 1.0)  # fitted theta_E [arcsec]
 
 
-def markdown(cal):
-    """``source_systematic.md`` from the JSON it is written with."""
-    seeds = sorted({s for d in cal.values() for s in d["seeds"]})
-    md = ["# The source model's systematic floor on theta_E", "",
-          "Written by `benchmarks/calibrate_source_systematic.py` (do not edit by hand) from the "
-          f"`nsmass reproduce realgal` runs of seeds {', '.join(map(str, seeds))}: "
-          "sigma_total^2 = sigma_stat^2 + (f theta_E)^2, f the smallest fraction for which the 68 % interval "
-          "(1 sigma_total) covers 68 % of these images and f95 the same for the 95 % interval (1.96 sigma_total) "
-          "(nsmass.inference.systematics). "
-          "A run with another seed checks it on images it was not calibrated on (docs/reproduction/realgal_heldout/).", "",
-          "| source model | images | f | f95 | 68 % coverage, stat / total | 95 % coverage, stat / total |",
-          "|---|---|---|---|---|---|"]
-    for model, d in cal.items():
-        md.append(f"| {model} | {d['n_images']} | {d['fraction']:.4f} | {d['fraction95']:.4f} | "
-                  f"{d['coverage68_stat']:.0%} / "
-                  f"{d['coverage68']:.0%} | {d['coverage95_stat']:.0%} / {d['coverage95']:.0%} |")
-    return "\n".join(md) + "\n"
-
-
-def main(dirs):
-    from nsmass.inference.systematics import SYSTEMATIC_FILE, calibrate_fraction, coverage, total_errors
-    from nsmass.observation.io import atomic_write_text
-
-    rows, seeds = [], []
+def _load_runs(dirs):
+    """``(rows, seeds, labels)`` of the run folders."""
+    rows, seeds, labels = [], [], []
     for d in dirs:
         log = Path(d) / "realgal.jsonl"
         if log.exists():  # a run folder
@@ -61,31 +49,168 @@ def main(dirs):
         if head.get("quick"):
             raise SystemExit(f"{d} is a --quick run (21x21): calibrate on the full study")
         seeds.append(int(head["seed"]))
-        rows += body
+        labels.append(Path(d).resolve().relative_to(ROOT).as_posix() if Path(d).resolve().is_relative_to(ROOT)
+                      else str(d))
+        rows.append(body)
     if len(set(seeds)) != len(seeds):
         raise SystemExit(f"two runs with the same seed ({seeds}): the same images twice")
+    return rows, seeds, labels
+
+
+def _arrays(rows, model):
+    use = [r for r in rows if model in r["fits"]]
+    f = [r["fits"][model] for r in use]
+    return (np.array([r["truth"]["theta_e"] for r in use]), np.array([x["theta_e"] for x in f]),
+            np.array([x["err_minus"] for x in f]), np.array([x["err_plus"] for x in f]),
+            np.array([r["truth"]["galaxy"].startswith("GalSim") for r in use]))
+
+
+def _floor_fraction(t, th, em, ep, share, k, tol=1e-6):
+    """The rule shipped before, for comparison: the smallest ``f`` for which
+    ``hypot(sigma, f theta)`` covers ``share`` at ``k`` sigma (bisection)."""
+    from nsmass.inference.systematics import coverage
+
+    def ok(f):
+        return coverage(t, th, np.hypot(em, f * th), np.hypot(ep, f * th), k) >= share
+
+    lo, hi = 0.0, 1.0
+    while not ok(hi):
+        hi *= 2.0
+        if hi > 1e3:
+            raise SystemExit("no floor makes these fits cover (a fit with a zero or non-finite theta_E?)")
+    while hi - lo > tol:
+        lo, hi = (lo, 0.5 * (lo + hi)) if ok(0.5 * (lo + hi)) else (0.5 * (lo + hi), hi)
+    return hi
+
+
+def _coverages(t, th, em, ep, s68, s95, f68, f95):
+    from nsmass.inference.systematics import coverage
+
+    return {"n": int(t.size), "stat68": coverage(t, th, em, ep, 1.0), "stat95": coverage(t, th, em, ep, 1.96),
+            "scale68": coverage(t, th, s68 * em, s68 * ep, 1.0), "scale95": coverage(t, th, s95 * em, s95 * ep, 1.96),
+            "floor68": coverage(t, th, np.hypot(em, f68 * th), np.hypot(ep, f68 * th), 1.0),
+            "floor95": coverage(t, th, np.hypot(em, f95 * th), np.hypot(ep, f95 * th), 1.96)}
+
+
+def _spread(t, th, em, ep):
+    """68th percentiles of |pull| (in sigma_stat, the side towards the truth) and of
+    |offset| / theta_E."""
+    side = np.where(th > t, em, ep)
+    return {"n": int(t.size), "pull68": float(np.percentile(np.abs(th - t) / side, 68)),
+            "rel68": float(np.percentile(np.abs(th - t) / th, 68))}
+
+
+def check(cal_rows, check_runs, model="auto"):
+    """The held-out coverages of both rules and the spread tables (the check JSON)."""
+    from nsmass.inference.systematics import calibrate_scale
+
+    t, th, em, ep, _ = _arrays(cal_rows, model)
+    s68, s95 = calibrate_scale(t, th, em, ep, ((0.68, 1.0),)), calibrate_scale(t, th, em, ep, ((0.95, 1.96),))
+    f68, f95 = _floor_fraction(t, th, em, ep, 0.68, 1.0), _floor_fraction(t, th, em, ep, 0.95, 1.96)
+    out = {"model": model, "scale": s68, "scale95": s95, "floor_fraction": f68, "floor_fraction95": f95,
+           "held_out": [], "by_theta": [], "by_population": []}
+    every = list(cal_rows)
+    for label, seed, rows in check_runs:
+        every += rows
+        a = _arrays(rows, model)
+        row = {"run": label, "seed": seed, **_coverages(*a[:4], s68, s95, f68, f95)}
+        for name, m in (("aegis", ~a[4]), ("knots", a[4])):
+            if m.any() and not m.all():
+                row[name] = _coverages(*(v[m] for v in a[:4]), s68, s95, f68, f95)
+        out["held_out"].append(row)
+    a = _arrays(every, model)
+    for lo, hi in zip(THETA_BINS[:-1], THETA_BINS[1:]):
+        m = (a[1] >= lo) & (a[1] < hi)
+        out["by_theta"].append({"lo": lo, "hi": hi, **_spread(*(v[m] for v in a[:4]))})
+    for name, m in (("AEGIS", ~a[4]), ("RandomKnots", a[4])):
+        if m.any():
+            out["by_population"].append({"population": name, **_spread(*(v[m] for v in a[:4]))})
+    return out
+
+
+def markdown(cal, chk=None):
+    """``source_systematic.md`` from the JSON files it is written with."""
+    seeds = sorted({s for d in cal.values() for s in d["seeds"]})
+    md = ["# The source model's systematic error on theta_E", "",
+          "Written by `benchmarks/calibrate_source_systematic.py` (do not edit by hand) from the "
+          f"`nsmass reproduce realgal` runs of seeds {', '.join(map(str, seeds))}: "
+          "sigma_total = s sigma_stat, s the smallest factor for which the 68 % interval (1 sigma_total) covers 68 % "
+          "of these images and s95 the same for the 95 % interval (1.96 s95 sigma_stat) "
+          "(nsmass.inference.systematics).", "",
+          "| source model | images | s | s95 | 68 % coverage, stat / total | 95 % coverage, stat / total |",
+          "|---|---|---|---|---|---|"]
+    for model, d in cal.items():
+        md.append(f"| {model} | {d['n_images']} | {d['scale']:.3f} | {d['scale95']:.3f} | "
+                  f"{d['coverage68_stat']:.0%} / {d['coverage68']:.0%} | {d['coverage95_stat']:.0%} / "
+                  f"{d['coverage95']:.0%} |")
+    if chk is None:
+        return "\n".join(md) + "\n"
+    md += ["", "## Checked on images the calibration never saw", "",
+           f"Coverage of the 68 % / 95 % intervals on other seeds' runs: statistical errors alone; scaled by s = "
+           f"{chk['scale']:.3f} / s95 = {chk['scale95']:.3f} (shipped); and, for comparison, the rule shipped "
+           f"before -- a floor added in quadrature, sigma_total^2 = sigma_stat^2 + (f theta_E)^2, calibrated on the "
+           f"same images (f = {chk['floor_fraction']:.4f}, f95 = {chk['floor_fraction95']:.4f}). Targets 68 +- 5 % "
+           "and 95 +- 3 %.", "",
+           "| run | seed | images | statistical | scaled (shipped) | floor (before) |", "|---|---|---|---|---|---|"]
+
+    def cells(c):
+        return (f"{c['n']} | {c['stat68']:.0%} / {c['stat95']:.0%} | {c['scale68']:.0%} / {c['scale95']:.0%} | "
+                f"{c['floor68']:.0%} / {c['floor95']:.0%}")
+
+    for r in chk["held_out"]:
+        md.append(f"| {r['run']} | {r['seed']} | {cells(r)} |")
+        for name in ("aegis", "knots"):
+            if name in r:
+                md.append(f"| ... of which {'AEGIS' if name == 'aegis' else 'RandomKnots'} | | {cells(r[name])} |")
+    md += ["", "## Why a scale", "",
+           "Over every run above: the 68th percentile of |pull| (the offset from the truth in sigma_stat) and of "
+           "the relative offset |theta_E - true| / theta_E. A floor proportional to theta_E needs the second to be "
+           "constant; a scale on sigma_stat needs the first to be.", "",
+           "| fitted theta_E [mas] | images | 68 % of abs pull | 68 % of relative offset |", "|---|---|---|---|"]
+    for b in chk["by_theta"]:
+        rng = f"< {1e3 * b['hi']:g}" if b["lo"] == 0 else (f">= {1e3 * b['lo']:g}" if b["hi"] >= 1 else
+                                                          f"{1e3 * b['lo']:g}-{1e3 * b['hi']:g}")
+        md.append(f"| {rng} | {b['n']} | {b['pull68']:.2f} | {b['rel68']:.3f} |")
+    md += ["", "| population | images | 68 % of abs pull | 68 % of relative offset |", "|---|---|---|---|"]
+    for b in chk["by_population"]:
+        md.append(f"| {b['population']} | {b['n']} | {b['pull68']:.2f} | {b['rel68']:.3f} |")
+    return "\n".join(md) + "\n"
+
+
+def main(argv=None):
+    from nsmass.inference.systematics import SYSTEMATIC_FILE, calibrate_scale, coverage
+    from nsmass.observation.io import atomic_write_text
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("runs", nargs="+", help="the calibration runs")
+    ap.add_argument("--check", nargs="*", default=[], help="held-out runs to check the factors on")
+    a = ap.parse_args(argv)
+    cal_runs, seeds, _ = _load_runs(a.runs)
+    chk_runs, chk_seeds, chk_labels = _load_runs(a.check) if a.check else ([], [], [])
+    if set(seeds) & set(chk_seeds):
+        raise SystemExit(f"a check run shares a seed with the calibration ({sorted(set(seeds) & set(chk_seeds))})")
+    rows = [r for run in cal_runs for r in run]
     out = {}
     for model in CALIBRATED:
-        use = [r for r in rows if model in r["fits"]]
-        if not use:
+        if not any(model in r["fits"] for r in rows):
             continue
-        t = np.array([r["truth"]["theta_e"] for r in use])
-        f = [r["fits"][model] for r in use]
-        th = np.array([x["theta_e"] for x in f])
-        em, ep = np.array([x["err_minus"] for x in f]), np.array([x["err_plus"] for x in f])
-        frac = calibrate_fraction(t, th, em, ep, levels=((0.68, 1.0),))
-        frac95 = calibrate_fraction(t, th, em, ep, levels=((0.95, 1.96),))
-        tm, tp = total_errors(th, em, ep, frac)
-        tm95, tp95 = total_errors(th, em, ep, frac95)
-        out[model] = {"fraction": frac, "fraction95": frac95, "n_images": len(use), "seeds": seeds,
-                      "coverage68": coverage(t, th, tm, tp, 1.0), "coverage95": coverage(t, th, tm95, tp95, 1.96),
+        t, th, em, ep, _ = _arrays(rows, model)
+        s68, s95 = calibrate_scale(t, th, em, ep, ((0.68, 1.0),)), calibrate_scale(t, th, em, ep, ((0.95, 1.96),))
+        out[model] = {"scale": s68, "scale95": s95, "n_images": int(t.size), "seeds": seeds,
+                      "coverage68": coverage(t, th, s68 * em, s68 * ep, 1.0),
+                      "coverage95": coverage(t, th, s95 * em, s95 * ep, 1.96),
                       "coverage68_stat": coverage(t, th, em, ep, 1.0), "coverage95_stat": coverage(t, th, em, ep, 1.96),
                       "written_by": "benchmarks/calibrate_source_systematic.py"}
     atomic_write_text(SYSTEMATIC_FILE, json.dumps(out, indent=2) + "\n")
-    text = markdown(out)
+    chk = check(rows, list(zip(chk_labels, chk_seeds, chk_runs))) if chk_runs else None
+    if chk is not None:
+        atomic_write_text(CHECK_FILE, json.dumps(chk, indent=2) + "\n")
+    elif CHECK_FILE.exists():
+        CHECK_FILE.unlink()
+    text = markdown(out, chk)
     atomic_write_text(ROOT / "docs" / "reproduction" / "source_systematic.md", text)
     print(text)
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    main()

@@ -202,8 +202,8 @@ def test_sample_with_the_evidence_source_agrees_with_scan(image, tmp_path, capsy
     best = json.loads(capsys.readouterr().out)["best"]
     t = p["theta_e"].values
     assert abs(t.mean() - best["theta_e"]) < 0.5 * best["sigma_laplace"] + 2 * t.std() / np.sqrt(50)
-    # summarize folds the shipped source systematic in: the 68 % half-width of theta_E * (1 + f z)
-    # is ~ hypot(posterior sd, f theta_E) (Gaussian draws; 150 of them: within 15 %)
+    # summarize folds the shipped source systematic in: theta_E's draws stretched about their
+    # median by s (s95 for the 95 % interval), so its percentiles are the posterior's, stretched
     from nsmass.inference.systematics import load_systematic
 
     assert main(["summarize", str(post), "--json"]) == 0
@@ -213,10 +213,10 @@ def test_sample_with_the_evidence_source_agrees_with_scan(image, tmp_path, capsy
         assert sy_out is None
     else:
         q = sy_out["intervals"]["theta_e"]
-        want = np.hypot(t.std(), sy.fraction * t.mean())
-        assert 0.5 * (q["p84"] - q["p16"]) == pytest.approx(want, rel=0.15)
-        want95 = np.hypot(t.std(), sy.fraction95 * t.mean())
-        assert 0.5 * (q["p97.5"] - q["p2.5"]) == pytest.approx(1.96 * want95, rel=0.2)
+        med = np.median(t)
+        for key, s, pct in (("p16", sy.scale, 16), ("p84", sy.scale, 84), ("p2.5", sy.scale95, 2.5),
+                            ("p97.5", sy.scale95, 97.5)):  # (the stretch is monotone: percentiles map exactly)
+            assert q[key] == pytest.approx(med + s * (np.percentile(t, pct) - med), rel=1e-9)
         m = sy_out["intervals"]["mass"]
         assert m["p16"] < np.median(p["mass"].values) < m["p84"]
     assert t.std() == pytest.approx(best["sigma_laplace"], rel=0.3)

@@ -43,17 +43,15 @@ def test_auto_reports_its_choice_and_the_misfit(image, capsys):
     # nsmass's own smooth galaxy is held: no misfit warning
     assert not res["misfit"]["significant"] and abs(res["best"]["chi2_sigma"]) < 3
     assert 0.004 < res["best"]["theta_e"] < 0.008
-    # the shipped systematic floor, added in quadrature per side (nsmass.inference.systematics)
+    # the shipped systematic factors, scaling each side (nsmass.inference.systematics)
     sy, b = res["source_systematic"], res["best"]
     if sy is None:
         assert load_systematic("auto") is None and "err_minus_total" not in b
     else:
-        assert sy["fraction"] == load_systematic("auto").fraction
-        floor = sy["fraction"] * b["theta_e"]
-        assert b["err_minus_total"] == pytest.approx(np.sqrt(b["err_minus"] ** 2 + floor**2), rel=1e-12)
-        assert b["err_plus_total"] == pytest.approx(np.sqrt(b["err_plus"] ** 2 + floor**2), rel=1e-12)
-        floor95 = sy["fraction95"] * b["theta_e"]
-        assert b["interval95"][1] == pytest.approx(b["theta_e"] + 1.96 * np.hypot(b["err_plus"], floor95), rel=1e-12)
+        assert sy["scale"] == load_systematic("auto").scale
+        assert b["err_minus_total"] == pytest.approx(sy["scale"] * b["err_minus"], rel=1e-12)
+        assert b["err_plus_total"] == pytest.approx(sy["scale"] * b["err_plus"], rel=1e-12)
+        assert b["interval95"][1] == pytest.approx(b["theta_e"] + 1.96 * sy["scale95"] * b["err_plus"], rel=1e-12)
 
 
 @pytest.mark.parametrize("argv, needle", [

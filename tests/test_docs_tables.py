@@ -64,7 +64,9 @@ def test_source_systematic():
     if not SYSTEMATIC_FILE.exists():
         pytest.skip("no calibration shipped yet")
     md = REPRO / "source_systematic.md"
-    assert _script("calibrate_source_systematic").markdown(_load(SYSTEMATIC_FILE)) == md.read_text()
+    script = _script("calibrate_source_systematic")
+    chk = _load(script.CHECK_FILE) if script.CHECK_FILE.exists() else None
+    assert script.markdown(_load(SYSTEMATIC_FILE), chk) == md.read_text()
 
 
 def test_source_prior_bias_study():

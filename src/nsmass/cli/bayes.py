@@ -363,7 +363,9 @@ def cmd_summarize(a):
         print(format_table(rows))
         if systematic is not None:
             for name, q in systematic["intervals"].items():
-                print(f"{name} with the source model's systematic ({100 * systematic['fraction']:.2g} % of theta_E, "
+                rule = (f"errors x {systematic['scale']:.3g}" if "scale" in systematic
+                        else f"{100 * systematic['fraction']:.2g} % of theta_E")
+                print(f"{name} with the source model's systematic ({rule}, "
                       f"calibrated on {systematic['n_images']} real galaxies): median {q['median']:.6g}, 68 % "
                       f"[{q['p16']:.6g}, {q['p84']:.6g}], 95 % [{q['p2.5']:.6g}, {q['p97.5']:.6g}]")
         for w in warns:
@@ -377,22 +379,29 @@ def cmd_summarize(a):
 
 def _with_source_systematic(idata, seed=0):
     """theta_E's and the mass's intervals with the calibrated source systematic folded in
-    (``nsmass_source_systematic``, stored by ``sample --source auto``): each draw scaled by
-    ``1 + f z``, ``z ~ N(0, 1)`` (the mass, ``M ~ theta_E^2``, by its square; ``f95`` for the 95 %
-    interval); None without one."""
+    (``nsmass_source_systematic``, stored by ``sample --source auto``): theta_E's draws
+    stretched about their median by the calibrated ``scale`` (``scale95`` for the 95 %
+    interval), the mass's with them (``M ~ theta_E^2``: each draw times its theta_E's ratio
+    squared, so the distance's share is kept); None without one.  Files written before the
+    factors (a ``fraction`` floor, ``theta_E (1 + f z)``, ``z ~ N(0, 1)``) are read as written."""
     raw = idata.posterior.attrs.get("nsmass_source_systematic")
     sy = json.loads(raw) if raw else None
     if not sy:
         return None
     post = idata.posterior
-    g = np.random.default_rng(seed).standard_normal(post["theta_e"].shape)
+    t = np.asarray(post["theta_e"])
+    if "scale" in sy:
+        med = np.median(t)
+        ratios = [(med + s * (t - med)) / t for s in (sy["scale"], sy["scale95"])]
+    else:  # the floor of earlier files
+        g = np.random.default_rng(seed).standard_normal(t.shape)
+        ratios = [1.0 + f * g for f in (sy["fraction"], sy["fraction95"])]
     out = {}
     for name, power in (("theta_e", 1), ("mass", 2)):
         if name not in post:
             continue
-        # the 68 % interval (and the median) with f, the 95 % one with f95 (the same normal draws)
-        v68, v95 = ((np.asarray(post[name]) * (1.0 + f * g) ** power).ravel() for f in (sy["fraction"],
-                                                                                       sy["fraction95"]))
+        # the 68 % interval (and the median) with the first, the 95 % one with the second
+        v68, v95 = ((np.asarray(post[name]) * r**power).ravel() for r in ratios)
         p16, p50, p84 = np.percentile(v68, [16, 50, 84])
         p2, p97 = np.percentile(v95, [2.5, 97.5])
         out[name] = {"median": float(p50), "p16": float(p16), "p84": float(p84), "p2.5": float(p2),

@@ -252,8 +252,8 @@ def cmd_scan(a):
                   f"+{patch['err_plus']:.6f} arcsec; 95 % interval [{patch['interval95'][0]:.6f}, "
                   f"{patch['interval95'][1]:.6f}] (evidence gain {patch['evidence_gain']:.1f} in -2 ln Z)")
         if total:
-            print(f"with the source model's systematic ({100 * systematic['fraction']:.2g} % of theta_E; "
-                  f"{100 * systematic['fraction95']:.2g} % for the 95 % interval; calibrated on "
+            print(f"with the source model's systematic (errors x {systematic['scale']:.3g}; "
+                  f"x {systematic['scale95']:.3g} for the 95 % interval; calibrated on "
                   f"{systematic['n_images']} real galaxies): theta_E = {best.theta_e:.6f} -{total['err_minus_total']:.6f} "
                   f"+{total['err_plus_total']:.6f} arcsec; 95 % interval [{total['interval95'][0]:.6f}, "
                   f"{total['interval95'][1]:.6f}]")
@@ -305,7 +305,7 @@ def _patch_fit(data, lens_pix, source, best, lo, hi, lens_light):
 
 
 def _source_systematic(source, best):
-    """``(the shipped floor's dict or None, the best fit's total-error keys)`` for an
+    """``(the shipped factors' dict or None, the best fit's total-error keys)`` for an
     evidence-chosen source (:mod:`nsmass.inference.systematics`); none for the paper's set."""
     from ..inference.systematics import load_systematic
 

@@ -184,11 +184,11 @@ def _summary(rows, model, seed=None):
            "significant_misfit": int(np.sum(mis > 3)), "significant_misfit_unwarned": int(np.sum((mis > 3) & ~warned)),
            "mean_wall_s": float(np.mean([f["wall_s"] for f in fits]))}
     sy = load_systematic(model)
-    if sy is not None:  # the shipped floor on theta_E's error: held out where this run's seed was not calibrated on
+    if sy is not None:  # the shipped factors on theta_E's errors: held out where this run's seed was not calibrated on
         e = ([f["err_minus"] for f in fits], [f["err_plus"] for f in fits])
-        em, ep = total_errors(th, *e, sy.fraction)
-        em95, ep95 = total_errors(th, *e, sy.fraction95)
-        out.update({"systematic_fraction": sy.fraction, "systematic_fraction95": sy.fraction95,
+        em, ep = total_errors(*e, sy.scale)
+        em95, ep95 = total_errors(*e, sy.scale95)
+        out.update({"systematic_scale": sy.scale, "systematic_scale95": sy.scale95,
                     "systematic_seeds": list(sy.seeds), "held_out": seed is not None and seed not in sy.seeds,
                     "coverage68_total": coverage(t, th, em, ep, 1.0),
                     "coverage95_total": coverage(t, th, em95, ep95, 1.96)})
@@ -222,10 +222,10 @@ def realgal_markdown(rows, quick, seed=None):
                    f"{s['coverage95']:.0%} | {s['mean_reduced_chi2']:.3f} | {s['significant_misfit']} "
                    f"({s['significant_misfit_unwarned']}) | {flux} | {s['mean_wall_s']:.0f} |")
     for s in S:
-        if "systematic_fraction" in s:
-            out += ["", f"With the shipped systematic floor of {s['model']} (sigma_total^2 = sigma_stat^2 + "
-                    f"(f theta_E)^2, f = {s['systematic_fraction']:.4f} for the 68 % and "
-                    f"{s['systematic_fraction95']:.4f} for the 95 % interval, calibrated on seeds "
+        if "systematic_scale" in s:
+            out += ["", f"With the shipped systematic factors of {s['model']} (sigma_total = s sigma_stat, "
+                    f"s = {s['systematic_scale']:.3f} for the 68 % and "
+                    f"{s['systematic_scale95']:.3f} for the 95 % interval, calibrated on seeds "
                     f"{', '.join(map(str, s['systematic_seeds']))}; docs/reproduction/source_systematic.md): 68 % "
                     f"coverage {s['coverage68_total']:.0%}, 95 % coverage {s['coverage95_total']:.0%} -- "
                     + ("images held out of the calibration (seed " + str(seed) + ")" if s["held_out"]
@@ -271,8 +271,9 @@ def _figure(rows, models, path):
 
 
 def run_realgal(out, n=24, seed=0, quick=False, galaxies=None, models=MODELS, progress=True, sources=("aegis",)):
-    """Draw and fit ``n`` images (resuming from ``out/realgal.jsonl``) from the source sets
-    ``sources`` (:data:`SOURCE_SETS`); write the tables."""
+    """Draw and fit ``n`` images (resuming from ``out/realgal.jsonl``, or from the rows of a
+    finished run's ``out/realgal.json``) from the source sets ``sources`` (:data:`SOURCE_SETS`);
+    write the tables (with the shipped calibration: a retabulation where every image is done)."""
     bad = [v for v in sources if v not in SOURCE_SETS]
     if bad or not sources:
         raise InputError(f"unknown source set(s) {', '.join(bad) or '(none)'}: choose from {', '.join(SOURCE_SETS)}")
@@ -287,12 +288,18 @@ def run_realgal(out, n=24, seed=0, quick=False, galaxies=None, models=MODELS, pr
     key = {"seed": seed, "quick": bool(quick), "models": list(models)}
     if tuple(sources) != ("aegis",):  # (runs of the AEGIS stamps alone keep their earlier key)
         key["sources"] = list(sources)
-    rows = []
+    rows, table = [], out / "realgal.json"
     if log.exists():
         lines = [json.loads(s) for s in log.read_text().splitlines() if s.strip()]
         if lines and lines[0] != key:
             raise InputError(f"{log} holds another study ({lines[0]}): give another --out or remove it")
         rows = lines[1:]
+    elif table.exists():  # a finished run kept without its log (docs/reproduction): its rows, retabulated
+        j = json.loads(table.read_text())
+        held = {k: j.get(k) for k in key}
+        if held != key:
+            raise InputError(f"{table} holds another study ({held}): give another --out or remove it")
+        rows = j["rows"]
     done = {r["index"] for r in rows}
     for i in tqdm(range(n), disable=not progress, desc="realgal", unit="image"):
         if i in done:
