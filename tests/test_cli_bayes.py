@@ -223,3 +223,26 @@ def test_sample_with_the_evidence_source_agrees_with_scan(image, tmp_path, capsy
     assert main(["sample", str(image), "--lens-pix", "2.5", "-2.5", "--distance-pc", "1700", "--distance-err",
                  "340pc", "--source", "auto", "--coef-sigma", "3", "--out", str(tmp_path / "x.nc")] + short) == 2
     assert "--source shapelets with --coef-sigma" in capsys.readouterr().err
+
+
+def test_summarize_reads_the_factors_and_the_floor_of_earlier_files():
+    """``with_source_systematic`` from the stored attribute: the scale stretches theta_E's draws
+    about their median (the mass's by the ratio squared); a file from before the scale, with a
+    ``fraction`` floor, gets theta_E (1 + f z) -- on normal draws of sd s, hypot(s, f theta)."""
+    from nsmass.cli.bayes import _with_source_systematic
+
+    rng = np.random.default_rng(8)
+    t = 0.01 + 2e-4 * rng.standard_normal((2, 4000))
+    mass = 0.5 * (t / 0.01) ** 2 * rng.uniform(0.9, 1.1, t.shape)
+    idata = az.from_dict(posterior={"theta_e": t, "mass": mass})
+    idata.posterior.attrs["nsmass_source_systematic"] = json.dumps({"scale": 2.0, "scale95": 1.5, "n_images": 64})
+    q = _with_source_systematic(idata)["intervals"]
+    med = np.median(t)
+    assert q["theta_e"]["p84"] - med == pytest.approx(2.0 * (np.percentile(t, 84) - med), rel=1e-9)
+    assert med - q["theta_e"]["p2.5"] == pytest.approx(1.5 * (med - np.percentile(t, 2.5)), rel=1e-9)
+    stretched = mass * ((med + 2.0 * (t - med)) / t) ** 2
+    assert q["mass"]["p16"] == pytest.approx(np.percentile(stretched, 16), rel=1e-9)
+    idata.posterior.attrs["nsmass_source_systematic"] = json.dumps({"fraction": 0.03, "fraction95": 0.04,
+                                                                     "n_images": 64})
+    q = _with_source_systematic(idata)["intervals"]["theta_e"]
+    assert 0.5 * (q["p84"] - q["p16"]) == pytest.approx(np.hypot(2e-4, 0.03 * 0.01), rel=0.05)
