@@ -98,7 +98,7 @@ def test_grid_on_dask_equals_the_serial_run_bit_for_bit(spec_file, dask_cluster,
     # still give the serial numbers is the remote cluster's check below) says what it started
     # and where its dashboard is (bokeh is in the lock), and shows progress
     local, err = _grid(capsys, spec_file, tmp_path / "local", "--workers", "1", progress=True)
-    assert re.search(r"local Dask cluster of 1 worker processes; dashboard: http://127\.0\.0\.1:\d+/status", err), err
+    assert re.search(r"local Dask cluster of 1 worker process; dashboard: http://127\.0\.0\.1:\d+/status", err), err
     assert "grid chunks" in err
     remote = _grid(capsys, spec_file, tmp_path / "remote", "--scheduler", dask_cluster)
     for run, name, workers in ((local, "local", 1), (remote, "remote", 2)):

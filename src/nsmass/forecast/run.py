@@ -85,7 +85,8 @@ def dask_client(scheduler=None, workers=None, timeout=SCHEDULER_TIMEOUT_S, quiet
     client = Client(cluster)
     if not quiet:
         where = cluster.dashboard_link if dash else "none (bokeh is not installed: pip install \"bokeh>=3.1\")"
-        print(f"nsmass grid: a local Dask cluster of {n} worker processes; dashboard: {where}", file=sys.stderr)
+        print(f"nsmass grid: a local Dask cluster of {n} worker process{'' if n == 1 else 'es'}; dashboard: {where}",
+              file=sys.stderr)
     try:
         yield client
     finally:
