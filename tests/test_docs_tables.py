@@ -121,3 +121,12 @@ def test_suite_time_table():
     cpu = {r["commit"]: (r["suite"]["user_s"] + r["suite"]["sys_s"]) / 60 for r in rows}
     dev = (ROOT / "docs" / "development.md").read_text()
     assert f"{cpu['2244d04']:.1f} and {cpu['1f3f97a']:.1f} CPU-min" in dev
+
+
+@pytest.mark.parametrize("name", ["comparison", "mass_budget"])
+def test_analytic_vs_sampled_tables(name):
+    """docs/reproduction/sampled/: each table is ``nsmass compare``'s renderer of its JSON."""
+    from nsmass.inference.comparison import comparison_markdown
+
+    j = _load(REPRO / "sampled" / f"{name}.json")
+    assert comparison_markdown(j["cases"], j["mass"]) + "\n" == (REPRO / "sampled" / f"{name}.md").read_text()
