@@ -38,6 +38,12 @@ MISFIT_SIGMA = 3.0
 # The near-lens region of the misfit test: the pixels that hold this fraction of the
 # Fisher information on theta_E (where theta_E is measured).
 NEAR_INFORMATION = 0.9
+# The best fit's Brent search starts within this many grid-curvature sigma of the grid
+# parabola's vertex (and falls back to the grid's whole bracket if it ends on that edge).
+BRACKET_SIGMAS = 3.0
+# ... and ends when theta_E is known to this many grid-curvature sigma (scipy's xatol): the
+# errors are quoted to 2-3 digits, and each further digit costs a likelihood build.
+BRENT_SIGMAS = 1e-4
 
 
 def chi2_sigma(chi2, dof):
@@ -349,10 +355,14 @@ class ThetaFit:
         from tqdm.auto import tqdm
 
         bar = tqdm(disable=not progress, desc="best fit", unit="eval")
+        memo = {}  # Brent, the stencil and the crossings revisit points (each a likelihood build)
 
         def value(x):
-            bar.update(1)
-            return float(self._f(jnp.asarray(float(x))))
+            x = float(x)
+            if x not in memo:
+                bar.update(1)
+                memo[x] = float(self._f(jnp.asarray(x)))
+            return memo[x]
 
         def f(x):
             v = value(x)
@@ -376,14 +386,25 @@ class ThetaFit:
         if not np.isfinite(vals).any():
             raise InputError(f"-2 ln L is not finite anywhere on theta_E in [{lo:g}, {hi:g}]")
         i = int(np.argmin(vals))
-        opt = minimize_scalar(f, bounds=(ts[max(i - 1, 0)], ts[min(i + 1, n_grid - 1)]), method="bounded",
-                              options={"xatol": 1e-10 * (hi - lo)})
-        t, fmin = (float(opt.x), float(opt.fun)) if opt.fun <= vals[i] else (float(ts[i]), float(vals[i]))
-        # the stencil's half-width from the grid's curvature (minimise_parabolic's rule)
         dt = ts[1] - ts[0]
         j = min(max(i, 1), n_grid - 2)
         h_grid = (vals[j + 1] - 2 * vals[j] + vals[j - 1]) / dt**2
         sig_grid = math.sqrt(2.0 / h_grid) if math.isfinite(h_grid) and h_grid > 0 else dt
+        a, b = ts[max(i - 1, 0)], ts[min(i + 1, n_grid - 1)]
+        if 0 < i < n_grid - 1 and sig_grid < dt:
+            # Brent within +-BRACKET_SIGMAS grid sigma of the grid parabola's vertex (fewer golden steps
+            # far from the minimum); a minimum found on that bracket's edge is looked for again on the
+            # whole of the grid's
+            v = ts[i] - 0.5 * dt * (vals[i + 1] - vals[i - 1]) / (vals[i + 1] - 2 * vals[i] + vals[i - 1])
+            a, b = max(a, v - BRACKET_SIGMAS * sig_grid), min(b, v + BRACKET_SIGMAS * sig_grid)
+        xatol = max(1e-10 * (hi - lo), BRENT_SIGMAS * sig_grid)
+        opt = minimize_scalar(f, bounds=(a, b), method="bounded", options={"xatol": xatol})
+        edge = 1e-3 * (b - a)
+        if (a > ts[max(i - 1, 0)] and opt.x - a < edge) or (b < ts[min(i + 1, n_grid - 1)] and b - opt.x < edge):
+            opt = minimize_scalar(f, bounds=(ts[max(i - 1, 0)], ts[min(i + 1, n_grid - 1)]), method="bounded",
+                                  options={"xatol": xatol})
+        t, fmin = (float(opt.x), float(opt.fun)) if opt.fun <= vals[i] else (float(ts[i]), float(vals[i]))
+        # the stencil's half-width from the grid's curvature (minimise_parabolic's rule)
         k = OPTIMISER_CONSTANTS["curvature_step"]
         step = min(k * sig_grid, 0.5 * dt)
         for _ in range(3):  # a coarse grid overestimates sigma: shrink the stencil to it
