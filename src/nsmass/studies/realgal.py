@@ -42,6 +42,7 @@ __all__ = ["BANDS", "MODELS", "ALL_MODELS", "draw_image", "fit_image", "run_real
 PIX, NPIX, QUICK_NPIX = 0.004, 41, 21
 PHOTONS, SKY, LENS_FLUX = 2e6, 8680.0, 3e4
 BANDS = BANDS_UM
+THETA_RANGE = (0.5 * 0.004, 1.5 * 0.012)  # the fits' theta_E range [arcsec], about the drawn 0.004-0.012
 MODELS = ("auto", "shapelets")  # shapelets: the paper's flat prior, beta 0.03", n_max 12 (8 with --quick)
 ALL_MODELS = MODELS + ("patch",)  # patch: auto plus a local GP patch about the lens (inference.local_source)
 GALAXIES = [("F814w", i) for i in range(5)] + [("F606w", i) for i in range(5)]
@@ -130,7 +131,7 @@ def _point(kernel, npix, x0, y0, sub):
 
 def fit_image(data, truth, model):
     """One source model's fit of one image, as ``nsmass scan`` makes it: a dict."""
-    lo, hi = 0.5 * 0.004, 1.5 * 0.012
+    lo, hi = THETA_RANGE
     lens_light = "point" if truth["lens_flux"] else None
     t0 = time.time()
     row = {}
@@ -168,6 +169,7 @@ def fit_image(data, truth, model):
 
 
 def _summary(rows, model, seed=None):
+    from ..inference.rules import at_bracket_edge
     from ..inference.systematics import coverage, load_systematic, total_errors
 
     t = np.array([r["truth"]["theta_e"] for r in rows])
@@ -188,7 +190,10 @@ def _summary(rows, model, seed=None):
         e = ([f["err_minus"] for f in fits], [f["err_plus"] for f in fits])
         em, ep = total_errors(*e, sy.scale)
         em95, ep95 = total_errors(*e, sy.scale95)
+        edge = at_bracket_edge(th, *THETA_RANGE)  # warned fits: theta_E ran to the searched range's end
         out.update({"systematic_scale": sy.scale, "systematic_scale95": sy.scale95,
+                    "mean_pull_total": float(np.mean(pull / sy.scale)), "n_at_edge": int(edge.sum()),
+                    "mean_pull_total_inside": float(np.mean(pull[~edge] / sy.scale)) if (~edge).any() else None,
                     "systematic_seeds": list(sy.seeds), "held_out": seed is not None and seed not in sy.seeds,
                     "coverage68_total": coverage(t, th, em, ep, 1.0),
                     "coverage95_total": coverage(t, th, em95, ep95, 1.96)})
@@ -227,7 +232,10 @@ def realgal_markdown(rows, quick, seed=None):
                     f"s = {s['systematic_scale']:.3f} for the 68 % and "
                     f"{s['systematic_scale95']:.3f} for the 95 % interval, calibrated on seeds "
                     f"{', '.join(map(str, s['systematic_seeds']))}; docs/reproduction/source_systematic.md): 68 % "
-                    f"coverage {s['coverage68_total']:.0%}, 95 % coverage {s['coverage95_total']:.0%} -- "
+                    f"coverage {s['coverage68_total']:.0%}, 95 % coverage {s['coverage95_total']:.0%}, mean pull in "
+                    f"sigma_total {s['mean_pull_total']:+.2f} ({s['n_at_edge']} fit(s) at the end of the theta_E range, "
+                    "warned; without them "
+                    + ("-" if s["mean_pull_total_inside"] is None else f"{s['mean_pull_total_inside']:+.2f}") + ") -- "
                     + ("images held out of the calibration (seed " + str(seed) + ")" if s["held_out"]
                        else "**in-sample**: these images were part of the calibration")]
     out += ["", "Per image (theta_E true and fitted [mas], pull):", "",
