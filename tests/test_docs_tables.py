@@ -42,7 +42,7 @@ def test_epochs():
 
 
 @pytest.mark.parametrize("folder", [".", "realgal_seed1", "realgal_heldout", "realgal_knots/seed3",
-                                    "realgal_knots/seed4", "realgal_mixed"])
+                                    "realgal_knots/seed4", "realgal_mixed", "realgal_seed6"])
 def test_realgal_with_the_shipped_systematic(folder):
     from nsmass.studies.realgal import realgal_markdown
 
