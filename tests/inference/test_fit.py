@@ -219,3 +219,51 @@ def test_auto_method_takes_the_path_that_fits_and_refuses_only_when_none_does():
     data = ImageData(np.ones(grid.shape), np.ones(grid.shape), 0.004)
     lk = LensLikelihood(data, fine, (2.5, -2.5), method="auto", theta_e_max=0.016)
     assert lk.method == "direct" and "near disc" in lk.method_reason
+
+
+def test_best_fit_finds_a_narrow_well_below_the_grids_lowest_point():
+    """A -2 ln L whose deepest minimum is a well narrower than the grid step, below an end point
+    that is the grid's lowest (what the evidence's fine bases gave on real galaxies; the search
+    about the lowest point alone ran such fits to the range's end): the best fit and its
+    Delta = 1 errors are those of a brute-force evaluation on 2e6 points."""
+    from collections import namedtuple
+
+    from nsmass.inference.fit import ThetaFit, grid_basins
+
+    t0, depth, width = 0.01002, 700.0, 4e-4
+
+    def curve(t):
+        t = np.asarray(t, float)
+        return 80.0 * (t - 0.002) / 0.016 + 600.0 * np.sin(np.pi * (t - 0.002) / 0.016) ** 2 \
+            - depth * np.exp(-0.5 * ((t - t0) / width) ** 2)
+
+    Result = namedtuple("Result", "neg2lnl chi2 rcond")
+
+    class Curve(ThetaFit):
+        dof = 100.0
+        prior = None
+
+        def _f(self, t):
+            return float(curve(float(t)))
+
+        def _fn(self, t):
+            return Result(self._f(t), self._f(t), 1.0)
+
+        def _ensure_range(self, theta, grow=1.0):
+            pass
+
+        def _check(self, rcond):
+            pass
+
+    lo, hi = 0.002, 0.018
+    grid = np.linspace(lo, hi, 12)
+    vals = curve(grid)
+    assert np.argmin(vals) == 0 and len(grid_basins(vals)) >= 2  # the end is the grid's lowest; a second basin
+    fit = Curve().best_fit(lo, hi, n_grid=12)
+    fine = np.linspace(lo, hi, 2_000_001)
+    f = curve(fine)
+    k = int(np.argmin(f))
+    assert fit.theta_e == pytest.approx(fine[k], abs=2 * (fine[1] - fine[0]))
+    inside = np.flatnonzero(f - f[k] <= 1.0)
+    assert fit.err_minus == pytest.approx(fine[k] - fine[inside[0]], rel=1e-3)
+    assert fit.err_plus == pytest.approx(fine[inside[-1]] - fine[k], rel=1e-3)

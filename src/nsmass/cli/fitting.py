@@ -336,20 +336,14 @@ def _source_model(a, frames, geo, lo, hi, lens_light):
 
 
 def _refine_source(a, ch, frames, geo, theta_e, lens_light):
-    """The evidence's prior again at the fitted ``theta_e`` (basis held): ``(choice, moved)``,
-    ``moved`` when the amplitude changed by > 5 % or the decay by > 0.02."""
-    from ..inference.source import choose_source
+    """The evidence's prior again at the fitted ``theta_e`` (basis held):
+    ``(choice, moved)`` (:func:`~nsmass.inference.source.refine_choice`), said on stderr when
+    it moved."""
+    from ..inference.source import refine_choice
 
-    if not np.isfinite(theta_e):
-        return ch, False
     k = next(i for i, g in enumerate(geo) if g.on_frame)
-    new = choose_source(frames[k], geo[k].lens_pix, theta_e, lens_light=lens_light, n_max=ch.basis.n_max,
-                        beta=ch.basis.beta, beta_bounds=a.beta_range, decay_bounds=tuple(a.decay_range),
-                        kind=ch.basis.kind)
-    new.candidates, new.stopped = ch.candidates, ch.stopped
-    new.warnings = ch.warnings + [w for w in new.warnings if w not in ch.warnings]
-    moved = (abs(math.log(new.prior.amplitude / ch.prior.amplitude)) > 0.05
-             or abs(new.prior.decay - ch.prior.decay) > 0.02)
+    new, moved = refine_choice(ch, frames[k], geo[k].lens_pix, theta_e, lens_light=lens_light,
+                               beta_bounds=a.beta_range, decay_bounds=tuple(a.decay_range))
     if moved:
         print(f"nsmass scan: source: at the fitted theta_E = {theta_e:.5g}\" the prior is amplitude "
               f"{new.prior.amplitude:.3g}, decay {new.prior.decay:.3g}: refitted", file=sys.stderr)

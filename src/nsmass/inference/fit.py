@@ -26,7 +26,7 @@ from .optimize import OPTIMISER_CONSTANTS
 from .rules import at_bracket_edge
 
 __all__ = ["LensLikelihood", "ThetaFit", "FitResult", "memory_budget", "validate_lens", "prior_precision", "likelihood_bytes",
-           "near_count", "chi2_sigma", "MISFIT_SIGMA", "NEAR_INFORMATION", "choose_method", "path_bytes"]
+           "near_count", "chi2_sigma", "MISFIT_SIGMA", "NEAR_INFORMATION", "choose_method", "path_bytes", "grid_basins"]
 
 METHODS = ("fast", "direct")
 # the near disc's share of the pixels above which the fast path is no faster than the dense
@@ -44,6 +44,8 @@ BRACKET_SIGMAS = 3.0
 # ... and ends when theta_E is known to this many grid-curvature sigma (scipy's xatol): the
 # errors are quoted to 2-3 digits, and each further digit costs a likelihood build.
 BRENT_SIGMAS = 1e-4
+# ... in each of the grid's (at most) MAX_BASINS lowest basins, keeping the lowest minimum.
+MAX_BASINS = 4
 
 
 def chi2_sigma(chi2, dof):
@@ -385,25 +387,34 @@ class ThetaFit:
             vals = np.array([f(x) for x in ts])
         if not np.isfinite(vals).any():
             raise InputError(f"-2 ln L is not finite anywhere on theta_E in [{lo:g}, {hi:g}]")
-        i = int(np.argmin(vals))
         dt = ts[1] - ts[0]
-        j = min(max(i, 1), n_grid - 2)
-        h_grid = (vals[j + 1] - 2 * vals[j] + vals[j - 1]) / dt**2
-        sig_grid = math.sqrt(2.0 / h_grid) if math.isfinite(h_grid) and h_grid > 0 else dt
-        a, b = ts[max(i - 1, 0)], ts[min(i + 1, n_grid - 1)]
-        if 0 < i < n_grid - 1 and sig_grid < dt:
-            # Brent within +-BRACKET_SIGMAS grid sigma of the grid parabola's vertex (fewer golden steps
-            # far from the minimum); a minimum found on that bracket's edge is looked for again on the
-            # whole of the grid's
-            v = ts[i] - 0.5 * dt * (vals[i + 1] - vals[i - 1]) / (vals[i + 1] - 2 * vals[i] + vals[i - 1])
-            a, b = max(a, v - BRACKET_SIGMAS * sig_grid), min(b, v + BRACKET_SIGMAS * sig_grid)
-        xatol = max(1e-10 * (hi - lo), BRENT_SIGMAS * sig_grid)
-        opt = minimize_scalar(f, bounds=(a, b), method="bounded", options={"xatol": xatol})
-        edge = 1e-3 * (b - a)
-        if (a > ts[max(i - 1, 0)] and opt.x - a < edge) or (b < ts[min(i + 1, n_grid - 1)] and b - opt.x < edge):
-            opt = minimize_scalar(f, bounds=(ts[max(i - 1, 0)], ts[min(i + 1, n_grid - 1)]), method="bounded",
-                                  options={"xatol": xatol})
-        t, fmin = (float(opt.x), float(opt.fun)) if opt.fun <= vals[i] else (float(ts[i]), float(vals[i]))
+
+        def refine(i):
+            """Brent in grid point ``i``'s basin: ``(theta, -2 ln L, grid sigma)``."""
+            j = min(max(i, 1), n_grid - 2)
+            h_grid = (vals[j + 1] - 2 * vals[j] + vals[j - 1]) / dt**2
+            sig_grid = math.sqrt(2.0 / h_grid) if math.isfinite(h_grid) and h_grid > 0 else dt
+            lo_i, hi_i = ts[max(i - 1, 0)], ts[min(i + 1, n_grid - 1)]
+            a, b = lo_i, hi_i
+            if 0 < i < n_grid - 1 and sig_grid < dt:
+                # Brent within +-BRACKET_SIGMAS grid sigma of the grid parabola's vertex (fewer golden
+                # steps far from the minimum); a minimum found on that bracket's edge is looked for
+                # again on the whole of the grid's
+                v = ts[i] - 0.5 * dt * (vals[i + 1] - vals[i - 1]) / (vals[i + 1] - 2 * vals[i] + vals[i - 1])
+                a, b = max(a, v - BRACKET_SIGMAS * sig_grid), min(b, v + BRACKET_SIGMAS * sig_grid)
+            xatol = max(1e-10 * (hi - lo), BRENT_SIGMAS * sig_grid)
+            opt = minimize_scalar(f, bounds=(a, b), method="bounded", options={"xatol": xatol})
+            edge = 1e-3 * (b - a)
+            if (a > lo_i and opt.x - a < edge) or (b < hi_i and b - opt.x < edge):
+                opt = minimize_scalar(f, bounds=(lo_i, hi_i), method="bounded", options={"xatol": xatol})
+            if opt.fun <= vals[i]:
+                return float(opt.x), float(opt.fun), sig_grid
+            return float(ts[i]), float(vals[i]), sig_grid
+
+        # every basin the grid sees, not only the lowest point's: a narrow, deep minimum between
+        # two grid points can sit below an end point that is the grid's lowest (on real galaxies
+        # the evidence's fine bases give such wells; the lowest point alone ran fits to the range's end)
+        t, fmin, sig_grid = min((refine(i) for i in grid_basins(vals)), key=lambda r: r[1])
         # the stencil's half-width from the grid's curvature (minimise_parabolic's rule)
         k = OPTIMISER_CONSTANTS["curvature_step"]
         step = min(k * sig_grid, 0.5 * dt)
@@ -446,6 +457,19 @@ class ThetaFit:
     def _dof_at(self, theta_e):
         """Degrees of freedom of the residual chi^2 at ``theta_E``."""
         return self.dof
+
+
+def grid_basins(vals, most=MAX_BASINS):
+    """Indices of the grid's local minima (an end point that is lower than its neighbour
+    counts), the ``most`` lowest first; the lowest point always among them."""
+    v = np.asarray(vals, float)
+    n = v.size
+    lower_left = np.r_[True, v[1:] < v[:-1]]
+    lower_right = np.r_[v[:-1] <= v[1:], True]
+    idx = np.flatnonzero(lower_left & lower_right & np.isfinite(v))
+    idx = idx[np.argsort(v[idx], kind="stable")][:most]
+    best = int(np.argmin(v)) if n else 0
+    return [int(i) for i in idx] if best in idx else [best] + [int(i) for i in idx[: most - 1]]
 
 
 def path_bytes(grid, basis, method, theta_e_max, instrument=None, lens_light=None, order=DEFAULT_ORDER,

@@ -42,7 +42,7 @@ from ..model.pixels import validate_lens
 from ..model.shapelets import ShapeletBasis
 from ..model.source_prior import DECAY_RANGE, OrderHyperprior, OrderPrior
 
-__all__ = ["SOURCES", "SourceChoice", "choose_source", "optimise_order_prior", "order_prior_neg2lnz",
+__all__ = ["SOURCES", "SourceChoice", "choose_source", "refine_choice", "optimise_order_prior", "order_prior_neg2lnz",
            "NMAX_LADDER", "DECAY_BOUNDS", "STOP_GAIN"]
 
 SOURCES = ("auto", "patch", "shapelets")  # patch: auto plus a local GP patch (inference.local_source)
@@ -51,6 +51,8 @@ DECAY_BOUNDS = DECAY_RANGE  # (0, 3): the hyperprior's too (nsmass.model.source_
 AMPLITUDE_BOUNDS = (1e-3, 1e2)  # times the largest coefficient fitted alone
 STOP_GAIN = 10.0  # -2 ln Z gain below which the n_max ladder stops (Bayes factor e^5)
 BETA_XATOL = 0.01  # in ln beta
+REFIT_AMPLITUDE, REFIT_DECAY = 0.05, 0.02  # the prior "moved" at the fitted theta_E: refit (refine_choice)
+PILOT_GRID = 13  # theta_E points of the pilot's search over the --grid range (then Brent in its basins)
 
 
 # --------------------------------------------------------------------------- the evidence
@@ -276,8 +278,21 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
             start[0] = prior
             return v
 
-        theta_e = float(minimize_scalar(at_theta, bounds=(tlo, thi), method="bounded",
-                                        options={"xatol": 1e-3 * (thi - tlo)}).x)
+        # a grid first, then Brent in each of its basins: the evidence in theta_E can hold a narrow
+        # well between two points that is deeper than the range's end (a bounded Brent over the
+        # whole range ran to the end on such images)
+        from .fit import grid_basins
+
+        ts = np.linspace(tlo, thi, PILOT_GRID)
+        vals = [at_theta(t) for t in ts]
+        dt = ts[1] - ts[0]
+        best_t, best_v = None, math.inf
+        for i in grid_basins(vals, most=2):
+            r = minimize_scalar(at_theta, bounds=(max(tlo, ts[i] - dt), min(thi, ts[i] + dt)), method="bounded",
+                                options={"xatol": 1e-3 * (thi - tlo)})
+            if r.fun < best_v:
+                best_t, best_v = float(r.x), float(r.fun)
+        theta_e = best_t
 
     cands, warns, stopped = [], [], "the n_max ladder ended"
     best = None
@@ -318,3 +333,21 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
         del c["prior"]
     return SourceChoice(basis, OrderPrior(best["amplitude"], best["decay"]), best["neg2lnz"], float(theta_e),
                         cands, warns, stopped)
+
+
+def refine_choice(choice, data, lens_pix, theta_e, *, instrument=None, lens_light=None, beta_bounds=None,
+                  decay_bounds=DECAY_BOUNDS):
+    """The evidence's prior again at the fitted ``theta_e`` with the basis held (the pilot's
+    theta_E is a guess): ``(SourceChoice, moved)``, ``moved`` when the amplitude changed by
+    more than :data:`REFIT_AMPLITUDE` (relative) or the decay by more than
+    :data:`REFIT_DECAY` -- then the fit is made again with the new prior."""
+    if not np.isfinite(theta_e):
+        return choice, False
+    new = choose_source(data, lens_pix, theta_e, instrument=instrument, lens_light=lens_light,
+                        n_max=choice.basis.n_max, beta=choice.basis.beta, beta_bounds=beta_bounds,
+                        decay_bounds=decay_bounds, kind=choice.basis.kind)
+    new.candidates, new.stopped = choice.candidates, choice.stopped
+    new.warnings = choice.warnings + [w for w in new.warnings if w not in choice.warnings]
+    moved = (abs(math.log(new.prior.amplitude / choice.prior.amplitude)) > REFIT_AMPLITUDE
+             or abs(new.prior.decay - choice.prior.decay) > REFIT_DECAY)
+    return new, moved

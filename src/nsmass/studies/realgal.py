@@ -29,7 +29,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..inference.fit import LensLikelihood
-from ..inference.source import choose_source
+from ..inference.source import choose_source, refine_choice
 from ..model.bands import BANDS_UM, adaptive_optics
 from ..model.shapelets import ShapeletBasis
 from ..model.sources import from_stamp
@@ -147,6 +147,14 @@ def fit_image(data, truth, model):
     lk = LensLikelihood(data, basis, truth["lens_pix"], theta_e_max=hi, prior_sigma=sigma, method="direct",
                         lens_light=lens_light)
     f = lk.best_fit(lo, hi, n_grid=12)
+    if model in ("auto", "patch"):  # as scan: the prior again at the fitted theta_E, refitted if it moved
+        ch, moved = refine_choice(ch, data, truth["lens_pix"], f.theta_e, lens_light=lens_light)
+        row["chosen"].update({"amplitude": ch.prior.amplitude, "decay": ch.prior.decay, "refitted": moved})
+        if moved:
+            basis, sigma = ch.basis, ch.prior_sigma
+            lk = LensLikelihood(data, basis, truth["lens_pix"], theta_e_max=hi, prior_sigma=sigma, method="direct",
+                                lens_light=lens_light)
+            f = lk.best_fit(lo, hi, n_grid=12)
     m = lk.misfit(f)
     row.update({"theta_e": f.theta_e, "err_minus": f.err_minus, "err_plus": f.err_plus, "sigma": f.sigma_laplace,
                 "reduced_chi2": f.reduced_chi2, "chi2_sigma": f.chi2_sigma, "near_sigma": m["sigma"],
