@@ -145,10 +145,13 @@ def real_galaxy_fits():
     return out
 
 
-def test_real_galaxy_through_the_psf_is_unbiased(real_galaxy_fits):
-    """Measured: theta_E = 0.00801 +- 0.00002 with the PSF (reduced chi^2 ~3.8: 49 shapelets
-    do not hold all of a real galaxy's structure at 3e6 photons, yet theta_E is unbiased);
-    ignoring the PSF it is far off."""
+def test_real_galaxy_through_the_psf_refits_its_own_simulation(real_galaxy_fits):
+    """A consistency check, not a bias measurement: these images come from nsmass's own
+    simulator, which shares the deflection and the PSF rendering with the fit (real galaxies
+    rendered by lenstronomy: tests/studies/test_realgal_coverage.py and ``nsmass reproduce
+    realgal``).  Measured: theta_E = 0.00801 +- 0.00002 with the PSF (reduced chi^2 ~3.8: 49
+    shapelets do not hold all of a real galaxy's structure at 3e6 photons); ignoring the PSF
+    it is far off."""
     t = np.array([f.theta_e for f, _ in real_galaxy_fits])
     se = t.std(ddof=1) / np.sqrt(t.size)
     dark = np.array([g.theta_e for _, g in real_galaxy_fits])
