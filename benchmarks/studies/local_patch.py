@@ -59,7 +59,7 @@ def refit(run_json, lo, hi, out, amplitude="profile", radius=None):
                                lens_light="point" if truth["lens_flux"] else None, amplitude=amplitude,
                                **({} if radius is None else {"radius_pix": radius}))
             key = ("patch" if amplitude == "profile" else "patch_marginal") + ("" if radius is None else f"_r{radius:g}")
-            res = {"index": i, "seed": seed, "galaxy": truth["galaxy"], "truth": truth["theta_e"],
+            res = {"index": i, "seed": seed, "galaxy": truth["galaxy"], "truth": truth["theta_e"], "shapelets": a,
                    key: {**f.to_dict(), "wall_s": time.time() - t0}}
             fh.write(json.dumps(res) + "\n")
             fh.flush()
@@ -78,8 +78,8 @@ def summary(rows, runs):
         t, th, lo68, hi68, lo95, hi95, s, wall = ([] for _ in range(8))
         for r in rows:
             tt = r["truth"]
-            if key == "shapelets":
-                f = runs[(r["seed"], r["index"])]["fits"]["auto"]
+            if key == "shapelets":  # the fit the patch started from: kept in the row (the runs' may be refitted since)
+                f = r["shapelets"] if "shapelets" in r else runs[(r["seed"], r["index"])]["fits"]["auto"]
                 em, ep = f["err_minus"], f["err_plus"]
                 i68 = (f["theta_e"] - em, f["theta_e"] + ep)
                 i95 = (f["theta_e"] - 1.96 * em, f["theta_e"] + 1.96 * ep)
