@@ -39,13 +39,15 @@ MISFIT_SIGMA = 3.0
 # Fisher information on theta_E (where theta_E is measured).
 NEAR_INFORMATION = 0.9
 # The best fit's Brent search starts within this many grid-curvature sigma of the grid
-# parabola's vertex (and falls back to the grid's whole bracket if it ends on that edge).
+# parabola's vertex and the lowest grid point (and falls back to the grid's whole bracket if it
+# ends on that edge).
 BRACKET_SIGMAS = 3.0
 # ... and ends when theta_E is known to this many grid-curvature sigma (scipy's xatol): the
 # errors are quoted to 2-3 digits, and each further digit costs a likelihood build.
 BRENT_SIGMAS = 1e-4
 # ... in each of the grid's (at most) MAX_BASINS lowest basins, keeping the lowest minimum.
 MAX_BASINS = 4
+PROBE_EVALS = 8  # likelihood builds to probe a basin other than the lowest grid point's
 
 
 def chi2_sigma(chi2, dof):
@@ -389,8 +391,9 @@ class ThetaFit:
             raise InputError(f"-2 ln L is not finite anywhere on theta_E in [{lo:g}, {hi:g}]")
         dt = ts[1] - ts[0]
 
-        def refine(i):
-            """Brent in grid point ``i``'s basin: ``(theta, -2 ln L, grid sigma)``."""
+        def refine(i, probe=False):
+            """Brent in grid point ``i``'s basin: ``(theta, -2 ln L, grid sigma)``; ``probe``: to
+            a tenth of the grid sigma in at most PROBE_EVALS steps (is there a deeper minimum here?)."""
             j = min(max(i, 1), n_grid - 2)
             h_grid = (vals[j + 1] - 2 * vals[j] + vals[j - 1]) / dt**2
             sig_grid = math.sqrt(2.0 / h_grid) if math.isfinite(h_grid) and h_grid > 0 else dt
@@ -401,8 +404,15 @@ class ThetaFit:
                 # steps far from the minimum); a minimum found on that bracket's edge is looked for
                 # again on the whole of the grid's
                 v = ts[i] - 0.5 * dt * (vals[i + 1] - vals[i - 1]) / (vals[i + 1] - 2 * vals[i] + vals[i - 1])
-                a, b = max(a, v - BRACKET_SIGMAS * sig_grid), min(b, v + BRACKET_SIGMAS * sig_grid)
+                # (the vertex of points a coarse step apart can be a few sigma off on a skewed curve:
+                # the bracket spans it and the lowest point, with the margin on both)
+                a = max(a, min(v, ts[i]) - BRACKET_SIGMAS * sig_grid)
+                b = min(b, max(v, ts[i]) + BRACKET_SIGMAS * sig_grid)
             xatol = max(1e-10 * (hi - lo), BRENT_SIGMAS * sig_grid)
+            if probe:
+                opt = minimize_scalar(f, bounds=(lo_i, hi_i), method="bounded",
+                                      options={"xatol": 0.1 * sig_grid, "maxiter": PROBE_EVALS})
+                return float(opt.x), float(opt.fun), sig_grid
             opt = minimize_scalar(f, bounds=(a, b), method="bounded", options={"xatol": xatol})
             edge = 1e-3 * (b - a)
             if (a > lo_i and opt.x - a < edge) or (b < hi_i and b - opt.x < edge):
@@ -414,7 +424,12 @@ class ThetaFit:
         # every basin the grid sees, not only the lowest point's: a narrow, deep minimum between
         # two grid points can sit below an end point that is the grid's lowest (on real galaxies
         # the evidence's fine bases give such wells; the lowest point alone ran fits to the range's end)
-        t, fmin, sig_grid = min((refine(i) for i in grid_basins(vals)), key=lambda r: r[1])
+        # (the lowest point's basin to full precision, each other one probed and refined only if deeper)
+        first, *others = grid_basins(vals)
+        t, fmin, sig_grid = refine(first)
+        for i in others:
+            if refine(i, probe=True)[1] < fmin:
+                t, fmin, sig_grid = min((t, fmin, sig_grid), refine(i), key=lambda r: r[1])
         # the stencil's half-width from the grid's curvature (minimise_parabolic's rule)
         k = OPTIMISER_CONSTANTS["curvature_step"]
         step = min(k * sig_grid, 0.5 * dt)

@@ -52,7 +52,6 @@ AMPLITUDE_BOUNDS = (1e-3, 1e2)  # times the largest coefficient fitted alone
 STOP_GAIN = 10.0  # -2 ln Z gain below which the n_max ladder stops (Bayes factor e^5)
 BETA_XATOL = 0.01  # in ln beta
 REFIT_AMPLITUDE, REFIT_DECAY = 0.05, 0.02  # the prior "moved" at the fitted theta_E: refit (refine_choice)
-PILOT_GRID = 13  # theta_E points of the pilot's search over the --grid range (then Brent in its basins)
 
 
 # --------------------------------------------------------------------------- the evidence
@@ -278,21 +277,10 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
             start[0] = prior
             return v
 
-        # a grid first, then Brent in each of its basins: the evidence in theta_E can hold a narrow
-        # well between two points that is deeper than the range's end (a bounded Brent over the
-        # whole range ran to the end on such images)
-        from .fit import grid_basins
-
-        ts = np.linspace(tlo, thi, PILOT_GRID)
-        vals = [at_theta(t) for t in ts]
-        dt = ts[1] - ts[0]
-        best_t, best_v = None, math.inf
-        for i in grid_basins(vals, most=2):
-            r = minimize_scalar(at_theta, bounds=(max(tlo, ts[i] - dt), min(thi, ts[i] + dt)), method="bounded",
-                                options={"xatol": 1e-3 * (thi - tlo)})
-            if r.fun < best_v:
-                best_t, best_v = float(r.x), float(r.fun)
-        theta_e = best_t
+        # (a narrow well elsewhere in the range is left to the best fit's basin search; the prior
+        # is then chosen again at the fitted theta_E, refine_choice)
+        theta_e = float(minimize_scalar(at_theta, bounds=(tlo, thi), method="bounded",
+                                        options={"xatol": 1e-3 * (thi - tlo)}).x)
 
     cands, warns, stopped = [], [], "the n_max ladder ended"
     best = None
