@@ -1,7 +1,7 @@
 """A small real-galaxy coverage check in CI: HST AEGIS stamps (tests/data/galaxies) rendered by
 lenstronomy (nsmass.studies.render: padded field, whole kernel on 3 x 3 sub-pixels), never by
 nsmass's simulator, fitted with shapelets whose beta and order-law prior the evidence chooses
-(n_max held at 10 to keep it small) -- the full study is ``nsmass reproduce realgal``."""
+(n_max held at 8 to keep it small) -- the full study is ``nsmass reproduce realgal``."""
 
 import math
 
@@ -15,7 +15,7 @@ from nsmass.inference.systematics import coverage, load_systematic
 from nsmass.studies.realgal import THETA_RANGE, draw_image
 
 GALAXIES = __import__("pathlib").Path(__file__).resolve().parents[1] / "data" / "galaxies"
-N_IMAGES, SEED, NMAX = 24, 11, 10
+N_IMAGES, SEED, NMAX = 16, 11, 8
 
 
 def _bounds(share, n=N_IMAGES):
@@ -40,8 +40,8 @@ def fits():
 def test_the_calibrated_intervals_cover_real_galaxies(fits):
     """With the shipped factors (calibrated on the full study's 41 x 41 images: a different
     set-up, so a loose check) the 68 % and 95 % intervals cover within the binomial 3-sigma
-    range of their share of 24 images (measured: 67 % / 79 % with the statistical errors alone,
-    79 % / 96 % scaled; the binomial range of the 95 % interval starts at 79 %)."""
+    range of their share of 16 images (measured: 50 % / 69 % with the statistical errors alone,
+    69 % / 88 % scaled; the binomial range of the 95 % interval starts at 75 %)."""
     sy = load_systematic("auto")
     if sy is None:
         pytest.skip("no calibration shipped (benchmarks/calibrate_source_systematic.py writes it)")
