@@ -145,10 +145,12 @@ def cmd_scan(a):
     lk = build(b, prior_sigma)
     if source is not None:  # the prior again at the fitted theta_E; refit if it moved
         neg2lnl, chi2 = lk.scan(thetas, progress=not a.no_progress)
-        best = lk.best_fit(lo, hi, grid=(thetas, neg2lnl), progress=not a.no_progress)
-        source, moved = _refine_source(a, source, frames, geo, best.theta_e, lens_light)
+        t_fit = lk.best_fit(lo, hi, grid=(thetas, neg2lnl), progress=not a.no_progress, locate=True)
+        source, moved = _refine_source(a, source, frames, geo, t_fit, lens_light)
         if moved:
             lk = build(source.basis, source.prior_sigma)
+        else:  # (the located fit's values are reused: only the errors cost builds)
+            best = lk.best_fit(lo, hi, grid=(thetas, neg2lnl), progress=not a.no_progress)
     if several and a.registration_err_mas:
         lk, registration = _register(a, lk, frames, lens, lo, hi)
     if source is None or moved or registration is not None:

@@ -332,9 +332,10 @@ class ThetaFit:
         self._check(rc)
         return n2, c2
 
-    def best_fit(self, lo, hi, n_grid=24, grid=None, progress=False):
-        """Best theta_E in ``[lo, hi]``: the lowest of ``n_grid`` equally spaced points, then
-        Brent's bounded minimisation between its neighbours (to ~1e-8 relative); the
+    def best_fit(self, lo, hi, n_grid=24, grid=None, progress=False, locate=False):
+        """Best theta_E in ``[lo, hi]``: ``n_grid`` equally spaced points, then Brent's
+        bounded minimisation in the lowest point's basin (to 1e-4 of the grid's curvature
+        sigma) and in each other basin the grid sees (probed; refined if deeper); the
         curvature error ``sigma_laplace`` from a central second difference at +-h about the
         minimum (h a quarter of the grid's curvature error, at most half a grid step, the
         stencil inside ``[lo, hi]``: the campaigns' rule); errors from the
@@ -343,7 +344,9 @@ class ThetaFit:
         ``grid``: ``(thetas, neg2lnl)`` of a scan already made on ``n`` equally spaced points
         from ``lo`` to ``hi`` (``np.linspace(lo, hi, n)``), used instead of a new grid when
         ``n >= 10`` (a coarser scan could miss the basin of the minimum).  ``progress``: a
-        bar counting the likelihood evaluations.
+        bar counting the likelihood evaluations.  ``locate``: return only the best theta_E
+        (no curvature, no errors) -- the values it took are kept for the next fit of the same
+        build, so locating first and fitting after costs no more than fitting.
 
         Every evaluation is a call of the build's compiled likelihood, so a fit compiles
         nothing else (an autodiff Newton program held the likelihood and its second
@@ -359,7 +362,12 @@ class ThetaFit:
         from tqdm.auto import tqdm
 
         bar = tqdm(disable=not progress, desc="best fit", unit="eval")
-        memo = {}  # Brent, the stencil and the crossings revisit points (each a likelihood build)
+        # Brent, the stencil and the crossings revisit points (each a likelihood build); kept with
+        # the build it belongs to (a located fit followed by the full one reuses them)
+        store = getattr(self, "_value_memo", None)
+        if store is None or store[0] is not self._f:
+            store = self._value_memo = (self._f, {})
+        memo = store[1]
 
         def value(x):
             x = float(x)
@@ -373,11 +381,11 @@ class ThetaFit:
             return v if math.isfinite(v) else math.inf
 
         try:
-            return self._best_fit(lo, hi, n_grid, grid, f, value)
+            return self._best_fit(lo, hi, n_grid, grid, f, value, locate)
         finally:
             bar.close()
 
-    def _best_fit(self, lo, hi, n_grid, grid, f, value):
+    def _best_fit(self, lo, hi, n_grid, grid, f, value, locate=False):
 
         if grid is not None and len(grid[0]) >= 10 and np.allclose(grid[0], np.linspace(lo, hi, len(grid[0])),
                                                                  rtol=0, atol=1e-12 * hi):
@@ -430,6 +438,8 @@ class ThetaFit:
         for i in others:
             if refine(i, probe=True)[1] < fmin:
                 t, fmin, sig_grid = min((t, fmin, sig_grid), refine(i), key=lambda r: r[1])
+        if locate:
+            return t
         # the stencil's half-width from the grid's curvature (minimise_parabolic's rule)
         k = OPTIMISER_CONSTANTS["curvature_step"]
         step = min(k * sig_grid, 0.5 * dt)

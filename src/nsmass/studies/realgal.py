@@ -146,15 +146,15 @@ def fit_image(data, truth, model):
         raise InputError(f"unknown source model {model!r}: choose from {', '.join(ALL_MODELS)}")
     lk = LensLikelihood(data, basis, truth["lens_pix"], theta_e_max=hi, prior_sigma=sigma, method="direct",
                         lens_light=lens_light)
-    f = lk.best_fit(lo, hi, n_grid=12)
     if model in ("auto", "patch"):  # as scan: the prior again at the fitted theta_E, refitted if it moved
-        ch, moved = refine_choice(ch, data, truth["lens_pix"], f.theta_e, lens_light=lens_light)
+        t_fit = lk.best_fit(lo, hi, n_grid=12, locate=True)
+        ch, moved = refine_choice(ch, data, truth["lens_pix"], t_fit, lens_light=lens_light)
         row["chosen"].update({"amplitude": ch.prior.amplitude, "decay": ch.prior.decay, "refitted": moved})
         if moved:
             basis, sigma = ch.basis, ch.prior_sigma
             lk = LensLikelihood(data, basis, truth["lens_pix"], theta_e_max=hi, prior_sigma=sigma, method="direct",
                                 lens_light=lens_light)
-            f = lk.best_fit(lo, hi, n_grid=12)
+    f = lk.best_fit(lo, hi, n_grid=12)
     m = lk.misfit(f)
     row.update({"theta_e": f.theta_e, "err_minus": f.err_minus, "err_plus": f.err_plus, "sigma": f.sigma_laplace,
                 "reduced_chi2": f.reduced_chi2, "chi2_sigma": f.chi2_sigma, "near_sigma": m["sigma"],
