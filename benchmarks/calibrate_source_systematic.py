@@ -100,12 +100,10 @@ def _spread(t, th, em, ep):
             "rel68": float(np.percentile(np.abs(th - t) / th, 68))}
 
 
-def check(cal_rows, check_runs, model="auto"):
-    """The held-out coverages of both rules and the spread tables (the check JSON)."""
-    from nsmass.inference.systematics import calibrate_scale
-
+def check(cal_rows, check_runs, s68, s95, model="auto"):
+    """The held-out coverages of the factors ``s68``, ``s95`` and of the floor calibrated on the
+    same images, and the spread tables (the check JSON)."""
     t, th, em, ep, _ = _arrays(cal_rows, model)
-    s68, s95 = calibrate_scale(t, th, em, ep, ((0.68, 1.0),)), calibrate_scale(t, th, em, ep, ((0.95, 1.96),))
     f68, f95 = _floor_fraction(t, th, em, ep, 0.68, 1.0), _floor_fraction(t, th, em, ep, 0.95, 1.96)
     out = {"model": model, "scale": s68, "scale95": s95, "floor_fraction": f68, "floor_fraction95": f95,
            "held_out": [], "by_theta": [], "by_population": []}
@@ -202,7 +200,8 @@ def main(argv=None):
                       "coverage68_stat": coverage(t, th, em, ep, 1.0), "coverage95_stat": coverage(t, th, em, ep, 1.96),
                       "written_by": "benchmarks/calibrate_source_systematic.py"}
     atomic_write_text(SYSTEMATIC_FILE, json.dumps(out, indent=2) + "\n")
-    chk = check(rows, list(zip(chk_labels, chk_seeds, chk_runs))) if chk_runs else None
+    chk = (check(rows, list(zip(chk_labels, chk_seeds, chk_runs)), out["auto"]["scale"], out["auto"]["scale95"])
+           if chk_runs and "auto" in out else None)
     if chk is not None:
         atomic_write_text(CHECK_FILE, json.dumps(chk, indent=2) + "\n")
     elif CHECK_FILE.exists():

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
-RANGE = (0.002, 0.018)  # the study's theta_E search range [arcsec]
+from nsmass.studies.realgal import THETA_RANGE as RANGE  # the study's theta_E search range
 GAIN = 10.0  # -2 ln Z gain that counts as "the data want the patch" (a Bayes factor of e^5)
 
 
