@@ -455,8 +455,44 @@ class ThetaFit:
         def g(x):
             return value(x) - fmin - 1.0
 
+        def near_crossing(direction, step):
+            """The crossing by the curve's own shape near ``t +- sigma``: the quadratic through
+            ``(t, -1)`` and the value at ``t +- sigma`` predicts it, the value there brackets it
+            with the first (or a secant step does), and brentq closes a bracket a few per cent of
+            sigma wide in 1-3 steps -- ~4 evaluations where stepping by sigma took ~6.  None when
+            the curve is not that near-quadratic (then :func:`crossing` steps out)."""
+            x1 = t + direction * step
+            if x1 <= 0:
+                return None
+            if direction > 0:
+                self._ensure_range(x1, grow=1.5)
+            g1 = g(x1)
+            if not (math.isfinite(g1) and g1 > -1.0):
+                return None
+            x2 = t + direction * step / math.sqrt(1.0 + g1)
+            if x2 <= 0 or x2 == x1:
+                return None
+            if direction > 0:
+                self._ensure_range(x2, grow=1.5)
+            g2 = g(x2)
+            if math.isfinite(g2) and g2 * g1 > 0 and g2 != g1:  # both on one side: a secant step past the root
+                x3 = x2 - g2 * (x2 - x1) / (g2 - g1)
+                x3 += 0.1 * (x3 - x2)
+                if x3 <= 0 or direction * (x3 - t) <= 0:
+                    return None
+                if direction > 0:
+                    self._ensure_range(x3, grow=1.5)
+                x1, g1 = x3, g(x3)
+            if not (math.isfinite(g1) and math.isfinite(g2) and g1 * g2 <= 0):
+                return None
+            return abs(brentq(g, min(x1, x2), max(x1, x2), xtol=1e-3 * step) - t)
+
         def crossing(direction):
             step = sigma if np.isfinite(sigma) else 0.1 * (hi - lo)
+            if np.isfinite(sigma):
+                found = near_crossing(direction, step)
+                if found is not None:
+                    return found
             a = t
             for k in range(1, 41):
                 b = t + direction * k * step
