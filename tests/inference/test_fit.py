@@ -267,26 +267,3 @@ def test_best_fit_finds_a_narrow_well_below_the_grids_lowest_point():
     inside = np.flatnonzero(f - f[k] <= 1.0)
     assert fit.err_minus == pytest.approx(fine[k] - fine[inside[0]], rel=1e-3)
     assert fit.err_plus == pytest.approx(fine[inside[-1]] - fine[k], rel=1e-3)
-
-
-def test_local_minimum_finds_the_brute_force_minimum_near_a_guess():
-    """``optimize.local_minimum`` (the evidence's beta from rung to rung) on a skewed
-    well of curvature ~1e4 (the evidence's in ln beta): from a guess inside the first
-    steps, from one 3 steps off (it walks downhill) and from one past the window's bound (it
-    stops there, not converged).  The minimum is a brute-force evaluation's on 1e6 points,
-    to xatol; the value within c xatol^2 / 2 of the minimum's."""
-    from nsmass.inference.optimize import local_minimum
-
-    def curve(x):
-        d = x - 0.3
-        return 5e3 * d * d + 4e4 * d**3 + 2e5 * d**4
-
-    fine = np.linspace(0.0, 0.6, 1_000_001)
-    xmin = fine[np.argmin(curve(fine))]
-    for x0 in (0.28, 0.33, 0.15):
-        calls = []
-        x, ok = local_minimum(lambda v: calls.append(v) or curve(v), x0, 0.05, 0.0, 0.6, 0.01)
-        assert ok and abs(x - xmin) < 0.01 and curve(x) - curve(xmin) < 1e4 * 0.01**2 / 2
-        assert len(calls) <= 10
-    x, ok = local_minimum(curve, 0.5, 0.05, 0.42, 0.6, 0.01)
-    assert not ok and x == 0.42

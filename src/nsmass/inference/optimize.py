@@ -1,16 +1,12 @@
 """The campaigns' jittable bounded scalar minimiser: a grid scan, then successive parabolic
 steps and a curvature stencil, one copy of the likelihood in its program.  (A single
 image's best fit, :meth:`~nsmass.inference.fit.ThetaFit.best_fit`, runs the same grid and
-stencil rule from Python on the build's compiled likelihood, with Brent's method between.)
-:func:`local_minimum` is the Python-side search near a known optimum (the evidence's beta
-from one n_max rung to the next)."""
-
-import math
+stencil rule from Python on the build's compiled likelihood, with Brent's method between.)"""
 
 import jax
 import jax.numpy as jnp
 
-__all__ = ["minimise_parabolic", "local_minimum", "OPTIMISER_CONSTANTS"]
+__all__ = ["minimise_parabolic", "OPTIMISER_CONSTANTS"]
 
 # constants that change the numbers a campaign produces (they enter its checkpoint digest)
 OPTIMISER_CONSTANTS = {"curvature_step": 0.25, "min_step_frac": 1e-3, "tie_frac": 1e-4, "curvature_stencil": "inside"}
@@ -105,51 +101,3 @@ def minimise_parabolic(f, lo, hi, n_grid=7, n_iter=4, curvature_step=0.25, has_a
     h = curvature_step_of(vals)
     result = (b, fb, (fp - 2 * fc0 + fm) / h**2)
     return result + (eb,) if has_aux else result
-
-
-def local_minimum(fun, x0, step, lo, hi, xatol, max_evals=10):
-    """Minimum of a smooth ``fun`` (Python floats) near a good guess ``x0`` in ``[lo, hi]``.
-
-    ``fun`` at ``x0`` and ``x0 +- step``; while the lowest point is an end of the points
-    taken, a step twice the last spacing beyond it (downhill); once bracketed, the vertex of
-    the parabola through the lowest point and its two neighbours, until a vertex falls within
-    ``xatol`` of the lowest point, which is then evaluated too and the lower of the two
-    returned (at a curvature ``c`` within ``c xatol^2 / 2`` of the minimum's value, and on a
-    near-parabolic curve far closer).  Returns ``(x, converged)``:
-    ``converged`` False when ``max_evals`` ran out or the lowest point is on ``lo``/``hi``
-    (the caller decides: a wider search, or a bound reported).  Near the optimum of a
-    neighbouring problem this takes 4-5 evaluations where a bounded Brent search over a
-    window takes ~7 (Brent's golden steps start far out)."""
-    pts = {}
-
-    def at(x):
-        x = float(min(max(x, lo), hi))
-        if x not in pts:
-            pts[x] = float(fun(x))
-        return x
-
-    for x in (x0 - step, x0, x0 + step):
-        at(x)
-    while True:
-        xs = sorted(pts)
-        i = min(range(len(xs)), key=lambda j: pts[xs[j]])
-        b = xs[i]
-        if i in (0, len(xs) - 1):  # not bracketed: downhill, or stopped on a bound
-            if b in (lo, hi) or len(pts) >= max_evals:
-                return b, False
-            at(b - 2 * (xs[1] - xs[0]) if i == 0 else b + 2 * (xs[-1] - xs[-2]))
-            continue
-        a, c = xs[i - 1], xs[i + 1]
-        fa, fb, fc = pts[a], pts[b], pts[c]
-        den = (b - a) * (fb - fc) - (b - c) * (fb - fa)
-        v = b - 0.5 * ((b - a) ** 2 * (fb - fc) - (b - c) ** 2 * (fb - fa)) / den if den != 0 else b
-        if not a < v < c:  # (a lowest middle point has its vertex inside; rounding aside)
-            v = 0.5 * (a + b) if b - a > c - b else 0.5 * (b + c)
-        if v in pts:
-            return b, True
-        if abs(v - b) < xatol:  # converged: the vertex is the better estimate (one evaluation more)
-            at(v)
-            return min((b, v), key=lambda x: pts.get(x, math.inf)), True
-        if len(pts) >= max_evals:
-            return b, False
-        at(v)

@@ -12,8 +12,7 @@ compare).  :func:`choose_source` maximises ``Z`` at a pilot theta_E:
 
 * ``amplitude``, ``decay``: L-BFGS-B on ``(ln amplitude, decay)`` with the exact gradient
   ``d(-2 ln Z)/d lambda_k = a_k^2 + C_kk - 1/lambda_k`` (``a = C P``, ``C = (A+Lambda)^-1``);
-* ``beta``: Brent's bounded search on ``ln beta`` on the first rung, then safeguarded parabolic steps
-  from the last rung's (:func:`~nsmass.inference.optimize.local_minimum`); the normal equations from the dense
+* ``beta``: Brent's bounded search on ``ln beta``, the normal equations from the dense
   design through the telescope with ``beta`` traced (one compilation serves every beta);
 * ``n_max``: up a ladder (6, 10, ..., 30) until ``-2 ln Z`` gains less than
   :data:`STOP_GAIN` (a Bayes factor of e^5) or the memory budget or the pixel count stops it.
@@ -42,7 +41,6 @@ from ..model.design import design_bytes
 from ..model.pixels import validate_lens
 from ..model.shapelets import ShapeletBasis
 from ..model.source_prior import DECAY_RANGE, OrderHyperprior, OrderPrior
-from .optimize import local_minimum
 
 __all__ = ["SOURCES", "SourceChoice", "choose_source", "refine_choice", "optimise_order_prior", "order_prior_neg2lnz",
            "NMAX_LADDER", "DECAY_BOUNDS", "STOP_GAIN"]
@@ -53,8 +51,6 @@ DECAY_BOUNDS = DECAY_RANGE  # (0, 3): the hyperprior's too (nsmass.model.source_
 AMPLITUDE_BOUNDS = (1e-3, 1e2)  # times the largest coefficient fitted alone
 STOP_GAIN = 10.0  # -2 ln Z gain below which the n_max ladder stops (Bayes factor e^5)
 BETA_XATOL = 0.01  # in ln beta
-BETA_STEP = 0.05  # in ln beta: the first steps from the last rung's beta (it moved <= 0.07 between rungs on
-# the benchmark's galaxy, and the evidence's curvature there is ~1e4 per (ln beta)^2)
 REFIT_AMPLITUDE, REFIT_DECAY = 0.05, 0.02  # the prior "moved" at the fitted theta_E: refit (refine_choice)
 
 
@@ -252,13 +248,10 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
             at_beta(lb)
         else:
             lo_, hi_ = math.log(blo), math.log(bhi)
-            found = False
-            if near is not None:  # the optimum moves little between rungs: parabolic steps from the last one
+            if near is not None:  # the optimum moves little between rungs: search near the last one
                 lb0 = math.log(near["beta"])
                 lo_, hi_ = max(lo_, lb0 - 0.5), min(hi_, lb0 + 0.5)
-                found = local_minimum(at_beta, lb0, BETA_STEP, lo_, hi_, BETA_XATOL)[1]
-            if not found:  # (the first rung, or no minimum near the last one: Brent over the window)
-                minimize_scalar(at_beta, bounds=(lo_, hi_), method="bounded", options={"xatol": BETA_XATOL})
+            minimize_scalar(at_beta, bounds=(lo_, hi_), method="bounded", options={"xatol": BETA_XATOL})
             lb = min(memo, key=lambda k: memo[k][2])
             if min(lb - math.log(blo), math.log(bhi) - lb) < 2 * BETA_XATOL:
                 warns.append(f"n_max {n}: beta stopped at the bound {math.exp(lb):.4g}\" of [{blo:.4g}, "
