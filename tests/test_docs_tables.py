@@ -92,6 +92,19 @@ def test_wide_prior_study():
     assert _script_at("studies/wide_prior").markdown(j["summary"], j["seeds"]) == (REPRO / "wide_prior.md").read_text()
 
 
+
+def test_psf_benchmark_table():
+    j = _load(ROOT / "benchmarks" / "results" / "psf.json")
+    assert _script_at("bench_psf").markdown(j) == (ROOT / "benchmarks" / "results" / "psf.md").read_text()
+
+
+def test_psf_split_study():
+    path = REPRO / "psf_split.json"
+    if not path.exists():
+        pytest.skip("the study has not been run")
+    assert _script_at("studies/psf_split").markdown(_load(path)) == (REPRO / "psf_split.md").read_text()
+
+
 def test_local_patch_study():
     path = REPRO / "local_patch.json"
     if not path.exists():
