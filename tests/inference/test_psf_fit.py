@@ -1,10 +1,13 @@
 """theta_E with a 30-m diffraction-limited PSF: unbiased to ~1 % when the fit carries the PSF and
-the pixel response, biased when it does not -- on images from a simulator that shares
-none of the fit's operator code (6x6 sub-pixel ray tracing on a padded field, its own
-Airy rendering at 0.67 mas, scipy FFT convolution; the fit -- the default fast path, its
-far-field series convolved once and an exact near window, checked against the dense
-PSF-aware design in test_paths.py -- samples the sky on 2x2 sub-pixels and convolves a
-2-mas Airy kernel with its own JAX FFT)."""
+the pixel response, biased when it does not -- on images of the paper's galaxy rendered by
+lenstronomy 1.14 (``nsmass.studies.render``: the field padded by 0.1", 6 x 6 sub-pixels, the
+whole Airy kernel convolved at 0.67 mas; the galaxy a 0.5-mas stamp lenstronomy interpolates),
+so no code is shared with the fit (the default fast path, its far-field series convolved
+once and an exact near window, checked against the dense PSF-aware design in test_paths.py,
+samples the sky on 2x2 sub-pixels and convolves a 2-mas Airy kernel with its own JAX FFT).
+The lens-light tests below use nsmass's simulator, whose independent route (6x6 ray tracing,
+its own Airy rendering, scipy's convolution) agrees with lenstronomy's image of the same
+galaxy to 2e-4 of the peak."""
 
 from pathlib import Path
 
@@ -31,16 +34,36 @@ def airy(scale):  # TMT-like aperture, J band: lambda/D = 8.6 mas, about two 4-m
     return PSF.airy(30.0, 1.25, scale)
 
 
+def lenstronomy_counts(cfg, sub=6):
+    """Expected galaxy counts of ``cfg``'s image (the paper's galaxy, lens, photons) rendered
+    by lenstronomy through the J-band Airy kernel at pixscale / ``sub``."""
+    from nsmass.model.simulate import SourceProfile
+    from nsmass.studies.render import render_lensed, stamp_source
+
+    h, n = 0.0005, 1001  # the galaxy's stamp: 0.5-mas cells (its core radius is 8 mas) over 0.5"
+    ax = (np.arange(n) - n // 2) * h
+    source = stamp_source(np.asarray(SourceProfile()(*np.meshgrid(ax, ax))), n * h)
+    lens = tuple(float(v) for v in cfg.lens_arcsec)
+    pix = cfg.grid.pixscale
+    img = render_lensed(source, cfg.theta_e, lens, npix=cfg.grid.nx, pixscale=pix, kernel=airy(pix / sub).kernel,
+                        supersample=sub)
+    unlensed = render_lensed(source, 1e-9, lens, npix=cfg.grid.nx, pixscale=pix, supersample=sub)
+    return img * (cfg.photons / unlensed.sum())  # cfg.photons of unlensed light in the field, as the simulator
+
+
 @pytest.fixture(scope="module")
 def fits():
-    cfg = SimulationConfig(theta_e=THETA, lens_pix=(2.5, -2.5), grid=GRID, photons=3e6, supersample=6)
-    mu = mean_counts(cfg, psf=airy)
+    pytest.importorskip("lenstronomy")
+    cfg = SimulationConfig(theta_e=THETA, lens_pix=(2.5, -2.5), grid=GRID, photons=3e6)
+    mu = lenstronomy_counts(cfg)
+    sky = cfg.sky_per_pixel
     inst = Instrument(GRID, airy(GRID.pixscale / 2))
     basis = ShapeletBasis(0.02, 6)
+    rng = np.random.default_rng(21)
     with_psf, without = [], []
-    for i in range(N):
-        obs = simulate(cfg, jax.random.fold_in(jax.random.PRNGKey(21), i), mu=mu)
-        data = ImageData.from_observation(obs)
+    for _ in range(N):
+        raw = rng.poisson(mu + sky).astype(float)
+        data = ImageData(raw - sky, raw, GRID.pixscale, sky=float(sky))  # sigma^2 = raw counts (the paper)
         with_psf.append(LensLikelihood(data, basis, cfg.lens_pix, instrument=inst, theta_e_max=0.013)
                         .best_fit(0.003, 0.013, n_grid=10))
         without.append(LensLikelihood(data, basis, cfg.lens_pix, theta_e_max=0.013).best_fit(0.0015, 0.013,
@@ -52,13 +75,14 @@ def test_fit_with_the_psf_is_unbiased(fits):
     t = np.array([f.theta_e for f in fits[0]])
     se = t.std(ddof=1) / np.sqrt(t.size)
     print(f"with the PSF: mean {t.mean():.5f} +- {se:.5f} (true {THETA})")
-    # Not exactly unbiased: over 60 realisations (these seeds, fold_in(21, 0..59)) the mean is
-    # +1.1 +- 0.3 % high (+0.7 +- 0.3 % with jax.random.poisson's draws) -- about half of one
-    # fit's error (1.9 %), against -34 % without the PSF.  Over the first 40 (+1.4 +- 0.4 %): the
-    # dense PSF design gives the same +1.4 % (not the fast path's); the fit's sky on 4 x 4 instead
-    # of 2 x 2 sub-pixels +0.7 +- 0.4 %; n_max = 8 +2.6 +- 0.5 % (growing with the basis, as the
-    # Occam term does: test_noise_free_refit_shift_is_the_occam_term).  These 12: +2.4 % (3.2 se).
-    # All 60 again on 2026-12-20: +1.09 +- 0.30 % on 2 x 2, +0.74 +- 0.30 % on 3 x 3 (the same draws).
+    # Not exactly unbiased, and not the renderer's doing: over 60 realisations of these
+    # lenstronomy images (numpy default_rng(21)) the mean is +1.12 +- 0.30 % high, as it was
+    # (+1.09 +- 0.30 %) over 60 of nsmass's simulator's images, whose mean image is lenstronomy's
+    # to 2e-4 of the peak -- about half of one fit's error (1.9 %), against -37 % without the
+    # PSF (these 12).  The cause is the flat-prior marginal's Occam term: it grows with the basis (n_max 8:
+    # +2.6 +- 0.5 % on the simulator's first 40) and is measured noise-free in
+    # test_noise_free_refit_shift_is_the_occam_term; the fit's sky on 3 x 3 sub-pixels takes
+    # +0.3 % of it (+0.74 +- 0.30 % on the simulator's 60).  Stated in docs/telescope.md.
     assert abs(t.mean() - THETA) < 3 * se + 0.015 * THETA, (t.mean(), se)
     # and its curvature error describes the scatter (N = 12: the std is known to ~20 %)
     sig = np.median([f.sigma_laplace for f in fits[0]])
