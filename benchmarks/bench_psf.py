@@ -4,6 +4,8 @@ Run (lenstronomy is in environment.lock):
 
     .venv/bin/python benchmarks/bench_psf.py [--quick] [--out benchmarks/results/psf.json]
 
+(also writes the table ``psf.md`` beside the JSON: docs/telescope.md links it).
+
 Reports, in one run on one machine (71x71 pixels of 4 mas, beta = 0.03", shapelets
 n_max = 21; the PSF is the 30 m, 1.25 um Airy pattern sampled at 2 mas, the sky at 2x2
 sub-pixels of a field padded by the kernel's radius):
@@ -119,6 +121,36 @@ def main():
               f"100-point scan, warm process: nsmass {scan_ns:.1f} s (build included), lenstronomy "
               f"{scan_ls:.1f} s -> {scan_ls / scan_ns:.1f}x"]
     write_report(res, lines, a.out)
+    Path(a.out).with_suffix(".md").write_text(markdown(res))
+
+
+ROWS = (("nsmass fast, triangular (253 shapelets)", "nsmass_fast_triangular21"),
+        ("nsmass direct, triangular", "nsmass_direct_triangular21"),
+        ("lenstronomy 1.14 (`SHAPELETS`, `POINT_MASS`, `PSF('PIXEL')`, same kernel)", "lenstronomy_tri21"),
+        ("nsmass fast, square (484)", "nsmass_fast_square21"), ("nsmass direct, square", "nsmass_direct_square21"))
+
+
+def markdown(res):
+    """``psf.md``: the table of one run's ``psf.json``."""
+    ev, st, sc = res["eval"], res["setup"], res["scan100"]
+    f = ev["nsmass_fast_triangular21"]["median_s"]
+    lines = ["# The likelihood through a 30-m J-band PSF: time per evaluation", "",
+             f"Written by `benchmarks/bench_psf.py` (do not edit by hand) from `psf.json`: {res['machine']['cpu']}, "
+             f"{res['machine']['cores']} cores, jax {res['machine']['jax']}; the paper set-up (71 x 71 pixels, beta "
+             f"0.03\", n_max 21) through {st['psf']} sampled at {1e3 * st['psf_scale']:g} mas, the sky on "
+             f"{st['supersample']} x {st['supersample']} sub-pixels of a field padded by {st['pad_pixels']} pixels.", "",
+             "| path (n_max = 21) | ms per -2 ln L | vs nsmass fast (triangular) |", "|---|---|---|"]
+    for name, key in ROWS:
+        lines.append(f"| {name} | {1e3 * ev[key]['median_s']:.1f} | {ev[key]['median_s'] / f:.1f}x |")
+    lines += ["", f"|Delta(-2 ln L)| fast vs direct: {ev['fast_vs_direct_triangular_max_abs_delta']:.1e} (triangular), "
+              f"{ev['fast_vs_direct_square_max_abs_delta']:.1e} (square); lenstronomy vs nsmass direct, theta_E "
+              f"dependence: {ev['lenstronomy_minus_nsmass_direct_tri21_spread']:.1e}. The fast path's build per image: "
+              f"{ev['fast_triangular_build_s']:.2f} s (triangular) / {ev['fast_square_build_s']:.2f} s (square), "
+              f"{ev['fast_triangular_first_build_s']:.1f} s / {ev['fast_square_first_build_s']:.1f} s for the first of "
+              f"a geometry (compilation included). A 100-point theta_E scan in a warm process: nsmass "
+              f"{sc['nsmass_fast_tri21_s']:.1f} s (build included), lenstronomy {sc['lenstronomy_tri21_s']:.1f} s "
+              f"({sc['lenstronomy_tri21_s'] / sc['nsmass_fast_tri21_s']:.1f}x)."]
+    return "\n".join(lines) + "\n"
 
 
 if __name__ == "__main__":

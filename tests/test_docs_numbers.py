@@ -1,7 +1,8 @@
 """Numbers quoted in prose in docs/ are the ones their scripts wrote to JSON.
 
 The generated tables are re-rendered in tests/test_docs_tables.py; the pages written by hand
-(docs/benchmarks.md, docs/telescope.md, docs/bayesian.md's gradient costs, docs/reproduction.md) quote figures from ``benchmarks/results/*.json``.  Each quoted figure is
+(docs/benchmarks.md, docs/bayesian.md's gradient costs, docs/reproduction.md; docs/telescope.md links
+benchmarks/results/psf.md, a generated table) quote figures from ``benchmarks/results/*.json``.  Each quoted figure is
 listed here with the JSON value it came from and how the page prints it: re-running a
 benchmark that moves a number fails this test until the page says the new one."""
 
@@ -116,23 +117,6 @@ BENCHMARKS_MD = [
     ("dm_distances", "ymw16/rms", lambda v: f"YMW16 {v:.2f}"),
 ]
 
-TELESCOPE_MD = [
-    ("psf", "eval/nsmass_fast_triangular21/median_s", lambda v: f"| {ms(v)} | 1.0× |"),
-    ("psf", "eval/nsmass_direct_triangular21/median_s", lambda v: f"| {ms(v, '{:.0f}')} |"),
-    ("psf", "eval/lenstronomy_tri21/median_s", lambda v: f"| {ms(v, '{:.0f}')} |"),
-    ("psf", "eval/nsmass_fast_square21/median_s", lambda v: f"| {ms(v, '{:.0f}')} |"),
-    ("psf", "eval/nsmass_direct_square21/median_s", lambda v: f"| {ms(v, '{:.0f}')} |"),
-    ("psf", "eval/fast_vs_direct_triangular_max_abs_delta", lambda v: f"{sci(v, 1)} (triangular)"),
-    ("psf", "eval/fast_vs_direct_square_max_abs_delta", lambda v: f"{sci(v, 1)} (square)"),
-    ("psf", "eval/lenstronomy_minus_nsmass_direct_tri21_spread", lambda v: f"dependence: {sci(v, 1)}"),
-    ("psf", "eval/fast_triangular_first_build_s", lambda v: f"{v:.1f} s (triangular)"),
-    ("psf", "eval/fast_square_first_build_s", lambda v: f"{v:.1f} s (square) for the first"),
-    ("psf", "eval/fast_triangular_build_s", lambda v: f"{v:.2f} s (triangular)"),
-    ("psf", "eval/fast_square_build_s", lambda v: f"{v:.2f} s (square) instead"),
-    ("psf", "scan100/nsmass_fast_tri21_s", lambda v: f"nsmass {v:.1f} s (build"),
-    ("psf", "scan100/lenstronomy_tri21_s", lambda v: f"lenstronomy {v:.1f} s —"),
-]
-
 
 def _value(name, path):
     v = json.loads((RESULTS / f"{name}.json").read_text())
@@ -146,7 +130,7 @@ BAYESIAN_MD = [
     ("free_lens", "collapsed_free_dense_grad_s", lambda v: f"vs {ms(v, '{:.0f}')} ms dense"),
     ("free_lens", "collapsed_fixed_grad_s", lambda v: f"(fixed lens: {ms(v, '{:.0f}')} ms per gradient"),
 ]
-QUOTED = ([("benchmarks", *q) for q in BENCHMARKS_MD] + [("telescope", *q) for q in TELESCOPE_MD]
+QUOTED = ([("benchmarks", *q) for q in BENCHMARKS_MD]
           + [("bayesian", *q) for q in BAYESIAN_MD])
 
 
