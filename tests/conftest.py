@@ -15,11 +15,17 @@ from pathlib import Path
 # segfaults traced to another test's in-process programs; neither recurred since.)
 # Set before JAX is imported and creates its CPU client; inherited by the notebook kernels,
 # the CLI children and the Dask workers.  A user's own XLA_FLAGS choices win.
+# XLA's Eigen thread pool is off as well: the suite's programs are too small to gain from two
+# threads, which cost CPU in hand-offs (measured on tests/inference/test_nuts.py and test_paths.py:
+# 123.6 -> 117.1 s of CPU, wall 131 -> 119 s; on the PSF-heavy test_cli_source, test_psf_fit and
+# studies/: 93.3 -> 91.4 s of CPU, wall 74 -> 80 s -- the suite's measure is CPU).
 _FLAGS = {"xla_backend_optimization_level": "0", "xla_cpu_use_fusion_emitters": "false",
-          "xla_cpu_parallel_codegen_split_count": "1"}
+          "xla_cpu_parallel_codegen_split_count": "1", "xla_cpu_multi_thread_eigen": "false"}
 _given = os.environ.get("XLA_FLAGS", "")
 os.environ["XLA_FLAGS"] = " ".join([_given] + [f"--{k}={v}" for k, v in _FLAGS.items() if k not in _given]).strip()
 os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
+# (numpy/scipy: OpenBLAS single-threaded likewise, for the same reason)
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
