@@ -175,3 +175,23 @@ def test_reproduce_realgal_refuses_an_unknown_model(tmp_path, capsys):
     assert main(["reproduce", "realgal", "--quick", "--realizations", "1", "--out", str(tmp_path),
                  "--models", "pixels"]) == 2
     assert "unknown --models pixels: choose from auto, shapelets, patch" in capsys.readouterr().err
+
+
+def test_realgal_photons_scale_the_same_draw_and_belong_to_realgal(tmp_path, capsys):
+    """``reproduce realgal --photons N``: the same drawn image (galaxy, PSF, theta_E, lens)
+    with its expected galaxy counts scaled to N (the variance's galaxy part is mu exactly);
+    --photons for another study is refused."""
+    from pathlib import Path
+
+    from nsmass.studies.realgal import PHOTONS, SKY, draw_image
+
+    gal = Path(__file__).parent / "data" / "galaxies"
+    a, ta = draw_image(3, 7, gal, quick=True)
+    b, tb = draw_image(3, 7, gal, quick=True, photons=PHOTONS / 4)
+    assert ta == tb
+    mu_a, mu_b = np.asarray(a.variance) - SKY, np.asarray(b.variance) - SKY
+    lens = ta["lens_flux"]  # (its point image holds all its photons, as the galaxy its own)
+    np.testing.assert_allclose(mu_b.sum(), PHOTONS / 4 + lens, rtol=1e-9)
+    np.testing.assert_allclose(mu_a.sum(), PHOTONS + lens, rtol=1e-9)
+    assert main(["reproduce", "table1", "--photons", "1e5", "--out", str(tmp_path / "t")]) == 2
+    assert "--photons is realgal's" in capsys.readouterr().err

@@ -49,7 +49,7 @@ def test_realgal_with_the_shipped_systematic(folder):
     if not (REPRO / folder / "realgal.json").exists():
         pytest.skip(f"docs/reproduction/{folder} has not been run")
     j = _load(REPRO / folder / "realgal.json")
-    md, _ = realgal_markdown(j["rows"], j["quick"], j["seed"])
+    md, _ = realgal_markdown(j["rows"], j["quick"], j["seed"], j.get("photons", 2e6))
     assert md == (REPRO / folder / "realgal.md").read_text()
 
 

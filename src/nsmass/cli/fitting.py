@@ -490,6 +490,8 @@ def cmd_reproduce(a):
     from ..studies.paper import run_readings, run_table1
 
     check_output_dir(a.out)
+    if a.photons is not None and a.what != "realgal":
+        raise InputError(f"--photons is realgal's (the galaxy's photons per image), not {a.what}'s")
     cases = [k - 1 for k in (a.cases or [1, 2, 3, 4])]
     if any(not 0 <= k < 4 for k in cases):
         raise InputError(f"--cases are Table 1 rows 1..4, got {a.cases}")
@@ -530,7 +532,8 @@ def cmd_reproduce(a):
         shared = Path(a.shared) if a.shared else Path(__file__).resolve().parents[3].parent / "shared"
         run_realgal(a.out, n=a.realizations, seed=a.seed, quick=a.quick,
                     galaxies=a.galaxies or shared / "data" / "galaxies", progress=not a.no_progress,
-                    sources=tuple(a.sources or ("aegis",)), models=tuple(models))
+                    sources=tuple(a.sources or ("aegis",)), models=tuple(models),
+                    **({} if a.photons is None else {"photons": a.photons}))
         print((Path(a.out) / "realgal.md").read_text())
         return
     if a.what == "readings":
@@ -685,6 +688,9 @@ def add_parsers(sub, fmt):
                    help="realgal: the folder of the AEGIS stamps and catalogues (default: SHARED/data/galaxies)")
     s.add_argument("--models", nargs="+", default=None, metavar="NAME",
                    help="realgal: source models, of auto shapelets patch (default: auto shapelets)")
+    s.add_argument("--photons", type=positive_float, default=None,
+                   help="realgal: the lensed galaxy's photons per image (default: 2e6, the set-up the source "
+                        "systematic is calibrated at; another count checks it at another S/N)")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_reproduce)
 

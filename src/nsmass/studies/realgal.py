@@ -81,9 +81,10 @@ def knots_stamp(j, npix=96):
         f"GalSim RandomKnots {j}"
 
 
-def draw_image(i, seed, galaxies, quick=False, sources=("aegis",)):
+def draw_image(i, seed, galaxies, quick=False, sources=("aegis",), photons=PHOTONS):
     """Image ``i`` of the study: ``(ImageData, truth dict)``.  ``sources``: the source sets
-    drawn from (:data:`SOURCE_SETS`; the AEGIS stamps alone keep the draws of earlier runs)."""
+    drawn from (:data:`SOURCE_SETS`; the AEGIS stamps alone keep the draws of earlier runs);
+    ``photons``: the lensed galaxy's (the draws are the same for any: only the counts scale)."""
     rng = np.random.default_rng([seed, i])
     pool = [g for name in sources for g in SOURCE_SETS[name]]
     band_g, idx = pool[rng.integers(len(pool))]
@@ -101,7 +102,7 @@ def draw_image(i, seed, galaxies, quick=False, sources=("aegis",)):
     lx, ly = (v * PIX for v in truth["lens_pix"])
     img = render_lensed(stamp_source(stamp, truth["span"], rotation=truth["rotation"]), truth["theta_e"], (lx, ly),
                         npix=npix, pixscale=PIX, kernel=kernel.kernel, supersample=sub)
-    mu = img / img.sum() * PHOTONS
+    mu = img / img.sum() * photons
     if truth["lens_flux"]:
         mu = mu + truth["lens_flux"] * _point(kernel, npix, lx, ly, sub)
     counts = rng.poisson(mu + SKY).astype(float)
@@ -213,7 +214,7 @@ def _summary(rows, model, seed=None):
     return out
 
 
-def realgal_markdown(rows, quick, seed=None):
+def realgal_markdown(rows, quick, seed=None, photons=PHOTONS):
     models = list(rows[0]["fits"])
     S = [_summary(rows, m, seed) for m in models]
     kinds = {"knots" if r["truth"]["galaxy"].startswith("GalSim") else "aegis" for r in rows}
@@ -223,7 +224,7 @@ def realgal_markdown(rows, quick, seed=None):
            "Written by `nsmass reproduce realgal` (nsmass.studies.realgal; do not edit by hand). Images rendered by "
            f"lenstronomy 1.14, not by nsmass: {what} rotated, flipped and spanning "
            "0.15-0.35\", lensed by theta_E in [0.004, 0.012]\", through 30-m J/H/K PSFs (Marechal Strehl of 193 nm "
-           f"RMS + a Moffat halo), {'21x21 (--quick)' if quick else '41x41'} pixels of 4 mas, {PHOTONS:.3g} "
+           f"RMS + a Moffat halo), {'21x21 (--quick)' if quick else '41x41'} pixels of 4 mas, {photons:.3g} "
            f"galaxy photons, sky {SKY:g} per pixel, half the lenses with {LENS_FLUX:.3g} photons of their own. "
            "Pull = (theta_E - true) / curvature sigma; coverage from the Delta(-2 ln L) = 1 (and 1.96 x) errors.", "",
            "| source model | images | mean pull | rms pull | 68 % coverage | 95 % coverage | mean reduced chi2 "
@@ -286,13 +287,17 @@ def _figure(rows, models, path):
     plt.close(fig)
 
 
-def run_realgal(out, n=24, seed=0, quick=False, galaxies=None, models=MODELS, progress=True, sources=("aegis",)):
+def run_realgal(out, n=24, seed=0, quick=False, galaxies=None, models=MODELS, progress=True, sources=("aegis",),
+                photons=PHOTONS):
     """Draw and fit ``n`` images (resuming from ``out/realgal.jsonl``, or from the rows of a
-    finished run's ``out/realgal.json``) from the source sets ``sources`` (:data:`SOURCE_SETS`);
+    finished run's ``out/realgal.json``) from the source sets ``sources`` (:data:`SOURCE_SETS`)
+    with ``photons`` galaxy photons each (the default keeps the calibration's set-up);
     write the tables (with the shipped calibration: a retabulation where every image is done)."""
     bad = [v for v in sources if v not in SOURCE_SETS]
     if bad or not sources:
         raise InputError(f"unknown source set(s) {', '.join(bad) or '(none)'}: choose from {', '.join(SOURCE_SETS)}")
+    if not (np.isfinite(photons) and photons > 0):
+        raise InputError(f"the galaxy's photons must be > 0, got {photons!r}")
     from tqdm.auto import tqdm
 
     out = Path(out)
@@ -304,6 +309,8 @@ def run_realgal(out, n=24, seed=0, quick=False, galaxies=None, models=MODELS, pr
     key = {"seed": seed, "quick": bool(quick), "models": list(models)}
     if tuple(sources) != ("aegis",):  # (runs of the AEGIS stamps alone keep their earlier key)
         key["sources"] = list(sources)
+    if photons != PHOTONS:  # (and runs at the default photons theirs)
+        key["photons"] = float(photons)
     rows, table = [], out / "realgal.json"
     if log.exists():
         lines = [json.loads(s) for s in log.read_text().splitlines() if s.strip()]
@@ -320,11 +327,11 @@ def run_realgal(out, n=24, seed=0, quick=False, galaxies=None, models=MODELS, pr
     for i in tqdm(range(n), disable=not progress, desc="realgal", unit="image"):
         if i in done:
             continue
-        data, truth = draw_image(i, seed, galaxies, quick, sources)
+        data, truth = draw_image(i, seed, galaxies, quick, sources, photons)
         rows.append({"index": i, "truth": truth, "fits": {m: fit_image(data, truth, m) for m in models}})
         atomic_write_text(log, "\n".join(json.dumps(x) for x in [key] + rows) + "\n")
     rows = sorted((r for r in rows if r["index"] < n), key=lambda r: r["index"])
-    md, summary = realgal_markdown(rows, quick, seed)
+    md, summary = realgal_markdown(rows, quick, seed, photons)
     atomic_write_text(out / "realgal.md", md)
     write_json(out / "realgal.json", {"summary": summary, "rows": rows, **key})
     _figure(rows, list(models), out / "realgal.png")
