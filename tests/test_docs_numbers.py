@@ -130,7 +130,12 @@ BAYESIAN_MD = [
     ("free_lens", "collapsed_free_dense_grad_s", lambda v: f"vs {ms(v, '{:.0f}')} ms dense"),
     ("free_lens", "collapsed_fixed_grad_s", lambda v: f"(fixed lens: {ms(v, '{:.0f}')} ms per gradient"),
 ]
-QUOTED = ([("benchmarks", *q) for q in BENCHMARKS_MD]
+OBSERVATIONS_MD = [
+    ("dm_distances", "n_selected", lambda v: f"the {v} ≥ 5σ parallaxes"),
+    ("dm_distances", "ne2025/rms", lambda v: f"σ_ln = {v:.2f} NE2025"),
+    ("dm_distances", "ymw16/rms", lambda v: f"{v:.2f} YMW16:"),
+]
+QUOTED = ([("benchmarks", *q) for q in BENCHMARKS_MD] + [("observations", *q) for q in OBSERVATIONS_MD]
           + [("bayesian", *q) for q in BAYESIAN_MD])
 
 

@@ -52,10 +52,16 @@ def lenstronomy_counts(cfg, sub=6):
 
 
 @pytest.fixture(scope="module")
-def fits():
+def rendered():
+    """``(config, expected galaxy counts)``: the paper's galaxy behind the lens, by lenstronomy."""
     pytest.importorskip("lenstronomy")
     cfg = SimulationConfig(theta_e=THETA, lens_pix=(2.5, -2.5), grid=GRID, photons=3e6)
-    mu = lenstronomy_counts(cfg)
+    return cfg, lenstronomy_counts(cfg)
+
+
+@pytest.fixture(scope="module")
+def fits(rendered):
+    cfg, mu = rendered
     sky = cfg.sky_per_pixel
     inst = Instrument(GRID, airy(GRID.pixscale / 2))
     basis = ShapeletBasis(0.02, 6)
@@ -101,21 +107,24 @@ N_LIGHT = 10
 
 
 @pytest.fixture(scope="module")
-def lens_light_fits():
-    """The same telescope with light from the lens, simulated by the independent route
-    (bilinear deposit on 6x6 sub-pixels, scipy FFT); fitted with and without the point."""
-    cfg = SimulationConfig(theta_e=THETA, lens_pix=(2.5, -2.5), grid=GRID, photons=3e6, supersample=6,
-                           lens_flux=LENS_FLUX)
-    mu = mean_counts(cfg, psf=airy)
+def lens_light_fits(rendered):
+    """The same lenstronomy images plus light from the lens, drawn by lenstronomy's own
+    point-source rendering through the same kernel (``nsmass.studies.realgal._point``);
+    fitted with and without the point."""
+    from nsmass.studies.realgal import _point
+
+    cfg, galaxy = rendered
+    sub = 6
+    lx, ly = (float(v) for v in cfg.lens_arcsec)
+    mu = galaxy + LENS_FLUX * _point(airy(GRID.pixscale / sub), GRID.nx, lx, ly, sub)
+    sky = cfg.sky_per_pixel
     inst = Instrument(GRID, airy(GRID.pixscale / 2))
-    # n_max = 6 as above (theta_E unbiased; 8 with beta = 0.02 is +3 se high even without lens
-    # light on these seeds).  The galaxy's 8-mas core is a little under-fitted at n_max = 6 and
-    # the point absorbs part of the residual: measured flux 18770 +- 330 of 20000 (-6 %)
-    basis = ShapeletBasis(0.02, 6)
+    basis = ShapeletBasis(0.02, 6)  # as above
+    rng = np.random.default_rng(5)
     out = []
-    for i in range(N_LIGHT):
-        obs = simulate(cfg, jax.random.fold_in(jax.random.PRNGKey(5), i), mu=mu)
-        data = ImageData.from_observation(obs)
+    for _ in range(N_LIGHT):
+        raw = rng.poisson(mu + sky).astype(float)
+        data = ImageData(raw - sky, raw, GRID.pixscale, sky=float(sky))
         lk = LensLikelihood(data, basis, cfg.lens_pix, instrument=inst, lens_light="point", theta_e_max=0.013)
         f = lk.best_fit(0.003, 0.013, n_grid=10)
         dark = LensLikelihood(data, basis, cfg.lens_pix, instrument=inst, theta_e_max=0.013).best_fit(
@@ -132,7 +141,9 @@ def test_lens_light_modelled_gives_unbiased_theta_and_flux(lens_light_fits):
     print(f"lens light modelled: theta {t.mean():.5f} +- {se_t:.5f}, flux {flux.mean():.0f} +- {se_f:.0f} "
           f"(true {LENS_FLUX:.0f}), quoted flux error {err:.0f}, scatter {flux.std(ddof=1):.0f}")
     assert abs(t.mean() - THETA) < 3 * se_t
-    # the flux to 10 % (the galaxy-model residual above), and within 3 se of that band
+    # the flux to 10 %, and within 3 se of that band: at n_max = 6 the galaxy's 8-mas core is a little
+    # under-fitted and the point can take part of the residual (measured: -2.1 +- 3.2 % on these
+    # draws; -6 % on nsmass's simulator's earlier ones)
     assert abs(flux.mean() - LENS_FLUX) < 0.1 * LENS_FLUX + 3 * se_f
     # the quoted flux error (theta_E's uncertainty included) describes the scatter
     assert flux.std(ddof=1) == pytest.approx(err, rel=0.5)
