@@ -7,7 +7,9 @@ Each RUN_DIR is the ``--out`` of ``nsmass reproduce realgal`` (its ``realgal.jso
 
     calibrate_source_systematic.py docs/reproduction docs/reproduction/realgal_seed1 \\
         --check docs/reproduction/realgal_heldout docs/reproduction/realgal_knots/seed3 \\
-                docs/reproduction/realgal_knots/seed4 docs/reproduction/realgal_mixed
+                docs/reproduction/realgal_knots/seed4 docs/reproduction/realgal_mixed \\
+                docs/reproduction/realgal_seed6 docs/reproduction/realgal_photons5e5 \\
+                docs/reproduction/realgal_photons8e6
 
 For each source model the runs fitted, the smallest factor ``s`` for which
 ``sigma_total = s sigma_stat`` makes the 68 % (1 sigma_total) interval cover 68 % of the
@@ -36,7 +38,10 @@ THETA_BINS = (0.0, 0.006, 0.009, 1.0)  # fitted theta_E [arcsec]
 
 
 def _load_runs(dirs):
-    """``(rows, seeds, labels)`` of the run folders."""
+    """``(rows, seeds, labels)`` of the run folders; each row gains ``snr``, its image's
+    expected total-flux S/N (:func:`nsmass.studies.realgal.study_snr`, at the run's photons)."""
+    from nsmass.studies.realgal import PHOTONS, study_snr
+
     rows, seeds, labels = [], [], []
     for d in dirs:
         log = Path(d) / "realgal.jsonl"
@@ -45,10 +50,11 @@ def _load_runs(dirs):
             head, body = lines[0], lines[1:]
         else:  # a folder of docs/reproduction: the run's realgal.json
             j = json.loads((Path(d) / "realgal.json").read_text())
-            head, body = {"seed": j["seed"], "quick": j["quick"]}, j["rows"]
+            head, body = {"seed": j["seed"], "quick": j["quick"], "photons": j.get("photons", PHOTONS)}, j["rows"]
         if head.get("quick"):
             raise SystemExit(f"{d} is a --quick run (21x21): calibrate on the full study")
         seeds.append(int(head["seed"]))
+        body = [r | {"snr": study_snr(r["truth"], head.get("photons", PHOTONS))} for r in body]
         labels.append(Path(d).resolve().relative_to(ROOT).as_posix() if Path(d).resolve().is_relative_to(ROOT)
                       else str(d))
         rows.append(body)
@@ -111,7 +117,8 @@ def check(cal_rows, check_runs, s68, s95, model="auto"):
     for label, seed, rows in check_runs:
         every += rows
         a = _arrays(rows, model)
-        row = {"run": label, "seed": seed, **_coverages(*a[:4], s68, s95, f68, f95)}
+        row = {"run": label, "seed": seed, "snr": float(np.median([r["snr"] for r in rows])),
+               **_coverages(*a[:4], s68, s95, f68, f95)}
         for name, m in (("aegis", ~a[4]), ("knots", a[4])):
             if m.any() and not m.all():
                 row[name] = _coverages(*(v[m] for v in a[:4]), s68, s95, f68, f95)
@@ -128,6 +135,8 @@ def check(cal_rows, check_runs, s68, s95, model="auto"):
 
 def markdown(cal, chk=None):
     """``source_systematic.md`` from the JSON files it is written with."""
+    from nsmass.inference.systematics import SNR_MARGIN
+
     seeds = sorted({s for d in cal.values() for s in d["seeds"]})
     md = ["# The source model's systematic error on theta_E", "",
           "Written by `benchmarks/calibrate_source_systematic.py` (do not edit by hand) from the "
@@ -135,10 +144,11 @@ def markdown(cal, chk=None):
           "sigma_total = s sigma_stat, s the smallest factor for which the 68 % interval (1 sigma_total) covers 68 % "
           "of these images and s95 the same for the 95 % interval (1.96 s95 sigma_stat) "
           "(nsmass.inference.systematics).", "",
-          "| source model | images | s | s95 | 68 % coverage, stat / total | 95 % coverage, stat / total |",
-          "|---|---|---|---|---|---|"]
+          "| source model | images | S/N | s | s95 | 68 % coverage, stat / total | 95 % coverage, stat / total |",
+          "|---|---|---|---|---|---|---|"]
     for model, d in cal.items():
-        md.append(f"| {model} | {d['n_images']} | {d['scale']:.3f} | {d['scale95']:.3f} | "
+        snr = "-" if d.get("snr_range") is None else f"{d['snr_range'][0]:.0f}-{d['snr_range'][1]:.0f}"
+        md.append(f"| {model} | {d['n_images']} | {snr} | {d['scale']:.3f} | {d['scale95']:.3f} | "
                   f"{d['coverage68_stat']:.0%} / {d['coverage68']:.0%} | {d['coverage95_stat']:.0%} / "
                   f"{d['coverage95']:.0%} |")
     if chk is None:
@@ -148,18 +158,21 @@ def markdown(cal, chk=None):
            f"{chk['scale']:.3f} / s95 = {chk['scale95']:.3f} (shipped); and, for comparison, the rule shipped "
            f"before -- a floor added in quadrature, sigma_total^2 = sigma_stat^2 + (f theta_E)^2, calibrated on the "
            f"same images (f = {chk['floor_fraction']:.4f}, f95 = {chk['floor_fraction95']:.4f}). Targets 68 +- 5 % "
-           "and 95 +- 3 %.", "",
-           "| run | seed | images | statistical | scaled (shipped) | floor (before) |", "|---|---|---|---|---|---|"]
+           "and 95 +- 3 %. S/N: the images' total flux over its noise (the median of the run; "
+           "nsmass.inference.systematics.image_snr) -- `scan` warns where an image's exceeds "
+           f"{SNR_MARGIN:g} x the calibration's largest.", "",
+           "| run | seed | S/N | images | statistical | scaled (shipped) | floor (before) |",
+           "|---|---|---|---|---|---|---|"]
 
     def cells(c):
         return (f"{c['n']} | {c['stat68']:.0%} / {c['stat95']:.0%} | {c['scale68']:.0%} / {c['scale95']:.0%} | "
                 f"{c['floor68']:.0%} / {c['floor95']:.0%}")
 
     for r in chk["held_out"]:
-        md.append(f"| {r['run']} | {r['seed']} | {cells(r)} |")
+        md.append(f"| {r['run']} | {r['seed']} | {r['snr']:.0f} | {cells(r)} |")
         for name in ("aegis", "knots"):
             if name in r:
-                md.append(f"| ... of which {'AEGIS' if name == 'aegis' else 'RandomKnots'} | | {cells(r[name])} |")
+                md.append(f"| ... of which {'AEGIS' if name == 'aegis' else 'RandomKnots'} | | | {cells(r[name])} |")
     md += ["", "## Why a scale", "",
            "Over every run above: the 68th percentile of |pull| (the offset from the truth in sigma_stat) and of "
            "the relative offset |theta_E - true| / theta_E. A floor proportional to theta_E needs the second to be "
@@ -198,6 +211,7 @@ def main(argv=None):
                       "coverage68": coverage(t, th, s68 * em, s68 * ep, 1.0),
                       "coverage95": coverage(t, th, s95 * em, s95 * ep, 1.96),
                       "coverage68_stat": coverage(t, th, em, ep, 1.0), "coverage95_stat": coverage(t, th, em, ep, 1.96),
+                      "snr_range": [min(r["snr"] for r in rows), max(r["snr"] for r in rows)],
                       "written_by": "benchmarks/calibrate_source_systematic.py"}
     atomic_write_text(SYSTEMATIC_FILE, json.dumps(out, indent=2) + "\n")
     chk = (check(rows, list(zip(chk_labels, chk_seeds, chk_runs)), out["auto"]["scale"], out["auto"]["scale95"])

@@ -49,6 +49,12 @@ def test_auto_reports_its_choice_and_the_misfit(image, capsys):
         assert load_systematic("auto") is None and "err_minus_total" not in b
     else:
         assert sy["scale"] == load_systematic("auto").scale
+        # the image's total-flux S/N, by hand from the file; this faint image is not warned for it
+        from nsmass.observation.io import read_fits
+
+        d = read_fits(image)
+        assert sy["snr"] == pytest.approx(np.sum(d.image) / np.sqrt(np.sum(d.variance)), rel=1e-12)
+        assert sy["snr_problem"] is None and not any("S/N" in w for w in res["warnings"])
         assert b["err_minus_total"] == pytest.approx(sy["scale"] * b["err_minus"], rel=1e-12)
         assert b["err_plus_total"] == pytest.approx(sy["scale"] * b["err_plus"], rel=1e-12)
         assert b["interval95"][1] == pytest.approx(b["theta_e"] + 1.96 * sy["scale95"] * b["err_plus"], rel=1e-12)

@@ -6,8 +6,8 @@ import json
 import numpy as np
 import pytest
 
-from nsmass.inference.systematics import (SYSTEMATIC_FILE, calibrate_scale, coverage, load_systematic,
-                                          total_errors)
+from nsmass.inference.systematics import (SNR_MARGIN, SYSTEMATIC_FILE, SourceSystematic, calibrate_scale, coverage,
+                                          image_snr, load_systematic, total_errors)
 
 
 def test_scale_is_the_order_statistic_of_the_pulls():
@@ -57,4 +57,23 @@ def test_the_shipped_calibration_is_what_its_script_wrote():
     assert sy.scale == raw["auto"]["scale"] and 1 < sy.scale < 5 and sy.scale95 == raw["auto"]["scale95"]
     assert sy.n_images >= 24 and sy.coverage68 >= 0.68 and sy.coverage95 >= 0.95
     assert sy.written_by == "benchmarks/calibrate_source_systematic.py"
+    assert sy.snr_range == tuple(raw["auto"]["snr_range"]) and 0 < sy.snr_range[0] <= sy.snr_range[1]
     assert load_systematic("shapelets") is None
+
+
+def test_image_snr_and_the_warning_above_the_calibrated_range(tmp_path):
+    """``image_snr`` is sum(image) / sqrt(sum(variance)) over the pixels with a finite positive
+    variance (by hand on a 3 x 3 image with one bad pixel); the warning fires only above
+    SNR_MARGIN x the calibration's largest S/N, and a file without ``snr_range`` warns never."""
+    img = np.array([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0], [7.0, 8.0, 9.0]])
+    var = np.array([[1.0, 1.0, 2.0], [2.0, 3.0, 3.0], [4.0, 4.0, 0.0]])  # the last pixel masked
+    assert image_snr(img, var) == pytest.approx(36.0 / np.sqrt(20.0), rel=1e-15)
+    sy = SourceSystematic("auto", 1.8, 1.6, 64, (0, 1), 0.69, 0.95, "test", (490.0, 500.0))
+    assert sy.snr_problem(SNR_MARGIN * 500.0) is None and sy.snr_problem(136.0) is None
+    msg = sy.snr_problem(SNR_MARGIN * 500.0 * 1.01)
+    assert "S/N (631" in msg and "490-500" in msg and "under-covered" in msg
+    old = SourceSystematic("auto", 1.8, 1.6, 64, (0, 1), 0.69, 0.95, "test")
+    assert old.snr_problem(1e6) is None
+    path = tmp_path / "s.json"
+    path.write_text(json.dumps({"auto": {k: v for k, v in sy.to_dict().items() if k not in ("rule", "model")}}))
+    assert load_systematic("auto", path) == sy

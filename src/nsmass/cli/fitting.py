@@ -210,7 +210,9 @@ def cmd_scan(a):
     if a.source == "patch" and np.isfinite(best.theta_e):
         patch, best_patch = _patch_fit(frames[0], geo[0].lens_pix, source, best, lo, hi, lens_light)
         problems += [f"source patch: {w}" for w in patch["warnings"]]
-    systematic, total = _source_systematic(source if a.source == "auto" else None, best)
+    systematic, total = _source_systematic(source if a.source == "auto" else None, best, frames)
+    if systematic is not None and systematic.get("snr_problem"):
+        problems.append(f"source systematic: {systematic['snr_problem']}")
     out = {"theta_e": thetas.tolist(), "neg2lnl": neg2lnl.tolist(), "chi2": chi2.tolist(),
            "best": {"theta_e": best.theta_e, "err_minus": best.err_minus, "err_plus": best.err_plus,
                     "neg2lnl": best.neg2lnl, "chi2": best.chi2, "dof": best.dof,
@@ -306,15 +308,25 @@ def _patch_fit(data, lens_pix, source, best, lo, hi, lens_light):
     return d, keys
 
 
-def _source_systematic(source, best):
+def _source_systematic(source, best, frames):
     """``(the shipped factors' dict or None, the best fit's total-error keys)`` for an
-    evidence-chosen source (:mod:`nsmass.inference.systematics`); none for the paper's set."""
-    from ..inference.systematics import load_systematic
+    evidence-chosen source (:mod:`nsmass.inference.systematics`); none for the paper's set.
+    The dict also holds the frames' S/N (``snr``: each frame's total-flux S/N added in
+    quadrature) and, when it is brighter than the calibration's S/N range allows, the warning
+    (``snr_problem``)."""
+    from ..inference.systematics import image_snr, load_systematic
 
     sy = None if source is None else load_systematic("auto")
     if sy is None or not np.isfinite(best.theta_e):
         return None, {}
-    return sy.to_dict(), sy.intervals(best.theta_e, best.err_minus, best.err_plus)
+    parts = []
+    for f in frames:
+        w = np.asarray(f.weights, float)
+        good = w > 0
+        parts.append(image_snr(np.asarray(f.clean_image, float)[good], 1.0 / w[good]))
+    snr = float(np.sqrt(np.sum(np.square(parts))))
+    return (sy.to_dict() | {"snr": snr, "snr_problem": sy.snr_problem(snr)},
+            sy.intervals(best.theta_e, best.err_minus, best.err_plus))
 
 
 def _source_model(a, frames, geo, lo, hi, lens_light):

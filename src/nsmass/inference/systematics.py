@@ -26,8 +26,12 @@ transfer to GalSim's clumpy RandomKnots galaxies; the scale does (the same page)
 The factors and the images they came from are shipped in ``source_systematic.json`` (written by
 the script from study runs; never by hand) and checked on images they were not calibrated on.
 They hold for what the study draws (41x41 pixels of 4 mas, 2e6 galaxy photons, 30-m J/H/K AO
-PSFs, theta_E 4-12 mas); that the excess keeps scaling with sigma_stat at other photon counts
-is the argument above, not a measurement.
+PSFs, theta_E 4-12 mas).  Away from that S/N they were checked on held-out runs (``reproduce
+realgal --photons``): at 4x fewer photons they still cover; at 4x more they do not (the source
+needs more structure than the largest basis of the evidence's ladder holds, and its pull grows
+faster than sigma_stat).  So the calibration records the S/N it was made at (:func:`image_snr`,
+``snr_range``), and a fit whose image is brighter than ``SNR_MARGIN`` times that is warned
+(:meth:`SourceSystematic.snr_problem`).
 """
 
 import json
@@ -37,11 +41,12 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["SourceSystematic", "load_systematic", "calibrate_scale", "total_errors", "coverage",
-           "SYSTEMATIC_FILE", "LEVELS", "RULE"]
+__all__ = ["SourceSystematic", "load_systematic", "calibrate_scale", "total_errors", "coverage", "image_snr",
+           "SYSTEMATIC_FILE", "LEVELS", "RULE", "SNR_MARGIN"]
 
 SYSTEMATIC_FILE = Path(__file__).with_name("source_systematic.json")
 LEVELS = ((0.68, 1.0), (0.95, 1.96))  # (coverage, interval half-width in sigma_total)
+SNR_MARGIN = 1.25  # an image brighter than this times the calibration's largest S/N is warned
 RULE = ("sigma_total = scale * sigma_stat per side (the 68 % interval); the 95 % interval is 1.96 x scale95 x "
         "sigma_stat")
 
@@ -58,12 +63,24 @@ class SourceSystematic:
     coverage68: float  # on the calibration images, with the factors
     coverage95: float
     written_by: str
+    snr_range: tuple = None  # (lo, hi): the calibration images' S/N (image_snr); None in older files
 
     def to_dict(self):
         d = asdict(self)
         d["seeds"] = list(self.seeds)
+        d["snr_range"] = None if self.snr_range is None else list(self.snr_range)
         d["rule"] = RULE
         return d
+
+    def snr_problem(self, snr):
+        """A warning (str) when an image of S/N ``snr`` (:func:`image_snr`) is brighter than
+        ``SNR_MARGIN`` times the calibration's largest, else None."""
+        if self.snr_range is None or not np.isfinite(snr) or snr <= SNR_MARGIN * self.snr_range[1]:
+            return None
+        lo, hi = self.snr_range
+        return (f"this image's S/N ({snr:.0f}: its total flux over its noise) is above the {lo:.0f}-{hi:.0f} the "
+                "source systematic was calibrated at: on brighter held-out images the scaled errors under-covered "
+                "(docs/reproduction/source_systematic.md), so the total errors may be too small")
 
     def intervals(self, theta, err_minus, err_plus):
         """``{err_minus_total, err_plus_total, interval68, interval95}`` of one fit."""
@@ -81,8 +98,18 @@ def load_systematic(model="auto", path=SYSTEMATIC_FILE):
     d = json.loads(path.read_text()).get(model)
     if d is None:
         return None
+    snr = d.get("snr_range")
     return SourceSystematic(model, float(d["scale"]), float(d["scale95"]), int(d["n_images"]), tuple(d["seeds"]),
-                            float(d["coverage68"]), float(d["coverage95"]), str(d["written_by"]))
+                            float(d["coverage68"]), float(d["coverage95"]), str(d["written_by"]),
+                            None if snr is None else (float(snr[0]), float(snr[1])))
+
+
+def image_snr(image, variance):
+    """The S/N of an image's total flux: ``sum(image) / sqrt(sum(variance))`` over the pixels
+    with a finite, positive variance (sky-subtracted counts; the variance holds the sky)."""
+    d, v = np.asarray(image, float), np.asarray(variance, float)
+    good = np.isfinite(d) & np.isfinite(v) & (v > 0)
+    return float(np.sum(d[good]) / math.sqrt(np.sum(v[good]))) if good.any() else float("nan")
 
 
 def total_errors(err_minus, err_plus, scale):

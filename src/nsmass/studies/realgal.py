@@ -37,7 +37,7 @@ from ..observation.exposure import ImageData
 from ..observation.io import atomic_write_text, read_real_galaxy, write_json
 from .render import pad_to_pixels, render_lensed, stamp_source
 
-__all__ = ["BANDS", "MODELS", "ALL_MODELS", "draw_image", "fit_image", "run_realgal", "realgal_markdown"]
+__all__ = ["BANDS", "MODELS", "ALL_MODELS", "draw_image", "fit_image", "run_realgal", "realgal_markdown", "study_snr"]
 
 PIX, NPIX, QUICK_NPIX = 0.004, 41, 21
 PHOTONS, SKY, LENS_FLUX = 2e6, 8680.0, 3e4
@@ -108,6 +108,14 @@ def draw_image(i, seed, galaxies, quick=False, sources=("aegis",), photons=PHOTO
     counts = rng.poisson(mu + SKY).astype(float)
     psf = band_psf(band, PIX / 2, half_arcsec=0.05 if quick else 0.1)
     return ImageData(counts - SKY, mu + SKY, PIX, psf=psf), truth
+
+
+def study_snr(truth, photons=PHOTONS):
+    """The expected S/N of a study image's total flux (what
+    :func:`~nsmass.inference.systematics.image_snr` measures on the image): the galaxy's
+    ``photons`` plus the lens's, over the root of their counts and the sky's."""
+    signal = photons + truth["lens_flux"]
+    return float(signal / math.sqrt(truth["npix"] ** 2 * SKY + signal))
 
 
 def _point(kernel, npix, x0, y0, sub):
