@@ -219,6 +219,12 @@ def test_sample_with_the_evidence_source_agrees_with_scan(image, tmp_path, capsy
             assert q[key] == pytest.approx(med + s * (np.percentile(t, pct) - med), rel=1e-9)
         m = sy_out["intervals"]["mass"]
         assert m["p16"] < np.median(p["mass"].values) < m["p84"]
+        # the image's total-flux S/N, stored with the factors (by hand from the file): not warned here
+        from nsmass.observation.io import read_fits
+
+        d = read_fits(image)
+        assert sy_out["snr"] == pytest.approx(np.sum(d.image) / np.sqrt(np.sum(d.variance)), rel=1e-12)
+        assert sy_out["snr_problem"] is None
     assert t.std() == pytest.approx(best["sigma_laplace"], rel=0.3)
     assert main(["sample", str(image), "--lens-pix", "2.5", "-2.5", "--distance-pc", "1700", "--distance-err",
                  "340pc", "--source", "auto", "--coef-sigma", "3", "--out", str(tmp_path / "x.nc")] + short) == 2
@@ -246,3 +252,19 @@ def test_summarize_reads_the_factors_and_the_floor_of_earlier_files():
                                                                      "n_images": 64})
     q = _with_source_systematic(idata)["intervals"]["theta_e"]
     assert 0.5 * (q["p84"] - q["p16"]) == pytest.approx(np.hypot(2e-4, 0.03 * 0.01), rel=0.05)
+
+
+def test_summarize_repeats_the_stored_snr_warning(tmp_path, capsys):
+    """A posterior whose image was brighter than the source systematic's calibration
+    (``snr_problem`` stored by ``sample``) is warned again by ``summarize``."""
+    rng = np.random.default_rng(9)
+    t = 0.01 + 2e-4 * rng.standard_normal((2, 200))
+    idata = az.from_dict(posterior={"theta_e": t}, sample_stats={"diverging": np.zeros((2, 200), bool)})
+    problem = "this image's S/N (2000: its total flux over its noise) is above the 491-498 ..."
+    idata.posterior.attrs["nsmass_source_systematic"] = json.dumps({"scale": 2.0, "scale95": 1.5, "n_images": 64,
+                                                                     "snr": 2000.0, "snr_problem": problem})
+    path = tmp_path / "p.nc"
+    idata.to_netcdf(path)
+    assert main(["summarize", str(path), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert f"source systematic: {problem}" in out["warnings"]

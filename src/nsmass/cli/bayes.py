@@ -216,10 +216,15 @@ def cmd_sample(a):
         "hyperparameters": ({"treatment": "profiled at the evidence's maximum (collapsed model)"} if hyper is None
                             else {"treatment": "sampled (full model)"} | hyper.to_dict())})
     if source is not None:
-        from ..inference.systematics import load_systematic
+        from ..inference.systematics import frames_snr, load_systematic
 
         sy = load_systematic("auto")
-        attrs["nsmass_source_systematic"] = json.dumps(None if sy is None else sy.to_dict())
+        if sy is not None:  # the image's S/N against the calibration's (summarize repeats the warning)
+            snr = frames_snr([data])
+            sy = sy.to_dict() | {"snr": snr, "snr_problem": sy.snr_problem(snr)}
+            if sy["snr_problem"]:
+                print(f"nsmass sample: WARNING: source systematic: {sy['snr_problem']}", file=sys.stderr)
+        attrs["nsmass_source_systematic"] = json.dumps(sy)
     if hasattr(lens, "to_attrs"):
         attrs["nsmass_lens_ephemeris"] = json.dumps(lens.to_attrs())
     idata = to_inference_data(res, ppc_draws=a.ppc_draws, seed=a.seed + 1, extra_attrs=attrs)
@@ -351,6 +356,8 @@ def cmd_summarize(a):
     rows, warns = summarize(idata)
     attrs = idata.posterior.attrs
     systematic = _with_source_systematic(idata)
+    if systematic is not None and systematic.get("snr_problem"):
+        warns = warns + [f"source systematic: {systematic['snr_problem']}"]
     if a.json:
         out = {"variables": rows, "warnings": warns, "model": attrs.get("nsmass_model"),
                "with_source_systematic": systematic,

@@ -42,6 +42,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["SourceSystematic", "load_systematic", "calibrate_scale", "total_errors", "coverage", "image_snr",
+           "frames_snr",
            "SYSTEMATIC_FILE", "LEVELS", "RULE", "SNR_MARGIN"]
 
 SYSTEMATIC_FILE = Path(__file__).with_name("source_systematic.json")
@@ -110,6 +111,17 @@ def image_snr(image, variance):
     d, v = np.asarray(image, float), np.asarray(variance, float)
     good = np.isfinite(d) & np.isfinite(v) & (v > 0)
     return float(np.sum(d[good]) / math.sqrt(np.sum(v[good]))) if good.any() else float("nan")
+
+
+def frames_snr(frames):
+    """The total-flux S/N of one or several exposures (each :func:`image_snr` over its
+    unmasked pixels, added in quadrature): what :meth:`SourceSystematic.snr_problem` judges."""
+    parts = []
+    for f in frames:
+        w = np.asarray(f.weights, float)
+        good = w > 0
+        parts.append(image_snr(np.asarray(f.clean_image, float)[good], 1.0 / w[good]))
+    return float(np.sqrt(np.sum(np.square(parts))))
 
 
 def total_errors(err_minus, err_plus, scale):
