@@ -216,12 +216,11 @@ def cmd_sample(a):
         "hyperparameters": ({"treatment": "profiled at the evidence's maximum (collapsed model)"} if hyper is None
                             else {"treatment": "sampled (full model)"} | hyper.to_dict())})
     if source is not None:
-        from ..inference.systematics import frames_snr, load_systematic
+        from ..inference.systematics import load_systematic
 
         sy = load_systematic("auto")
         if sy is not None:  # the image's S/N against the calibration's (summarize repeats the warning)
-            snr = frames_snr([data])
-            sy = sy.to_dict() | {"snr": snr, "snr_problem": sy.snr_problem(snr)}
+            sy = sy.for_frames([data])
             if sy["snr_problem"]:
                 print(f"nsmass sample: WARNING: source systematic: {sy['snr_problem']}", file=sys.stderr)
         attrs["nsmass_source_systematic"] = json.dumps(sy)

@@ -314,14 +314,12 @@ def _source_systematic(source, best, frames):
     The dict also holds the frames' S/N (``snr``: each frame's total-flux S/N added in
     quadrature) and, when it is brighter than the calibration's S/N range allows, the warning
     (``snr_problem``)."""
-    from ..inference.systematics import frames_snr, load_systematic
+    from ..inference.systematics import load_systematic
 
     sy = None if source is None else load_systematic("auto")
     if sy is None or not np.isfinite(best.theta_e):
         return None, {}
-    snr = frames_snr(frames)
-    return (sy.to_dict() | {"snr": snr, "snr_problem": sy.snr_problem(snr)},
-            sy.intervals(best.theta_e, best.err_minus, best.err_plus))
+    return sy.for_frames(frames), sy.intervals(best.theta_e, best.err_minus, best.err_plus)
 
 
 def _source_model(a, frames, geo, lo, hi, lens_light):

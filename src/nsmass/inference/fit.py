@@ -461,28 +461,27 @@ class ThetaFit:
             with the first (or a secant step does), and brentq closes a bracket a few per cent of
             sigma wide in 1-3 steps -- ~4 evaluations where stepping by sigma took ~6.  None when
             the curve is not that near-quadratic (then :func:`crossing` steps out)."""
+            def g_out(x):  # (headroom above theta_E, as crossing's steps take it)
+                if direction > 0:
+                    self._ensure_range(x, grow=1.5)
+                return g(x)
+
             x1 = t + direction * step
             if x1 <= 0:
                 return None
-            if direction > 0:
-                self._ensure_range(x1, grow=1.5)
-            g1 = g(x1)
+            g1 = g_out(x1)
             if not (math.isfinite(g1) and g1 > -1.0):
                 return None
             x2 = t + direction * step / math.sqrt(1.0 + g1)
             if x2 <= 0 or x2 == x1:
                 return None
-            if direction > 0:
-                self._ensure_range(x2, grow=1.5)
-            g2 = g(x2)
+            g2 = g_out(x2)
             if math.isfinite(g2) and g2 * g1 > 0 and g2 != g1:  # both on one side: a secant step past the root
                 x3 = x2 - g2 * (x2 - x1) / (g2 - g1)
                 x3 += 0.1 * (x3 - x2)
                 if x3 <= 0 or direction * (x3 - t) <= 0:
                     return None
-                if direction > 0:
-                    self._ensure_range(x3, grow=1.5)
-                x1, g1 = x3, g(x3)
+                x1, g1 = x3, g_out(x3)
             if not (math.isfinite(g1) and math.isfinite(g2) and g1 * g2 <= 0):
                 return None
             return abs(brentq(g, min(x1, x2), max(x1, x2), xtol=1e-3 * step) - t)

@@ -83,6 +83,12 @@ class SourceSystematic:
                 "source systematic was calibrated at: on brighter held-out images the scaled errors under-covered "
                 "(docs/reproduction/source_systematic.md), so the total errors may be too small")
 
+    def for_frames(self, frames):
+        """What a fit stores of the factors: :meth:`to_dict` plus the frames' S/N
+        (:func:`frames_snr`, ``snr``) and its warning or None (``snr_problem``)."""
+        snr = frames_snr(frames)
+        return self.to_dict() | {"snr": snr, "snr_problem": self.snr_problem(snr)}
+
     def intervals(self, theta, err_minus, err_plus):
         """``{err_minus_total, err_plus_total, interval68, interval95}`` of one fit."""
         em, ep = (float(v) for v in total_errors(err_minus, err_plus, self.scale))
