@@ -46,7 +46,24 @@ def main():
         out[f"gain_{m}"] = out["sequential"]["chains_s"] / out[m]["chains_s"]
     print(json.dumps(out, indent=2))
     if a.out:
-        Path(a.out).write_text(json.dumps(out, indent=2) + "\n")
+        from _results import write_results
+
+        write_results(a.out, out, markdown)
+
+
+def markdown(res):
+    """``chains.md``: the table of one run's ``chains.json``."""
+    md = ["# NUTS chains in parallel", "",
+          f"Written by `benchmarks/bench_chains.py` (do not edit by hand) from `chains.json`: {res['chains']} chains x "
+          f"({res['warmup']} warmup + {res['samples']} draws) of the {res['model']} model (31 x 31 pixels, 81 "
+          "shapelets), each `--chain-method` in a fresh process, compilation included.", "",
+          "| chain method | chains [s] | whole command [s] | vs sequential | theta_E [mas] |", "|---|---|---|---|---|"]
+    seq = res["sequential"]["chains_s"]
+    for key in ("sequential", "parallel", "vectorized"):
+        r = res[key]
+        md.append(f"| {key} | {r['chains_s']:.2f} | {r['command_s']:.1f} | {seq / r['chains_s']:.2f}x | "
+                  f"{1e3 * r['theta_e_mean']:.3f} +- {1e3 * r['theta_e_sd']:.3f} |")
+    return "\n".join(md) + "\n"
 
 
 if __name__ == "__main__":

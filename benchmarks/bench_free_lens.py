@@ -21,7 +21,6 @@ import argparse
 import json
 import platform
 import time
-from pathlib import Path
 
 import jax
 
@@ -106,7 +105,44 @@ def main():
             out[f"nuts_{model}_free_theta"] = [float(th.mean()), float(th.std())]
     print(json.dumps(out, indent=2))
     if a.out:
-        Path(a.out).write_text(json.dumps(out, indent=2) + "\n")
+        from _results import write_results
+
+        write_results(a.out, out, markdown)
+
+
+def markdown(res):
+    """``free_lens.md``: one run's ``free_lens.json``."""
+    def ms(k):
+        return f"{1e3 * res[k]:.1f}"
+
+    md = ["# The price of a free lens position", "",
+          f"Written by `benchmarks/bench_free_lens.py` (do not edit by hand) from `free_lens.json`: jax {res['jax']}, "
+          f"{res['npix']} pixels, {res['shapelets']} shapelets, theta_E = 0.005\", sky known, no PSF. Median of repeated "
+          "calls after compilation; gradients as the samplers take them (forward mode for the collapsed model, "
+          "reverse for the full one).", "",
+          "| model, lens | value [ms] | gradient [ms] |", "|---|---|---|",
+          f"| collapsed, lens fixed (far-field expansion) | {ms('collapsed_fixed_value_s')} | {ms('collapsed_fixed_grad_s')} |",
+          f"| collapsed, lens free (the series in the lens offset, the default) | {ms('collapsed_free_value_s')} | "
+          f"{ms('collapsed_free_grad_s')} |",
+          f"| collapsed, lens free, dense design (`dense_free=True`) | {ms('collapsed_free_dense_value_s')} | "
+          f"{ms('collapsed_free_dense_grad_s')} |",
+          f"| full (coefficients sampled), lens fixed | {ms('full_fixed_value_s')} | {ms('full_fixed_grad_s')} |",
+          f"| full, lens free | {ms('full_free_value_s')} | {ms('full_free_grad_s')} |", "",
+          f"- The series against the dense design, lens free: {res['dense_over_series_free_grad']:.1f}x faster per "
+          f"gradient; |Delta(-2 ln L)| between them {res['free_value_abs_diff']:.1e} at the test point; a free lens costs "
+          f"{res['free_over_fixed_collapsed_grad']:.2f}x a fixed one.",
+          f"- Set-up (tables, compilation, first value): lens fixed {res['collapsed_fixed_build_s']:.1f} s, lens free "
+          f"{res['collapsed_free_build_s']:.1f} s, free again for another image of the same size "
+          f"{res['collapsed_free_rebuild_s']:.1f} s."]
+    if "nuts_collapsed_free_wall_s" in res:
+        md += ["", "NUTS, lens free (prior 0.01 pixel), 1 chain x (200 warmup + 200 draws), everything included "
+               "(analytic start, MAP, Hessian, tables, compilation):", "",
+               "| model | wall [s] | gradients | theta_E [mas] |", "|---|---|---|---|"]
+        for m in ("collapsed", "full"):
+            th = res[f"nuts_{m}_free_theta"]
+            md.append(f"| {m} | {res[f'nuts_{m}_free_wall_s']:.0f} | {res[f'nuts_{m}_free_grad_evals']} | "
+                      f"{1e3 * th[0]:.3f} +- {1e3 * th[1]:.3f} |")
+    return "\n".join(md) + "\n"
 
 
 if __name__ == "__main__":

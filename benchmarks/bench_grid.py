@@ -83,7 +83,33 @@ def main():
         1, cold["compiles"])
     print(json.dumps(out, indent=2))
     if a.out:
-        Path(a.out).write_text(json.dumps(out, indent=2) + "\n")
+        from _results import write_results
+
+        write_results(a.out, out, markdown)
+
+
+def markdown(res):
+    """``grid.md``: one run's ``grid.json``."""
+    md = ["# Forecast grids on Dask", "",
+          f"Written by `benchmarks/bench_grid.py` (do not edit by hand) from `grid.json`: a {res['tasks']}-task grid "
+          "(2 configurations x 1280 realisations, 64 per task, 31 x 31 pixels, 81 shapelets).", "",
+          "| measure | value |", "|---|---|",
+          f"| wall, 1 worker (warm compilation cache) | {res['warm_1_worker_wall_s']:.1f} s |",
+          f"| wall, 2 workers (warm) | {res['warm_2_workers_wall_s']:.1f} s |",
+          f"| 2 workers vs 1 | {res['speedup_2_vs_1']:.2f}x ({res['speedup_2_vs_1_excluding_cluster_start']:.2f}x without "
+          "the cluster start) |",
+          f"| cluster start, 2 workers | {res['cluster_start_s_2_workers']:.1f} s |",
+          f"| one task alone, 1 worker | {res['task_seconds_warm_1_worker']:.2f} s |",
+          f"| one task, 2 workers side by side | {res['task_seconds_warm_2_workers']:.2f} s |",
+          f"| overhead per task (scheduling, transfer, the Parquet write) | {res['overhead_per_task_s_1_worker']:.2f} s |",
+          f"| compilations, 2 workers (warm / cold) | {res['compiles_warm_2_workers']} / "
+          f"{res['cold_2_workers']['compiles']} |",
+          f"| cost of one compilation from an empty cache | {res['compile_extra_s_per_compile']:.1f} s |",
+          f"| wall, 2 workers, cold cache | {res['cold_2_workers']['wall_s']:.1f} s |",
+          "", f"The two cores' ceiling for this work: {res['task_seconds_warm_1_worker'] * 2 / res['task_seconds_warm_2_workers']:.2f}x "
+          "(twice the one-worker task time over the side-by-side one); the scheduling reaches "
+          f"{res['speedup_2_vs_1'] / (res['task_seconds_warm_1_worker'] * 2 / res['task_seconds_warm_2_workers']):.0%} of it."]
+    return "\n".join(md) + "\n"
 
 
 if __name__ == "__main__":

@@ -17,7 +17,6 @@ campaign >= 5x (data variance) and >= 20x (fixed variance).
 """
 
 import argparse
-import json
 import platform
 import sys
 import time
@@ -163,11 +162,57 @@ def main():
 
 
 def write_report(res, lines, out):
-    """Store the results with their human-readable report in ``out`` (JSON) and print it."""
+    """Store the results with their human-readable report in ``out`` (JSON), the tables beside
+    it (``likelihood.md``, :func:`markdown`), and print it."""
+    from _results import write_results
+
     res["report"] = lines
-    Path(out).parent.mkdir(parents=True, exist_ok=True)
-    Path(out).write_text(json.dumps(res, indent=2) + "\n")
-    print("\n".join(lines))
+    write_results(out, res, markdown)
+
+
+EVAL_ROWS = (("nsmass fast expansion, square n_max = 21 (484 coefficients)", "nsmass_fast_square21"),
+             ("nsmass dense direct path, square n_max = 21", "nsmass_direct_square21"),
+             ("lenstronomy, SHAPELETS n_max = 21 triangular (253), POINT_MASS, `ImageLinearFit`, `source_marg=True`",
+              "lenstronomy_tri21"),
+             ("nsmass fast expansion, triangular n_max = 21 (same basis as lenstronomy)", "nsmass_fast_tri21"),
+             ("nsmass dense direct path, triangular n_max = 21", "nsmass_direct_tri21"))
+
+
+def markdown(res):
+    """``likelihood.md``: the tables of one run's ``likelihood.json``."""
+    m, e, c = res["machine"], res["eval"], res["campaign"]
+    fast = e["nsmass_fast_square21"]["median_s"]
+    lt = e.get("lenstronomy_tri21", {})
+    md = ["# The marginal likelihood: time per evaluation and the Table 1 campaign", "",
+          f"Written by `benchmarks/bench_likelihood.py` (do not edit by hand) from `likelihood.json`: {m['cpu']}, "
+          f"{m['cores']} cores, jax {m['jax']}, {m['backend']}, float64. Paper set-up: 71 x 71 pixels, beta = 0.03\", "
+          "theta_E = 0.005\", no PSF. Median of the timed repeats.", "",
+          "| path | ms per -2 ln L | vs nsmass fast (square) |", "|---|---|---|"]
+    for name, key in EVAL_ROWS:
+        if "median_s" in e.get(key, {}):
+            label = name.replace("lenstronomy,", f"lenstronomy {lt.get('version', '')},") if key == "lenstronomy_tri21" else name
+            md.append(f"| {label} | {1e3 * e[key]['median_s']:.1f} | {e[key]['median_s'] / fast:.1f}x |")
+    md += ["", f"- Accuracy: max |Delta(-2 ln L)| of the fast path against the direct path over theta_E in "
+           f"[0.001, 0.01]\" = {e['fast_vs_direct_max_abs_delta']:.1e} (target <= 0.01)."]
+    if "lenstronomy_minus_nsmass_tri21_offset" in e:
+        md.append(f"- Cross-code: lenstronomy's -2 ln L minus nsmass's (triangular basis) is the constant "
+                  f"{e['lenstronomy_minus_nsmass_tri21_offset']:.6f} (the shapelet normalisation) to "
+                  f"{e['lenstronomy_offset_spread']:.0e} over theta_E.")
+    b = e["largest_array_bytes"]
+    md += [f"- Largest arrays: the dense design matrix {b['direct_design_matrix'] / 1e6:.1f} MB (direct path); the "
+           f"far-field series {b['fast_H_series'] / 1e6:.1f} MB (fast path); the fixed-variance tables "
+           f"{c['fixed_variance_tables_bytes'] / 1e6:.0f} MB (campaigns with a fixed variance map).", "",
+           "Table 1 campaign (theta_E = 0.005\", lens (2.5, -2.5)), per realisation, the same scalar optimiser on "
+           "both paths:", "",
+           "| variance | fast [ms] | direct [ms] | speed-up (target) | realisations timed (fast / direct) |",
+           "|---|---|---|---|---|"]
+    for key, name, target in (("data", "data-dependent, sigma^2 = raw counts (the paper)", 5),
+                              ("model", "fixed variance map", 20)):
+        r = c[key]
+        md.append(f"| {name} | {1e3 * r['fast']['per_realisation_s']:.1f} | {1e3 * r['direct']['per_realisation_s']:.0f} "
+                  f"| {r['speedup']:.1f}x (>= {target}x) | {r['fast']['realisations_timed']} / "
+                  f"{r['direct']['realisations_timed']} |")
+    return "\n".join(md) + "\n"
 
 
 if __name__ == "__main__":

@@ -19,7 +19,6 @@ import argparse
 import json
 import platform
 import time
-from pathlib import Path
 
 import jax
 
@@ -111,9 +110,44 @@ def main():
         out[name]["config"] = c.to_dict()
         out[name]["total_wall_s"] = wall
         print(name, json.dumps(out[name]))
-    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(a.out).write_text(json.dumps(out, indent=2) + "\n")
-    print("wrote", a.out)
+    from _results import write_results
+
+    write_results(a.out, out, markdown)
+
+
+def markdown(res):
+    """``sampling.md``: one run's ``sampling.json``."""
+    g = res["gradient_cost"]
+    md = ["# Sampling the paper's set-up with NUTS", "",
+          f"Written by `benchmarks/bench_sampling.py` (do not edit by hand) from `sampling.json`: jax "
+          f"{res['machine']['jax']} on {res['machine']['device']}; theta_E = 0.005\", lens fixed at (2.5, -2.5), 484 "
+          "shapelets, sky known.", "",
+          f"Value and gradient of the full model's log density: {g['value_and_grad_ms']:.2f} ms, against "
+          f"{g['forward_image_ms']:.2f} ms for one forward lensed image: {g['ratio']:.2f}x (target <= 3x).", "",
+          "| run | chains x (warmup + draws) | max tree depth | steps / draw | ESS theta_E | ESS worst coefficient | "
+          "ESS per 1000 gradients, sampling (theta_E / worst) | incl. warmup | theta_E | MAP / warmup / sampling [s] | "
+          "wall [s] |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    names = {"full_laplace": "full model, Laplace mass matrix (MAP Hessian, fixed)",
+             "full_diagonal": "full model, diagonal mass matrix (adapted, numpyro's default)",
+             "collapsed": "collapsed model, Laplace mass matrix"}
+    for key in ("full_laplace", "full_diagonal", "collapsed"):
+        r = res.get(key)
+        if r is None:
+            continue
+        c, w = r["config"], r["wall_s"]
+        worst = f"{r['ess_worst_coef']:.3g}" if "ess_worst_coef" in r else "-"
+        rate = (f"{r['ess_theta_per_1000_grad_sampling']:.3g} / {r['ess_worst_coef_per_1000_grad_sampling']:.3g}"
+                if "ess_worst_coef" in r else f"{r['ess_theta_per_1000_grad_sampling']:.3g} / -")
+        total = (f"{r['ess_theta_per_1000_grad_total']:.3g} / {r['ess_worst_coef_per_1000_grad_total']:.3g}"
+                 if "ess_theta_per_1000_grad_total" in r else "-")
+        steps = f"{r['mean_steps_per_draw']:.0f}" if "mean_steps_per_draw" in r else "-"
+        md.append(f"| {names[key]} | {c['chains']} x ({c['warmup']} + {c['samples']}) | {c['max_tree_depth']} | {steps} | "
+                  f"{r['ess_theta_e']:.4g} | {worst} | {rate} | {total} | {1e3 * r['theta_e_mean']:.3f} +- "
+                  f"{1e3 * r['theta_e_sd']:.3f} mas | {w['map_s']:.0f} / {w['warmup_s']:.0f} / {w['sampling_s']:.0f} | "
+                  f"{r['total_wall_s']:.0f} |")
+    md += ["", "Targets: ESS per 1000 gradients >= 30 for theta_E and >= 10 for the worst coefficient (full model, "
+           "Laplace mass matrix)."]
+    return "\n".join(md) + "\n"
 
 
 if __name__ == "__main__":

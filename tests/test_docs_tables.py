@@ -93,6 +93,16 @@ def test_wide_prior_study():
 
 
 
+@pytest.mark.parametrize("script, name", [("bench_likelihood", "likelihood"), ("bench_chains", "chains"),
+                                          ("bench_grid", "grid"), ("bench_free_lens", "free_lens"),
+                                          ("bench_sampling", "sampling"), ("studies/dm_distances", "dm_distances"),
+                                          ("studies/poisson_draws", "poisson_draws")])
+def test_benchmark_tables(script, name):
+    """docs/benchmarks.md links these pages; each is what its script renders from its JSON."""
+    j = _load(ROOT / "benchmarks" / "results" / f"{name}.json")
+    assert _script_at(script).markdown(j) == (ROOT / "benchmarks" / "results" / f"{name}.md").read_text()
+
+
 def test_psf_benchmark_table():
     j = _load(ROOT / "benchmarks" / "results" / "psf.json")
     assert _script_at("bench_psf").markdown(j) == (ROOT / "benchmarks" / "results" / "psf.md").read_text()

@@ -13,7 +13,6 @@ the parallaxes' own ``(sigma_PX/PX)^2`` taken out, and the 68/95 % points of ``|
 written to ``benchmarks/results/dm_distances.json``.  NE2025 was fitted to most of these
 parallaxes, so its number is in-sample.
 """
-import json
 import math
 import sys
 import time
@@ -68,14 +67,33 @@ def main(out=HERE / "results" / "dm_distances.json"):
            "ne2025": widths([math.log(r["ne2025_pc"] * r["px_mas"] / 1000.0) for r in rows], frac),
            "ymw16": widths([math.log(r["ymw16_pc"] * r["px_mas"] / 1000.0) for r in rows], frac),
            "seconds": round(time.time() - t0, 1), "rows": rows}
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(res, indent=1) + "\n")
+    sys.path.insert(0, str(HERE))
+    from _results import write_results
+
+    write_results(out, res, markdown)
     for m in ("ne2025", "ymw16"):
         w = res[m]
         print(f"{m}: n = {w['n']}, median {w['median']:+.3f}, rms {w['rms']:.3f} "
               f"({w['rms_without_parallax_errors']:.3f} without the parallax errors), robust sd {w['robust_sd']:.3f}, "
               f"|r| 68/95 % {w['abs_q68']:.3f}/{w['abs_q95']:.3f}")
     print(f"wrote {out}")
+
+
+def markdown(res):
+    """``dm_distances.md``: one run's ``dm_distances.json``."""
+    md = ["# DM distances against parallaxes", "",
+          f"Written by `benchmarks/studies/dm_distances.py` (do not edit by hand) from `dm_distances.json`: the "
+          f"{res['n_selected']} pulsars of {res['catalogue']} with a parallax at >= {res['min_parallax_snr']:g} sigma and a "
+          "DM; r = ln(D_DM x PX), the log-ratio of each DM distance to the parallax distance."
+          + (f" NE2025 gives only a lower limit for {', '.join(res['ne2025_lower_limits'])}."
+             if res["ne2025_lower_limits"] else ""), "",
+          "| model | n | median r | rms r | rms without the parallax errors | robust sd | 68 % of abs r | 95 % of abs r "
+          "| largest abs r |", "|---|---|---|---|---|---|---|---|---|"]
+    for key, name in (("ne2025", "NE2025 (`mwprop`; in-sample: fitted to most of these parallaxes)"), ("ymw16", "YMW16 (the catalogue's DIST_DM)")):
+        w = res[key]
+        md.append(f"| {name} | {w['n']} | {w['median']:+.3f} | {w['rms']:.3f} | {w['rms_without_parallax_errors']:.3f} | "
+                  f"{w['robust_sd']:.3f} | {w['abs_q68']:.3f} | {w['abs_q95']:.3f} | {w['max_abs']:.3f} |")
+    return "\n".join(md) + "\n"
 
 
 if __name__ == "__main__":

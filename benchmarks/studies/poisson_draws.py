@@ -11,7 +11,6 @@ equiprobable bins (``tests/model/test_poisson.binned_chi2``) with its p-value.  
 ``benchmarks/results/poisson_draws.json``.  The paper's 71 x 71 set-up has ~8,700 sky counts
 per pixel; the tests' 21 x 21 images with the paper's photons ~85,000.
 """
-import json
 import sys
 import time
 from pathlib import Path
@@ -49,8 +48,23 @@ def main():
                   f"var/lam-1 {row['var_over_lam_minus_1']:+.5f} (se {row['var_se']:.5f})  chi2 {c:6.1f}/{dof}  "
                   f"p {p:.2g}")
     out = HERE / "results" / "poisson_draws.json"
-    out.write_text(json.dumps({"jax": jax.__version__, "rows": rows}, indent=1) + "\n")
+    sys.path.insert(0, str(HERE))
+    from _results import write_results
+
+    write_results(out, {"jax": jax.__version__, "rows": rows}, markdown)
     print(f"written {out}")
+
+
+def markdown(res):
+    """``poisson_draws.md``: one run's ``poisson_draws.json``."""
+    md = ["# Poisson draws at the counts of a sky-dominated pixel", "",
+          f"Written by `benchmarks/studies/poisson_draws.py` (do not edit by hand) from `poisson_draws.json` (jax "
+          f"{res['jax']}): {res['rows'][0]['n']:,} draws per rate against the exact pmf; chi^2 of equiprobable bins.", "",
+          "| sampler | rate | mean - rate (se) | var / rate - 1 (se) | chi^2 / dof | p |", "|---|---|---|---|---|---|"]
+    for r in res["rows"]:
+        md.append(f"| {r['sampler']} | {r['lam']:g} | {r['mean_minus_lam']:+.3f} ({r['mean_se']:.3f}) | "
+                  f"{r['var_over_lam_minus_1']:+.5f} ({r['var_se']:.5f}) | {r['chi2']:.1f} / {r['dof']} | {r['p']:.2g} |")
+    return "\n".join(md) + "\n"
 
 
 if __name__ == "__main__":
