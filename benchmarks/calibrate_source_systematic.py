@@ -6,23 +6,26 @@ Each RUN_DIR is the ``--out`` of ``nsmass reproduce realgal`` (its ``realgal.jso
 ``realgal.json`` it wrote).  The shipped calibration is::
 
     calibrate_source_systematic.py docs/reproduction docs/reproduction/realgal_seed1 \\
+            docs/reproduction/realgal_photons5e5_seed12 docs/reproduction/realgal_photons8e6 \\
+            docs/reproduction/realgal_photons8e6_seed9 \\
         --check docs/reproduction/realgal_heldout docs/reproduction/realgal_knots/seed3 \\
                 docs/reproduction/realgal_knots/seed4 docs/reproduction/realgal_mixed \\
                 docs/reproduction/realgal_seed6 docs/reproduction/realgal_photons5e5 \\
-                docs/reproduction/realgal_photons8e6
+                docs/reproduction/realgal_photons4e6_seed11 docs/reproduction/realgal_photons8e6_seed10
 
-For each source model the runs fitted, the smallest factor ``s`` for which
-``sigma_total = s sigma_stat`` makes the 68 % (1 sigma_total) interval cover 68 % of the
-calibration images, and ``s95`` for the 95 % (1.96 s95 sigma_stat) interval
-(:func:`nsmass.inference.systematics.calibrate_scale`).  The paper's flat-prior shapelets are
-not calibrated (their misfit is warned instead).
+The calibration runs come in strata of S/N (their photon counts).  For each source model the
+runs fitted, ``sigma_total = hypot(s sigma_stat, f theta_E)`` with ``(s, f)`` from
+:func:`nsmass.inference.systematics.calibrate_hybrid`: the pooled images' 68 % (1 sigma_total)
+interval covers 68 %, and the floor makes every stratum's coverage as close to that as it can;
+``(s95, f95)`` the same for the 95 % (1.96 sigma_total) interval.  The paper's flat-prior
+shapelets are not calibrated (their misfit is warned instead).
 
 The ``--check`` runs (other seeds: images the factors never saw) measure the coverage the factors
-give, next to what the rule shipped before gives -- a floor ``f theta_E`` added in quadrature,
-calibrated on the same images -- and the pulls' and relative errors' spread by theta_E and by
-galaxy population over every run given: why the rule is a scale.  Writes
-``src/nsmass/inference/source_systematic.json`` (what ``scan`` reads),
-``docs/reproduction/source_systematic_check.json`` and ``docs/reproduction/source_systematic.md``.
+give, next to a scale alone and a floor alone calibrated on the same images (the rules shipped
+before), and the pulls' and relative errors' spread by S/N, by theta_E and by galaxy population
+over every run given: why the rule is both.  Writes ``src/nsmass/inference/source_systematic.json``
+(what ``scan`` reads), ``docs/reproduction/source_systematic_check.json`` and
+``docs/reproduction/source_systematic.md``.
 """
 
 import argparse
@@ -38,11 +41,11 @@ THETA_BINS = (0.0, 0.006, 0.009, 1.0)  # fitted theta_E [arcsec]
 
 
 def _load_runs(dirs):
-    """``(rows, seeds, labels)`` of the run folders; each row gains ``snr``, its image's
+    """``(rows, seeds, labels, photons)`` of the run folders; each row gains ``snr``, its image's
     expected total-flux S/N (:func:`nsmass.studies.realgal.study_snr`, at the run's photons)."""
     from nsmass.studies.realgal import PHOTONS, study_snr
 
-    rows, seeds, labels = [], [], []
+    rows, seeds, labels, photons = [], [], [], []
     for d in dirs:
         log = Path(d) / "realgal.jsonl"
         if log.exists():  # a run folder
@@ -54,13 +57,14 @@ def _load_runs(dirs):
         if head.get("quick"):
             raise SystemExit(f"{d} is a --quick run (21x21): calibrate on the full study")
         seeds.append(int(head["seed"]))
-        body = [r | {"snr": study_snr(r["truth"], head.get("photons", PHOTONS))} for r in body]
+        photons.append(float(head.get("photons", PHOTONS)))
+        body = [r | {"snr": study_snr(r["truth"], photons[-1])} for r in body]
         labels.append(Path(d).resolve().relative_to(ROOT).as_posix() if Path(d).resolve().is_relative_to(ROOT)
                       else str(d))
         rows.append(body)
     if len(set(seeds)) != len(seeds):
         raise SystemExit(f"two runs with the same seed ({seeds}): the same images twice")
-    return rows, seeds, labels
+    return rows, seeds, labels, photons
 
 
 def _arrays(rows, model):
@@ -72,7 +76,7 @@ def _arrays(rows, model):
 
 
 def _floor_fraction(t, th, em, ep, share, k, tol=1e-6):
-    """The rule shipped before, for comparison: the smallest ``f`` for which
+    """A floor alone, for comparison (the rule shipped first): the smallest ``f`` for which
     ``hypot(sigma, f theta)`` covers ``share`` at ``k`` sigma (bisection)."""
     from nsmass.inference.systematics import coverage
 
@@ -89,40 +93,58 @@ def _floor_fraction(t, th, em, ep, share, k, tol=1e-6):
     return hi
 
 
-def _coverages(t, th, em, ep, s68, s95, f68, f95):
-    from nsmass.inference.systematics import coverage
+def _rules(t, th, em, ep, shipped):
+    """The shipped ``((s, f), (s95, f95))`` and, calibrated on the same images, a scale alone and
+    a floor alone (on the statistical errors in quadrature): ``{name: ((s, f), (s95, f95))}``."""
+    from nsmass.inference.systematics import calibrate_scale
 
-    return {"n": int(t.size), "stat68": coverage(t, th, em, ep, 1.0), "stat95": coverage(t, th, em, ep, 1.96),
-            "scale68": coverage(t, th, s68 * em, s68 * ep, 1.0), "scale95": coverage(t, th, s95 * em, s95 * ep, 1.96),
-            "floor68": coverage(t, th, np.hypot(em, f68 * th), np.hypot(ep, f68 * th), 1.0),
-            "floor95": coverage(t, th, np.hypot(em, f95 * th), np.hypot(ep, f95 * th), 1.96)}
+    return {"shipped": shipped,
+            "scale": tuple((calibrate_scale(t, th, em, ep, ((share, k),)), 0.0) for share, k in ((0.68, 1.0), (0.95, 1.96))),
+            "floor": tuple((1.0, _floor_fraction(t, th, em, ep, share, k)) for share, k in ((0.68, 1.0), (0.95, 1.96)))}
+
+
+def _coverages(t, th, em, ep, rules):
+    from nsmass.inference.systematics import coverage, total_errors
+
+    out = {"n": int(t.size), "stat68": coverage(t, th, em, ep, 1.0), "stat95": coverage(t, th, em, ep, 1.96)}
+    for name, ((s, f), (s95, f95)) in rules.items():
+        out[f"{name}68"] = coverage(t, th, *total_errors(em, ep, s, f, th), 1.0)
+        out[f"{name}95"] = coverage(t, th, *total_errors(em, ep, s95, f95, th), 1.96)
+    return out
 
 
 def _spread(t, th, em, ep):
     """68th percentiles of |pull| (in sigma_stat, the side towards the truth) and of
-    |offset| / theta_E."""
+    |offset| / theta_E, and the median sigma_stat / theta_E."""
     side = np.where(th > t, em, ep)
     return {"n": int(t.size), "pull68": float(np.percentile(np.abs(th - t) / side, 68)),
-            "rel68": float(np.percentile(np.abs(th - t) / th, 68))}
+            "rel68": float(np.percentile(np.abs(th - t) / th, 68)), "sigma_rel": float(np.median(side / th))}
 
 
-def check(cal_rows, check_runs, s68, s95, model="auto"):
-    """The held-out coverages of the factors ``s68``, ``s95`` and of the floor calibrated on the
-    same images, and the spread tables (the check JSON)."""
+def check(cal_rows, check_runs, shipped, model="auto", every_run=()):
+    """The held-out coverages of the ``shipped`` factors ``((s, f), (s95, f95))`` and of a scale
+    alone and a floor alone calibrated on the same images, and the spread tables (the check JSON).
+    ``every_run``: ``(photons, rows)`` of the calibration runs, for the table by S/N."""
     t, th, em, ep, _ = _arrays(cal_rows, model)
-    f68, f95 = _floor_fraction(t, th, em, ep, 0.68, 1.0), _floor_fraction(t, th, em, ep, 0.95, 1.96)
-    out = {"model": model, "scale": s68, "scale95": s95, "floor_fraction": f68, "floor_fraction95": f95,
-           "held_out": [], "by_theta": [], "by_population": []}
-    every = list(cal_rows)
-    for label, seed, rows in check_runs:
+    rules = _rules(t, th, em, ep, shipped)
+    out = {"model": model, **{f"{name}_rule": [list(r) for r in v] for name, v in rules.items()},
+           "held_out": [], "by_snr": [], "by_theta": [], "by_population": []}
+    every, by_photons = list(cal_rows), {}
+    for ph, rows in every_run:
+        by_photons.setdefault(ph, []).extend(rows)
+    for label, seed, photons, rows in check_runs:
         every += rows
+        by_photons.setdefault(photons, []).extend(rows)
         a = _arrays(rows, model)
-        row = {"run": label, "seed": seed, "snr": float(np.median([r["snr"] for r in rows])),
-               **_coverages(*a[:4], s68, s95, f68, f95)}
+        row = {"run": label, "seed": seed, "snr": float(np.median([r["snr"] for r in rows])), **_coverages(*a[:4], rules)}
         for name, m in (("aegis", ~a[4]), ("knots", a[4])):
             if m.any() and not m.all():
-                row[name] = _coverages(*(v[m] for v in a[:4]), s68, s95, f68, f95)
+                row[name] = _coverages(*(v[m] for v in a[:4]), rules)
         out["held_out"].append(row)
+    for ph in sorted(by_photons):
+        rows = by_photons[ph]
+        out["by_snr"].append({"photons": ph, "snr": float(np.median([r["snr"] for r in rows])),
+                              **_spread(*_arrays(rows, model)[:4])})
     a = _arrays(every, model)
     for lo, hi in zip(THETA_BINS[:-1], THETA_BINS[1:]):
         m = (a[1] >= lo) & (a[1] < hi)
@@ -140,43 +162,58 @@ def markdown(cal, chk=None):
     seeds = sorted({s for d in cal.values() for s in d["seeds"]})
     md = ["# The source model's systematic error on theta_E", "",
           "Written by `benchmarks/calibrate_source_systematic.py` (do not edit by hand) from the "
-          f"`nsmass reproduce realgal` runs of seeds {', '.join(map(str, seeds))}: "
-          "sigma_total = s sigma_stat, s the smallest factor for which the 68 % interval (1 sigma_total) covers 68 % "
-          "of these images and s95 the same for the 95 % interval (1.96 s95 sigma_stat) "
-          "(nsmass.inference.systematics).", "",
-          "| source model | images | S/N | s | s95 | 68 % coverage, stat / total | 95 % coverage, stat / total |",
-          "|---|---|---|---|---|---|---|"]
+          f"`nsmass reproduce realgal` runs of seeds {', '.join(map(str, seeds))}: per side sigma_total = "
+          "hypot(s sigma_stat, f theta_E) for the 68 % interval (1 sigma_total) and 1.96 hypot(s95 sigma_stat, "
+          "f95 theta_E) for the 95 % one. For each, the scale makes the pooled images cover their share exactly and "
+          "the floor makes the coverage the same in every stratum of S/N as nearly as it can "
+          "(nsmass.inference.systematics.calibrate_hybrid).", "",
+          "| source model | images | S/N | s | f | s95 | f95 | 68 % coverage, stat / total | 95 % coverage, stat / total |",
+          "|---|---|---|---|---|---|---|---|---|"]
     for model, d in cal.items():
         snr = "-" if d.get("snr_range") is None else f"{d['snr_range'][0]:.0f}-{d['snr_range'][1]:.0f}"
-        md.append(f"| {model} | {d['n_images']} | {snr} | {d['scale']:.3f} | {d['scale95']:.3f} | "
+        md.append(f"| {model} | {d['n_images']} | {snr} | {d['scale']:.3f} | {d.get('floor', 0.0):.4f} | "
+                  f"{d['scale95']:.3f} | {d.get('floor95', 0.0):.4f} | "
                   f"{d['coverage68_stat']:.0%} / {d['coverage68']:.0%} | {d['coverage95_stat']:.0%} / "
                   f"{d['coverage95']:.0%} |")
+    strata = [(m, st) for m, d in cal.items() for st in d.get("strata", [])]
+    if strata:
+        md += ["", "The calibration's strata, each with the shipped factors:", "",
+               "| source model | photons | seeds | images | S/N | 68 % coverage | 95 % coverage |",
+               "|---|---|---|---|---|---|---|"]
+        md += [f"| {m} | {st['photons']:.3g} | {', '.join(map(str, st['seeds']))} | {st['n']} | {st['snr']:.0f} | "
+               f"{st['coverage68']:.0%} | {st['coverage95']:.0%} |" for m, st in strata]
     if chk is None:
         return "\n".join(md) + "\n"
+    sc, fl = chk["scale_rule"], chk["floor_rule"]
     md += ["", "## Checked on images the calibration never saw", "",
-           f"Coverage of the 68 % / 95 % intervals on other seeds' runs: statistical errors alone; scaled by s = "
-           f"{chk['scale']:.3f} / s95 = {chk['scale95']:.3f} (shipped); and, for comparison, the rule shipped "
-           f"before -- a floor added in quadrature, sigma_total^2 = sigma_stat^2 + (f theta_E)^2, calibrated on the "
-           f"same images (f = {chk['floor_fraction']:.4f}, f95 = {chk['floor_fraction95']:.4f}). Targets 68 +- 5 % "
-           "and 95 +- 3 %. S/N: the images' total flux over its noise (the median of the run; "
-           "nsmass.inference.systematics.image_snr) -- `scan` warns where an image's exceeds "
-           f"{SNR_MARGIN:g} x the calibration's largest.", "",
-           "| run | seed | S/N | images | statistical | scaled (shipped) | floor (before) |",
-           "|---|---|---|---|---|---|---|"]
+           "Coverage of the 68 % / 95 % intervals on other seeds' runs: statistical errors alone; with the shipped "
+           "factors; and, for comparison, calibrated on the same images, a scale alone (sigma_total = s sigma_stat, "
+           f"s = {sc[0][0]:.3f} / s95 = {sc[1][0]:.3f}: the rule shipped before) and a floor alone added in "
+           f"quadrature (sigma_total^2 = sigma_stat^2 + (f theta_E)^2, f = {fl[0][1]:.4f} / f95 = {fl[1][1]:.4f}: "
+           "the rule shipped first). Targets 68 +- 5 % and 95 +- 3 %. S/N: the images' total flux over its noise "
+           "(the median of the run; nsmass.inference.systematics.image_snr) -- `scan` warns where an image's "
+           f"exceeds {SNR_MARGIN:g} x the calibration's largest.", "",
+           "| run | seed | S/N | images | statistical | shipped | scale alone | floor alone |",
+           "|---|---|---|---|---|---|---|---|"]
 
     def cells(c):
-        return (f"{c['n']} | {c['stat68']:.0%} / {c['stat95']:.0%} | {c['scale68']:.0%} / {c['scale95']:.0%} | "
-                f"{c['floor68']:.0%} / {c['floor95']:.0%}")
+        return (f"{c['n']} | {c['stat68']:.0%} / {c['stat95']:.0%} | {c['shipped68']:.0%} / {c['shipped95']:.0%} | "
+                f"{c['scale68']:.0%} / {c['scale95']:.0%} | {c['floor68']:.0%} / {c['floor95']:.0%}")
 
     for r in chk["held_out"]:
         md.append(f"| {r['run']} | {r['seed']} | {r['snr']:.0f} | {cells(r)} |")
         for name in ("aegis", "knots"):
             if name in r:
                 md.append(f"| ... of which {'AEGIS' if name == 'aegis' else 'RandomKnots'} | | | {cells(r[name])} |")
-    md += ["", "## Why a scale", "",
+    md += ["", "## Why a scale and a floor", "",
            "Over every run above: the 68th percentile of |pull| (the offset from the truth in sigma_stat) and of "
-           "the relative offset |theta_E - true| / theta_E. A floor proportional to theta_E needs the second to be "
-           "constant; a scale on sigma_stat needs the first to be.", "",
+           "the relative offset |theta_E - true| / theta_E, and the median sigma_stat / theta_E. A scale alone on "
+           "sigma_stat needs the first to be the same at every S/N; a floor alone, the second. By S/N:", "",
+           "| photons | S/N | images | median sigma_stat / theta_E | 68 % of abs pull | 68 % of relative offset |",
+           "|---|---|---|---|---|---|"]
+    md += [f"| {b['photons']:.3g} | {b['snr']:.0f} | {b['n']} | {b['sigma_rel']:.4f} | {b['pull68']:.2f} | "
+           f"{b['rel68']:.3f} |" for b in chk["by_snr"]]
+    md += ["", "By fitted theta_E and by population (all S/N together):", "",
            "| fitted theta_E [mas] | images | 68 % of abs pull | 68 % of relative offset |", "|---|---|---|---|"]
     for b in chk["by_theta"]:
         rng = f"< {1e3 * b['hi']:g}" if b["lo"] == 0 else (f">= {1e3 * b['lo']:g}" if b["hi"] >= 1 else
@@ -189,15 +226,15 @@ def markdown(cal, chk=None):
 
 
 def main(argv=None):
-    from nsmass.inference.systematics import SYSTEMATIC_FILE, calibrate_scale, coverage
+    from nsmass.inference.systematics import SYSTEMATIC_FILE, calibrate_hybrid, coverage, total_errors
     from nsmass.observation.io import atomic_write_text
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("runs", nargs="+", help="the calibration runs")
+    ap.add_argument("runs", nargs="+", help="the calibration runs (grouped into strata by their photons)")
     ap.add_argument("--check", nargs="*", default=[], help="held-out runs to check the factors on")
     a = ap.parse_args(argv)
-    cal_runs, seeds, _ = _load_runs(a.runs)
-    chk_runs, chk_seeds, chk_labels = _load_runs(a.check) if a.check else ([], [], [])
+    cal_runs, seeds, _, photons = _load_runs(a.runs)
+    chk_runs, chk_seeds, chk_labels, chk_photons = _load_runs(a.check) if a.check else ([], [], [], [])
     if set(seeds) & set(chk_seeds):
         raise SystemExit(f"a check run shares a seed with the calibration ({sorted(set(seeds) & set(chk_seeds))})")
     rows = [r for run in cal_runs for r in run]
@@ -205,18 +242,29 @@ def main(argv=None):
     for model in CALIBRATED:
         if not any(model in r["fits"] for r in rows):
             continue
+        levels = sorted(set(photons))
+        strata = [[r for run, ph in zip(cal_runs, photons) if ph == lv for r in run] for lv in levels]
+        arrs = [_arrays(st, model)[:4] for st in strata]
+        (s68, f68, c68), (s95, f95, c95) = (calibrate_hybrid(arrs, share, k) for share, k in ((0.68, 1.0), (0.95, 1.96)))
         t, th, em, ep, _ = _arrays(rows, model)
-        s68, s95 = calibrate_scale(t, th, em, ep, ((0.68, 1.0),)), calibrate_scale(t, th, em, ep, ((0.95, 1.96),))
-        out[model] = {"scale": s68, "scale95": s95, "n_images": int(t.size), "seeds": seeds,
-                      "coverage68": coverage(t, th, s68 * em, s68 * ep, 1.0),
-                      "coverage95": coverage(t, th, s95 * em, s95 * ep, 1.96),
+        out[model] = {"scale": s68, "floor": f68, "scale95": s95, "floor95": f95, "n_images": int(t.size),
+                      "seeds": seeds,
+                      "coverage68": coverage(t, th, *total_errors(em, ep, s68, f68, th), 1.0),
+                      "coverage95": coverage(t, th, *total_errors(em, ep, s95, f95, th), 1.96),
                       "coverage68_stat": coverage(t, th, em, ep, 1.0), "coverage95_stat": coverage(t, th, em, ep, 1.96),
                       "snr_range": [min(r["snr"] for r in rows), max(r["snr"] for r in rows)],
+                      "strata": [{"photons": lv, "seeds": [sd for sd, ph in zip(seeds, photons) if ph == lv],
+                                  "n": len(st), "snr": float(np.median([r["snr"] for r in st])),
+                                  "coverage68": a68, "coverage95": a95}
+                                 for lv, st, a68, a95 in zip(levels, strata, c68, c95)],
                       "written_by": "benchmarks/calibrate_source_systematic.py"}
     atomic_write_text(SYSTEMATIC_FILE, json.dumps(out, indent=2) + "\n")
-    chk = (check(rows, list(zip(chk_labels, chk_seeds, chk_runs)), out["auto"]["scale"], out["auto"]["scale95"])
-           if chk_runs and "auto" in out else None)
-    if chk is not None:
+    chk = None
+    if chk_runs and "auto" in out:
+        d = out["auto"]
+        chk = check(rows, list(zip(chk_labels, chk_seeds, chk_photons, chk_runs)),
+                    ((d["scale"], d["floor"]), (d["scale95"], d["floor95"])),
+                    every_run=list(zip(photons, cal_runs)))
         atomic_write_text(CHECK_FILE, json.dumps(chk, indent=2) + "\n")
     elif CHECK_FILE.exists():
         CHECK_FILE.unlink()

@@ -203,7 +203,8 @@ def test_sample_with_the_evidence_source_agrees_with_scan(image, tmp_path, capsy
     t = p["theta_e"].values
     assert abs(t.mean() - best["theta_e"]) < 0.5 * best["sigma_laplace"] + 2 * t.std() / np.sqrt(50)
     # summarize folds the shipped source systematic in: theta_E's draws stretched about their
-    # median by s (s95 for the 95 % interval), so its percentiles are the posterior's, stretched
+    # median by hypot(s sigma, f theta) / sigma (s95, f95 for the 95 % interval), so its
+    # percentiles are the posterior's, stretched
     from nsmass.inference.systematics import load_systematic
 
     assert main(["summarize", str(post), "--json"]) == 0
@@ -214,9 +215,11 @@ def test_sample_with_the_evidence_source_agrees_with_scan(image, tmp_path, capsy
     else:
         q = sy_out["intervals"]["theta_e"]
         med = np.median(t)
-        for key, s, pct in (("p16", sy.scale, 16), ("p84", sy.scale, 84), ("p2.5", sy.scale95, 2.5),
-                            ("p97.5", sy.scale95, 97.5)):  # (the stretch is monotone: percentiles map exactly)
-            assert q[key] == pytest.approx(med + s * (np.percentile(t, pct) - med), rel=1e-9)
+        sig = 0.5 * (np.percentile(t, 84) - np.percentile(t, 16))
+        r68, r95 = (np.hypot(s * sig, f * med) / sig for s, f in ((sy.scale, sy.floor), (sy.scale95, sy.floor95)))
+        for key, r, pct in (("p16", r68, 16), ("p84", r68, 84), ("p2.5", r95, 2.5),
+                            ("p97.5", r95, 97.5)):  # (the stretch is monotone: percentiles map exactly)
+            assert q[key] == pytest.approx(med + r * (np.percentile(t, pct) - med), rel=1e-9)
         m = sy_out["intervals"]["mass"]
         assert m["p16"] < np.median(p["mass"].values) < m["p84"]
         # the image's total-flux S/N, stored with the factors (by hand from the file): not warned here
@@ -233,7 +236,8 @@ def test_sample_with_the_evidence_source_agrees_with_scan(image, tmp_path, capsy
 
 def test_summarize_reads_the_factors_and_the_floor_of_earlier_files():
     """``with_source_systematic`` from the stored attribute: the scale stretches theta_E's draws
-    about their median (the mass's by the ratio squared); a file from before the scale, with a
+    about their median (the mass's by the ratio squared), with a floor by hypot(s sigma, f theta) / sigma;
+    a file from before the scale, with a
     ``fraction`` floor, gets theta_E (1 + f z) -- on normal draws of sd s, hypot(s, f theta)."""
     from nsmass.cli.bayes import _with_source_systematic
 
@@ -248,6 +252,12 @@ def test_summarize_reads_the_factors_and_the_floor_of_earlier_files():
     assert med - q["theta_e"]["p2.5"] == pytest.approx(1.5 * (med - np.percentile(t, 2.5)), rel=1e-9)
     stretched = mass * ((med + 2.0 * (t - med)) / t) ** 2
     assert q["mass"]["p16"] == pytest.approx(np.percentile(stretched, 16), rel=1e-9)
+    # with a floor: the 68 % half-width is hypot(s sigma, f theta_E), the 95 % one 1.96 hypot(s95 sigma, f95 theta_E)
+    idata.posterior.attrs["nsmass_source_systematic"] = json.dumps({"scale": 1.5, "scale95": 1.4, "floor": 0.03,
+                                                                     "floor95": 0.02, "n_images": 64})
+    q = _with_source_systematic(idata)["intervals"]["theta_e"]
+    assert 0.5 * (q["p84"] - q["p16"]) == pytest.approx(np.hypot(1.5 * 2e-4, 0.03 * 0.01), rel=0.02)
+    assert 0.5 * (q["p97.5"] - q["p2.5"]) == pytest.approx(1.96 * np.hypot(1.4 * 2e-4, 0.02 * 0.01), rel=0.03)
     idata.posterior.attrs["nsmass_source_systematic"] = json.dumps({"fraction": 0.03, "fraction95": 0.04,
                                                                      "n_images": 64})
     q = _with_source_systematic(idata)["intervals"]["theta_e"]

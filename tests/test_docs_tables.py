@@ -41,8 +41,10 @@ def test_epochs():
     assert epochs_markdown(j["rows"], j["quick"]) in (REPRO / "epochs_quick.md").read_text()
 
 
-@pytest.mark.parametrize("folder", [".", "realgal_seed1", "realgal_heldout", "realgal_knots/seed3",
-                                    "realgal_knots/seed4", "realgal_mixed", "realgal_seed6"])
+REALGAL_RUNS = sorted(p.parent.relative_to(REPRO).as_posix() for p in REPRO.rglob("realgal.json"))
+
+
+@pytest.mark.parametrize("folder", REALGAL_RUNS)
 def test_realgal_with_the_shipped_systematic(folder):
     from nsmass.studies.realgal import realgal_markdown
 

@@ -6,7 +6,8 @@ import json
 import numpy as np
 import pytest
 
-from nsmass.inference.systematics import (SNR_MARGIN, SYSTEMATIC_FILE, SourceSystematic, calibrate_scale, coverage,
+from nsmass.inference.systematics import (SNR_MARGIN, SYSTEMATIC_FILE, SourceSystematic, calibrate_hybrid,
+                                          calibrate_scale, coverage,
                                           image_snr, load_systematic, total_errors)
 
 
@@ -54,7 +55,11 @@ def test_the_shipped_calibration_is_what_its_script_wrote():
         pytest.skip("no calibration shipped (benchmarks/calibrate_source_systematic.py writes it)")
     raw = json.loads(SYSTEMATIC_FILE.read_text())
     sy = load_systematic("auto")
-    assert sy.scale == raw["auto"]["scale"] and 1 < sy.scale < 5 and sy.scale95 == raw["auto"]["scale95"]
+    assert sy.scale == raw["auto"]["scale"] and 1 <= sy.scale < 5 and sy.scale95 == raw["auto"]["scale95"]
+    assert sy.floor == raw["auto"].get("floor", 0.0) and 0 <= sy.floor < 0.2 and 0 <= sy.floor95 < 0.2
+    strata = raw["auto"].get("strata", [])
+    assert sum(st["n"] for st in strata) in (0, sy.n_images)
+    assert sorted(sd for st in strata for sd in st["seeds"]) in ([], sorted(sy.seeds))
     assert sy.n_images >= 24 and sy.coverage68 >= 0.68 and sy.coverage95 >= 0.95
     assert sy.written_by == "benchmarks/calibrate_source_systematic.py"
     assert sy.snr_range == tuple(raw["auto"]["snr_range"]) and 0 < sy.snr_range[0] <= sy.snr_range[1]
@@ -71,9 +76,57 @@ def test_image_snr_and_the_warning_above_the_calibrated_range(tmp_path):
     sy = SourceSystematic("auto", 1.8, 1.6, 64, (0, 1), 0.69, 0.95, "test", (490.0, 500.0))
     assert sy.snr_problem(SNR_MARGIN * 500.0) is None and sy.snr_problem(136.0) is None
     msg = sy.snr_problem(SNR_MARGIN * 500.0 * 1.01)
-    assert "S/N (631" in msg and "490-500" in msg and "under-covered" in msg
+    assert "S/N (631" in msg and "490-500" in msg and "untested" in msg
     old = SourceSystematic("auto", 1.8, 1.6, 64, (0, 1), 0.69, 0.95, "test")
     assert old.snr_problem(1e6) is None
     path = tmp_path / "s.json"
     path.write_text(json.dumps({"auto": {k: v for k, v in sy.to_dict().items() if k not in ("rule", "model")}}))
     assert load_systematic("auto", path) == sy
+
+
+def _stratum(rng, n, rel_sigma, s0, f0):
+    """``n`` fits at theta ~ U(4, 12) mas with errors ``rel_sigma`` theta (each side drawn
+    within 20 % of it), offset from the truth by N(0, hypot(s0 sigma, f0 theta))."""
+    theta = rng.uniform(0.004, 0.012, n)
+    em, ep = (rel_sigma * theta * rng.uniform(0.8, 1.2, n) for _ in range(2))
+    sd = np.hypot(s0 * 0.5 * (em + ep), f0 * theta)
+    return theta - rng.normal(0.0, 1.0, n) * sd, theta, em, ep
+
+
+def test_hybrid_recovers_the_scale_and_floor_it_was_drawn_with():
+    """Gaussian offsets of sd hypot(1.6 sigma, 0.02 theta) in three strata of S/N (sigma/theta
+    0.1, 0.02, 0.005: the scale dominates, both, the floor dominates): calibrate_hybrid finds
+    s and f to within the sampling of 3 x 3000 fits, the pooled 68 % coverage is exact and every
+    stratum's is within 2 %.  A scale alone fitted to the same fits under-covers the brightest
+    stratum, a floor alone the faintest."""
+    rng = np.random.default_rng(12)
+    strata = [_stratum(rng, 3000, r, 1.6, 0.02) for r in (0.1, 0.02, 0.005)]
+    # the sides are not symmetric about the offset's sd, so the exact share-quantile of |z| is not
+    # 0.994; the recovery bound (5 %) holds both that and the sampling
+    s, f, cov = calibrate_hybrid(strata, 0.68, 1.0)
+    print(f"s = {s:.4f}, f = {f:.5f}, coverages {cov}")
+    assert s == pytest.approx(1.6, rel=0.05) and f == pytest.approx(0.02, rel=0.05)
+    assert all(abs(c - 0.68) < 0.02 for c in cov)
+    t, th, em, ep = (np.concatenate(v) for v in zip(*strata))
+    assert coverage(t, th, *total_errors(em, ep, s, f, th)) == pytest.approx(0.68, abs=1 / t.size)
+    s_alone = calibrate_scale(t, th, em, ep, ((0.68, 1.0),))
+    bright, faint = strata[2], strata[0]
+    assert coverage(*bright[:2], s_alone * bright[2], s_alone * bright[3]) < 0.55
+    f_alone = np.percentile(np.abs(th - t) / th, 68)
+    assert coverage(*faint[:2], f_alone * faint[1], f_alone * faint[1]) < 0.55
+
+
+def test_one_stratum_gets_the_scale_alone():
+    rng = np.random.default_rng(13)
+    t, th, em, ep = _stratum(rng, 500, 0.02, 1.5, 0.01)
+    s, f, cov = calibrate_hybrid([(t, th, em, ep)], 0.95, 1.96)
+    assert f == 0.0 and s == calibrate_scale(t, th, em, ep, ((0.95, 1.96),)) and cov[0] >= 0.95
+
+
+def test_the_floor_enters_the_intervals_in_quadrature():
+    """``intervals``: each side hypot(s sigma, f theta), the 95 % one 1.96 hypot(s95 sigma, f95 theta)."""
+    sy = SourceSystematic("auto", 1.5, 1.4, 64, (0, 1), 0.69, 0.95, "test", (100.0, 2000.0), 0.02, 0.015)
+    iv = sy.intervals(0.01, 1e-4, 2e-4)
+    assert iv["err_minus_total"] == pytest.approx(np.sqrt((1.5e-4) ** 2 + (2e-4) ** 2), rel=1e-12)
+    assert iv["err_plus_total"] == pytest.approx(np.sqrt((3e-4) ** 2 + (2e-4) ** 2), rel=1e-12)
+    assert iv["interval95"][0] == pytest.approx(0.01 - 1.96 * np.sqrt((1.4e-4) ** 2 + (1.5e-4) ** 2), rel=1e-12)

@@ -11,7 +11,7 @@ from scipy.stats import binom
 
 from nsmass.inference.fit import LensLikelihood
 from nsmass.inference.source import choose_source
-from nsmass.inference.systematics import coverage, load_systematic
+from nsmass.inference.systematics import coverage, load_systematic, total_errors
 from nsmass.studies.realgal import THETA_RANGE, draw_image
 
 GALAXIES = __import__("pathlib").Path(__file__).resolve().parents[1] / "data" / "galaxies"
@@ -41,19 +41,19 @@ def test_the_calibrated_intervals_cover_real_galaxies(fits):
     """With the shipped factors (calibrated on the full study's 41 x 41 images: a different
     set-up, so a loose check) the 68 % and 95 % intervals cover within the binomial 3-sigma
     range of their share of 16 images (measured: 50 % / 69 % with the statistical errors alone,
-    69 % / 88 % scaled; the binomial range of the 95 % interval starts at 75 %)."""
+    69 % / 94 % with the factors; the binomial range of the 95 % interval starts at 75 %)."""
     sy = load_systematic("auto")
     if sy is None:
         pytest.skip("no calibration shipped (benchmarks/calibrate_source_systematic.py writes it)")
     t = np.array([tt for tt, _ in fits])
     th = np.array([f.theta_e for _, f in fits])
     em, ep = np.array([f.err_minus for _, f in fits]), np.array([f.err_plus for _, f in fits])
-    c68 = coverage(t, th, sy.scale * em, sy.scale * ep, 1.0)
-    c95 = coverage(t, th, sy.scale95 * em, sy.scale95 * ep, 1.96)
+    c68 = coverage(t, th, *total_errors(em, ep, sy.scale, sy.floor, th), 1.0)
+    c95 = coverage(t, th, *total_errors(em, ep, sy.scale95, sy.floor95, th), 1.96)
     lo68, hi68 = _bounds(0.68)
     lo95, _ = _bounds(0.95)
     print(f"coverage: statistical {coverage(t, th, em, ep):.2f} / {coverage(t, th, em, ep, 1.96):.2f}, "
-          f"scaled {c68:.2f} / {c95:.2f}")
+          f"with the factors {c68:.2f} / {c95:.2f}")
     assert lo68 <= c68 <= hi68 and c95 >= lo95
     # no fit ran to the end of the range (the basin search finds the wells between grid points)
     assert np.all((th > THETA_RANGE[0] * 1.01) & (th < THETA_RANGE[1] * 0.99))

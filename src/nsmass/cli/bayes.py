@@ -368,8 +368,11 @@ def cmd_summarize(a):
     else:
         print(format_table(rows))
         if systematic is not None:
+            from ..inference.systematics import from_dict
+
             for name, q in systematic["intervals"].items():
-                rule = (f"errors x {systematic['scale']:.3g}" if "scale" in systematic
+                rule = (from_dict("auto", systematic).describe() if "seeds" in systematic
+                        else f"errors x {systematic['scale']:.3g}" if "scale" in systematic
                         else f"{100 * systematic['fraction']:.2g} % of theta_E")
                 print(f"{name} with the source model's systematic ({rule}, "
                       f"calibrated on {systematic['n_images']} real galaxies): median {q['median']:.6g}, 68 % "
@@ -386,8 +389,9 @@ def cmd_summarize(a):
 def _with_source_systematic(idata, seed=0):
     """theta_E's and the mass's intervals with the calibrated source systematic folded in
     (``nsmass_source_systematic``, stored by ``sample --source auto``): theta_E's draws
-    stretched about their median by the calibrated ``scale`` (``scale95`` for the 95 %
-    interval), the mass's with them (``M ~ theta_E^2``: each draw times its theta_E's ratio
+    stretched about their median by sigma_total / sigma, with ``sigma_total = hypot(scale sigma,
+    floor theta_E)`` (``scale95``, ``floor95`` for the 95 % interval; sigma the draws' 16-84 %
+    half-width, theta_E their median; files without a floor: 0), the mass's with them (``M ~ theta_E^2``: each draw times its theta_E's ratio
     squared, so the distance's share is kept); None without one.  Files written before the
     factors (a ``fraction`` floor, ``theta_E (1 + f z)``, ``z ~ N(0, 1)``) are read as written."""
     raw = idata.posterior.attrs.get("nsmass_source_systematic")
@@ -396,9 +400,11 @@ def _with_source_systematic(idata, seed=0):
         return None
     post = idata.posterior
     t = np.asarray(post["theta_e"])
-    if "scale" in sy:
+    if "scale" in sy:  # sigma_total = hypot(s sigma, f theta_E), sigma the draws' 16-84 % half-width
         med = np.median(t)
-        ratios = [(med + s * (t - med)) / t for s in (sy["scale"], sy["scale95"])]
+        sig = 0.5 * float(np.subtract(*np.percentile(t, [84, 16])))
+        ratios = [(med + np.hypot(s * sig, f * med) / sig * (t - med)) / t
+                  for s, f in ((sy["scale"], sy.get("floor", 0.0)), (sy["scale95"], sy.get("floor95", 0.0)))]
     else:  # the floor of earlier files
         g = np.random.default_rng(seed).standard_normal(t.shape)
         ratios = [1.0 + f * g for f in (sy["fraction"], sy["fraction95"])]

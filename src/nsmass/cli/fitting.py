@@ -256,8 +256,9 @@ def cmd_scan(a):
                   f"+{patch['err_plus']:.6f} arcsec; 95 % interval [{patch['interval95'][0]:.6f}, "
                   f"{patch['interval95'][1]:.6f}] (evidence gain {patch['evidence_gain']:.1f} in -2 ln Z)")
         if total:
-            print(f"with the source model's systematic (errors x {systematic['scale']:.3g}; "
-                  f"x {systematic['scale95']:.3g} for the 95 % interval; calibrated on "
+            from ..inference.systematics import from_dict
+
+            print(f"with the source model's systematic ({from_dict('auto', systematic).describe()}; calibrated on "
                   f"{systematic['n_images']} real galaxies): theta_E = {best.theta_e:.6f} -{total['err_minus_total']:.6f} "
                   f"+{total['err_plus_total']:.6f} arcsec; 95 % interval [{total['interval95'][0]:.6f}, "
                   f"{total['interval95'][1]:.6f}]")

@@ -6,32 +6,34 @@ lens, and that moves theta_E by more than the statistical error says (on lenstro
 HST galaxies, ``nsmass reproduce realgal``, noise-free images refit sigma's away from the
 truth; ``benchmarks/studies/source_prior_bias.py``).  A globally wider prior removes that pull
 without noise but leaves theta_E unconstrained with it (``benchmarks/studies/wide_prior.py``),
-so the error is calibrated: the statistical errors are scaled by a factor ``s``::
+so the error is calibrated, per side::
 
-    sigma_total = s sigma_stat   (per side)
+    sigma_total = hypot(s sigma_stat, f theta_E)
 
-with ``s`` the smallest factor for which the 68 % interval (1 sigma_total) covers 68 % of a
-calibration set of study images (:func:`calibrate_scale`).  The real-galaxy pulls have heavier
-tails than a Gaussian (a few galaxies are fitted far off), so the 95 % interval gets its own
-factor ``s95``, the smallest for which 1.96 s95 sigma_stat covers 95 %.
+a scale ``s`` on the statistical error and a floor ``f`` in proportion to theta_E, with
+``(s95, f95)`` for the 95 % interval (``1.96 hypot(s95 sigma_stat, f95 theta_E)``): the
+real-galaxy pulls have heavier tails than a Gaussian.
 
-Why a scale and not a floor proportional to theta_E (what was shipped before): the evidence
-sets the prior where the data stop determining the source, at the noise, so the pull it leaves
-on theta_E is measured in sigma_stat -- the pulls' spread is about the same at every theta_E and
-for smooth and clumpy galaxies alike, while the relative error varies tenfold over the study's
-theta_E range (the tables of docs/reproduction/source_systematic.md, written by
-``benchmarks/calibrate_source_systematic.py``).  A floor calibrated on the AEGIS galaxies did not
-transfer to GalSim's clumpy RandomKnots galaxies; the scale does (the same page).
+Why both.  Where the noise decides what the evidence lets the source hold (the study's fainter
+images), the pull the prior leaves on theta_E is measured in sigma_stat: the pulls' spread is
+about the same at every theta_E and for smooth and clumpy galaxies alike, and a floor calibrated
+there did not transfer to GalSim's clumpy galaxies nor to fainter images.  At higher S/N the
+source needs more structure than the evidence's largest basis holds, and the pull in sigma_stat
+grows with the S/N: what is left is an error in proportion to theta_E that does not average
+down, a floor.  A scale calibrated at one S/N alone under-covered one of two held-out runs at 4x
+the photons (docs/reproduction/source_systematic.md, its tables by S/N).
 
-The factors and the images they came from are shipped in ``source_systematic.json`` (written by
-the script from study runs; never by hand) and checked on images they were not calibrated on.
-They hold for what the study draws (41x41 pixels of 4 mas, 2e6 galaxy photons, 30-m J/H/K AO
-PSFs, theta_E 4-12 mas).  Away from that S/N they were checked on held-out runs (``reproduce
-realgal --photons``): at 4x fewer photons they still cover; at 4x more they do not (the source
-needs more structure than the largest basis of the evidence's ladder holds, and its pull grows
-faster than sigma_stat).  So the calibration records the S/N it was made at (:func:`image_snr`,
-``snr_range``), and a fit whose image is brighter than ``SNR_MARGIN`` times that is warned
-(:meth:`SourceSystematic.snr_problem`).
+Calibration (:func:`calibrate_hybrid`): the calibration images come in strata of S/N (study
+runs at several photon counts).  For each floor ``f`` the scale ``s(f)`` is the smallest that
+makes the pooled images cover their share exactly (an order statistic); ``f`` runs from 0 (a
+scale alone) to the floor that covers with ``s = 1``, and the one chosen makes the coverage
+the same in every stratum (the least n-weighted squared departure from the share; the middle of
+the best set where several tie).  The factors and the images they came from are shipped in
+``source_systematic.json`` (written by ``benchmarks/calibrate_source_systematic.py`` from study
+runs; never by hand) and checked on images they were not calibrated on.  They hold for what the
+study draws (41x41 pixels of 4 mas, 30-m J/H/K AO PSFs, theta_E 4-12 mas) over the S/N range
+they were calibrated at (:func:`image_snr`, ``snr_range``); a fit whose image is brighter than
+``SNR_MARGIN`` times that is warned (:meth:`SourceSystematic.snr_problem`).
 """
 
 import json
@@ -41,15 +43,15 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["SourceSystematic", "load_systematic", "calibrate_scale", "total_errors", "coverage", "image_snr",
-           "frames_snr",
+__all__ = ["SourceSystematic", "load_systematic", "calibrate_scale", "calibrate_hybrid", "total_errors", "coverage",
+           "image_snr", "frames_snr", "from_dict",
            "SYSTEMATIC_FILE", "LEVELS", "RULE", "SNR_MARGIN"]
 
 SYSTEMATIC_FILE = Path(__file__).with_name("source_systematic.json")
 LEVELS = ((0.68, 1.0), (0.95, 1.96))  # (coverage, interval half-width in sigma_total)
 SNR_MARGIN = 1.25  # an image brighter than this times the calibration's largest S/N is warned
-RULE = ("sigma_total = scale * sigma_stat per side (the 68 % interval); the 95 % interval is 1.96 x scale95 x "
-        "sigma_stat")
+RULE = ("sigma_total = hypot(scale sigma_stat, floor theta_E) per side (the 68 % interval); the 95 % interval is "
+        "1.96 hypot(scale95 sigma_stat, floor95 theta_E)")
 
 
 @dataclass(frozen=True)
@@ -65,6 +67,8 @@ class SourceSystematic:
     coverage95: float
     written_by: str
     snr_range: tuple = None  # (lo, hi): the calibration images' S/N (image_snr); None in older files
+    floor: float = 0.0  # f: in proportion to theta_E, added to s sigma_stat in quadrature (0 in older files)
+    floor95: float = 0.0
 
     def to_dict(self):
         d = asdict(self)
@@ -80,8 +84,8 @@ class SourceSystematic:
             return None
         lo, hi = self.snr_range
         return (f"this image's S/N ({snr:.0f}: its total flux over its noise) is above the {lo:.0f}-{hi:.0f} the "
-                "source systematic was calibrated at: on brighter held-out images the scaled errors under-covered "
-                "(docs/reproduction/source_systematic.md), so the total errors may be too small")
+                "source systematic was calibrated at: its total errors are untested there and may be too small (the "
+                "pull in sigma_stat grows with the S/N; docs/reproduction/source_systematic.md)")
 
     def for_frames(self, frames):
         """What a fit stores of the factors: :meth:`to_dict` plus the frames' S/N
@@ -89,10 +93,17 @@ class SourceSystematic:
         snr = frames_snr(frames)
         return self.to_dict() | {"snr": snr, "snr_problem": self.snr_problem(snr)}
 
+    def describe(self):
+        """The rule with its factors, in words (what ``scan`` and ``summarize`` print)."""
+        if not (self.floor or self.floor95):
+            return f"errors x {self.scale:.3g}; x {self.scale95:.3g} for the 95 % interval"
+        return (f"hypot({self.scale:.3g} sigma, {100 * self.floor:.3g} % of theta_E); hypot({self.scale95:.3g} sigma, "
+                f"{100 * self.floor95:.3g} % of theta_E) for the 95 % interval")
+
     def intervals(self, theta, err_minus, err_plus):
         """``{err_minus_total, err_plus_total, interval68, interval95}`` of one fit."""
-        em, ep = (float(v) for v in total_errors(err_minus, err_plus, self.scale))
-        em95, ep95 = (float(v) for v in total_errors(err_minus, err_plus, self.scale95))
+        em, ep = (float(v) for v in total_errors(err_minus, err_plus, self.scale, self.floor, theta))
+        em95, ep95 = (float(v) for v in total_errors(err_minus, err_plus, self.scale95, self.floor95, theta))
         return {"err_minus_total": em, "err_plus_total": ep, "interval68": [theta - em, theta + ep],
                 "interval95": [theta - 1.96 * em95, theta + 1.96 * ep95]}
 
@@ -102,13 +113,19 @@ def load_systematic(model="auto", path=SYSTEMATIC_FILE):
     path = Path(path)
     if not path.exists():
         return None
-    d = json.loads(path.read_text()).get(model)
+    return from_dict(model, json.loads(path.read_text()).get(model))
+
+
+def from_dict(model, d):
+    """A :class:`SourceSystematic` from its :meth:`~SourceSystematic.to_dict` (or a file's
+    entry; older ones without ``snr_range`` or the floors), None for None."""
     if d is None:
         return None
     snr = d.get("snr_range")
     return SourceSystematic(model, float(d["scale"]), float(d["scale95"]), int(d["n_images"]), tuple(d["seeds"]),
                             float(d["coverage68"]), float(d["coverage95"]), str(d["written_by"]),
-                            None if snr is None else (float(snr[0]), float(snr[1])))
+                            None if snr is None else (float(snr[0]), float(snr[1])), float(d.get("floor", 0.0)),
+                            float(d.get("floor95", 0.0)))
 
 
 def image_snr(image, variance):
@@ -130,9 +147,10 @@ def frames_snr(frames):
     return float(np.sqrt(np.sum(np.square(parts))))
 
 
-def total_errors(err_minus, err_plus, scale):
-    """``(err_minus, err_plus)`` scaled by ``scale``."""
-    return scale * np.asarray(err_minus, float), scale * np.asarray(err_plus, float)
+def total_errors(err_minus, err_plus, scale, floor=0.0, theta=0.0):
+    """``(err_minus, err_plus)`` scaled by ``scale``, with ``floor * theta`` added in quadrature."""
+    fl = floor * np.asarray(theta, float)
+    return (np.hypot(scale * np.asarray(err_minus, float), fl), np.hypot(scale * np.asarray(err_plus, float), fl))
 
 
 def coverage(theta_true, theta_fit, err_minus, err_plus, k=1.0):
@@ -146,11 +164,51 @@ def calibrate_scale(theta_true, theta_fit, err_minus, err_plus, levels=LEVELS):
     """The smallest ``s`` for which every ``(share, k)`` of ``levels`` covers at least
     ``share`` of the fits with the errors scaled by ``s``: the ``ceil(share n)``-th smallest
     ``|offset| / (k sigma)`` (sigma the side towards the truth), the largest over ``levels``.
-    Below 1 where the statistical errors over-cover."""
+    Below 1 where the statistical errors over-cover.  (A scale alone: :func:`calibrate_hybrid`
+    with its floor at 0.)"""
+    t, th, side = _side(theta_true, theta_fit, err_minus, err_plus)
+    # (1 + 1e-12): the order statistic itself is covered, not lost to the rounding of k * s * sigma
+    return max(_needed_scale(t, th, side, 0.0, share, k) for share, k in levels)
+
+
+def _side(theta_true, theta_fit, err_minus, err_plus):
     t, th = np.asarray(theta_true, float), np.asarray(theta_fit, float)
     side = np.where(th > t, np.asarray(err_minus, float), np.asarray(err_plus, float))
-    if not (t.size and np.all(np.isfinite(side)) and np.all(side > 0) and np.all(np.isfinite(th))):
-        raise ValueError("every fit needs a finite theta_E and finite errors > 0 to calibrate on")
-    z = np.sort(np.abs(th - t) / side)
-    # (1 + 1e-12): the order statistic itself is covered, not lost to the rounding of k * s * sigma
-    return float(max(z[math.ceil(share * z.size - 1e-9) - 1] / k for share, k in levels)) * (1 + 1e-12)
+    if not (t.size and np.all(np.isfinite(side)) and np.all(side > 0) and np.all(np.isfinite(th)) and np.all(th > 0)):
+        raise ValueError("every fit needs a finite theta_E > 0 and finite errors > 0 to calibrate on")
+    return t, th, side
+
+
+def _needed_scale(t, th, side, floor, share, k):
+    """The smallest ``s`` for which ``k hypot(s side, floor th)`` covers ``share`` of the fits:
+    each fit needs ``sqrt((|offset| / k)^2 - (floor th)^2) / side`` (0 where the floor covers it)."""
+    need = np.sqrt(np.maximum(0.0, (np.abs(th - t) / k) ** 2 - (floor * th) ** 2)) / side
+    return float(np.sort(need)[math.ceil(share * need.size - 1e-9) - 1]) * (1 + 1e-12)
+
+
+def calibrate_hybrid(strata, share, k, n_floors=2001):
+    """``(s, f, coverages)``: the scale and floor of ``sigma_total = hypot(s sigma, f theta)``
+    whose ``k``-sigma_total interval covers ``share`` of the pooled fits, with ``f`` the one
+    that makes the coverage of each stratum closest to ``share`` (the least sum of
+    ``n (coverage - share)^2``; the middle of the best set where several tie).  The trial
+    floors, ``n_floors`` of them, run from 0 (a scale alone, :func:`calibrate_scale`) to the floor
+    that covers with ``s = 1`` (a floor alone on the statistical errors in quadrature): the
+    systematic never shrinks the statistical error.  ``strata``: ``(theta_true, theta_fit,
+    err_minus, err_plus)`` per stratum (the study's runs at one S/N); ``coverages``: each
+    stratum's with ``(s, f)``.  One stratum cannot tell a scale from a floor: it gets the scale
+    alone (``f = 0``)."""
+    parts = [_side(*g) for g in strata]
+    t, th, side = (np.concatenate(v) for v in zip(*parts))
+    # the floor that covers with s = 1: each fit needs sqrt((|offset| / k)^2 - sigma^2) / theta
+    need_f = np.sort(np.sqrt(np.maximum(0.0, (np.abs(th - t) / k) ** 2 - side**2)) / th)
+    f_one = float(need_f[math.ceil(share * t.size - 1e-9) - 1]) * (1 + 1e-12)
+    floors = np.linspace(0.0, f_one, n_floors) if len(parts) > 1 else np.zeros(1)
+    rows = []
+    for f in floors:
+        s = max(_needed_scale(t, th, side, f, share, k), 1.0) if f > 0 else _needed_scale(t, th, side, 0.0, share, k)
+        cov = [float(np.mean(np.abs(b - a) <= k * np.hypot(s * c, f * b))) for a, b, c in parts]
+        rows.append((sum(p[0].size * (c - share) ** 2 for p, c in zip(parts, cov)), s, float(f), cov))
+    cost = np.array([r[0] for r in rows])
+    best = np.flatnonzero(cost <= cost.min() + 1e-12)
+    _, s, f, cov = rows[int(best[best.size // 2])]
+    return s, f, cov

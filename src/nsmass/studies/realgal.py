@@ -205,12 +205,14 @@ def _summary(rows, model, seed=None):
     sy = load_systematic(model)
     if sy is not None:  # the shipped factors on theta_E's errors: held out where this run's seed was not calibrated on
         e = ([f["err_minus"] for f in fits], [f["err_plus"] for f in fits])
-        em, ep = total_errors(*e, sy.scale)
-        em95, ep95 = total_errors(*e, sy.scale95)
+        em, ep = total_errors(*e, sy.scale, sy.floor, th)
+        em95, ep95 = total_errors(*e, sy.scale95, sy.floor95, th)
+        pull_total = (th - t) / total_errors(*(2 * [[f["sigma"] for f in fits]]), sy.scale, sy.floor, th)[0]
         edge = at_bracket_edge(th, *THETA_RANGE)  # warned fits: theta_E ran to the searched range's end
         out.update({"systematic_scale": sy.scale, "systematic_scale95": sy.scale95,
-                    "mean_pull_total": float(np.mean(pull / sy.scale)), "n_at_edge": int(edge.sum()),
-                    "mean_pull_total_inside": float(np.mean(pull[~edge] / sy.scale)) if (~edge).any() else None,
+                    "systematic_floor": sy.floor, "systematic_floor95": sy.floor95,
+                    "mean_pull_total": float(np.mean(pull_total)), "n_at_edge": int(edge.sum()),
+                    "mean_pull_total_inside": float(np.mean(pull_total[~edge])) if (~edge).any() else None,
                     "systematic_seeds": list(sy.seeds), "held_out": seed is not None and seed not in sy.seeds,
                     "coverage68_total": coverage(t, th, em, ep, 1.0),
                     "coverage95_total": coverage(t, th, em95, ep95, 1.96)})
@@ -245,9 +247,14 @@ def realgal_markdown(rows, quick, seed=None, photons=PHOTONS):
                    f"({s['significant_misfit_unwarned']}) | {flux} | {s['mean_wall_s']:.0f} |")
     for s in S:
         if "systematic_scale" in s:
-            out += ["", f"With the shipped systematic factors of {s['model']} (sigma_total = s sigma_stat, "
-                    f"s = {s['systematic_scale']:.3f} for the 68 % and "
-                    f"{s['systematic_scale95']:.3f} for the 95 % interval, calibrated on seeds "
+            out += ["", f"With the shipped systematic factors of {s['model']} ("
+                    + (f"sigma_total = hypot(s sigma_stat, f theta_E), s = {s['systematic_scale']:.3f} and "
+                       f"f = {s['systematic_floor']:.4f} for the 68 %, {s['systematic_scale95']:.3f} and "
+                       f"{s['systematic_floor95']:.4f} for the 95 % interval"
+                       if s.get("systematic_floor") or s.get("systematic_floor95") else
+                       f"sigma_total = s sigma_stat, s = {s['systematic_scale']:.3f} for the 68 % and "
+                       f"{s['systematic_scale95']:.3f} for the 95 % interval")
+                    + ", calibrated on seeds "
                     f"{', '.join(map(str, s['systematic_seeds']))}; docs/reproduction/source_systematic.md): 68 % "
                     f"coverage {s['coverage68_total']:.0%}, 95 % coverage {s['coverage95_total']:.0%}, mean pull in "
                     f"sigma_total {s['mean_pull_total']:+.2f} ({s['n_at_edge']} fit(s) at the end of the theta_E range, "
