@@ -17,11 +17,12 @@ real-galaxy pulls have heavier tails than a Gaussian.
 Why both.  Where the noise decides what the evidence lets the source hold (the study's fainter
 images), the pull the prior leaves on theta_E is measured in sigma_stat: the pulls' spread is
 about the same at every theta_E and for smooth and clumpy galaxies alike, and a floor calibrated
-there did not transfer to GalSim's clumpy galaxies nor to fainter images.  At higher S/N the
-source needs more structure than the evidence's largest basis holds, and the pull in sigma_stat
-grows with the S/N: what is left is an error in proportion to theta_E that does not average
-down, a floor.  A scale calibrated at one S/N alone under-covered one of two held-out runs at 4x
-the photons (docs/reproduction/source_systematic.md, its tables by S/N).
+there did not transfer to GalSim's clumpy galaxies nor to fainter images.  At the highest S/N
+the source needs more structure than the evidence's largest basis holds, and what is left is an
+error in proportion to theta_E that does not average down, a floor.  A scale calibrated at one
+S/N alone under-covered one held-out run at 4x the photons (though not two others); the floor
+lets the rule follow the S/N where a scale alone cannot, and on held-out runs the two perform
+alike (docs/reproduction/source_systematic.md, with its tables by S/N).
 
 Calibration (:func:`calibrate_hybrid`): the calibration images come in strata of S/N (study
 runs at several photon counts).  For each floor ``f`` the scale ``s(f)`` is the smallest that
@@ -84,8 +85,8 @@ class SourceSystematic:
             return None
         lo, hi = self.snr_range
         return (f"this image's S/N ({snr:.0f}: its total flux over its noise) is above the {lo:.0f}-{hi:.0f} the "
-                "source systematic was calibrated at: its total errors are untested there and may be too small (the "
-                "pull in sigma_stat grows with the S/N; docs/reproduction/source_systematic.md)")
+                "source systematic was calibrated at: its total errors are untested there and may be too small "
+                "(docs/reproduction/source_systematic.md)")
 
     def for_frames(self, frames):
         """What a fit stores of the factors: :meth:`to_dict` plus the frames' S/N
