@@ -695,8 +695,8 @@ def add_parsers(sub, fmt):
     s.add_argument("--models", nargs="+", default=None, metavar="NAME",
                    help="realgal: source models, of auto shapelets patch (default: auto shapelets)")
     s.add_argument("--photons", type=positive_float, default=None,
-                   help="realgal: the lensed galaxy's photons per image (default: 2e6, the set-up the source "
-                        "systematic is calibrated at; another count checks it at another S/N)")
+                   help="realgal: the lensed galaxy's photons per image (default: 2e6; the source systematic is "
+                        "calibrated on runs at 5e5, 2e6 and 8e6 and checked at others)")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_reproduce)
 
