@@ -11,7 +11,8 @@ Each RUN_DIR is the ``--out`` of ``nsmass reproduce realgal`` (its ``realgal.jso
         --check docs/reproduction/realgal_heldout docs/reproduction/realgal_knots/seed3 \\
                 docs/reproduction/realgal_knots/seed4 docs/reproduction/realgal_mixed \\
                 docs/reproduction/realgal_seed6 docs/reproduction/realgal_photons5e5 \\
-                docs/reproduction/realgal_photons4e6_seed11 docs/reproduction/realgal_photons8e6_seed10
+                docs/reproduction/realgal_photons1e6_seed13 docs/reproduction/realgal_photons4e6_seed11 \\
+                docs/reproduction/realgal_photons8e6_seed10
 
 The calibration runs come in strata of S/N (their photon counts).  For each source model the
 runs fitted, ``sigma_total = hypot(s sigma_stat, f theta_E)`` with ``(s, f)`` from
