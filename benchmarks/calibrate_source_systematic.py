@@ -76,32 +76,15 @@ def _arrays(rows, model):
             np.array([r["truth"]["galaxy"].startswith("GalSim") for r in use]))
 
 
-def _floor_fraction(t, th, em, ep, share, k, tol=1e-6):
-    """A floor alone, for comparison (the rule shipped first): the smallest ``f`` for which
-    ``hypot(sigma, f theta)`` covers ``share`` at ``k`` sigma (bisection)."""
-    from nsmass.inference.systematics import coverage
-
-    def ok(f):
-        return coverage(t, th, np.hypot(em, f * th), np.hypot(ep, f * th), k) >= share
-
-    lo, hi = 0.0, 1.0
-    while not ok(hi):
-        hi *= 2.0
-        if hi > 1e3:
-            raise SystemExit("no floor makes these fits cover (a fit with a zero or non-finite theta_E?)")
-    while hi - lo > tol:
-        lo, hi = (lo, 0.5 * (lo + hi)) if ok(0.5 * (lo + hi)) else (0.5 * (lo + hi), hi)
-    return hi
-
-
 def _rules(t, th, em, ep, shipped):
     """The shipped ``((s, f), (s95, f95))`` and, calibrated on the same images, a scale alone and
     a floor alone (on the statistical errors in quadrature): ``{name: ((s, f), (s95, f95))}``."""
-    from nsmass.inference.systematics import calibrate_scale
+    from nsmass.inference.systematics import calibrate_floor, calibrate_scale
 
+    levels = ((0.68, 1.0), (0.95, 1.96))
     return {"shipped": shipped,
-            "scale": tuple((calibrate_scale(t, th, em, ep, ((share, k),)), 0.0) for share, k in ((0.68, 1.0), (0.95, 1.96))),
-            "floor": tuple((1.0, _floor_fraction(t, th, em, ep, share, k)) for share, k in ((0.68, 1.0), (0.95, 1.96)))}
+            "scale": tuple((calibrate_scale(t, th, em, ep, ((share, k),)), 0.0) for share, k in levels),
+            "floor": tuple((1.0, calibrate_floor(t, th, em, ep, share, k)) for share, k in levels)}
 
 
 def _coverages(t, th, em, ep, rules):

@@ -6,7 +6,8 @@ import json
 import numpy as np
 import pytest
 
-from nsmass.inference.systematics import (SNR_MARGIN, SYSTEMATIC_FILE, SourceSystematic, calibrate_hybrid,
+from nsmass.inference.systematics import (SNR_MARGIN, SYSTEMATIC_FILE, SourceSystematic, calibrate_floor,
+                                          calibrate_hybrid,
                                           calibrate_scale, coverage,
                                           image_snr, load_systematic, total_errors)
 
@@ -130,3 +131,15 @@ def test_the_floor_enters_the_intervals_in_quadrature():
     assert iv["err_minus_total"] == pytest.approx(np.sqrt((1.5e-4) ** 2 + (2e-4) ** 2), rel=1e-12)
     assert iv["err_plus_total"] == pytest.approx(np.sqrt((3e-4) ** 2 + (2e-4) ** 2), rel=1e-12)
     assert iv["interval95"][0] == pytest.approx(0.01 - 1.96 * np.sqrt((1.4e-4) ** 2 + (1.5e-4) ** 2), rel=1e-12)
+
+
+def test_floor_alone_is_the_order_statistic_of_the_needed_floors():
+    """``calibrate_floor``: with hypot(sigma, f theta) the fits cover exactly ceil(share n) / n,
+    and a floor a part in 10^6 smaller covers fewer (a bisection on the coverage would land there)."""
+    rng = np.random.default_rng(14)
+    t, th, em, ep = _stratum(rng, 400, 0.01, 1.0, 0.03)
+    for share, k in ((0.68, 1.0), (0.95, 1.96)):
+        f = calibrate_floor(t, th, em, ep, share, k)
+        tot = total_errors(em, ep, 1.0, f, th)
+        assert coverage(t, th, *tot, k) == np.ceil(share * 400) / 400
+        assert coverage(t, th, *total_errors(em, ep, 1.0, f * (1 - 1e-6), th), k) < share

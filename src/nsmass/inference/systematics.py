@@ -44,7 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["SourceSystematic", "load_systematic", "calibrate_scale", "calibrate_hybrid", "total_errors", "coverage",
+__all__ = ["SourceSystematic", "load_systematic", "calibrate_scale", "calibrate_floor", "calibrate_hybrid", "total_errors", "coverage",
            "image_snr", "frames_snr", "from_dict",
            "SYSTEMATIC_FILE", "LEVELS", "RULE", "SNR_MARGIN"]
 
@@ -187,6 +187,20 @@ def _needed_scale(t, th, side, floor, share, k):
     return float(np.sort(need)[math.ceil(share * need.size - 1e-9) - 1]) * (1 + 1e-12)
 
 
+def _needed_floor(t, th, side, share, k):
+    """The smallest ``f`` for which ``k hypot(side, f th)`` covers ``share`` of the fits: each
+    fit needs ``sqrt((|offset| / k)^2 - side^2) / th`` (0 where its statistical error covers it)."""
+    need = np.sqrt(np.maximum(0.0, (np.abs(th - t) / k) ** 2 - side**2)) / th
+    return float(np.sort(need)[math.ceil(share * need.size - 1e-9) - 1]) * (1 + 1e-12)
+
+
+def calibrate_floor(theta_true, theta_fit, err_minus, err_plus, share, k):
+    """A floor alone on the statistical errors: the smallest ``f`` for which
+    ``hypot(sigma, f theta)`` covers ``share`` of the fits at ``k`` sigma (an order statistic;
+    :func:`calibrate_hybrid`'s largest trial floor)."""
+    return _needed_floor(*_side(theta_true, theta_fit, err_minus, err_plus), share, k)
+
+
 def calibrate_hybrid(strata, share, k, n_floors=2001):
     """``(s, f, coverages)``: the scale and floor of ``sigma_total = hypot(s sigma, f theta)``
     whose ``k``-sigma_total interval covers ``share`` of the pooled fits, with ``f`` the one
@@ -200,9 +214,7 @@ def calibrate_hybrid(strata, share, k, n_floors=2001):
     alone (``f = 0``)."""
     parts = [_side(*g) for g in strata]
     t, th, side = (np.concatenate(v) for v in zip(*parts))
-    # the floor that covers with s = 1: each fit needs sqrt((|offset| / k)^2 - sigma^2) / theta
-    need_f = np.sort(np.sqrt(np.maximum(0.0, (np.abs(th - t) / k) ** 2 - side**2)) / th)
-    f_one = float(need_f[math.ceil(share * t.size - 1e-9) - 1]) * (1 + 1e-12)
+    f_one = _needed_floor(t, th, side, share, k)
     floors = np.linspace(0.0, f_one, n_floors) if len(parts) > 1 else np.zeros(1)
     rows = []
     for f in floors:

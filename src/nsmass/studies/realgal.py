@@ -207,7 +207,8 @@ def _summary(rows, model, seed=None):
         e = ([f["err_minus"] for f in fits], [f["err_plus"] for f in fits])
         em, ep = total_errors(*e, sy.scale, sy.floor, th)
         em95, ep95 = total_errors(*e, sy.scale95, sy.floor95, th)
-        pull_total = (th - t) / total_errors(*(2 * [[f["sigma"] for f in fits]]), sy.scale, sy.floor, th)[0]
+        sig = np.array([f["sigma"] for f in fits])
+        pull_total = (th - t) / total_errors(sig, sig, sy.scale, sy.floor, th)[0]
         edge = at_bracket_edge(th, *THETA_RANGE)  # warned fits: theta_E ran to the searched range's end
         out.update({"systematic_scale": sy.scale, "systematic_scale95": sy.scale95,
                     "systematic_floor": sy.floor, "systematic_floor95": sy.floor95,
