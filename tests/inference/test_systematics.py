@@ -67,17 +67,20 @@ def test_the_shipped_calibration_is_what_its_script_wrote():
     assert load_systematic("shapelets") is None
 
 
-def test_image_snr_and_the_warning_above_the_calibrated_range(tmp_path):
+def test_image_snr_and_the_warning_outside_the_calibrated_range(tmp_path):
     """``image_snr`` is sum(image) / sqrt(sum(variance)) over the pixels with a finite positive
     variance (by hand on a 3 x 3 image with one bad pixel); the warning fires only above
-    SNR_MARGIN x the calibration's largest S/N, and a file without ``snr_range`` warns never."""
+    SNR_MARGIN x the calibration's largest S/N or below its smallest / SNR_MARGIN, and a file
+    without ``snr_range`` warns never."""
     img = np.array([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0], [7.0, 8.0, 9.0]])
     var = np.array([[1.0, 1.0, 2.0], [2.0, 3.0, 3.0], [4.0, 4.0, 0.0]])  # the last pixel masked
     assert image_snr(img, var) == pytest.approx(36.0 / np.sqrt(20.0), rel=1e-15)
     sy = SourceSystematic("auto", 1.8, 1.6, 64, (0, 1), 0.69, 0.95, "test", (490.0, 500.0))
-    assert sy.snr_problem(SNR_MARGIN * 500.0) is None and sy.snr_problem(136.0) is None
+    assert sy.snr_problem(SNR_MARGIN * 500.0) is None and sy.snr_problem(490.0 / SNR_MARGIN) is None
     msg = sy.snr_problem(SNR_MARGIN * 500.0 * 1.01)
-    assert "S/N (631" in msg and "490-500" in msg and "untested" in msg
+    assert "S/N (631" in msg and "above the 490-500" in msg and "untested" in msg
+    msg = sy.snr_problem(490.0 / SNR_MARGIN * 0.99)
+    assert "S/N (388" in msg and "below the 490-500" in msg and "untested" in msg
     old = SourceSystematic("auto", 1.8, 1.6, 64, (0, 1), 0.69, 0.95, "test")
     assert old.snr_problem(1e6) is None
     path = tmp_path / "s.json"

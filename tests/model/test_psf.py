@@ -211,6 +211,30 @@ def test_higher_order_shapelets_through_a_gaussian_psf_match_refregier_bacon(n1,
     assert np.abs(through(Instrument(GRID, None, supersample=4)) - want).max() > 0.1 * np.abs(want).max()
 
 
+def test_design_columns_through_the_telescope_in_blocks_are_the_whole_design():
+    """The model design sent through the PSF in blocks of columns (``through_instrument``: 4
+    at a time, the last block padded) is the design of every column at once -- the lensed
+    basis of ``lensed_design`` on the sub-pixels through ``Instrument.apply`` -- to rounding
+    (~1e3 ulp of the largest entry: each column's FFTs are its own, only their batch differs)."""
+    from nsmass.model.design import lensed_columns, through_instrument
+
+    basis = ShapeletBasis(0.012, 3)  # 16 columns: 4 blocks; 3 and 5 leave a padded last block
+    inst = Instrument(PixelGrid(9, 9, 0.004), PSF.gaussian(0.008, 0.004 / 3))
+    xs, ys = (jnp.asarray(v) for v in inst.sub_coordinates())
+    zx, zy = 0.006, -0.002
+    Ls = lensed_design(xs.ravel(), ys.ravel(), basis, zx, zy, 0.008)
+    whole = np.asarray(inst.apply(Ls.T.reshape((basis.size,) + inst.sub_shape))).reshape(basis.size, -1).T
+    from nsmass.model.core.lens import deflect
+
+    px, py, at = deflect(xs, ys, zx, zy, 0.008**2)
+    cols = lensed_columns(px, py, at, basis.beta, *basis.indices, basis.n_max)
+    atol = 1e3 * np.finfo(float).eps * np.abs(whole).max()
+    for chunk in (3, 4, 5):
+        got = np.asarray(through_instrument(inst, cols, basis.size, chunk=chunk, block_bytes=0))
+        np.testing.assert_allclose(got, whole, rtol=0, atol=atol)
+    np.testing.assert_allclose(np.asarray(through_instrument(inst, cols, basis.size)), whole, rtol=0, atol=atol)
+
+
 def test_pixel_integration_against_a_10x10_brute_force():
     """The lensed basis near the lens varies fastest: uniform 5x5 sub-sampling against a
     10x10 brute-force pixel average (stated accuracy: 3 % of the image's peak at

@@ -313,7 +313,7 @@ def _source_systematic(source, best, frames):
     """``(the shipped factors' dict or None, the best fit's total-error keys)`` for an
     evidence-chosen source (:mod:`nsmass.inference.systematics`); none for the paper's set.
     The dict also holds the frames' S/N (``snr``: each frame's total-flux S/N added in
-    quadrature) and, when it is brighter than the calibration's S/N range allows, the warning
+    quadrature) and, when it lies outside the calibration's S/N range by more than its margin, the warning
     (``snr_problem``)."""
     from ..inference.systematics import load_systematic
 

@@ -20,7 +20,7 @@ from scipy.optimize import minimize_scalar
 
 from ..errors import IllConditionedError, InputError
 from ..memory import require_memory
-from ..model.design import design_bytes
+from ..model.design import design_bytes, through_bytes
 from ..model.pixels import validate_lens
 from ..model.shapelets import ShapeletBasis
 from .fit import prior_precision
@@ -81,7 +81,7 @@ def evidence_beta(data, lens_pix, theta_e, n_max=21, kind="square", bounds=None,
 
     inst = _instrument(instrument, data)
     if inst is not None:
-        require_memory(probe.size * inst.bytes_per_column(), f"the evidence search through the PSF "
+        require_memory(through_bytes(inst, probe.size), f"the evidence search through the PSF "
                        f"({probe.size} shapelets on {inst.n_sub} sub-pixels)", "lower n_max")
     px, py = validate_lens(g, lens_pix)
     zx, zy = g.pix_to_arcsec(px, py)

@@ -16,7 +16,7 @@ from scipy.optimize import brentq, minimize_scalar
 
 from ..errors import InputError
 from ..memory import memory_budget, require_memory
-from ..model.design import design_bytes, telescope_design
+from ..model.design import design_bytes, telescope_design, through_bytes
 from ..model.pixels import validate_lens
 from ..model.shapelets import ShapeletBasis
 from .expansion import (DEFAULT_EPS, DEFAULT_ORDER, expansion_marginal, expansion_normal, expansion_terms, in_range,
@@ -234,6 +234,13 @@ def _psf_fast_normal(basis, lens_light):
     return normal
 
 
+@lru_cache(maxsize=32)
+def _jitted(fn):
+    """``jax.jit(fn)``, one per function (the normal-equation builders above are cached per
+    geometry, so a likelihood's normal matrix compiles once, not op by op each call)."""
+    return jax.jit(fn)
+
+
 def _instrument(instrument, data):
     """The exposure's optics/detector operator (None = point sampling, no PSF): from the
     argument, else from ``data.psf``."""
@@ -373,8 +380,8 @@ class ThetaFit:
             x = float(x)
             if x not in memo:
                 bar.update(1)
-                memo[x] = float(self._f(jnp.asarray(x)))
-            return memo[x]
+                memo[x] = self._fn(jnp.asarray(x))  # the whole result: the best point's is reported
+            return float(memo[x].neg2lnl)
 
         def f(x):
             v = value(x)
@@ -449,7 +456,11 @@ class ThetaFit:
             if not (h > 0 and math.isfinite(h)) or step <= 1.5 * k * math.sqrt(2.0 / h):
                 break
             step = k * math.sqrt(2.0 / h)
-        res = self.evaluate(t)
+        res = self._value_memo[1].get(float(t)) if getattr(self, "_value_memo", None) else None
+        if res is None:  # (the best point's build is kept: no second one)
+            res = self.evaluate(t)
+        else:
+            self._check(res.rcond)
         sigma = float(np.sqrt(2.0 / h)) if h > 0 and math.isfinite(h) else float("nan")
 
         def g(x):
@@ -543,7 +554,7 @@ def path_bytes(grid, basis, method, theta_e_max, instrument=None, lens_light=Non
         return convolved_bytes(instrument or Instrument(grid), basis, order, theta_e_max, eps_max)
     need = likelihood_bytes(grid, basis, method, theta_e_max, order, eps_max)
     if instrument is not None and method == "direct":
-        need += basis.size * instrument.bytes_per_column()
+        need += through_bytes(instrument, basis.size)
     return need
 
 
@@ -689,7 +700,8 @@ class LensLikelihood(ThetaFit):
         (``C = (A + Lambda)^-1``; MacKay 1992's gamma), ``K`` with a flat prior."""
         if self.prior is None:
             return float(self.n_linear)
-        return effective_parameters(np.asarray(self._normal(jnp.asarray(float(theta_e)), *self._args)[0]), self.prior)
+        A = _jitted(self._normal)(jnp.asarray(float(theta_e)), *self._args)[0]
+        return effective_parameters(np.asarray(A), self.prior)
 
     def _dof_at(self, theta_e):
         """``N_good - gamma - 1``: a prior's suppressed amplitudes do not use up degrees of freedom."""
@@ -737,7 +749,7 @@ class LensLikelihood(ThetaFit):
     def _dense_design(self, t):
         """The dense model design ``L`` (N_pix, K[+1]) at ``theta_E = t``, numpy (memory checked)."""
         require_memory(likelihood_bytes(self.grid, self.basis, "direct")
-                       + (0 if self.instrument is None else self.basis.size * self.instrument.bytes_per_column()),
+                       + (0 if self.instrument is None else through_bytes(self.instrument, self.basis.size)),
                        f"the dense design of {self.n_linear} amplitudes on {self.grid.npix} pixels",
                        "lower n_max or fit a smaller field", self._budget)
         design = _direct_design(self.grid, self.basis, self.zx, self.zy, self.instrument, self.lens_light)

@@ -37,7 +37,7 @@ from ..errors import InputError
 from ..memory import memory_budget
 from ..model.core.lens import deflect
 from ..model.core.shapelets import shapelet_basis
-from ..model.design import design_bytes
+from ..model.design import design_bytes, lensed_columns, through_bytes, through_instrument
 from ..model.pixels import validate_lens
 from ..model.shapelets import ShapeletBasis
 from ..model.source_prior import DECAY_RANGE, OrderHyperprior, OrderPrior
@@ -51,6 +51,10 @@ DECAY_BOUNDS = DECAY_RANGE  # (0, 3): the hyperprior's too (nsmass.model.source_
 AMPLITUDE_BOUNDS = (1e-3, 1e2)  # times the largest coefficient fitted alone
 STOP_GAIN = 10.0  # -2 ln Z gain below which the n_max ladder stops (Bayes factor e^5)
 BETA_XATOL = 0.01  # in ln beta
+# a rung's beta is searched within +-WARM_WINDOW (in ln beta) of the last rung's, and on +-0.5 if
+# it ends on that window's edge: the optimum moves by 0.02-0.07 between rungs (a 41 x 41 AEGIS
+# image through the 30-m H PSF), and Brent's first points on +-0.5 lie ~0.2 away, each a build
+WARM_WINDOW = 0.15
 REFIT_AMPLITUDE, REFIT_DECAY = 0.05, 0.02  # the prior "moved" at the fitted theta_E: refit (refine_choice)
 
 
@@ -133,13 +137,19 @@ def normal_at_beta(beta, x, y, d, w, zx, zy, theta_e, point, *, n1, n2, n_max, i
     :class:`~nsmass.model.source_grid.NodeGrid` whose B-spline columns follow the shapelets'
     (:mod:`~nsmass.inference.local_source`), or None."""
     px, py, at_lens = deflect(x, y, zx, zy, theta_e * theta_e)
-    L = shapelet_basis(px, py, beta, np.asarray(n1), np.asarray(n2), n_max)
-    if patch is not None:
-        L = jnp.concatenate([L, patch.evaluate(px, py)], axis=1)
-    L = jnp.where(at_lens[:, None], 0.0, L)
-    if instrument is not None:
-        K = L.shape[-1]
-        L = instrument.apply(L.T.reshape((K,) + instrument.sub_shape)).reshape(K, -1).T
+    if instrument is None:
+        L = shapelet_basis(px, py, beta, np.asarray(n1), np.asarray(n2), n_max)
+        if patch is not None:
+            L = jnp.concatenate([L, patch.evaluate(px, py)], axis=1)
+        L = jnp.where(at_lens[:, None], 0.0, L)
+    else:  # the shapelets through the telescope in blocks of columns (model.design.DESIGN_CHUNK)
+        shape = instrument.sub_shape
+        px, py, at_lens = (v.reshape(shape) for v in (px, py, at_lens))
+        L = through_instrument(instrument, lensed_columns(px, py, at_lens, beta, n1, n2, n_max), len(n1))
+        if patch is not None:
+            B = jnp.where(at_lens.ravel()[:, None], 0.0, patch.evaluate(px.ravel(), py.ravel()))
+            Kp = B.shape[-1]
+            L = jnp.concatenate([L, instrument.apply(B.T.reshape((Kp,) + shape)).reshape(Kp, -1).T], axis=1)
     if point is not None:
         L = jnp.concatenate([L, point[:, None]], axis=1)
     Lw = L * w[:, None]
@@ -196,7 +206,7 @@ def _source_setup(data, lens_pix, instrument, lens_light):
 def _rung_bytes(data, inst, K):
     if inst is None:
         return design_bytes(data.grid.npix, K)
-    return design_bytes(data.grid.npix, K) + K * inst.bytes_per_column()
+    return design_bytes(data.grid.npix, K) + through_bytes(inst, K)
 
 
 def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, n_max=None, beta=None,
@@ -250,8 +260,14 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
             lo_, hi_ = math.log(blo), math.log(bhi)
             if near is not None:  # the optimum moves little between rungs: search near the last one
                 lb0 = math.log(near["beta"])
-                lo_, hi_ = max(lo_, lb0 - 0.5), min(hi_, lb0 + 0.5)
-            minimize_scalar(at_beta, bounds=(lo_, hi_), method="bounded", options={"xatol": BETA_XATOL})
+                wlo, whi = max(lo_, lb0 - WARM_WINDOW), min(hi_, lb0 + WARM_WINDOW)
+                minimize_scalar(at_beta, bounds=(wlo, whi), method="bounded", options={"xatol": BETA_XATOL})
+                lb = min(memo, key=lambda k: memo[k][2])
+                if (lb - wlo < 2 * BETA_XATOL and wlo > lo_) or (whi - lb < 2 * BETA_XATOL and whi < hi_):
+                    lo_, hi_ = max(lo_, lb0 - 0.5), min(hi_, lb0 + 0.5)  # on the window's edge: the wide one
+                    minimize_scalar(at_beta, bounds=(lo_, hi_), method="bounded", options={"xatol": BETA_XATOL})
+            else:
+                minimize_scalar(at_beta, bounds=(lo_, hi_), method="bounded", options={"xatol": BETA_XATOL})
             lb = min(memo, key=lambda k: memo[k][2])
             if min(lb - math.log(blo), math.log(bhi) - lb) < 2 * BETA_XATOL:
                 warns.append(f"n_max {n}: beta stopped at the bound {math.exp(lb):.4g}\" of [{blo:.4g}, "

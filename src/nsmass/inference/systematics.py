@@ -34,7 +34,8 @@ the best set where several tie).  The factors and the images they came from are 
 runs; never by hand) and checked on images they were not calibrated on.  They hold for what the
 study draws (41x41 pixels of 4 mas, 30-m J/H/K AO PSFs, theta_E 4-12 mas) over the S/N range
 they were calibrated at (:func:`image_snr`, ``snr_range``); a fit whose image is brighter than
-``SNR_MARGIN`` times that is warned (:meth:`SourceSystematic.snr_problem`).
+``SNR_MARGIN`` times its top, or fainter than its bottom over ``SNR_MARGIN``, is warned
+(:meth:`SourceSystematic.snr_problem`).
 """
 
 import json
@@ -50,7 +51,7 @@ __all__ = ["SourceSystematic", "load_systematic", "calibrate_scale", "calibrate_
 
 SYSTEMATIC_FILE = Path(__file__).with_name("source_systematic.json")
 LEVELS = ((0.68, 1.0), (0.95, 1.96))  # (coverage, interval half-width in sigma_total)
-SNR_MARGIN = 1.25  # an image brighter than this times the calibration's largest S/N is warned
+SNR_MARGIN = 1.25  # an image outside the calibration's S/N range by more than this factor is warned
 RULE = ("sigma_total = hypot(scale sigma_stat, floor theta_E) per side (the 68 % interval); the 95 % interval is "
         "1.96 hypot(scale95 sigma_stat, floor95 theta_E)")
 
@@ -80,12 +81,19 @@ class SourceSystematic:
 
     def snr_problem(self, snr):
         """A warning (str) when an image of S/N ``snr`` (:func:`image_snr`) is brighter than
-        ``SNR_MARGIN`` times the calibration's largest, else None."""
-        if self.snr_range is None or not np.isfinite(snr) or snr <= SNR_MARGIN * self.snr_range[1]:
+        ``SNR_MARGIN`` times the calibration's largest or fainter than its smallest over
+        ``SNR_MARGIN``, else None."""
+        if self.snr_range is None or not np.isfinite(snr):
             return None
         lo, hi = self.snr_range
-        return (f"this image's S/N ({snr:.0f}: its total flux over its noise) is above the {lo:.0f}-{hi:.0f} the "
-                "source systematic was calibrated at: its total errors are untested there and may be too small "
+        if snr > SNR_MARGIN * hi:
+            side, risk = "above", "may be too small"
+        elif snr < lo / SNR_MARGIN:
+            side, risk = "below", "may be too small or too large"
+        else:
+            return None
+        return (f"this image's S/N ({snr:.0f}: its total flux over its noise) is {side} the {lo:.0f}-{hi:.0f} the "
+                f"source systematic was calibrated at: its total errors are untested there and {risk} "
                 "(docs/reproduction/source_systematic.md)")
 
     def for_frames(self, frames):

@@ -5,12 +5,24 @@ the lensed galaxy is the unlensed one evaluated at the ray-traced position).  Pu
 differentiable in ``theta_e``, ``zx``, ``zy`` and the basis centre.
 """
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .core.lens import deflect
-from .core.shapelets import shapelet_basis
+from .core.shapelets import shapelet_basis, shapelet_factors
 
-__all__ = ["lensed_design", "telescope_design", "design_bytes"]
+__all__ = ["lensed_design", "lensed_columns", "telescope_design", "through_instrument", "through_bytes", "design_bytes", "DESIGN_CHUNK"]
+
+# Design columns sent through the telescope at once.  All K at once, each call of the
+# likelihood allocated ~1 GB of temporaries afresh (the sub-pixel columns, their FFTs): on a
+# 41 x 41 image through the 30-m H PSF (279 x 279 cells, 496 shapelets) 0.70 s a call, 0.43 s
+# of it the kernel's page faults; in blocks of 16 (a loop over blocks whose buffers are
+# reused) 0.48 s, 0.05 s of it system time, the same numbers bit for bit.  (Blocks of 4 / 8 /
+# 32 / 64: 0.47 / 0.48 / 0.57 / 0.56 s.)  Designs whose temporaries stay under
+# DESIGN_BLOCK_BYTES go through at once (one program without a loop, as NUTS differentiates it).
+DESIGN_CHUNK = 16
+DESIGN_BLOCK_BYTES = 2**26
 
 
 def lensed_design(x, y, basis, zx, zy, theta_e, source_shift=(0.0, 0.0)):
@@ -37,15 +49,46 @@ def telescope_design(grid, basis, zx, zy, theta_e, instrument=None, lens_light=N
         x, y = (jnp.asarray(v.ravel()) for v in grid.coordinates())
         L = lensed_design(x, y, basis, zx, zy, theta_e, source_shift)
     else:
-        xs, ys = (jnp.asarray(v.ravel()) for v in instrument.sub_coordinates())
-        Ls = lensed_design(xs, ys, basis, zx, zy, theta_e, source_shift)
-        L = instrument.apply(Ls.T.reshape((basis.size,) + instrument.sub_shape)).reshape(basis.size, -1).T
+        xs, ys = (jnp.asarray(v) for v in instrument.sub_coordinates())
+        px, py, at_lens = deflect(xs, ys, zx, zy, theta_e * theta_e)
+        L = through_instrument(instrument, lensed_columns(px - basis.cx - source_shift[0],
+                                                          py - basis.cy - source_shift[1], at_lens, basis.beta,
+                                                          *basis.indices, basis.n_max), basis.size)
     if lens_light is None:
         return L
     from .instrument import Instrument
 
     point = (instrument or Instrument(grid)).point_source(zx, zy).reshape(-1, 1)
     return jnp.concatenate([L, point.astype(L.dtype)], axis=1)
+
+
+def lensed_columns(px, py, at_lens, beta, n1, n2, n_max):
+    """``idx -> (len(idx), *px.shape)``: the shapelets ``(n1[idx], n2[idx])`` at source-plane
+    points ``px``, ``py`` (relative to the basis centre), zero where ``at_lens`` -- the
+    per-axis Hermite factors computed once, each column their product."""
+    fx, fy = (f[0] for f in shapelet_factors(px, py, beta, n_max))
+    fx = jnp.where(at_lens, 0.0, fx)  # (deflect's placeholder positions keep fy finite there)
+    n1, n2 = jnp.asarray(n1), jnp.asarray(n2)
+    return lambda idx: jnp.take(fx, n1[idx], axis=0) * jnp.take(fy, n2[idx], axis=0)
+
+
+def through_instrument(instrument, columns, K, chunk=DESIGN_CHUNK, block_bytes=DESIGN_BLOCK_BYTES):
+    """``(N_pix, K)``: each of the sky columns ``columns(idx) -> (len(idx), Ny s, Nx s)`` (on
+    the instrument's padded sub-pixels) through its PSF and pixel response, ``chunk`` columns
+    at a time (:data:`DESIGN_CHUNK`; all at once when their temporaries fit in
+    ``block_bytes``, :data:`DESIGN_BLOCK_BYTES`)."""
+    if K <= chunk or K * instrument.bytes_per_column() <= block_bytes:
+        return instrument.apply(columns(jnp.arange(K))).reshape(K, -1).T
+    nb = -(-K // chunk)
+    idx = jnp.asarray(np.minimum(np.arange(nb * chunk), K - 1).reshape(nb, chunk))  # (the last block padded)
+    out = jax.lax.map(lambda ix: instrument.apply(columns(ix)).reshape(chunk, -1), idx)
+    return out.reshape(nb * chunk, -1)[:K].T
+
+
+def through_bytes(instrument, K, chunk=DESIGN_CHUNK):
+    """Bytes of the temporaries of :func:`through_instrument` for ``K`` columns."""
+    per = instrument.bytes_per_column()
+    return int(K) * per if K * per <= DESIGN_BLOCK_BYTES else min(int(K), int(chunk)) * per
 
 
 def design_bytes(npix, ncoef, itemsize=8, copies=3):
