@@ -191,14 +191,18 @@ def _summary(rows, model, seed=None):
 
     t = np.array([r["truth"]["theta_e"] for r in rows])
     fits = [r["fits"][model] for r in rows]
-    th = np.array([f["theta_e"] for f in fits])
-    err = np.array([f["err_minus"] if f["theta_e"] > tt else f["err_plus"] for f, tt in zip(fits, t)])
-    pull = (th - t) / np.array([f["sigma"] for f in fits])
+    th = np.array([f["theta_e"] for f in fits], float)
+    err = np.array([f["err_minus"] if f["theta_e"] > tt else f["err_plus"] for f, tt in zip(fits, t)], float)
+    sig = np.array([f["sigma"] for f in fits], float)  # (None in the JSON: no curvature at the range's end)
+    pull = (th - t) / sig
+    ok = np.isfinite(pull)  # the pulls' moments over the fits that have a curvature sigma
     z = np.abs(th - t) / err
     mis = np.array([max(f["chi2_sigma"], f["near_sigma"]) for f in fits])
     warned = np.array([f["warned"] for f in fits])
-    out = {"model": model, "n": int(t.size), "mean_pull": float(pull.mean()), "rms_pull": float(np.sqrt(np.mean(pull**2))),
-           "mean_abs_pull": float(np.mean(np.abs(pull))), "coverage68": float(np.mean(z < 1)),
+    out = {"model": model, "n": int(t.size), "n_no_sigma": int((~ok).sum()),
+           "mean_pull": float(pull[ok].mean()) if ok.any() else None,
+           "rms_pull": float(np.sqrt(np.mean(pull[ok] ** 2))) if ok.any() else None,
+           "mean_abs_pull": float(np.mean(np.abs(pull[ok]))) if ok.any() else None, "coverage68": float(np.mean(z < 1)),
            "coverage95": float(np.mean(z < 1.96)), "mean_reduced_chi2": float(np.mean([f["reduced_chi2"] for f in fits])),
            "significant_misfit": int(np.sum(mis > 3)), "significant_misfit_unwarned": int(np.sum((mis > 3) & ~warned)),
            "mean_wall_s": float(np.mean([f["wall_s"] for f in fits]))}
@@ -207,13 +211,14 @@ def _summary(rows, model, seed=None):
         e = ([f["err_minus"] for f in fits], [f["err_plus"] for f in fits])
         em, ep = total_errors(*e, sy.scale, sy.floor, th)
         em95, ep95 = total_errors(*e, sy.scale95, sy.floor95, th)
-        sig = np.array([f["sigma"] for f in fits])
         pull_total = (th - t) / total_errors(sig, sig, sy.scale, sy.floor, th)[0]
         edge = at_bracket_edge(th, *THETA_RANGE)  # warned fits: theta_E ran to the searched range's end
+        inside = ~edge & np.isfinite(pull_total)
         out.update({"systematic_scale": sy.scale, "systematic_scale95": sy.scale95,
                     "systematic_floor": sy.floor, "systematic_floor95": sy.floor95,
-                    "mean_pull_total": float(np.mean(pull_total)), "n_at_edge": int(edge.sum()),
-                    "mean_pull_total_inside": float(np.mean(pull_total[~edge])) if (~edge).any() else None,
+                    "mean_pull_total": float(np.mean(pull_total[ok])) if ok.any() else None,
+                    "n_at_edge": int(edge.sum()),
+                    "mean_pull_total_inside": float(np.mean(pull_total[inside])) if inside.any() else None,
                     "systematic_seeds": list(sy.seeds), "held_out": seed is not None and seed not in sy.seeds,
                     "coverage68_total": coverage(t, th, em, ep, 1.0),
                     "coverage95_total": coverage(t, th, em95, ep95, 1.96)})
@@ -241,9 +246,14 @@ def realgal_markdown(rows, quick, seed=None, photons=PHOTONS):
            "| source model | images | mean pull | rms pull | 68 % coverage | 95 % coverage | mean reduced chi2 "
            "| misfit > 3 sigma (unwarned) | lens flux pull (n) | wall per image [s] |",
            "|---|---|---|---|---|---|---|---|---|---|"]
+    def num(v, fmt):
+        return "-" if v is None else format(v, fmt)
+
     for s in S:
         flux = f"{s['lens_flux_mean_pull']:+.2f} ({s['n_lens_light']})" if "n_lens_light" in s else "-"
-        out.append(f"| {s['model']} | {s['n']} | {s['mean_pull']:+.2f} | {s['rms_pull']:.2f} | {s['coverage68']:.0%} | "
+        bare = f" ({s['n_no_sigma']} without a curvature sigma, left out)" if s.get("n_no_sigma") else ""
+        out.append(f"| {s['model']} | {s['n']} | {num(s['mean_pull'], '+.2f')}{bare} | {num(s['rms_pull'], '.2f')} | "
+                   f"{s['coverage68']:.0%} | "
                    f"{s['coverage95']:.0%} | {s['mean_reduced_chi2']:.3f} | {s['significant_misfit']} "
                    f"({s['significant_misfit_unwarned']}) | {flux} | {s['mean_wall_s']:.0f} |")
     for s in S:
@@ -258,7 +268,7 @@ def realgal_markdown(rows, quick, seed=None, photons=PHOTONS):
                     + ", calibrated on seeds "
                     f"{', '.join(map(str, s['systematic_seeds']))}; docs/reproduction/source_systematic.md): 68 % "
                     f"coverage {s['coverage68_total']:.0%}, 95 % coverage {s['coverage95_total']:.0%}, mean pull in "
-                    f"sigma_total {s['mean_pull_total']:+.2f} ({s['n_at_edge']} fit(s) at the end of the theta_E range, "
+                    f"sigma_total {num(s['mean_pull_total'], '+.2f')} ({s['n_at_edge']} fit(s) at the end of the theta_E range, "
                     "warned; without them "
                     + ("-" if s["mean_pull_total_inside"] is None else f"{s['mean_pull_total_inside']:+.2f}") + ") -- "
                     + ("images held out of the calibration (seed " + str(seed) + ")" if s["held_out"]
@@ -266,12 +276,15 @@ def realgal_markdown(rows, quick, seed=None, photons=PHOTONS):
     out += ["", "Per image (theta_E true and fitted [mas], pull):", "",
             "| # | galaxy | band | span [\"] | lens light | true | " + " | ".join(models) + " |",
             "|---|---|---|---|---|---|" + "---|" * len(models)]
+    def cell(f, truth):
+        s = f["sigma"]
+        pull = "no sigma" if s is None or not np.isfinite(s) else f"{(f['theta_e'] - truth) / s:+.1f}"
+        return f"{1e3 * f['theta_e']:.2f} ({pull})"
+
     for r in rows:
         t = r["truth"]
         out.append(f"| {r['index']} | {t['galaxy']} | {t['band']} | {t['span']:.2f} | {'yes' if t['lens_flux'] else 'no'} "
-                   f"| {1e3 * t['theta_e']:.2f} | " + " | ".join(
-                       f"{1e3 * r['fits'][m]['theta_e']:.2f} ({(r['fits'][m]['theta_e'] - t['theta_e']) / r['fits'][m]['sigma']:+.1f})"
-                       for m in models) + " |")
+                   f"| {1e3 * t['theta_e']:.2f} | " + " | ".join(cell(r["fits"][m], t["theta_e"]) for m in models) + " |")
     if "auto" in models:
         ch = [r["fits"]["auto"]["chosen"] for r in rows]
         out += ["", "Chosen by the evidence (auto): n_max " + ", ".join(str(c["nmax"]) for c in ch) + "; decay "
