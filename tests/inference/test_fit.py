@@ -267,3 +267,52 @@ def test_best_fit_finds_a_narrow_well_below_the_grids_lowest_point():
     inside = np.flatnonzero(f - f[k] <= 1.0)
     assert fit.err_minus == pytest.approx(fine[k] - fine[inside[0]], rel=1e-3)
     assert fit.err_plus == pytest.approx(fine[inside[-1]] - fine[k], rel=1e-3)
+
+
+@pytest.mark.parametrize("end", ["lower", "upper"])
+def test_a_fit_at_an_end_of_the_range_reports_the_one_sided_95_limit(end):
+    """A -2 ln L whose minimum lies beyond an end of the range (a lensing signal too weak to
+    measure, or one beyond the range searched): the fit sits at that end, says so, and reports
+    the one-sided 95 % limit where -2 ln L has risen chi2_1's 90th percentile (2.7055, scipy)
+    above the end's value -- against a brute-force search of the same curve on 2e6 points."""
+    from collections import namedtuple
+
+    from scipy.stats import chi2
+
+    from nsmass.inference.fit import ThetaFit
+
+    t0 = 0.001 if end == "lower" else 0.021  # the minimum, outside [lo, hi]
+
+    def curve(t):
+        u = (np.asarray(t, float) - t0) / 0.003
+        return 40.0 + u**2 + 0.1 * u**3 * np.sign(u)
+
+    Result = namedtuple("Result", "neg2lnl chi2 rcond")
+
+    class Curve(ThetaFit):
+        dof = 100.0
+        prior = None
+
+        def _f(self, t):
+            return float(curve(float(t)))
+
+        def _fn(self, t):
+            return Result(self._f(t), self._f(t), 1.0)
+
+        def _ensure_range(self, theta, grow=1.0):
+            pass
+
+        def _check(self, rcond):
+            pass
+
+    lo, hi = 0.002, 0.018
+    fit = Curve().best_fit(lo, hi, n_grid=12)
+    kind = "upper" if end == "lower" else "lower"  # at the range's lower end theta_E is bounded above
+    assert fit.at_edge and fit.limit95[0] == kind
+    edge = lo if end == "lower" else hi
+    fine = np.linspace(edge, hi if end == "lower" else lo, 2_000_001)
+    rise = curve(fine) - curve(edge)
+    want = fine[np.argmax(rise >= chi2.ppf(0.90, 1))]
+    assert fit.limit95[1] == pytest.approx(want, abs=1e-3 * 0.003)
+    assert fit.to_dict()["limit95"] == {"kind": kind, "theta_e": fit.limit95[1]}
+    assert any("95 %, one-sided" in p for p in fit.problems())

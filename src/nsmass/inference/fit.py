@@ -7,7 +7,7 @@ before building anything, and turns conditioning flags into clear errors.
 
 import math
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import lru_cache, partial
 
 import jax
 import jax.numpy as jnp
@@ -47,6 +47,9 @@ BRACKET_SIGMAS = 3.0
 BRENT_SIGMAS = 1e-4
 # ... in each of the grid's (at most) MAX_BASINS lowest basins, keeping the lowest minimum.
 MAX_BASINS = 4
+# A fit at an end of the range reports a one-sided 95 % limit: -2 ln L risen by chi2_1's 90th
+# percentile (scipy.stats.chi2.ppf(0.90, 1)), a Gaussian's 1.645 sigma
+LIMIT_DELTA = 2.705543454095404
 PROBE_EVALS = 8  # likelihood builds to probe a basin other than the lowest grid point's
 
 
@@ -120,6 +123,7 @@ class FitResult:
     dof: float = _OnFirstRead()  # N - K - 1, or N - gamma - 1 under a prior (effective_parameters)
     lo: float = None  # the searched range [arcsec]
     hi: float = None
+    limit95: tuple = None  # ("upper" | "lower", theta_E [arcsec]): a fit at an end of the range (LIMIT_DELTA)
 
     @property
     def reduced_chi2(self):
@@ -141,8 +145,12 @@ class FitResult:
         """Plain-language reasons not to trust this fit (empty when there are none)."""
         out = []
         if self.at_edge:
+            lim = ""
+            if self.limit95 is not None and math.isfinite(self.limit95[1]):
+                lim = (f"; the data bound it on one side only: theta_E {'<' if self.limit95[0] == 'upper' else '>'} "
+                       f"{self.limit95[1]:.6g}\" (95 %, one-sided; limit95 in the JSON)")
             out.append(f"the best fit theta_E = {self.theta_e:.6g}\" is at the edge of the searched range "
-                       f"[{self.lo:.6g}, {self.hi:.6g}]\": the minimum may lie outside; widen the range")
+                       f"[{self.lo:.6g}, {self.hi:.6g}]\": the minimum may lie outside; widen the range" + lim)
         for name in ("err_minus", "err_plus", "sigma_laplace"):
             if not math.isfinite(getattr(self, name)):
                 out.append(f"{name} could not be determined (the likelihood is flat or not convex there)")
@@ -165,6 +173,7 @@ class FitResult:
             "reduced_chi2": self.reduced_chi2,
             "chi2_sigma": self.chi2_sigma,
             "at_grid_edge": self.at_edge,
+            "limit95": None if self.limit95 is None else {"kind": self.limit95[0], "theta_e": self.limit95[1]},
         }
 
 
@@ -463,8 +472,8 @@ class ThetaFit:
             self._check(res.rcond)
         sigma = float(np.sqrt(2.0 / h)) if h > 0 and math.isfinite(h) else float("nan")
 
-        def g(x):
-            return value(x) - fmin - 1.0
+        def g(x, level=1.0):
+            return value(x) - fmin - level
 
         def near_crossing(direction, step):
             """The crossing by the curve's own shape near ``t +- sigma``: the quadratic through
@@ -497,24 +506,25 @@ class ThetaFit:
                 return None
             return abs(brentq(g, min(x1, x2), max(x1, x2), xtol=1e-3 * step) - t)
 
-        def crossing(direction):
+        def crossing(direction, level=1.0):
             step = sigma if np.isfinite(sigma) else 0.1 * (hi - lo)
-            if np.isfinite(sigma):
+            if np.isfinite(sigma) and level == 1.0:
                 found = near_crossing(direction, step)
                 if found is not None:
                     return found
+            gl = partial(g, level=level)
             a = t
             for k in range(1, 41):
                 b = t + direction * k * step
                 if direction < 0 and b <= 0:
                     b = 1e-6 * t
                     # Delta(-2 ln L) < 1 all the way to theta_E ~ 0: the lower error reaches zero
-                    return t - brentq(g, b, a, xtol=1e-3 * step) if g(b) > 0 else t
+                    return t - brentq(gl, b, a, xtol=1e-3 * step) if gl(b) > 0 else t
                 if direction > 0:  # headroom: one rebuild serves several steps
                     self._ensure_range(b, grow=1.5)
-                if g(b) > 0:
+                if gl(b) > 0:
                     # the crossing to 0.1 % of the step (~sigma): errors are quoted to 2 digits
-                    return abs(brentq(g, min(a, b), max(a, b), xtol=1e-3 * step) - t)
+                    return abs(brentq(gl, min(a, b), max(a, b), xtol=1e-3 * step) - t)
                 a = b
             return float("nan")
 
@@ -522,8 +532,17 @@ class ThetaFit:
         # (searching would rebuild the fast path for ever larger theta_E to no purpose)
         upper_edge = at_bracket_edge(t, lo, hi) and t > 0.5 * (lo + hi)
         err_plus = float("nan") if upper_edge else crossing(+1)
+        err_minus = crossing(-1)
+        # at an end of the range the data bound theta_E on one side only: the one-sided 95 % limit
+        # where -2 ln L has risen LIMIT_DELTA above the end's value (if the minimum lies beyond the
+        # end, its value is lower and the true limit tighter: this one is conservative)
+        limit = None
+        if at_bracket_edge(t, lo, hi):
+            kind, d = ("lower", -1) if upper_edge else ("upper", +1)
+            x = crossing(d, LIMIT_DELTA)
+            limit = (kind, float(t + d * x) if math.isfinite(x) else float("nan"))
         dof = self.dof if getattr(self, "prior", None) is None else (lambda: self._dof_at(t))
-        return FitResult(t, crossing(-1), err_plus, sigma, float(res.neg2lnl), float(res.chi2), dof, lo, hi)
+        return FitResult(t, err_minus, err_plus, sigma, float(res.neg2lnl), float(res.chi2), dof, lo, hi, limit)
 
     def _dof_at(self, theta_e):
         """Degrees of freedom of the residual chi^2 at ``theta_E``."""
