@@ -221,21 +221,12 @@ def test_auto_method_takes_the_path_that_fits_and_refuses_only_when_none_does():
     assert lk.method == "direct" and "near disc" in lk.method_reason
 
 
-def test_best_fit_finds_a_narrow_well_below_the_grids_lowest_point():
-    """A -2 ln L whose deepest minimum is a well narrower than the grid step, below an end point
-    that is the grid's lowest (what the evidence's fine bases gave on real galaxies; the search
-    about the lowest point alone ran such fits to the range's end): the best fit and its
-    Delta = 1 errors are those of a brute-force evaluation on 2e6 points."""
+def _curve_fit(curve):
+    """A :class:`~nsmass.inference.fit.ThetaFit` whose -2 ln L is the numpy function ``curve``
+    (chi^2 = -2 ln L, 100 dof): the best fit's search and errors on a known curve."""
     from collections import namedtuple
 
-    from nsmass.inference.fit import ThetaFit, grid_basins
-
-    t0, depth, width = 0.01002, 700.0, 4e-4
-
-    def curve(t):
-        t = np.asarray(t, float)
-        return 80.0 * (t - 0.002) / 0.016 + 600.0 * np.sin(np.pi * (t - 0.002) / 0.016) ** 2 \
-            - depth * np.exp(-0.5 * ((t - t0) / width) ** 2)
+    from nsmass.inference.fit import ThetaFit
 
     Result = namedtuple("Result", "neg2lnl chi2 rcond")
 
@@ -255,11 +246,28 @@ def test_best_fit_finds_a_narrow_well_below_the_grids_lowest_point():
         def _check(self, rcond):
             pass
 
+    return Curve()
+
+
+def test_best_fit_finds_a_narrow_well_below_the_grids_lowest_point():
+    """A -2 ln L whose deepest minimum is a well narrower than the grid step, below an end point
+    that is the grid's lowest (what the evidence's fine bases gave on real galaxies; the search
+    about the lowest point alone ran such fits to the range's end): the best fit and its
+    Delta = 1 errors are those of a brute-force evaluation on 2e6 points."""
+    from nsmass.inference.fit import grid_basins
+
+    t0, depth, width = 0.01002, 700.0, 4e-4
+
+    def curve(t):
+        t = np.asarray(t, float)
+        return 80.0 * (t - 0.002) / 0.016 + 600.0 * np.sin(np.pi * (t - 0.002) / 0.016) ** 2 \
+            - depth * np.exp(-0.5 * ((t - t0) / width) ** 2)
+
     lo, hi = 0.002, 0.018
     grid = np.linspace(lo, hi, 12)
     vals = curve(grid)
     assert np.argmin(vals) == 0 and len(grid_basins(vals)) >= 2  # the end is the grid's lowest; a second basin
-    fit = Curve().best_fit(lo, hi, n_grid=12)
+    fit = _curve_fit(curve).best_fit(lo, hi, n_grid=12)
     fine = np.linspace(lo, hi, 2_000_001)
     f = curve(fine)
     k = int(np.argmin(f))
@@ -275,11 +283,7 @@ def test_a_fit_at_an_end_of_the_range_reports_the_one_sided_95_limit(end):
     measure, or one beyond the range searched): the fit sits at that end, says so, and reports
     the one-sided 95 % limit where -2 ln L has risen chi2_1's 90th percentile (2.7055, scipy)
     above the end's value -- against a brute-force search of the same curve on 2e6 points."""
-    from collections import namedtuple
-
     from scipy.stats import chi2
-
-    from nsmass.inference.fit import ThetaFit
 
     t0 = 0.001 if end == "lower" else 0.021  # the minimum, outside [lo, hi]
 
@@ -287,26 +291,8 @@ def test_a_fit_at_an_end_of_the_range_reports_the_one_sided_95_limit(end):
         u = (np.asarray(t, float) - t0) / 0.003
         return 40.0 + u**2 + 0.1 * u**3 * np.sign(u)
 
-    Result = namedtuple("Result", "neg2lnl chi2 rcond")
-
-    class Curve(ThetaFit):
-        dof = 100.0
-        prior = None
-
-        def _f(self, t):
-            return float(curve(float(t)))
-
-        def _fn(self, t):
-            return Result(self._f(t), self._f(t), 1.0)
-
-        def _ensure_range(self, theta, grow=1.0):
-            pass
-
-        def _check(self, rcond):
-            pass
-
     lo, hi = 0.002, 0.018
-    fit = Curve().best_fit(lo, hi, n_grid=12)
+    fit = _curve_fit(curve).best_fit(lo, hi, n_grid=12)
     kind = "upper" if end == "lower" else "lower"  # at the range's lower end theta_E is bounded above
     assert fit.at_edge and fit.limit95[0] == kind
     edge = lo if end == "lower" else hi
