@@ -167,7 +167,7 @@ def fit_image(data, truth, model):
     m = lk.misfit(f)
     row.update({"theta_e": f.theta_e, "err_minus": f.err_minus, "err_plus": f.err_plus, "sigma": f.sigma_laplace,
                 "reduced_chi2": f.reduced_chi2, "chi2_sigma": f.chi2_sigma, "near_sigma": m["sigma"],
-                "warned": bool(f.problems() or lk.misfit_problems(m))})
+                "warned": bool(f.problems() or lk.misfit_problems(m)), "limit95": f.to_dict()["limit95"]})
     if model == "patch":  # theta_E and its errors from the patch posterior; the misfit tests stay the shapelets'
         from ..inference.local_source import fit_with_patch
 
@@ -214,10 +214,13 @@ def _summary(rows, model, seed=None):
         pull_total = (th - t) / total_errors(sig, sig, sy.scale, sy.floor, th)[0]
         edge = at_bracket_edge(th, *THETA_RANGE)  # warned fits: theta_E ran to the searched range's end
         inside = ~edge & np.isfinite(pull_total)
+        # the fits at the range's end give one-sided 95 % limits (runs since they were stored)
+        lims = [(f["limit95"], tt) for f, tt, e in zip(fits, t, edge) if e and f.get("limit95")]
+        held = sum(1 for lim, tt in lims if (tt < lim["theta_e"]) == (lim["kind"] == "upper"))
         out.update({"systematic_scale": sy.scale, "systematic_scale95": sy.scale95,
                     "systematic_floor": sy.floor, "systematic_floor95": sy.floor95,
                     "mean_pull_total": float(np.mean(pull_total[ok])) if ok.any() else None,
-                    "n_at_edge": int(edge.sum()),
+                    "n_at_edge": int(edge.sum()), "n_limits": len(lims), "n_limits_holding": held,
                     "mean_pull_total_inside": float(np.mean(pull_total[inside])) if inside.any() else None,
                     "systematic_seeds": list(sy.seeds), "held_out": seed is not None and seed not in sy.seeds,
                     "coverage68_total": coverage(t, th, em, ep, 1.0),
@@ -270,7 +273,9 @@ def realgal_markdown(rows, quick, seed=None, photons=PHOTONS):
                     f"coverage {s['coverage68_total']:.0%}, 95 % coverage {s['coverage95_total']:.0%}, mean pull in "
                     f"sigma_total {num(s['mean_pull_total'], '+.2f')} ({s['n_at_edge']} fit(s) at the end of the theta_E range, "
                     "warned; without them "
-                    + ("-" if s["mean_pull_total_inside"] is None else f"{s['mean_pull_total_inside']:+.2f}") + ") -- "
+                    + ("-" if s["mean_pull_total_inside"] is None else f"{s['mean_pull_total_inside']:+.2f}")
+                    + (f"; their one-sided 95 % limits hold the truth in {s['n_limits_holding']} of {s['n_limits']}"
+                       if s.get("n_limits") else "") + ") -- "
                     + ("images held out of the calibration (seed " + str(seed) + ")" if s["held_out"]
                        else "**in-sample**: these images were part of the calibration")]
     out += ["", "Per image (theta_E true and fitted [mas], pull):", "",
