@@ -21,10 +21,11 @@ def test_summary_leaves_out_fits_without_sigma_and_scores_the_limits():
             _row(1, 0.006, 0.0050, 5e-4),  # pull -2
             _row(2, 0.007, lo, None, {"kind": "upper", "theta_e": 0.0075}),  # the truth below: held
             _row(3, 0.009, lo, 1e-3, {"kind": "upper", "theta_e": 0.0040}),  # the truth above: missed
-            _row(4, 0.010, hi, 2e-3, {"kind": "lower", "theta_e": 0.0090})]  # the truth above: held
+            _row(4, 0.010, hi, 2e-3, {"kind": "lower", "theta_e": 0.0090}),  # the truth above: held
+            _row(5, 0.011, hi, 2e-3, {"kind": "lower", "theta_e": None})]  # no limit found: not scored
     s = _summary(rows, "auto")
-    pulls = np.array([1.0, -2.0, (lo - 0.009) / 1e-3, (hi - 0.010) / 2e-3])
-    assert s["n"] == 5 and s["n_no_sigma"] == 1
+    pulls = np.array([1.0, -2.0, (lo - 0.009) / 1e-3, (hi - 0.010) / 2e-3, (hi - 0.011) / 2e-3])
+    assert s["n"] == 6 and s["n_no_sigma"] == 1
     assert s["mean_pull"] == pytest.approx(pulls.mean(), rel=1e-12)
     assert s["rms_pull"] == pytest.approx(np.sqrt(np.mean(pulls**2)), rel=1e-12)
-    assert (s["n_at_edge"], s["n_limits"], s["n_limits_holding"]) == (3, 3, 2)  # (the shipped systematic's keys)
+    assert (s["n_at_edge"], s["n_limits"], s["n_limits_holding"]) == (4, 3, 2)  # (the shipped systematic's keys)

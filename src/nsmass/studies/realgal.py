@@ -215,7 +215,9 @@ def _summary(rows, model, seed=None):
         edge = at_bracket_edge(th, *THETA_RANGE)  # warned fits: theta_E ran to the searched range's end
         inside = ~edge & np.isfinite(pull_total)
         # the fits at the range's end give one-sided 95 % limits (runs since they were stored)
-        lims = [(f["limit95"], tt) for f, tt, e in zip(fits, t, edge) if e and f.get("limit95")]
+        lims = [(f["limit95"], tt) for f, tt, e in zip(fits, t, edge)
+                if e and f.get("limit95") and f["limit95"]["theta_e"] is not None
+                and np.isfinite(f["limit95"]["theta_e"])]  # (a limit not found is no bound)
         held = sum(1 for lim, tt in lims if (tt < lim["theta_e"]) == (lim["kind"] == "upper"))
         out.update({"systematic_scale": sy.scale, "systematic_scale95": sy.scale95,
                     "systematic_floor": sy.floor, "systematic_floor95": sy.floor95,
