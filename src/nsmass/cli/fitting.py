@@ -218,7 +218,7 @@ def cmd_scan(a):
                     "neg2lnl": best.neg2lnl, "chi2": best.chi2, "dof": best.dof,
                     "sigma_laplace": best.sigma_laplace, "reduced_chi2": best.reduced_chi2,
                     "chi2_sigma": best.chi2_sigma,
-                    "at_grid_edge": best.at_edge, "limit95": best.to_dict()["limit95"],
+                    "at_grid_edge": best.at_edge, "limit95": best.limit_dict(),
                     "lens_flux": flux, "lens_flux_err": flux_err, **total},
            "lens_pix": list(geo[0].lens_pix), "lens_radec": None if geo[0].lens_radec is None else list(geo[0].lens_radec),
            "beta": b.beta, "nmax": b.n_max, "basis": b.kind,
@@ -251,8 +251,7 @@ def cmd_scan(a):
         print(f"best theta_E = {best.theta_e:.6f} -{best.err_minus:.6f} +{best.err_plus:.6f} arcsec "
               f"(curvature sigma {best.sigma_laplace:.6f}); chi2 = {best.chi2:.1f}, dof = {best.dof:.6g}, "
               f"chi2/dof = {best.reduced_chi2:.4f}" + ("  [AT THE GRID EDGE]" if best.at_edge else "")
-              + (f"; theta_E {'<' if best.limit95[0] == 'upper' else '>'} {best.limit95[1]:.6f} arcsec (95 %, one-sided)"
-                 if best.limit95 is not None and np.isfinite(best.limit95[1]) else "")
+              + (f"; {best.limit_text('.6f', ' arcsec')}" if best.limit_text() else "")
               + (f"; {len(frames)} frames fitted together" if several else ""))
         if patch is not None:
             print(f"with the local patch: theta_E = {patch['theta_e']:.6f} -{patch['err_minus']:.6f} "

@@ -145,12 +145,10 @@ class FitResult:
         """Plain-language reasons not to trust this fit (empty when there are none)."""
         out = []
         if self.at_edge:
-            lim = ""
-            if self.limit95 is not None and math.isfinite(self.limit95[1]):
-                lim = (f"; the data bound it on one side only: theta_E {'<' if self.limit95[0] == 'upper' else '>'} "
-                       f"{self.limit95[1]:.6g}\" (95 %, one-sided; limit95 in the JSON)")
+            lim = self.limit_text()
             out.append(f"the best fit theta_E = {self.theta_e:.6g}\" is at the edge of the searched range "
-                       f"[{self.lo:.6g}, {self.hi:.6g}]\": the minimum may lie outside; widen the range" + lim)
+                       f"[{self.lo:.6g}, {self.hi:.6g}]\": the minimum may lie outside; widen the range"
+                       + (f"; the data bound it on one side only: {lim}; limit95 in the JSON" if lim else ""))
         for name in ("err_minus", "err_plus", "sigma_laplace"):
             if not math.isfinite(getattr(self, name)):
                 out.append(f"{name} could not be determined (the likelihood is flat or not convex there)")
@@ -160,6 +158,16 @@ class FitResult:
                        f"dof is {z:.1f} sigma above 1 (rule: > {MISFIT_SIGMA:g} sigma); theta_E and its error are "
                        "not to be trusted -- try --source auto, a larger basis or check the PSF and variance")
         return out
+
+    def limit_dict(self):
+        """``limit95`` as the JSON holds it: None or ``{"kind", "theta_e"}``."""
+        return None if self.limit95 is None else {"kind": self.limit95[0], "theta_e": self.limit95[1]}
+
+    def limit_text(self, fmt=".6g", unit='"'):
+        """``theta_E < X" (95 %, one-sided)`` (or ``>``) for a found limit, else ``""``."""
+        if self.limit95 is None or not math.isfinite(self.limit95[1]):
+            return ""
+        return f"theta_E {'<' if self.limit95[0] == 'upper' else '>'} {self.limit95[1]:{fmt}}{unit} (95 %, one-sided)"
 
     def to_dict(self):
         return {
@@ -173,7 +181,7 @@ class FitResult:
             "reduced_chi2": self.reduced_chi2,
             "chi2_sigma": self.chi2_sigma,
             "at_grid_edge": self.at_edge,
-            "limit95": None if self.limit95 is None else {"kind": self.limit95[0], "theta_e": self.limit95[1]},
+            "limit95": self.limit_dict(),
         }
 
 
@@ -465,8 +473,8 @@ class ThetaFit:
             if not (h > 0 and math.isfinite(h)) or step <= 1.5 * k * math.sqrt(2.0 / h):
                 break
             step = k * math.sqrt(2.0 / h)
-        res = self._value_memo[1].get(float(t)) if getattr(self, "_value_memo", None) else None
-        if res is None:  # (the best point's build is kept: no second one)
+        res = self._value_memo[1].get(float(t))
+        if res is None:  # (the best point's build is kept by best_fit's memo: no second one)
             res = self.evaluate(t)
         else:
             self._check(res.rcond)

@@ -77,7 +77,7 @@ def through_instrument(instrument, columns, K, chunk=DESIGN_CHUNK, block_bytes=D
     the instrument's padded sub-pixels) through its PSF and pixel response, ``chunk`` columns
     at a time (:data:`DESIGN_CHUNK`; all at once when their temporaries fit in
     ``block_bytes``, :data:`DESIGN_BLOCK_BYTES`)."""
-    if K <= chunk or K * instrument.bytes_per_column() <= block_bytes:
+    if not _in_blocks(instrument, K, chunk, block_bytes):
         return instrument.apply(columns(jnp.arange(K))).reshape(K, -1).T
     nb = -(-K // chunk)
     idx = jnp.asarray(np.minimum(np.arange(nb * chunk), K - 1).reshape(nb, chunk))  # (the last block padded)
@@ -85,10 +85,14 @@ def through_instrument(instrument, columns, K, chunk=DESIGN_CHUNK, block_bytes=D
     return out.reshape(nb * chunk, -1)[:K].T
 
 
-def through_bytes(instrument, K, chunk=DESIGN_CHUNK):
+def _in_blocks(instrument, K, chunk, block_bytes):
+    """Whether :func:`through_instrument` sends ``K`` columns in blocks of ``chunk``."""
+    return K > chunk and K * instrument.bytes_per_column() > block_bytes
+
+
+def through_bytes(instrument, K, chunk=DESIGN_CHUNK, block_bytes=DESIGN_BLOCK_BYTES):
     """Bytes of the temporaries of :func:`through_instrument` for ``K`` columns."""
-    per = instrument.bytes_per_column()
-    return int(K) * per if K * per <= DESIGN_BLOCK_BYTES else min(int(K), int(chunk)) * per
+    return (chunk if _in_blocks(instrument, K, chunk, block_bytes) else int(K)) * instrument.bytes_per_column()
 
 
 def design_bytes(npix, ncoef, itemsize=8, copies=3):

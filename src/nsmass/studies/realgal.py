@@ -167,7 +167,7 @@ def fit_image(data, truth, model):
     m = lk.misfit(f)
     row.update({"theta_e": f.theta_e, "err_minus": f.err_minus, "err_plus": f.err_plus, "sigma": f.sigma_laplace,
                 "reduced_chi2": f.reduced_chi2, "chi2_sigma": f.chi2_sigma, "near_sigma": m["sigma"],
-                "warned": bool(f.problems() or lk.misfit_problems(m)), "limit95": f.to_dict()["limit95"]})
+                "warned": bool(f.problems() or lk.misfit_problems(m)), "limit95": f.limit_dict()})
     if model == "patch":  # theta_E and its errors from the patch posterior; the misfit tests stay the shapelets'
         from ..inference.local_source import fit_with_patch
 
