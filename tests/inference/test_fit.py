@@ -302,3 +302,64 @@ def test_a_fit_at_an_end_of_the_range_reports_the_one_sided_95_limit(end):
     assert fit.limit95[1] == pytest.approx(want, abs=1e-3 * 0.003)
     assert fit.to_dict()["limit95"] == {"kind": kind, "theta_e": fit.limit95[1]}
     assert any("95 %, one-sided" in p for p in fit.problems())
+
+
+def test_the_dense_path_keeps_its_normal_equations_across_priors_not_across_images(monkeypatch):
+    """The dense path keeps ``(A, P, d'Wd)`` by geometry, image and theta_E: a likelihood with
+    another prior solves them again without a build, and every value equals the marginal
+    computed from the dense design directly; another image of the same geometry builds its own."""
+    from dataclasses import replace
+
+    import jax.numpy as jnp
+
+    import nsmass.inference.fit as fit
+    from nsmass.inference.marginal import marginal_likelihood
+
+    monkeypatch.setattr(fit, "_NORMALS", fit._NormalCache(fit.NORMAL_CACHE_BYTES))
+    data, cfg = noise_free(0.006)
+    s1, s2 = np.full(SMALL_BASIS.size, 30.0), np.geomspace(300.0, 1.0, SMALL_BASIS.size)
+
+    def direct(d, sigma):
+        lk = LensLikelihood(d, SMALL_BASIS, cfg.lens_pix, method="direct", prior_sigma=sigma)
+        ref = marginal_likelihood(jnp.asarray(lk._dense_design(0.006)), jnp.asarray(d.clean_image.ravel()),
+                                  jnp.asarray(d.weights.ravel()), jnp.asarray(sigma ** -2.0))
+        return lk.evaluate(0.006), ref
+
+    for d, sigma, stored in ((data, s1, 1), (data, s2, 1), (replace(data, image=1.01 * data.image), s2, 2)):
+        r, ref = direct(d, sigma)
+        assert len(fit._NORMALS._store) == stored
+        assert float(r.neg2lnl) == pytest.approx(float(ref.neg2lnl), rel=1e-12)
+        np.testing.assert_allclose(np.asarray(r.coef), np.asarray(ref.coef), rtol=1e-9, atol=1e-9 * float(
+            np.max(np.abs(ref.coef))))
+
+
+def test_the_normal_cache_drops_the_least_recently_used_beyond_its_bytes():
+    from nsmass.inference.fit import _NormalCache
+
+    entry = (np.zeros((10, 10)), np.zeros(10), np.zeros(()))  # 888 bytes
+    c = _NormalCache(2 * 888)
+    for k in ("a", "b", "a", "c"):  # "a" used again after "b": "b" goes first
+        c.get(k, lambda: entry)
+    assert list(c._store) == ["a", "c"] and c.nbytes == 2 * 888
+    big = (np.zeros((20, 20)),)
+    assert c.get("big", lambda: big) is big and "big" not in c._store  # larger than the whole cache: not kept
+
+
+def test_refining_the_prior_from_the_likelihoods_normal_equations_builds_nothing_new():
+    """``refine_choice(..., likelihood=lk)`` takes the fit's normal equations at theta_E and
+    chooses the same prior as from a build of its own (the evidence's normal_at_beta)."""
+    from nsmass.inference.source import SourceChoice, refine_choice
+    from nsmass.model.source_prior import OrderPrior
+
+    data, cfg = noise_free(0.006)
+    prior = OrderPrior(30.0, 1.0)
+    ch = SourceChoice(SMALL_BASIS, prior, 0.0, 0.005)
+    lk = LensLikelihood(data, SMALL_BASIS, cfg.lens_pix, method="direct", prior_sigma=prior.sigma(SMALL_BASIS))
+    own, moved_own = refine_choice(ch, data, cfg.lens_pix, 0.006)
+    via, moved_via = refine_choice(ch, data, cfg.lens_pix, 0.006, likelihood=lk)
+    assert moved_own == moved_via
+    assert via.prior.amplitude == pytest.approx(own.prior.amplitude, rel=1e-6)
+    assert via.prior.decay == pytest.approx(own.prior.decay, abs=1e-6)
+    assert via.neg2lnz == pytest.approx(own.neg2lnz, abs=1e-6)
+    with pytest.raises(InputError, match="likelihood given to refine_choice"):
+        refine_choice(ch, data, cfg.lens_pix, 0.006, likelihood=lk, lens_light="point")

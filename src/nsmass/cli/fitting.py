@@ -146,7 +146,7 @@ def cmd_scan(a):
     if source is not None:  # the prior again at the fitted theta_E; refit if it moved
         neg2lnl, chi2 = lk.scan(thetas, progress=not a.no_progress)
         t_fit = lk.best_fit(lo, hi, grid=(thetas, neg2lnl), progress=not a.no_progress, locate=True)
-        source, moved = _refine_source(a, source, frames, geo, t_fit, lens_light)
+        source, moved = _refine_source(a, source, frames, geo, t_fit, lens_light, lk)
         if moved:
             lk = build(source.basis, source.prior_sigma)
         else:  # (the located fit's values are reused: only the errors cost builds)
@@ -345,7 +345,7 @@ def _source_model(a, frames, geo, lo, hi, lens_light):
     return ch.basis, ch.prior_sigma, ch
 
 
-def _refine_source(a, ch, frames, geo, theta_e, lens_light):
+def _refine_source(a, ch, frames, geo, theta_e, lens_light, lk=None):
     """The evidence's prior again at the fitted ``theta_e`` (basis held):
     ``(choice, moved)`` (:func:`~nsmass.inference.source.refine_choice`), said on stderr when
     it moved."""
@@ -353,7 +353,8 @@ def _refine_source(a, ch, frames, geo, theta_e, lens_light):
 
     k = next(i for i, g in enumerate(geo) if g.on_frame)
     new, moved = refine_choice(ch, frames[k], geo[k].lens_pix, theta_e, lens_light=lens_light,
-                               beta_bounds=a.beta_range, decay_bounds=tuple(a.decay_range))
+                               beta_bounds=a.beta_range, decay_bounds=tuple(a.decay_range),
+                               likelihood=lk if len(frames) == 1 else None)
     if moved:
         print(f"nsmass scan: source: at the fitted theta_E = {theta_e:.5g}\" the prior is amplitude "
               f"{new.prior.amplitude:.3g}, decay {new.prior.decay:.3g}: refitted", file=sys.stderr)

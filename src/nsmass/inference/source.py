@@ -211,13 +211,15 @@ def _rung_bytes(data, inst, K):
 
 def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, n_max=None, beta=None,
                   beta_bounds=None, decay_bounds=DECAY_BOUNDS, kind="triangular", theta_range=None, progress=False,
-                  budget=None):
+                  budget=None, normal=None):
     """Maximise the evidence over ``beta``, ``n_max`` and the order-law prior at the pilot
     ``theta_e`` [arcsec] (see the module docstring).  ``n_max``/``beta`` given: held fixed.
     ``beta_bounds`` default ``(pixel, field / 2)``.  ``theta_range`` ``(lo, hi)``: first move
     the pilot to the evidence's best theta_E in that range for the ladder's second rung
-    (cheap, and the hyperparameters then belong to the fitted theta_E).  Returns a
-    :class:`SourceChoice`."""
+    (cheap, and the hyperparameters then belong to the fitted theta_E).  ``normal``: the
+    normal equations ``(A, P, d'Wd)`` of that basis at ``theta_e`` when ``n_max`` and
+    ``beta`` are given (a likelihood's own, :meth:`~nsmass.inference.fit.LensLikelihood.normal_at`:
+    no build).  Returns a :class:`SourceChoice`."""
     from tqdm.auto import tqdm
 
     if not (np.isfinite(theta_e) and theta_e > 0):
@@ -229,6 +231,8 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
     dlo, dhi = decay_bounds
     if not (np.isfinite(dlo) and np.isfinite(dhi) and dlo < dhi):
         raise InputError(f"the prior decay range must satisfy lo < hi, got [{dlo:g}, {dhi:g}]")
+    if normal is not None and (n_max is None or beta is None):
+        raise InputError("normal equations serve a fixed basis: give n_max and beta with them")
     inst, args, point = _source_setup(data, lens_pix, instrument, lens_light)
     ladder = NMAX_LADDER if n_max is None else (int(n_max),)
     budget = memory_budget() if budget is None else budget
@@ -242,7 +246,8 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
 
         def at_beta(logb):
             b = float(np.exp(logb))
-            A, P, dWd = (np.asarray(v) for v in normal_at_beta(b, *args, float(theta), point, **static))
+            built = normal if normal is not None else normal_at_beta(b, *args, float(theta), point, **static)
+            A, P, dWd = (np.asarray(v) for v in built)
             prior, v, hit = optimise_order_prior(A, P, float(dWd), ShapeletBasis(b, n, kind), decay_bounds=(dlo, dhi),
                                                  start=last[0])
             if hit and last[0] is not None:  # a warm start can stall on a bound: look again from the grid
@@ -340,16 +345,26 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
 
 
 def refine_choice(choice, data, lens_pix, theta_e, *, instrument=None, lens_light=None, beta_bounds=None,
-                  decay_bounds=DECAY_BOUNDS):
+                  decay_bounds=DECAY_BOUNDS, likelihood=None):
     """The evidence's prior again at the fitted ``theta_e`` with the basis held (the pilot's
     theta_E is a guess): ``(SourceChoice, moved)``, ``moved`` when the amplitude changed by
     more than :data:`REFIT_AMPLITUDE` (relative) or the decay by more than
-    :data:`REFIT_DECAY` -- then the fit is made again with the new prior."""
+    :data:`REFIT_DECAY` -- then the fit is made again with the new prior.  ``likelihood``: the
+    :class:`~nsmass.inference.fit.LensLikelihood` of this basis on ``data`` that found
+    ``theta_e``: on the dense path its normal equations there serve (no build; the fast
+    path's are a series, and the evidence is the dense design's)."""
     if not np.isfinite(theta_e):
         return choice, False
+    normal = None
+    if likelihood is not None:
+        if likelihood.data is not data or likelihood.basis != choice.basis or likelihood.lens_light != lens_light:
+            raise InputError("the likelihood given to refine_choice must be of this data, with the choice's basis "
+                             "and lens light")
+        if likelihood.method == "direct":
+            normal = likelihood.normal_at(theta_e)
     new = choose_source(data, lens_pix, theta_e, instrument=instrument, lens_light=lens_light,
                         n_max=choice.basis.n_max, beta=choice.basis.beta, beta_bounds=beta_bounds,
-                        decay_bounds=decay_bounds, kind=choice.basis.kind)
+                        decay_bounds=decay_bounds, kind=choice.basis.kind, normal=normal)
     new.candidates, new.stopped = choice.candidates, choice.stopped
     new.warnings = choice.warnings + [w for w in new.warnings if w not in choice.warnings]
     moved = (abs(math.log(new.prior.amplitude / choice.prior.amplitude)) > REFIT_AMPLITUDE

@@ -157,7 +157,7 @@ def fit_image(data, truth, model):
                         lens_light=lens_light)
     if model in ("auto", "patch"):  # as scan: the prior again at the fitted theta_E, refitted if it moved
         t_fit = lk.best_fit(lo, hi, n_grid=12, locate=True)
-        ch, moved = refine_choice(ch, data, truth["lens_pix"], t_fit, lens_light=lens_light)
+        ch, moved = refine_choice(ch, data, truth["lens_pix"], t_fit, lens_light=lens_light, likelihood=lk)
         row["chosen"].update({"amplitude": ch.prior.amplitude, "decay": ch.prior.decay, "refitted": moved})
         if moved:
             basis, sigma = ch.basis, ch.prior_sigma
