@@ -12,13 +12,14 @@ Each RUN_DIR is the ``--out`` of ``nsmass reproduce realgal`` (its ``realgal.jso
                 docs/reproduction/realgal_knots/seed4 docs/reproduction/realgal_mixed \\
                 docs/reproduction/realgal_seed6 docs/reproduction/realgal_photons5e5 \\
                 docs/reproduction/realgal_photons1e6_seed13 docs/reproduction/realgal_photons4e6_seed11 \\
-                docs/reproduction/realgal_photons8e6_seed10
+                docs/reproduction/realgal_photons8e6_seed10 docs/reproduction/realgal_photons1.5e5_seed14
 
 The calibration runs come in strata of S/N (their photon counts).  For each source model the
 runs fitted, ``sigma_total = hypot(s sigma_stat, f theta_E)`` with ``(s, f)`` from
 :func:`nsmass.inference.systematics.calibrate_hybrid`: the pooled images' 68 % (1 sigma_total)
 interval covers 68 %, and the floor makes every stratum's coverage as close to that as it can;
-``(s95, f95)`` the same for the 95 % (1.96 sigma_total) interval.  The paper's flat-prior
+``(s95, f95)`` the same for the 95 % (1.96 sigma_total) interval, held to contain the 68 % one at
+every sigma_stat / theta_E (``1.96 s95 >= s``, ``1.96 f95 >= f``).  The paper's flat-prior
 shapelets are not calibrated (their misfit is warned instead).
 
 The ``--check`` runs (other seeds: images the factors never saw) measure the coverage the factors
@@ -150,7 +151,8 @@ def markdown(cal, chk=None):
           "hypot(s sigma_stat, f theta_E) for the 68 % interval (1 sigma_total) and 1.96 hypot(s95 sigma_stat, "
           "f95 theta_E) for the 95 % one. For each, the scale makes the pooled images cover their share exactly and "
           "the floor makes the coverage the same in every stratum of S/N as nearly as it can "
-          "(nsmass.inference.systematics.calibrate_hybrid).", "",
+          "(nsmass.inference.systematics.calibrate_hybrid); the 95 % factors are held to 1.96 s95 >= s and "
+          "1.96 f95 >= f, so that the 95 % interval holds the 68 % one at every sigma_stat / theta_E.", "",
           "| source model | images | S/N | s | f | s95 | f95 | 68 % coverage, stat / total | 95 % coverage, stat / total |",
           "|---|---|---|---|---|---|---|---|---|"]
     for model, d in cal.items():
@@ -229,7 +231,8 @@ def main(argv=None):
         levels = sorted(set(photons))
         strata = [[r for run, ph in zip(cal_runs, photons) if ph == lv for r in run] for lv in levels]
         arrs = [_arrays(st, model)[:4] for st in strata]
-        (s68, f68, c68), (s95, f95, c95) = (calibrate_hybrid(arrs, share, k) for share, k in ((0.68, 1.0), (0.95, 1.96)))
+        s68, f68, c68 = calibrate_hybrid(arrs, 0.68, 1.0)
+        s95, f95, c95 = calibrate_hybrid(arrs, 0.95, 1.96, holds=(s68, f68, 1.0))  # the 95 % holds the 68 %
         t, th, em, ep, _ = _arrays(rows, model)
         out[model] = {"scale": s68, "floor": f68, "scale95": s95, "floor95": f95, "n_images": int(t.size),
                       "seeds": seeds,

@@ -120,6 +120,44 @@ def test_hybrid_recovers_the_scale_and_floor_it_was_drawn_with():
     assert coverage(*faint[:2], f_alone * faint[1], f_alone * faint[1]) < 0.55
 
 
+def test_the_95_interval_calibrated_to_hold_the_68_does_at_every_sigma_over_theta():
+    """Offsets of sd hypot(1.6 sigma, 0.02 theta) in strata of sigma/theta 0.1, 0.02, 0.003, 12 %
+    of every stratum's replaced by outliers of sd 10 sigma, the brightest stratum's core cut at
+    1.05 sd: the 95 % tail is the outliers' (a scale), the 68 % core needs the floor.  Calibrated
+    apart, the 95 % floor falls below the 68 %'s / 1.96 and the 95 % interval is the narrower one
+    at small sigma/theta (what the real-galaxy runs gave); with ``holds`` it is no narrower at
+    any sigma/theta from 1e-5 to 1 and still covers 95 % of the pooled fits to 1 %."""
+    rng = np.random.default_rng(14)
+    strata = []
+    for r in (0.1, 0.02, 0.003):
+        t, th, em, ep = _stratum(rng, 1500, r, 1.6, 0.02)
+        if r == 0.003:
+            sd = np.hypot(1.6 * 0.5 * (em + ep), 0.02 * th)
+            t = th - np.clip((th - t) / sd, -1.05, 1.05) * sd
+        out = rng.random(th.size) < 0.12
+        strata.append((np.where(out, th - 10.0 * 0.5 * (em + ep) * rng.normal(size=th.size), t), th, em, ep))
+    s68, f68, _ = calibrate_hybrid(strata, 0.68, 1.0)
+    rel = np.geomspace(1e-5, 1.0, 200)  # sigma / theta
+
+    def narrower(s95, f95):
+        return np.any(1.96 * np.hypot(s95 * rel, f95) < np.hypot(s68 * rel, f68) * (1 - 1e-12))
+
+    assert narrower(*calibrate_hybrid(strata, 0.95, 1.96)[:2])  # the crossing the constraint is for
+    s95, f95, _ = calibrate_hybrid(strata, 0.95, 1.96, holds=(s68, f68, 1.0))
+    assert not narrower(s95, f95) and 1.96 * s95 >= s68 and 1.96 * f95 >= f68
+    t, th, em, ep = (np.concatenate(v) for v in zip(*strata))
+    assert coverage(t, th, *total_errors(em, ep, s95, f95, th), 1.96) == pytest.approx(0.95, abs=0.01)
+
+
+def test_the_shipped_95_interval_holds_the_68_at_every_sigma_over_theta():
+    sy = load_systematic("auto")
+    if sy is None:
+        pytest.skip("no calibration shipped (benchmarks/calibrate_source_systematic.py writes it)")
+    for rel in np.geomspace(1e-5, 1.0, 60):  # sigma_stat / theta_E
+        iv = sy.intervals(1.0, rel, rel)
+        assert iv["interval95"][0] <= iv["interval68"][0] and iv["interval95"][1] >= iv["interval68"][1], rel
+
+
 def test_one_stratum_gets_the_scale_alone():
     rng = np.random.default_rng(13)
     t, th, em, ep = _stratum(rng, 500, 0.02, 1.5, 0.01)

@@ -12,7 +12,9 @@ so the error is calibrated, per side::
 
 a scale ``s`` on the statistical error and a floor ``f`` in proportion to theta_E, with
 ``(s95, f95)`` for the 95 % interval (``1.96 hypot(s95 sigma_stat, f95 theta_E)``): the
-real-galaxy pulls have heavier tails than a Gaussian.
+real-galaxy pulls have heavier tails than a Gaussian.  The 95 % factors are held to
+``1.96 s95 >= s`` and ``1.96 f95 >= f``, so that the 95 % interval holds the 68 % one at every
+``sigma_stat / theta_E`` (calibrated apart, it was the narrower one below ~0.5 %).
 
 Why both.  Where the noise decides what the evidence lets the source hold (the study's fainter
 images), the pull the prior leaves on theta_E is measured in sigma_stat: the pulls' spread is
@@ -209,7 +211,7 @@ def calibrate_floor(theta_true, theta_fit, err_minus, err_plus, share, k):
     return _needed_floor(*_side(theta_true, theta_fit, err_minus, err_plus), share, k)
 
 
-def calibrate_hybrid(strata, share, k, n_floors=2001):
+def calibrate_hybrid(strata, share, k, n_floors=2001, holds=None):
     """``(s, f, coverages)``: the scale and floor of ``sigma_total = hypot(s sigma, f theta)``
     whose ``k``-sigma_total interval covers ``share`` of the pooled fits, with ``f`` the one
     that makes the coverage of each stratum closest to ``share`` (the least sum of
@@ -219,14 +221,21 @@ def calibrate_hybrid(strata, share, k, n_floors=2001):
     systematic never shrinks the statistical error.  ``strata``: ``(theta_true, theta_fit,
     err_minus, err_plus)`` per stratum (the study's runs at one S/N); ``coverages``: each
     stratum's with ``(s, f)``.  One stratum cannot tell a scale from a floor: it gets the scale
-    alone (``f = 0``)."""
+    alone (``f = 0``).
+
+    ``holds``: ``(s0, f0, k0)`` of an interval ``k0 hypot(s0 sigma, f0 theta)`` that this one
+    must hold at every ``sigma / theta`` (the 95 % interval the 68 %): ``k s >= k0 s0`` and
+    ``k f >= k0 f0``.  Calibrated apart, the 95 % floor came out below the 68 %'s / 1.96, and
+    the 95 % interval was the narrower one wherever ``sigma_stat / theta_E`` fell below ~0.5 %
+    (a 71 x 71 image at 6e6 photons: 0.4 %)."""
     parts = [_side(*g) for g in strata]
     t, th, side = (np.concatenate(v) for v in zip(*parts))
-    f_one = _needed_floor(t, th, side, share, k)
-    floors = np.linspace(0.0, f_one, n_floors) if len(parts) > 1 else np.zeros(1)
+    s_min, f_min = (0.0, 0.0) if holds is None else (holds[2] * holds[0] / k, holds[2] * holds[1] / k)
+    f_one = max(_needed_floor(t, th, side, share, k), f_min)
+    floors = np.linspace(f_min, f_one, n_floors) if len(parts) > 1 else np.full(1, f_min)
     rows = []
     for f in floors:
-        s = max(_needed_scale(t, th, side, f, share, k), 1.0) if f > 0 else _needed_scale(t, th, side, 0.0, share, k)
+        s = max(_needed_scale(t, th, side, f, share, k), 1.0 if f > 0 else 0.0, s_min)
         cov = [float(np.mean(np.abs(b - a) <= k * np.hypot(s * c, f * b))) for a, b, c in parts]
         rows.append((sum(p[0].size * (c - share) ** 2 for p, c in zip(parts, cov)), s, float(f), cov))
     cost = np.array([r[0] for r in rows])
