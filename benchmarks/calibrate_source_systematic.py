@@ -15,7 +15,9 @@ Each RUN_DIR is the ``--out`` of ``nsmass reproduce realgal`` (its ``realgal.jso
                 docs/reproduction/realgal_photons8e6_seed10 docs/reproduction/realgal_photons1.5e5_seed14
 
 The calibration runs come in strata of S/N (their photon counts).  For each source model the
-runs fitted, ``sigma_total = hypot(s sigma_stat, f theta_E)`` with ``(s, f)`` from
+runs fitted, first the centre: ``theta_E + b sigma_stat`` with ``b`` the pooled images' median of
+``(true - theta_E) / sigma_stat`` (:func:`nsmass.inference.systematics.calibrate_shift`); then about
+it ``sigma_total = hypot(s sigma_stat, f theta_E)`` with ``(s, f)`` from
 :func:`nsmass.inference.systematics.calibrate_hybrid`: the pooled images' 68 % (1 sigma_total)
 interval covers 68 %, and the floor makes every stratum's coverage as close to that as it can;
 ``(s95, f95)`` the same for the 95 % (1.96 sigma_total) interval, held to contain the 68 % one at
@@ -88,13 +90,20 @@ def _rules(t, th, em, ep, shipped):
             "floor": tuple((1.0, calibrate_floor(t, th, em, ep, share, k)) for share, k in levels)}
 
 
-def _coverages(t, th, em, ep, rules):
-    from nsmass.inference.systematics import coverage, total_errors
+def _coverages(t, th, em, ep, rules, shift=0.0):
+    """Coverage of each rule (the shipped one about the centre shifted by ``shift`` sigma_stat)."""
+    from nsmass.inference.systematics import calibrated_centre, coverage, total_errors
 
     out = {"n": int(t.size), "stat68": coverage(t, th, em, ep, 1.0), "stat95": coverage(t, th, em, ep, 1.96)}
     for name, ((s, f), (s95, f95)) in rules.items():
-        out[f"{name}68"] = coverage(t, th, *total_errors(em, ep, s, f, th), 1.0)
-        out[f"{name}95"] = coverage(t, th, *total_errors(em, ep, s95, f95, th), 1.96)
+        c = calibrated_centre(th, em, ep, shift) if name == "shipped" else th
+        out[f"{name}68"] = coverage(t, c, *total_errors(em, ep, s, f, c), 1.0)
+        out[f"{name}95"] = coverage(t, c, *total_errors(em, ep, s95, f95, c), 1.96)
+    # the mean pull in sigma_total about the shipped centre (the side towards the truth; fits without errors left out)
+    c = calibrated_centre(th, em, ep, shift)
+    side = np.where(c > t, *total_errors(em, ep, *rules["shipped"][0], c))
+    pull = (c - t) / side
+    out["shipped_pull"] = float(np.mean(pull[np.isfinite(pull)])) if np.isfinite(pull).any() else None
     return out
 
 
@@ -106,13 +115,14 @@ def _spread(t, th, em, ep):
             "rel68": float(np.percentile(np.abs(th - t) / th, 68)), "sigma_rel": float(np.median(side / th))}
 
 
-def check(cal_rows, check_runs, shipped, model="auto", every_run=()):
-    """The held-out coverages of the ``shipped`` factors ``((s, f), (s95, f95))`` and of a scale
-    alone and a floor alone calibrated on the same images, and the spread tables (the check JSON).
-    ``every_run``: ``(photons, rows)`` of the calibration runs, for the table by S/N."""
+def check(cal_rows, check_runs, shipped, model="auto", every_run=(), shift=0.0):
+    """The held-out coverages of the ``shipped`` factors ``((s, f), (s95, f95))`` about the centre
+    shifted by ``shift`` sigma_stat and of a scale alone and a floor alone calibrated on the same
+    images (unshifted), and the spread tables (the check JSON).  ``every_run``: ``(photons, rows)``
+    of the calibration runs, for the table by S/N."""
     t, th, em, ep, _ = _arrays(cal_rows, model)
     rules = _rules(t, th, em, ep, shipped)
-    out = {"model": model, **{f"{name}_rule": [list(r) for r in v] for name, v in rules.items()},
+    out = {"model": model, "shift": shift, **{f"{name}_rule": [list(r) for r in v] for name, v in rules.items()},
            "held_out": [], "by_snr": [], "by_theta": [], "by_population": []}
     every, by_photons = list(cal_rows), {}
     for ph, rows in every_run:
@@ -121,11 +131,15 @@ def check(cal_rows, check_runs, shipped, model="auto", every_run=()):
         every += rows
         by_photons.setdefault(photons, []).extend(rows)
         a = _arrays(rows, model)
-        row = {"run": label, "seed": seed, "snr": float(np.median([r["snr"] for r in rows])), **_coverages(*a[:4], rules)}
+        row = {"run": label, "seed": seed, "snr": float(np.median([r["snr"] for r in rows])),
+               **_coverages(*a[:4], rules, shift)}
         for name, m in (("aegis", ~a[4]), ("knots", a[4])):
             if m.any() and not m.all():
-                row[name] = _coverages(*(v[m] for v in a[:4]), rules)
+                row[name] = _coverages(*(v[m] for v in a[:4]), rules, shift)
         out["held_out"].append(row)
+    if check_runs:
+        pooled = [r for *_, rows in check_runs for r in rows]
+        out["pooled"] = _coverages(*_arrays(pooled, model)[:4], rules, shift)
     for ph in sorted(by_photons):
         rows = by_photons[ph]
         out["by_snr"].append({"photons": ph, "snr": float(np.median([r["snr"] for r in rows])),
@@ -147,17 +161,22 @@ def markdown(cal, chk=None):
     seeds = sorted({s for d in cal.values() for s in d["seeds"]})
     md = ["# The source model's systematic error on theta_E", "",
           "Written by `benchmarks/calibrate_source_systematic.py` (do not edit by hand) from the "
-          f"`nsmass reproduce realgal` runs of seeds {', '.join(map(str, seeds))}: per side sigma_total = "
+          f"`nsmass reproduce realgal` runs of seeds {', '.join(map(str, seeds))}: the intervals are centred on "
+          "theta_E + b sigma_stat (sigma_stat the mean of the two statistical errors; b the calibration images' "
+          "median of (true - theta_E) / sigma_stat: the source model's pull, nsmass.inference.systematics."
+          "calibrate_shift), with per side sigma_total = "
           "hypot(s sigma_stat, f theta_E) for the 68 % interval (1 sigma_total) and 1.96 hypot(s95 sigma_stat, "
           "f95 theta_E) for the 95 % one. For each, the scale makes the pooled images cover their share exactly and "
           "the floor makes the coverage the same in every stratum of S/N as nearly as it can "
           "(nsmass.inference.systematics.calibrate_hybrid); the 95 % factors are held to 1.96 s95 >= s and "
           "1.96 f95 >= f, so that the 95 % interval holds the 68 % one at every sigma_stat / theta_E.", "",
-          "| source model | images | S/N | s | f | s95 | f95 | 68 % coverage, stat / total | 95 % coverage, stat / total |",
-          "|---|---|---|---|---|---|---|---|---|"]
+          "| source model | images | S/N | b | s | f | s95 | f95 | 68 % coverage, stat / total | 95 % coverage, stat / "
+          "total |",
+          "|---|---|---|---|---|---|---|---|---|---|"]
     for model, d in cal.items():
         snr = "-" if d.get("snr_range") is None else f"{d['snr_range'][0]:.0f}-{d['snr_range'][1]:.0f}"
-        md.append(f"| {model} | {d['n_images']} | {snr} | {d['scale']:.3f} | {d.get('floor', 0.0):.4f} | "
+        md.append(f"| {model} | {d['n_images']} | {snr} | {d.get('shift', 0.0):+.3f} | {d['scale']:.3f} | "
+                  f"{d.get('floor', 0.0):.4f} | "
                   f"{d['scale95']:.3f} | {d.get('floor95', 0.0):.4f} | "
                   f"{d['coverage68_stat']:.0%} / {d['coverage68']:.0%} | {d['coverage95_stat']:.0%} / "
                   f"{d['coverage95']:.0%} |")
@@ -173,24 +192,29 @@ def markdown(cal, chk=None):
     sc, fl = chk["scale_rule"], chk["floor_rule"]
     md += ["", "## Checked on images the calibration never saw", "",
            "Coverage of the 68 % / 95 % intervals on other seeds' runs: statistical errors alone; with the shipped "
-           "factors; and, for comparison, calibrated on the same images, a scale alone (sigma_total = s sigma_stat, "
+           "factors (about their centre); and, for comparison, calibrated on the same images about the fitted theta_E "
+           "(no shift), a scale alone (sigma_total = s sigma_stat, "
            f"s = {sc[0][0]:.3f} / s95 = {sc[1][0]:.3f}: the rule shipped before) and a floor alone added in "
            f"quadrature (sigma_total^2 = sigma_stat^2 + (f theta_E)^2, f = {fl[0][1]:.4f} / f95 = {fl[1][1]:.4f}: "
            "the rule shipped first). Targets 68 +- 5 % and 95 +- 3 %. S/N: the images' total flux over its noise "
            "(the median of the run; nsmass.inference.systematics.image_snr) -- `scan` warns where an image's "
-           f"exceeds {SNR_MARGIN:g} x the calibration's largest.", "",
-           "| run | seed | S/N | images | statistical | shipped | scale alone | floor alone |",
-           "|---|---|---|---|---|---|---|---|"]
+           f"exceeds {SNR_MARGIN:g} x the calibration's largest. Mean pull: the offset from the truth over the "
+           "shipped sigma_total (the side towards the truth), averaged over the run (target: |mean| < 0.3).", "",
+           "| run | seed | S/N | images | statistical | shipped | mean pull (shipped) | scale alone | floor alone |",
+           "|---|---|---|---|---|---|---|---|---|"]
 
     def cells(c):
+        pull = "-" if c.get("shipped_pull") is None else f"{c['shipped_pull']:+.2f}"
         return (f"{c['n']} | {c['stat68']:.0%} / {c['stat95']:.0%} | {c['shipped68']:.0%} / {c['shipped95']:.0%} | "
-                f"{c['scale68']:.0%} / {c['scale95']:.0%} | {c['floor68']:.0%} / {c['floor95']:.0%}")
+                f"{pull} | {c['scale68']:.0%} / {c['scale95']:.0%} | {c['floor68']:.0%} / {c['floor95']:.0%}")
 
     for r in chk["held_out"]:
         md.append(f"| {r['run']} | {r['seed']} | {r['snr']:.0f} | {cells(r)} |")
         for name in ("aegis", "knots"):
             if name in r:
                 md.append(f"| ... of which {'AEGIS' if name == 'aegis' else 'RandomKnots'} | | | {cells(r[name])} |")
+    if "pooled" in chk:
+        md.append(f"| **all held-out runs** | | | {cells(chk['pooled'])} |")
     md += ["", "## Why a scale and a floor", "",
            "Over every run above: the 68th percentile of |pull| (the offset from the truth in sigma_stat) and of "
            "the relative offset |theta_E - true| / theta_E, and the median sigma_stat / theta_E. A scale alone on "
@@ -212,7 +236,8 @@ def markdown(cal, chk=None):
 
 
 def main(argv=None):
-    from nsmass.inference.systematics import SYSTEMATIC_FILE, calibrate_hybrid, coverage, total_errors
+    from nsmass.inference.systematics import (SYSTEMATIC_FILE, calibrate_hybrid, calibrate_shift, calibrated_centre,
+                                              coverage, total_errors)
     from nsmass.observation.io import atomic_write_text
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -231,13 +256,16 @@ def main(argv=None):
         levels = sorted(set(photons))
         strata = [[r for run, ph in zip(cal_runs, photons) if ph == lv for r in run] for lv in levels]
         arrs = [_arrays(st, model)[:4] for st in strata]
+        b = calibrate_shift(*(np.concatenate(v) for v in zip(*arrs)))  # the centre first, then the widths about it
+        arrs = [(a[0], calibrated_centre(a[1], a[2], a[3], b), a[2], a[3]) for a in arrs]
         s68, f68, c68 = calibrate_hybrid(arrs, 0.68, 1.0)
         s95, f95, c95 = calibrate_hybrid(arrs, 0.95, 1.96, holds=(s68, f68, 1.0))  # the 95 % holds the 68 %
         t, th, em, ep, _ = _arrays(rows, model)
-        out[model] = {"scale": s68, "floor": f68, "scale95": s95, "floor95": f95, "n_images": int(t.size),
+        thc = calibrated_centre(th, em, ep, b)
+        out[model] = {"shift": b, "scale": s68, "floor": f68, "scale95": s95, "floor95": f95, "n_images": int(t.size),
                       "seeds": seeds,
-                      "coverage68": coverage(t, th, *total_errors(em, ep, s68, f68, th), 1.0),
-                      "coverage95": coverage(t, th, *total_errors(em, ep, s95, f95, th), 1.96),
+                      "coverage68": coverage(t, thc, *total_errors(em, ep, s68, f68, thc), 1.0),
+                      "coverage95": coverage(t, thc, *total_errors(em, ep, s95, f95, thc), 1.96),
                       "coverage68_stat": coverage(t, th, em, ep, 1.0), "coverage95_stat": coverage(t, th, em, ep, 1.96),
                       "snr_range": [min(r["snr"] for r in rows), max(r["snr"] for r in rows)],
                       "strata": [{"photons": lv, "seeds": [sd for sd, ph in zip(seeds, photons) if ph == lv],
@@ -251,7 +279,7 @@ def main(argv=None):
         d = out["auto"]
         chk = check(rows, list(zip(chk_labels, chk_seeds, chk_photons, chk_runs)),
                     ((d["scale"], d["floor"]), (d["scale95"], d["floor95"])),
-                    every_run=list(zip(photons, cal_runs)))
+                    every_run=list(zip(photons, cal_runs)), shift=d["shift"])
         atomic_write_text(CHECK_FILE, json.dumps(chk, indent=2) + "\n")
     elif CHECK_FILE.exists():
         CHECK_FILE.unlink()

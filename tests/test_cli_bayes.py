@@ -203,8 +203,8 @@ def test_sample_with_the_evidence_source_agrees_with_scan(image, tmp_path, capsy
     t = p["theta_e"].values
     assert abs(t.mean() - best["theta_e"]) < 0.5 * best["sigma_laplace"] + 2 * t.std() / np.sqrt(50)
     # summarize folds the shipped source systematic in: theta_E's draws stretched about their
-    # median by hypot(s sigma, f theta) / sigma (s95, f95 for the 95 % interval), so its
-    # percentiles are the posterior's, stretched
+    # median by hypot(s sigma, f theta) / sigma (s95, f95 for the 95 % interval) and moved to the
+    # centre median + shift sigma, so its percentiles are the posterior's, stretched and moved
     from nsmass.inference.systematics import load_systematic
 
     assert main(["summarize", str(post), "--json"]) == 0
@@ -216,10 +216,11 @@ def test_sample_with_the_evidence_source_agrees_with_scan(image, tmp_path, capsy
         q = sy_out["intervals"]["theta_e"]
         med = np.median(t)
         sig = 0.5 * (np.percentile(t, 84) - np.percentile(t, 16))
-        r68, r95 = (np.hypot(s * sig, f * med) / sig for s, f in ((sy.scale, sy.floor), (sy.scale95, sy.floor95)))
+        c = med + sy.shift * sig  # the calibrated centre
+        r68, r95 = (np.hypot(s * sig, f * c) / sig for s, f in ((sy.scale, sy.floor), (sy.scale95, sy.floor95)))
         for key, r, pct in (("p16", r68, 16), ("p84", r68, 84), ("p2.5", r95, 2.5),
                             ("p97.5", r95, 97.5)):  # (the stretch is monotone: percentiles map exactly)
-            assert q[key] == pytest.approx(med + r * (np.percentile(t, pct) - med), rel=1e-9)
+            assert q[key] == pytest.approx(c + r * (np.percentile(t, pct) - med), rel=1e-9)
         m = sy_out["intervals"]["mass"]
         assert m["p16"] < np.median(p["mass"].values) < m["p84"]
         # the image's total-flux S/N, stored with the factors (by hand from the file): not warned here

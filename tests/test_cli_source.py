@@ -43,7 +43,8 @@ def test_auto_reports_its_choice_and_the_misfit(image, capsys):
     # nsmass's own smooth galaxy is held: no misfit warning
     assert not res["misfit"]["significant"] and abs(res["best"]["chi2_sigma"]) < 3
     assert 0.004 < res["best"]["theta_e"] < 0.008
-    # the shipped systematic factors on each side, hypot(s sigma, f theta_E) (nsmass.inference.systematics)
+    # the shipped systematic on each side, hypot(s sigma, f theta_E) about the calibrated centre
+    # (nsmass.inference.systematics)
     sy, b = res["source_systematic"], res["best"]
     if sy is None:
         assert load_systematic("auto") is None and "err_minus_total" not in b
@@ -55,11 +56,14 @@ def test_auto_reports_its_choice_and_the_misfit(image, capsys):
         d = read_fits(image)
         assert sy["snr"] == pytest.approx(np.sum(d.image) / np.sqrt(np.sum(d.variance)), rel=1e-12)
         assert sy["snr_problem"] is None and not any("S/N" in w for w in res["warnings"])
-        fl, fl95 = sy["floor"] * b["theta_e"], sy["floor95"] * b["theta_e"]
+        # about the centre theta_E + shift sigma_stat, sigma_stat the mean of the two errors
+        c = b["theta_e"] + sy["shift"] * 0.5 * (b["err_minus"] + b["err_plus"])
+        assert b["theta_e_calibrated"] == pytest.approx(c, rel=1e-12)
+        fl, fl95 = sy["floor"] * c, sy["floor95"] * c
         assert b["err_minus_total"] == pytest.approx(np.hypot(sy["scale"] * b["err_minus"], fl), rel=1e-12)
         assert b["err_plus_total"] == pytest.approx(np.hypot(sy["scale"] * b["err_plus"], fl), rel=1e-12)
-        assert b["interval95"][1] == pytest.approx(b["theta_e"] + 1.96 * np.hypot(sy["scale95"] * b["err_plus"], fl95),
-                                                   rel=1e-12)
+        assert b["interval68"][0] == pytest.approx(c - b["err_minus_total"], rel=1e-12)
+        assert b["interval95"][1] == pytest.approx(c + 1.96 * np.hypot(sy["scale95"] * b["err_plus"], fl95), rel=1e-12)
 
 
 @pytest.mark.parametrize("argv, needle", [

@@ -7,9 +7,8 @@ import numpy as np
 import pytest
 
 from nsmass.inference.systematics import (SNR_MARGIN, SYSTEMATIC_FILE, SourceSystematic, calibrate_floor,
-                                          calibrate_hybrid,
-                                          calibrate_scale, coverage,
-                                          image_snr, load_systematic, total_errors)
+                                          calibrate_hybrid, calibrate_scale, calibrate_shift, calibrated_centre,
+                                          coverage, from_dict, image_snr, load_systematic, total_errors)
 
 
 def test_scale_is_the_order_statistic_of_the_pulls():
@@ -156,6 +155,34 @@ def test_the_shipped_95_interval_holds_the_68_at_every_sigma_over_theta():
     for rel in np.geomspace(1e-5, 1.0, 60):  # sigma_stat / theta_E
         iv = sy.intervals(1.0, rel, rel)
         assert iv["interval95"][0] <= iv["interval68"][0] and iv["interval95"][1] >= iv["interval68"][1], rel
+
+
+def test_the_shift_is_the_median_pull_and_centres_the_intervals():
+    """Fits low by 0.5 sigma on average (offsets N(-0.5, 1.5) sigma, sigma the mean of the two
+    sides): calibrate_shift gives +0.5 to the sampling of 4000 fits (the median of a Gaussian:
+    1.25 sd / sqrt(n) = 0.03), the centre is theta + b sigma, the shifted fits' median pull is 0
+    by construction, and ``intervals`` centres both intervals there; a fit without errors is not
+    moved."""
+    rng = np.random.default_rng(15)
+    th = rng.uniform(0.004, 0.012, 4000)
+    em, ep = 0.02 * th * rng.uniform(0.8, 1.2, th.size), 0.02 * th * rng.uniform(0.8, 1.2, th.size)
+    sig = 0.5 * (em + ep)
+    t = th + sig * (0.5 - 1.5 * rng.standard_normal(th.size))  # the truth above the fit: the fit lies low
+    b = calibrate_shift(t, th, em, ep)
+    assert b == pytest.approx(0.5, abs=3 * 1.25 * 1.5 / np.sqrt(th.size))
+    c = calibrated_centre(th, em, ep, b)
+    np.testing.assert_allclose(c, th + b * sig, rtol=1e-15)
+    assert abs(np.median((t - c) / sig)) < 1e-12
+    assert calibrated_centre(0.01, np.nan, 2e-4, b) == pytest.approx(0.01 + b * 2e-4, rel=1e-15)
+    assert calibrated_centre(0.01, np.nan, np.nan, b) == 0.01
+    sy = SourceSystematic("auto", 1.5, 1.4, 64, (0, 1), 0.69, 0.95, "test", (100.0, 2000.0), 0.02, 0.015, 0.5)
+    iv = sy.intervals(0.01, 1e-4, 3e-4)
+    assert iv["theta_e_calibrated"] == pytest.approx(0.0101, rel=1e-12)
+    assert iv["interval68"][0] == pytest.approx(0.0101 - np.hypot(1.5e-4, 0.02 * 0.0101), rel=1e-12)
+    assert iv["interval95"][1] == pytest.approx(0.0101 + 1.96 * np.hypot(1.4 * 3e-4, 0.015 * 0.0101), rel=1e-12)
+    assert from_dict("auto", sy.to_dict()) == sy
+    older = {k: v for k, v in sy.to_dict().items() if k != "shift"}  # a file written before the shift
+    assert from_dict("auto", older).shift == 0.0
 
 
 def test_one_stratum_gets_the_scale_alone():

@@ -389,9 +389,10 @@ def cmd_summarize(a):
 def _with_source_systematic(idata, seed=0):
     """theta_E's and the mass's intervals with the calibrated source systematic folded in
     (``nsmass_source_systematic``, stored by ``sample --source auto``): theta_E's draws
-    stretched about their median by sigma_total / sigma, with ``sigma_total = hypot(scale sigma,
-    floor theta_E)`` (``scale95``, ``floor95`` for the 95 % interval; sigma the draws' 16-84 %
-    half-width, theta_E their median; files without a floor: 0), the mass's with them (``M ~ theta_E^2``: each draw times its theta_E's ratio
+    stretched about their median by sigma_total / sigma and moved to the calibrated centre (the
+    median + ``shift`` sigma), with ``sigma_total = hypot(scale sigma, floor theta_E)``
+    (``scale95``, ``floor95`` for the 95 % interval; sigma the draws' 16-84 % half-width, theta_E
+    the centre; files without a floor or a shift: 0), the mass's with them (``M ~ theta_E^2``: each draw times its theta_E's ratio
     squared, so the distance's share is kept); None without one.  Files written before the
     factors (a ``fraction`` floor, ``theta_E (1 + f z)``, ``z ~ N(0, 1)``) are read as written."""
     raw = idata.posterior.attrs.get("nsmass_source_systematic")
@@ -403,7 +404,8 @@ def _with_source_systematic(idata, seed=0):
     if "scale" in sy:  # sigma_total = hypot(s sigma, f theta_E), sigma the draws' 16-84 % half-width
         med = np.median(t)
         sig = 0.5 * float(np.subtract(*np.percentile(t, [84, 16])))
-        ratios = [(med + np.hypot(s * sig, f * med) / sig * (t - med)) / t
+        c = med + sy.get("shift", 0.0) * sig  # the calibrated centre (files without a shift: the median)
+        ratios = [(c + np.hypot(s * sig, f * c) / sig * (t - med)) / t
                   for s, f in ((sy["scale"], sy.get("floor", 0.0)), (sy["scale95"], sy.get("floor95", 0.0)))]
     else:  # the floor of earlier files
         g = np.random.default_rng(seed).standard_normal(t.shape)

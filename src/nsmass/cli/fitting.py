@@ -261,7 +261,8 @@ def cmd_scan(a):
             from ..inference.systematics import from_dict
 
             print(f"with the source model's systematic ({from_dict('auto', systematic).describe()}; calibrated on "
-                  f"{systematic['n_images']} real galaxies): theta_E = {best.theta_e:.6f} -{total['err_minus_total']:.6f} "
+                  f"{systematic['n_images']} real galaxies): theta_E = {total['theta_e_calibrated']:.6f} "
+                  f"-{total['err_minus_total']:.6f} "
                   f"+{total['err_plus_total']:.6f} arcsec; 95 % interval [{total['interval95'][0]:.6f}, "
                   f"{total['interval95'][1]:.6f}]")
         for name, (fx, fe) in zip(names, fluxes):

@@ -6,7 +6,10 @@ lens, and that moves theta_E by more than the statistical error says (on lenstro
 HST galaxies, ``nsmass reproduce realgal``, noise-free images refit sigma's away from the
 truth; ``benchmarks/studies/source_prior_bias.py``).  A globally wider prior removes that pull
 without noise but leaves theta_E unconstrained with it (``benchmarks/studies/wide_prior.py``),
-so the error is calibrated, per side::
+so the error is calibrated: its centre, ``theta_E + b sigma_stat`` (:func:`calibrated_centre`;
+the study's fits lie low by about half a sigma_stat at every S/N, the prior's pull, and ``b`` is
+the calibration images' median of ``(true - theta_E) / sigma_stat``, :func:`calibrate_shift`),
+and about it, per side::
 
     sigma_total = hypot(s sigma_stat, f theta_E)
 
@@ -47,14 +50,16 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["SourceSystematic", "load_systematic", "calibrate_scale", "calibrate_floor", "calibrate_hybrid", "total_errors", "coverage",
+__all__ = ["SourceSystematic", "load_systematic", "calibrate_scale", "calibrate_floor", "calibrate_hybrid", "calibrate_shift",
+           "calibrated_centre", "total_errors", "coverage",
            "image_snr", "frames_snr", "from_dict",
            "SYSTEMATIC_FILE", "LEVELS", "RULE", "SNR_MARGIN"]
 
 SYSTEMATIC_FILE = Path(__file__).with_name("source_systematic.json")
 LEVELS = ((0.68, 1.0), (0.95, 1.96))  # (coverage, interval half-width in sigma_total)
 SNR_MARGIN = 1.25  # an image outside the calibration's S/N range by more than this factor is warned
-RULE = ("sigma_total = hypot(scale sigma_stat, floor theta_E) per side (the 68 % interval); the 95 % interval is "
+RULE = ("the intervals about theta_E + shift sigma_stat (sigma_stat the mean of err_minus and err_plus); "
+        "sigma_total = hypot(scale sigma_stat, floor theta_E) per side (the 68 % interval); the 95 % interval is "
         "1.96 hypot(scale95 sigma_stat, floor95 theta_E)")
 
 
@@ -73,6 +78,7 @@ class SourceSystematic:
     snr_range: tuple = None  # (lo, hi): the calibration images' S/N (image_snr); None in older files
     floor: float = 0.0  # f: in proportion to theta_E, added to s sigma_stat in quadrature (0 in older files)
     floor95: float = 0.0
+    shift: float = 0.0  # b: the intervals' centre theta_E + b sigma_stat (calibrated_centre; 0 in older files)
 
     def to_dict(self):
         d = asdict(self)
@@ -107,16 +113,20 @@ class SourceSystematic:
     def describe(self):
         """The rule with its factors, in words (what ``scan`` and ``summarize`` print)."""
         if not (self.floor or self.floor95):
-            return f"errors x {self.scale:.3g}; x {self.scale95:.3g} for the 95 % interval"
-        return (f"hypot({self.scale:.3g} sigma, {100 * self.floor:.3g} % of theta_E); hypot({self.scale95:.3g} sigma, "
-                f"{100 * self.floor95:.3g} % of theta_E) for the 95 % interval")
+            rule = f"errors x {self.scale:.3g}; x {self.scale95:.3g} for the 95 % interval"
+        else:
+            rule = (f"hypot({self.scale:.3g} sigma, {100 * self.floor:.3g} % of theta_E); hypot({self.scale95:.3g} "
+                    f"sigma, {100 * self.floor95:.3g} % of theta_E) for the 95 % interval")
+        return rule if not self.shift else f"centred on theta_E {self.shift:+.3g} sigma; " + rule
 
     def intervals(self, theta, err_minus, err_plus):
-        """``{err_minus_total, err_plus_total, interval68, interval95}`` of one fit."""
-        em, ep = (float(v) for v in total_errors(err_minus, err_plus, self.scale, self.floor, theta))
-        em95, ep95 = (float(v) for v in total_errors(err_minus, err_plus, self.scale95, self.floor95, theta))
-        return {"err_minus_total": em, "err_plus_total": ep, "interval68": [theta - em, theta + ep],
-                "interval95": [theta - 1.96 * em95, theta + 1.96 * ep95]}
+        """``{theta_e_calibrated, err_minus_total, err_plus_total, interval68, interval95}`` of
+        one fit: the intervals about the calibrated centre (:func:`calibrated_centre`)."""
+        c = float(calibrated_centre(theta, err_minus, err_plus, self.shift))
+        em, ep = (float(v) for v in total_errors(err_minus, err_plus, self.scale, self.floor, c))
+        em95, ep95 = (float(v) for v in total_errors(err_minus, err_plus, self.scale95, self.floor95, c))
+        return {"theta_e_calibrated": c, "err_minus_total": em, "err_plus_total": ep, "interval68": [c - em, c + ep],
+                "interval95": [c - 1.96 * em95, c + 1.96 * ep95]}
 
 
 def load_systematic(model="auto", path=SYSTEMATIC_FILE):
@@ -136,7 +146,7 @@ def from_dict(model, d):
     return SourceSystematic(model, float(d["scale"]), float(d["scale95"]), int(d["n_images"]), tuple(d["seeds"]),
                             float(d["coverage68"]), float(d["coverage95"]), str(d["written_by"]),
                             None if snr is None else (float(snr[0]), float(snr[1])), float(d.get("floor", 0.0)),
-                            float(d.get("floor95", 0.0)))
+                            float(d.get("floor95", 0.0)), float(d.get("shift", 0.0)))
 
 
 def image_snr(image, variance):
@@ -156,6 +166,28 @@ def frames_snr(frames):
         good = w > 0
         parts.append(image_snr(np.asarray(f.clean_image, float)[good], 1.0 / w[good]))
     return float(np.sqrt(np.sum(np.square(parts))))
+
+
+def calibrated_centre(theta, err_minus, err_plus, shift):
+    """``theta + shift sigma_stat``, ``sigma_stat`` the mean of the finite ones of ``err_minus``,
+    ``err_plus`` (``theta`` where neither is: no shift without an error to scale it)."""
+    em, ep = np.asarray(err_minus, float), np.asarray(err_plus, float)
+    sig = np.where(np.isfinite(em) & np.isfinite(ep), 0.5 * (em + ep), np.where(np.isfinite(em), em,
+                                                                                  np.where(np.isfinite(ep), ep, 0.0)))
+    return np.asarray(theta, float) + float(shift) * sig
+
+
+def calibrate_shift(theta_true, theta_fit, err_minus, err_plus):
+    """The median of ``(theta_true - theta_fit) / sigma_stat`` (``sigma_stat`` as in
+    :func:`calibrated_centre`; the median, as the pulls' tails are heavy): the centre shift that
+    leaves the calibration images' pulls without a median offset."""
+    t, th = np.asarray(theta_true, float), np.asarray(theta_fit, float)
+    sig = calibrated_centre(0.0 * th, err_minus, err_plus, 1.0)
+    z = (t - th) / np.where(sig > 0, sig, np.nan)
+    z = z[np.isfinite(z)]
+    if not z.size:
+        raise ValueError("no fit with a finite error to calibrate the shift on")
+    return float(np.median(z))
 
 
 def total_errors(err_minus, err_plus, scale, floor=0.0, theta=0.0):

@@ -187,7 +187,7 @@ def fit_image(data, truth, model):
 
 def _summary(rows, model, seed=None):
     from ..inference.rules import at_bracket_edge
-    from ..inference.systematics import coverage, load_systematic, total_errors
+    from ..inference.systematics import calibrated_centre, coverage, load_systematic, total_errors
 
     t = np.array([r["truth"]["theta_e"] for r in rows])
     fits = [r["fits"][model] for r in rows]
@@ -208,10 +208,11 @@ def _summary(rows, model, seed=None):
            "mean_wall_s": float(np.mean([f["wall_s"] for f in fits]))}
     sy = load_systematic(model)
     if sy is not None:  # the shipped factors on theta_E's errors: held out where this run's seed was not calibrated on
-        e = ([f["err_minus"] for f in fits], [f["err_plus"] for f in fits])
-        em, ep = total_errors(*e, sy.scale, sy.floor, th)
-        em95, ep95 = total_errors(*e, sy.scale95, sy.floor95, th)
-        pull_total = (th - t) / total_errors(sig, sig, sy.scale, sy.floor, th)[0]
+        e = (np.array([f["err_minus"] for f in fits], float), np.array([f["err_plus"] for f in fits], float))
+        c = calibrated_centre(th, *e, sy.shift)  # the intervals' centre
+        em, ep = total_errors(*e, sy.scale, sy.floor, c)
+        em95, ep95 = total_errors(*e, sy.scale95, sy.floor95, c)
+        pull_total = (c - t) / total_errors(sig, sig, sy.scale, sy.floor, c)[0]
         edge = at_bracket_edge(th, *THETA_RANGE)  # warned fits: theta_E ran to the searched range's end
         inside = ~edge & np.isfinite(pull_total)
         # the fits at the range's end give one-sided 95 % limits (runs since they were stored)
@@ -225,8 +226,8 @@ def _summary(rows, model, seed=None):
                     "n_at_edge": int(edge.sum()), "n_limits": len(lims), "n_limits_holding": held,
                     "mean_pull_total_inside": float(np.mean(pull_total[inside])) if inside.any() else None,
                     "systematic_seeds": list(sy.seeds), "held_out": seed is not None and seed not in sy.seeds,
-                    "coverage68_total": coverage(t, th, em, ep, 1.0),
-                    "coverage95_total": coverage(t, th, em95, ep95, 1.96)})
+                    "coverage68_total": coverage(t, c, em, ep, 1.0),
+                    "coverage95_total": coverage(t, c, em95, ep95, 1.96), "systematic_shift": sy.shift})
     fl = [(f["lens_flux"], f["lens_flux_err"], r["truth"]["lens_flux"]) for f, r in zip(fits, rows) if "lens_flux" in f]
     if fl:
         fz = np.array([(a - c) / b for a, b, c in fl])
@@ -263,7 +264,9 @@ def realgal_markdown(rows, quick, seed=None, photons=PHOTONS):
                    f"({s['significant_misfit_unwarned']}) | {flux} | {s['mean_wall_s']:.0f} |")
     for s in S:
         if "systematic_scale" in s:
-            out += ["", f"With the shipped systematic factors of {s['model']} ("
+            shift = (f"intervals about theta_E {s['systematic_shift']:+.3f} sigma_stat; "
+                     if s.get("systematic_shift") else "")
+            out += ["", f"With the shipped systematic factors of {s['model']} (" + shift
                     + (f"sigma_total = hypot(s sigma_stat, f theta_E), s = {s['systematic_scale']:.3f} and "
                        f"f = {s['systematic_floor']:.4f} for the 68 %, {s['systematic_scale95']:.3f} and "
                        f"{s['systematic_floor95']:.4f} for the 95 % interval"
@@ -273,7 +276,7 @@ def realgal_markdown(rows, quick, seed=None, photons=PHOTONS):
                     + ", calibrated on seeds "
                     f"{', '.join(map(str, s['systematic_seeds']))}; docs/reproduction/source_systematic.md): 68 % "
                     f"coverage {s['coverage68_total']:.0%}, 95 % coverage {s['coverage95_total']:.0%}, mean pull in "
-                    f"sigma_total {num(s['mean_pull_total'], '+.2f')} ({s['n_at_edge']} fit(s) at the end of the theta_E range, "
+                    f"sigma_total {num(s['mean_pull_total'], '+.2f')}{' (about the centre)' if shift else ''} ({s['n_at_edge']} fit(s) at the end of the theta_E range, "
                     "warned; without them "
                     + ("-" if s["mean_pull_total_inside"] is None else f"{s['mean_pull_total_inside']:+.2f}")
                     + (f"; their one-sided 95 % limits hold the truth in {s['n_limits_holding']} of {s['n_limits']}"
