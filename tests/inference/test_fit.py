@@ -312,10 +312,10 @@ def test_the_dense_path_keeps_its_normal_equations_across_priors_not_across_imag
 
     import jax.numpy as jnp
 
-    import nsmass.inference.fit as fit
+    from nsmass.inference import normals
     from nsmass.inference.marginal import marginal_likelihood
 
-    monkeypatch.setattr(fit, "_NORMALS", fit._NormalCache(fit.NORMAL_CACHE_BYTES))
+    monkeypatch.setattr(normals, "NORMALS", normals.NormalCache(normals.NORMAL_CACHE_BYTES))
     data, cfg = noise_free(0.006)
     s1, s2 = np.full(SMALL_BASIS.size, 30.0), np.geomspace(300.0, 1.0, SMALL_BASIS.size)
 
@@ -327,22 +327,22 @@ def test_the_dense_path_keeps_its_normal_equations_across_priors_not_across_imag
 
     for d, sigma, stored in ((data, s1, 1), (data, s2, 1), (replace(data, image=1.01 * data.image), s2, 2)):
         r, ref = direct(d, sigma)
-        assert len(fit._NORMALS._store) == stored
+        assert len(normals.NORMALS) == stored
         assert float(r.neg2lnl) == pytest.approx(float(ref.neg2lnl), rel=1e-12)
         np.testing.assert_allclose(np.asarray(r.coef), np.asarray(ref.coef), rtol=1e-9, atol=1e-9 * float(
             np.max(np.abs(ref.coef))))
 
 
 def test_the_normal_cache_drops_the_least_recently_used_beyond_its_bytes():
-    from nsmass.inference.fit import _NormalCache
+    from nsmass.inference.normals import NormalCache
 
     entry = (np.zeros((10, 10)), np.zeros(10), np.zeros(()))  # 888 bytes
-    c = _NormalCache(2 * 888)
+    c = NormalCache(2 * 888)
     for k in ("a", "b", "a", "c"):  # "a" used again after "b": "b" goes first
         c.get(k, lambda: entry)
-    assert list(c._store) == ["a", "c"] and c.nbytes == 2 * 888
+    assert c.keys() == ["a", "c"] and c.nbytes == 2 * 888
     big = (np.zeros((20, 20)),)
-    assert c.get("big", lambda: big) is big and "big" not in c._store  # larger than the whole cache: not kept
+    assert c.get("big", lambda: big) is big and "big" not in c  # larger than the whole cache: not kept
 
 
 def test_refining_the_prior_from_the_likelihoods_normal_equations_builds_nothing_new():

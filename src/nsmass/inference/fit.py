@@ -5,9 +5,7 @@ path) behind one jitted function of theta_E, validates the geometry, estimates m
 before building anything, and turns conditioning flags into clear errors.
 """
 
-import hashlib
 import math
-from collections import OrderedDict
 from dataclasses import dataclass
 from functools import lru_cache, partial
 
@@ -23,6 +21,7 @@ from ..model.pixels import validate_lens
 from ..model.shapelets import ShapeletBasis
 from .expansion import (DEFAULT_EPS, DEFAULT_ORDER, expansion_marginal, expansion_normal, expansion_terms, in_range,
                         near_count, near_pixels, near_radius)
+from . import normals
 from .marginal import check_conditioning, marginal_likelihood, normal_equations, solve_normal
 from .optimize import OPTIMISER_CONSTANTS
 from .rules import at_bracket_edge
@@ -253,54 +252,7 @@ def _psf_fast_normal(basis, lens_light):
     return normal
 
 
-class _NormalCache:
-    """The dense path's normal equations ``(A, P, d'Wd)`` by ``(builder, data, theta_E)``,
-    least recently used first out beyond ``max_bytes``: likelihoods of one geometry and
-    image share them whatever their prior, so a refit with a new prior (the source model's
-    prior again at the fitted theta_E) solves again instead of building the design again
-    (a build of 496 shapelets on a 71 x 71 image through an AO PSF: ~0.8 s; its solve ~10 ms)."""
-
-    def __init__(self, max_bytes):
-        self.max_bytes = int(max_bytes)
-        self._store = OrderedDict()
-        self.nbytes = 0
-
-    @staticmethod
-    def _size(v):
-        return sum(int(np.prod(x.shape)) * x.dtype.itemsize for x in v)
-
-    def get(self, key, make):
-        hit = self._store.get(key)
-        if hit is not None:
-            self._store.move_to_end(key)
-            return hit
-        v = make()
-        n = self._size(v)
-        if n <= self.max_bytes:
-            self._store[key] = v
-            self.nbytes += n
-            while self.nbytes > self.max_bytes:
-                self.nbytes -= self._size(self._store.popitem(last=False)[1])
-        return v
-
-    def clear(self):
-        self._store.clear()
-        self.nbytes = 0
-
-
-NORMAL_CACHE_BYTES = 2**28  # 256 MB: ~128 theta_E of 496 shapelets
-_NORMALS = _NormalCache(NORMAL_CACHE_BYTES)
-_solve = jax.jit(solve_normal)
-
-
-def _data_key(*arrays):
-    """A digest of the data arrays (the cache's key: equal images share their normal equations)."""
-    h = hashlib.blake2b(digest_size=16)
-    for a in arrays:
-        a = np.ascontiguousarray(np.asarray(a))
-        h.update(str((a.shape, a.dtype.str)).encode())
-        h.update(a.tobytes())
-    return h.digest()
+_solve = jax.jit(solve_normal)  # the dense path's solve of its kept normal equations
 
 
 @lru_cache(maxsize=32)
@@ -763,8 +715,8 @@ class LensLikelihood(ThetaFit):
         core, args = self._core, self._args
         self._fn = lambda t: core(t, *args)
         self._f = lambda t: core(t, *args).neg2lnl
-        if self.method == "direct":  # evaluations solve cached normal equations (_NormalCache)
-            key = (self._normal, _data_key(d, w))
+        if self.method == "direct":  # evaluations solve cached normal equations (inference.normals)
+            key = (self._normal, normals.data_key(d, w))
             self._fn = lambda t: _solve(*self._cached_normal(key, t), prior)
             self._normal_key = key
 
@@ -780,11 +732,11 @@ class LensLikelihood(ThetaFit):
 
     def _cached_normal(self, key, t):
         t = float(t)
-        return _NORMALS.get(key + (t,), lambda: _jitted(self._normal)(jnp.asarray(t), *self._args))
+        return normals.NORMALS.get(key + (t,), lambda: _jitted(self._normal)(jnp.asarray(t), *self._args))
 
     def normal_at(self, theta_e):
         """``(A, P, d'Wd)`` at ``theta_E`` (numpy; no prior in ``A``): the normal equations of
-        this likelihood's design (the dense path's are kept, :class:`_NormalCache`)."""
+        this likelihood's design (the dense path's are kept, :mod:`~nsmass.inference.normals`)."""
         t = float(self._check_theta(theta_e)[0])
         self._ensure_range(t)
         if self.method == "direct":
