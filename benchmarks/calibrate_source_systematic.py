@@ -12,7 +12,9 @@ Each RUN_DIR is the ``--out`` of ``nsmass reproduce realgal`` (its ``realgal.jso
                 docs/reproduction/realgal_knots/seed4 docs/reproduction/realgal_mixed \\
                 docs/reproduction/realgal_seed6 docs/reproduction/realgal_photons5e5 \\
                 docs/reproduction/realgal_photons1e6_seed13 docs/reproduction/realgal_photons4e6_seed11 \\
-                docs/reproduction/realgal_photons8e6_seed10 docs/reproduction/realgal_photons1.5e5_seed14
+                docs/reproduction/realgal_photons8e6_seed10 docs/reproduction/realgal_photons1.5e5_seed14 \\
+                docs/reproduction/realgal_seed15 docs/reproduction/realgal_photons8e6_seed16 \\
+                docs/reproduction/realgal_photons5e5_seed17
 
 The calibration runs come in strata of S/N (their photon counts).  For each source model the
 runs fitted, first the centre: ``theta_E + b sigma_stat`` with ``b`` the pooled images' median of
