@@ -149,7 +149,9 @@ class FitResult:
             lim = self.limit_text()
             out.append(f"the best fit theta_E = {self.theta_e:.6g}\" is at the edge of the searched range "
                        f"[{self.lo:.6g}, {self.hi:.6g}]\": the minimum may lie outside; widen the range"
-                       + (f"; the data bound it on one side only: {lim}; limit95 in the JSON" if lim else ""))
+                       + (f"; the data bound it on one side only: {lim}; limit95 in the JSON (statistical only: on "
+                          "real galaxies the source model can take up the lensing, and on the study's images most "
+                          "such limits missed the truth, docs/source_model.md)" if lim else ""))
         for name in ("err_minus", "err_plus", "sigma_laplace"):
             if not math.isfinite(getattr(self, name)):
                 out.append(f"{name} could not be determined (the likelihood is flat or not convex there)")
