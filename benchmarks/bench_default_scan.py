@@ -1,12 +1,14 @@
 """Benchmark: a default ``nsmass scan`` (no flags beyond image, lens and grid) of a real galaxy
 through an AO PSF given at 0.8 mas -- wall time and peak memory of the whole command.
 
-    .venv/bin/python benchmarks/bench_default_scan.py 41 [71]
+    .venv/bin/python benchmarks/bench_default_scan.py 41 [71] [--repeat N]
 
 Each size: one AEGIS galaxy (F814W, index 1) rendered by lenstronomy (not timed) through the
 30-m H PSF (Strehl 0.58 + Moffat halo) at 0.8 mas, written with that PSF in its FITS file; then
 ``nsmass scan IMAGE --lens-pix 2.5 -2.5 --grid 0.004 0.016 13 --json`` in a fresh process
-(the persistent compilation cache off), its wall time and maximum resident set measured.
+(the persistent compilation cache off), its wall time and maximum resident set measured; ``N``
+times (default 2) and the fastest kept, with the slowest beside it: this shared machine's speed
+varies by tens of per cent from minute to minute.
 Writes ``benchmarks/results/default_scan.json`` and the table ``benchmarks/results/default_scan.md``.
 """
 
@@ -69,21 +71,30 @@ def markdown(rows):
              "Written by `benchmarks/bench_default_scan.py` (do not edit by hand): the whole command in a fresh "
              "process, compilation cache off, this project's 2-core machine. Targets (issue 28): 41 x 41 in <= 20 s, "
              "71 x 71 in <= 60 s and <= 4 GiB.", "",
-             "| image | wall [s] | CPU [s] | peak RSS [GiB] | n_max (K) | path | PSF cell [mas] | theta_E (true 0.010) |",
+             "| image | wall [s] (fastest; slowest of n) | CPU [s] | peak RSS [GiB] | n_max (K) | path | PSF cell [mas] | "
+             "theta_E (true 0.010) |",
              "|---|---|---|---|---|---|---|---|"]
     for r in rows.values():
-        lines.append(f"| {r['npix']} x {r['npix']} | {r['wall_s']:.0f} | {r['cpu_s']:.0f} | {r['max_rss_gib']:.2f} | "
+        spread = f" ({r['wall_s_slowest']:.0f} of {r['repeats']})" if r.get("repeats", 1) > 1 else ""
+        lines.append(f"| {r['npix']} x {r['npix']} | {r['wall_s']:.0f}{spread} | {r['cpu_s']:.0f} | {r['max_rss_gib']:.2f} | "
                      f"{r['nmax']} ({r['coefficients']}) | {r['method']} | {r['psf_sampling_mas']:.2f} | "
                      f"{r['theta_e']:.5f} +- {r['sigma']:.5f} |")
     return "\n".join(lines) + "\n"
 
 
 if __name__ == "__main__":
-    sizes = [int(v) for v in sys.argv[1:]] or [41]
+    import argparse
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("sizes", nargs="*", type=int, default=[41])
+    ap.add_argument("--repeat", type=int, default=2)
+    a = ap.parse_args()
     res_path = ROOT / "benchmarks" / "results" / "default_scan.json"
     rows = json.loads(res_path.read_text()) if res_path.exists() else {}
-    for n in sizes:
-        rows[str(n)] = run(n)
+    for n in a.sizes:
+        runs = [run(n) for _ in range(max(1, a.repeat))]
+        rows[str(n)] = min(runs, key=lambda r: r["wall_s"]) | {"repeats": len(runs),
+                                                              "wall_s_slowest": max(r["wall_s"] for r in runs)}
         print(rows[str(n)], flush=True)
     res_path.write_text(json.dumps(rows, indent=1) + "\n")
     text = markdown(rows)

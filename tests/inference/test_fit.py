@@ -363,3 +363,42 @@ def test_refining_the_prior_from_the_likelihoods_normal_equations_builds_nothing
     assert via.neg2lnz == pytest.approx(own.neg2lnz, abs=1e-6)
     with pytest.raises(InputError, match="likelihood given to refine_choice"):
         refine_choice(ch, data, cfg.lens_pix, 0.006, likelihood=lk, lens_light="point")
+
+
+def test_builds_side_by_side_give_the_numbers_one_after_another_give(monkeypatch):
+    """The dense path's scan, best fit (stencil, both crossings) and misfit with two builds at
+    a time (inference.parallel) equal those made one at a time, bit for bit."""
+    import nsmass.inference.fit as fit
+    from nsmass.inference import normals
+
+    data, cfg = noise_free(0.006, photons=1e6)
+    out = {}
+    for workers in (1, 2):
+        monkeypatch.setattr(fit, "build_workers", lambda *a, w=workers, **k: w)
+        monkeypatch.setattr(normals, "NORMALS", normals.NormalCache(normals.NORMAL_CACHE_BYTES))  # build again
+        lk = LensLikelihood(data, SMALL_BASIS, cfg.lens_pix, method="direct",
+                            prior_sigma=np.full(SMALL_BASIS.size, 50.0))
+        assert lk._workers() == workers
+        grid = np.linspace(0.002, 0.01, 11)
+        n2, c2 = lk.scan(grid)
+        r = lk.best_fit(0.002, 0.01, grid=(grid, n2))
+        m = lk.misfit(r)
+        out[workers] = (n2, c2, (r.theta_e, r.err_minus, r.err_plus, r.sigma_laplace, r.neg2lnl), m["chi2"], m["npix"])
+    (a, b), (c, d) = out[1][:2], out[2][:2]
+    assert np.array_equal(a, c) and np.array_equal(b, d)
+    assert out[1][2:] == out[2][2:]
+
+
+def test_map_builds_keeps_the_order_and_raises():
+    from nsmass.inference.parallel import build_workers, map_builds
+
+    assert map_builds(lambda x: x * x, range(7), 2) == [x * x for x in range(7)]
+    assert build_workers(need=10, budget=15) == 1 and build_workers(need=10, budget=None) >= 1
+
+    def bad(x):
+        if x == 3:
+            raise InputError("three")
+        return x
+
+    with pytest.raises(InputError, match="three"):
+        map_builds(bad, range(5), 2)

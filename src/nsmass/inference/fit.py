@@ -22,6 +22,7 @@ from ..model.shapelets import ShapeletBasis
 from .expansion import (DEFAULT_EPS, DEFAULT_ORDER, expansion_marginal, expansion_normal, expansion_terms, in_range,
                         near_count, near_pixels, near_radius)
 from . import normals
+from .parallel import build_workers, map_builds
 from .marginal import check_conditioning, marginal_likelihood, normal_equations, solve_normal
 from .optimize import OPTIMISER_CONSTANTS
 from .rules import at_bracket_edge
@@ -345,20 +346,37 @@ class ThetaFit:
         self._check(r.rcond)
         return r
 
+    def _workers(self):
+        """Builds that may run at once (:mod:`~nsmass.inference.parallel`): on the dense path,
+        where that many fit the memory budget together; 1 elsewhere (the fast path's are cheap,
+        and it rebuilds itself when a crossing steps beyond its range)."""
+        if getattr(self, "method", None) != "direct" or getattr(self, "_path_need", None) is None:
+            return 1
+        return build_workers(self._path_need, memory_budget() if self._budget is None else self._budget)
+
     def scan(self, thetas, progress=False):
         """``(neg2lnl, chi2)`` arrays over a theta_E grid (with a progress bar if ``progress``).
 
         Each point is one call of the build's compiled likelihood: a scan compiles nothing
         beyond it (a mapped scan was one more program per configuration, ~1 s of
-        compilation on CPU, for the same numbers)."""
+        compilation on CPU, for the same numbers); on the dense path the points go
+        :meth:`_workers` at a time."""
         from tqdm.auto import tqdm
 
         t = self._check_theta(thetas)
         self._ensure_range(float(t.max()))
-        n2, c2, rc = (np.empty(t.size) for _ in range(3))
-        for i, ti in enumerate(tqdm(t, disable=not progress, desc="scan", unit="theta_E")):
+        bar = tqdm(total=t.size, disable=not progress, desc="scan", unit="theta_E")
+
+        def one(ti):
             r = self._fn(jnp.asarray(float(ti)))  # a weak scalar, as in evaluate: one program
-            n2[i], c2[i], rc[i] = float(r.neg2lnl), float(r.chi2), float(r.rcond)
+            out = float(r.neg2lnl), float(r.chi2), float(r.rcond)
+            bar.update(1)
+            return out
+
+        try:
+            n2, c2, rc = (np.array(v) for v in zip(*map_builds(one, t, self._workers())))
+        finally:
+            bar.close()
         self._check(rc)
         return n2, c2
 
@@ -410,12 +428,19 @@ class ThetaFit:
             v = value(x)
             return v if math.isfinite(v) else math.inf
 
+        workers = self._workers()
+
+        def prefetch(*xs):  # builds that do not depend on each other, side by side (inference.parallel)
+            todo = list(dict.fromkeys(float(x) for x in xs if float(x) not in memo))
+            if workers > 1 and len(todo) > 1:
+                map_builds(value, todo, workers)
+
         try:
-            return self._best_fit(lo, hi, n_grid, grid, f, value, locate)
+            return self._best_fit(lo, hi, n_grid, grid, f, value, locate, prefetch)
         finally:
             bar.close()
 
-    def _best_fit(self, lo, hi, n_grid, grid, f, value, locate=False):
+    def _best_fit(self, lo, hi, n_grid, grid, f, value, locate=False, prefetch=lambda *xs: None):
 
         if grid is not None and len(grid[0]) >= 10 and np.allclose(grid[0], np.linspace(lo, hi, len(grid[0])),
                                                                  rtol=0, atol=1e-12 * hi):
@@ -424,6 +449,7 @@ class ThetaFit:
             n_grid = ts.size
         else:
             ts = np.linspace(lo, hi, n_grid)
+            prefetch(*ts)
             vals = np.array([f(x) for x in ts])
         if not np.isfinite(vals).any():
             raise InputError(f"-2 ln L is not finite anywhere on theta_E in [{lo:g}, {hi:g}]")
@@ -475,6 +501,7 @@ class ThetaFit:
         step = min(k * sig_grid, 0.5 * dt)
         for _ in range(3):  # a coarse grid overestimates sigma: shrink the stencil to it
             c = min(max(t, lo + step), hi - step)
+            prefetch(c + step, c - step, *(() if c == t else (c,)))
             h = (f(c + step) - 2 * (fmin if c == t else f(c)) + f(c - step)) / step**2
             if not (h > 0 and math.isfinite(h)) or step <= 1.5 * k * math.sqrt(2.0 / h):
                 break
@@ -545,8 +572,12 @@ class ThetaFit:
         # on the upper edge the minimum lies beyond the range: no upper crossing to look for
         # (searching would rebuild the fast path for ever larger theta_E to no purpose)
         upper_edge = at_bracket_edge(t, lo, hi) and t > 0.5 * (lo + hi)
-        err_plus = float("nan") if upper_edge else crossing(+1)
-        err_minus = crossing(-1)
+        if upper_edge:
+            err_plus, err_minus = float("nan"), crossing(-1)
+        elif self._workers() > 1:  # the two sides' searches do not depend on each other
+            err_plus, err_minus = map_builds(crossing, (+1, -1), 2)
+        else:
+            err_plus, err_minus = crossing(+1), crossing(-1)
         # at an end of the range the data bound theta_E on one side only: the one-sided 95 % limit
         # where -2 ln L has risen LIMIT_DELTA above the end's value (if the minimum lies beyond the
         # end, its value is lower and the true limit tighter: this one is conservative)
@@ -680,6 +711,7 @@ class LensLikelihood(ThetaFit):
     def _require(self, theta_e_max):
         need = path_bytes(self.grid, self.basis, self.method, theta_e_max, self.instrument, self.lens_light, self.order,
                           self.eps_max)
+        self._path_need = need
         require_memory(need, f"a {self.basis.kind} basis of {self.basis.size} shapelets (n_max={self.basis.n_max}) "
                              f"on {self.grid.npix} pixels ({self.method} path, theta_E <= {theta_e_max:g}\")",
                        "lower n_max, fit a smaller field or a smaller theta_E range", self._budget)
@@ -766,10 +798,10 @@ class LensLikelihood(ThetaFit):
         share of the fit's dof (``n_near dof / N_good``), in sigma (:func:`chi2_sigma`).
         Three dense designs (memory-checked)."""
         t = float(fit.theta_e)
-        L = self._dense_design(t)
-        a = self._amplitudes_of(L)[0]
         h = 1e-3 * t
-        g = (self._dense_design(t + h) - self._dense_design(t - h)) @ a / (2 * h)
+        L, Lp, Lm = map_builds(self._dense_design, (t, t + h, t - h), self._workers())
+        a = self._amplitudes_of(L)[0]
+        g = (Lp - Lm) @ a / (2 * h)
         w, d = np.asarray(self._w).ravel(), np.asarray(self._d).ravel()
         info = w * g * g
         order = np.argsort(-info)

@@ -9,6 +9,7 @@ shapelets on a 71 x 71 image through an AO PSF: ~0.8 s; its solve ~10 ms).
 """
 
 import hashlib
+import threading
 from collections import OrderedDict
 
 import numpy as np
@@ -26,6 +27,7 @@ class NormalCache:
         self.max_bytes = int(max_bytes)
         self._store = OrderedDict()
         self.nbytes = 0
+        self._lock = threading.Lock()  # builds run side by side (inference.parallel); make() outside it
 
     @staticmethod
     def _size(v):
@@ -39,25 +41,29 @@ class NormalCache:
 
     def get(self, key, make):
         """The value of ``key``; ``make()`` computes (and the cache keeps) it on a miss."""
-        hit = self._store.get(key)
-        if hit is not None:
-            self._store.move_to_end(key)
-            return hit
+        with self._lock:
+            hit = self._store.get(key)
+            if hit is not None:
+                self._store.move_to_end(key)
+                return hit
         v = make()
         n = self._size(v)
-        if n <= self.max_bytes:
-            self._store[key] = v
-            self.nbytes += n
-            while self.nbytes > self.max_bytes:
-                self.nbytes -= self._size(self._store.popitem(last=False)[1])
+        with self._lock:
+            if n <= self.max_bytes and key not in self._store:
+                self._store[key] = v
+                self.nbytes += n
+                while self.nbytes > self.max_bytes:
+                    self.nbytes -= self._size(self._store.popitem(last=False)[1])
         return v
 
     def keys(self):
-        return list(self._store)
+        with self._lock:
+            return list(self._store)
 
     def clear(self):
-        self._store.clear()
-        self.nbytes = 0
+        with self._lock:
+            self._store.clear()
+            self.nbytes = 0
 
 
 NORMALS = NormalCache(NORMAL_CACHE_BYTES)  # the one every dense likelihood uses

@@ -1,0 +1,44 @@
+"""Likelihood builds side by side on a CPU.
+
+One build of a dense design through the telescope keeps about one core busy (its FFTs run
+largely on one thread): on this project's 2-core machine six builds of 496 shapelets on a
+71 x 71 image through the 30-m H PSF took 3.8 s one after another and 2.7 s dispatched from
+two threads, the same numbers bit for bit.  So where a fit needs builds that do not depend on
+each other -- a scan's grid, the curvature stencil's two sides, the two error crossings, the
+misfit's three designs -- they go :data:`MAX_WORKERS` at a time.  Only on a CPU backend (a GPU
+runs one program at a time anyway), and only where that many builds fit the memory budget
+together (the caller's check).
+"""
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+
+import jax
+
+__all__ = ["MAX_WORKERS", "build_workers", "map_builds"]
+
+MAX_WORKERS = 2  # measured on 2 cores; more threads would multiply the builds' temporaries
+
+
+def build_workers(need=0, budget=None):
+    """How many builds may run at once: ``MAX_WORKERS`` (at most the CPU count) on a CPU
+    backend, 1 on an accelerator or where ``need`` bytes a build would not fit ``budget``
+    (bytes; None: no check) that many times."""
+    if jax.default_backend() != "cpu":
+        return 1
+    w = max(1, min(MAX_WORKERS, os.cpu_count() or 1))
+    while w > 1 and budget is not None and w * need > budget:
+        w -= 1
+    return w
+
+
+def map_builds(fn, xs, workers=1):
+    """``[fn(x) for x in xs]``, up to ``workers`` at once (threads; the order kept; an
+    exception in one is raised here).  The first runs alone: a program's first call compiles
+    it, and two first calls at once would compile it twice."""
+    xs = list(xs)
+    if workers <= 1 or len(xs) < 3:
+        return [fn(x) for x in xs]
+    first = fn(xs[0])
+    with ThreadPoolExecutor(min(workers, len(xs) - 1)) as ex:
+        return [first] + list(ex.map(fn, xs[1:]))
