@@ -366,8 +366,8 @@ def test_refining_the_prior_from_the_likelihoods_normal_equations_builds_nothing
 
 
 def test_builds_side_by_side_give_the_numbers_one_after_another_give(monkeypatch):
-    """The dense path's scan, best fit (stencil, both crossings) and misfit with two builds at
-    a time (inference.parallel) equal those made one at a time, bit for bit."""
+    """The dense path's scan, best fit and misfit with two builds at a time (inference.parallel)
+    equal those made one at a time, bit for bit."""
     import nsmass.inference.fit as fit
     from nsmass.inference import normals
 

@@ -430,9 +430,9 @@ class ThetaFit:
 
         workers = self._workers()
 
-        def prefetch(*xs):  # builds that do not depend on each other, side by side (inference.parallel)
+        def prefetch(*xs):  # the grid's builds side by side (inference.parallel)
             todo = list(dict.fromkeys(float(x) for x in xs if float(x) not in memo))
-            if workers > 1 and len(todo) > 1:
+            if workers > 1:
                 map_builds(value, todo, workers)
 
         try:
@@ -501,7 +501,6 @@ class ThetaFit:
         step = min(k * sig_grid, 0.5 * dt)
         for _ in range(3):  # a coarse grid overestimates sigma: shrink the stencil to it
             c = min(max(t, lo + step), hi - step)
-            prefetch(c + step, c - step, *(() if c == t else (c,)))
             h = (f(c + step) - 2 * (fmin if c == t else f(c)) + f(c - step)) / step**2
             if not (h > 0 and math.isfinite(h)) or step <= 1.5 * k * math.sqrt(2.0 / h):
                 break
@@ -572,12 +571,8 @@ class ThetaFit:
         # on the upper edge the minimum lies beyond the range: no upper crossing to look for
         # (searching would rebuild the fast path for ever larger theta_E to no purpose)
         upper_edge = at_bracket_edge(t, lo, hi) and t > 0.5 * (lo + hi)
-        if upper_edge:
-            err_plus, err_minus = float("nan"), crossing(-1)
-        elif self._workers() > 1:  # the two sides' searches do not depend on each other
-            err_plus, err_minus = map_builds(crossing, (+1, -1), 2)
-        else:
-            err_plus, err_minus = crossing(+1), crossing(-1)
+        err_plus = float("nan") if upper_edge else crossing(+1)
+        err_minus = crossing(-1)
         # at an end of the range the data bound theta_E on one side only: the one-sided 95 % limit
         # where -2 ln L has risen LIMIT_DELTA above the end's value (if the minimum lies beyond the
         # end, its value is lower and the true limit tighter: this one is conservative)

@@ -3,9 +3,9 @@
 One build of a dense design through the telescope keeps about one core busy (its FFTs run
 largely on one thread): on this project's 2-core machine six builds of 496 shapelets on a
 71 x 71 image through the 30-m H PSF took 3.8 s one after another and 2.7 s dispatched from
-two threads, the same numbers bit for bit.  So where a fit needs builds that do not depend on
-each other -- a scan's grid, the curvature stencil's two sides, the two error crossings, the
-misfit's three designs -- they go :data:`MAX_WORKERS` at a time.  Only on a CPU backend (a GPU
+two threads, the same numbers bit for bit.  So where a fit needs several builds that do not
+depend on each other -- a scan's grid, the best fit's own grid, the misfit's three designs --
+they go :data:`MAX_WORKERS` at a time, the first alone (see :func:`map_builds`).  Only on a CPU backend (a GPU
 runs one program at a time anyway), and only where that many builds fit the memory budget
 together (the caller's check).
 """

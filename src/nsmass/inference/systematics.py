@@ -168,13 +168,17 @@ def frames_snr(frames):
     return float(np.sqrt(np.sum(np.square(parts))))
 
 
+def _sigma_stat(err_minus, err_plus):
+    """The mean of the finite ones of ``err_minus``, ``err_plus`` (0 where neither is)."""
+    em, ep = np.asarray(err_minus, float), np.asarray(err_plus, float)
+    return np.where(np.isfinite(em) & np.isfinite(ep), 0.5 * (em + ep),
+                    np.where(np.isfinite(em), em, np.where(np.isfinite(ep), ep, 0.0)))
+
+
 def calibrated_centre(theta, err_minus, err_plus, shift):
     """``theta + shift sigma_stat``, ``sigma_stat`` the mean of the finite ones of ``err_minus``,
     ``err_plus`` (``theta`` where neither is: no shift without an error to scale it)."""
-    em, ep = np.asarray(err_minus, float), np.asarray(err_plus, float)
-    sig = np.where(np.isfinite(em) & np.isfinite(ep), 0.5 * (em + ep), np.where(np.isfinite(em), em,
-                                                                                  np.where(np.isfinite(ep), ep, 0.0)))
-    return np.asarray(theta, float) + float(shift) * sig
+    return np.asarray(theta, float) + float(shift) * _sigma_stat(err_minus, err_plus)
 
 
 def calibrate_shift(theta_true, theta_fit, err_minus, err_plus):
@@ -182,7 +186,7 @@ def calibrate_shift(theta_true, theta_fit, err_minus, err_plus):
     :func:`calibrated_centre`; the median, as the pulls' tails are heavy): the centre shift that
     leaves the calibration images' pulls without a median offset."""
     t, th = np.asarray(theta_true, float), np.asarray(theta_fit, float)
-    sig = calibrated_centre(0.0 * th, err_minus, err_plus, 1.0)
+    sig = _sigma_stat(err_minus, err_plus)
     z = (t - th) / np.where(sig > 0, sig, np.nan)
     z = z[np.isfinite(z)]
     if not z.size:
