@@ -64,3 +64,18 @@ PSRCAT_SUBSET = Path(__file__).resolve().parent / "data" / "psrcat" / "psrcat-1.
 def psrcat_subset():
     """Seven pulsars' entries of psrcat 1.59, verbatim (tests/data/psrcat/README.md)."""
     return PSRCAT_SUBSET
+
+
+@pytest.fixture
+def compile_events():
+    """The names of the XLA programs compiled while the test runs (jax.monitoring's backend
+    compile event, any thread)."""
+    seen = []
+
+    def listen(event, duration, fun_name=None, **kw):
+        if event == "/jax/core/compile/backend_compile_duration":
+            seen.append(fun_name)
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    yield seen
+    jax.monitoring.unregister_event_duration_listener(listen)

@@ -402,3 +402,25 @@ def test_map_builds_keeps_the_order_and_raises():
 
     with pytest.raises(InputError, match="three"):
         map_builds(bad, range(5), 2)
+
+
+def test_side_by_side_keeps_the_order_runs_at_once_and_raises():
+    import threading
+    from functools import partial
+
+    from nsmass.inference.parallel import side_by_side
+
+    both = threading.Barrier(2, timeout=10)  # passes only if the two calls run at the same time
+
+    def meet(x):
+        both.wait()
+        return x
+
+    assert side_by_side([partial(meet, 1), partial(meet, 2)], 2) == [1, 2]
+    assert side_by_side([partial(pow, 2, k) for k in range(5)], 1) == [1, 2, 4, 8, 16]
+
+    def bad():
+        raise InputError("side")
+
+    with pytest.raises(InputError, match="side"):
+        side_by_side([lambda: 1, bad], 2)

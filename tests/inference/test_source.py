@@ -97,6 +97,24 @@ def test_evidence_recovers_n_max_beta_and_the_prior_law(in_basis):
     assert ref.prior.decay == pytest.approx(decay, abs=0.01)
 
 
+def test_the_fit_after_the_evidence_search_runs_the_searchs_program(in_basis, compile_events):
+    """The dense fit of the chosen basis builds its normal equations with the evidence
+    search's compiled program (beta traced): no normal-equation program of its own, and the
+    same numbers as a design matrix built apart (numpy products) to 1e-10."""
+    data, _, nmax = in_basis
+    ch = choose_source(data, LENS_PIX, 0.006, n_max=nmax, beta=1.1 * BETA)  # (a basis no fit has used)
+    seen = len(compile_events)
+    lk = LensLikelihood(data, ch.basis, LENS_PIX, prior_sigma=ch.prior_sigma, method="direct")
+    A, P, dWd = lk.normal_at(0.0061)
+    lk.evaluate(0.0061)
+    assert not [n for n in compile_events[seen:] if "normal" in n and "solve_normal" not in n]
+    L = lk._dense_design(0.0061)
+    w, d = data.weights.ravel(), data.clean_image.ravel()
+    np.testing.assert_allclose(A, L.T @ (L * w[:, None]), rtol=0, atol=1e-10 * np.abs(A).max())
+    np.testing.assert_allclose(P, L.T @ (w * d), rtol=0, atol=1e-10 * np.abs(P).max())
+    assert dWd == pytest.approx(np.sum(w * d * d), rel=1e-12)
+
+
 def _fit(data, basis, prior_sigma=None):
     lk = LensLikelihood(data, basis, LENS_PIX, theta_e_max=0.012, prior_sigma=prior_sigma, method="direct")
     f = lk.best_fit(0.002, 0.012, n_grid=9)

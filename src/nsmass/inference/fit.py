@@ -17,12 +17,13 @@ from scipy.optimize import brentq, minimize_scalar
 from ..errors import InputError
 from ..memory import memory_budget, require_memory
 from ..model.design import design_bytes, telescope_design, through_bytes
+from ..model.image import telescope_image
 from ..model.pixels import validate_lens
 from ..model.shapelets import ShapeletBasis
 from .expansion import (DEFAULT_EPS, DEFAULT_ORDER, expansion_marginal, expansion_normal, expansion_terms, in_range,
                         near_count, near_pixels, near_radius)
-from . import normals
-from .parallel import build_workers, map_builds
+from . import ahead, normals
+from .parallel import build_workers, map_builds, side_by_side
 from .marginal import check_conditioning, marginal_likelihood, normal_equations, solve_normal
 from .optimize import OPTIMISER_CONSTANTS
 from .rules import at_bracket_edge
@@ -237,10 +238,31 @@ def _fast_normal(basis):
 
 @lru_cache(maxsize=32)
 def _direct_normal(grid, basis, zx, zy, instrument, lens_light):
-    def normal(t, d, w, prior):
-        A, P = normal_equations(telescope_design(grid, basis, zx, zy, t, instrument, lens_light), d, w)
-        return A, P, jnp.sum(w * d * d)
+    if basis.cx or basis.cy:
+        def normal(t, d, w, prior):
+            A, P = normal_equations(telescope_design(grid, basis, zx, zy, t, instrument, lens_light), d, w)
+            return A, P, jnp.sum(w * d * d)
 
+        return normal
+    # the evidence search's program (beta traced, inference.source.normal_at_beta): the rung of
+    # the chosen n_max, compiled there, serves the fit -- one compilation fewer
+    from ..model.instrument import Instrument
+    from .source import normal_at_beta
+
+    with jax.ensure_compile_time_eval():  # (cached: concrete arrays even if first built in a trace)
+        xx, yy = grid.coordinates() if instrument is None else instrument.sub_coordinates()
+        x, y = jnp.asarray(xx.ravel()), jnp.asarray(yy.ravel())
+        point = None if lens_light is None else jnp.asarray(
+            np.asarray((instrument or Instrument(grid)).point_source(zx, zy)).ravel())
+    n1, n2 = basis.indices
+    static = dict(n1=tuple(int(i) for i in n1), n2=tuple(int(i) for i in n2), n_max=int(basis.n_max),
+                  instrument=instrument)
+    beta = float(basis.beta)
+
+    def normal(t, d, w, prior):
+        return normal_at_beta(beta, x, y, d, w, zx, zy, t, point, **static)
+
+    normal.jitted = True  # (its calls take theta_E as a float, as the search's do: one program)
     return normal
 
 
@@ -258,11 +280,31 @@ def _psf_fast_normal(basis, lens_light):
 _solve = jax.jit(solve_normal)  # the dense path's solve of its kept normal equations
 
 
+def _theta_arg(normal, t):
+    """theta_E as the normal-equation builder ``normal`` takes it: a float for the evidence
+    search's shared program, else an array."""
+    return float(t) if getattr(normal, "jitted", False) else jnp.asarray(t)
+
+
+@lru_cache(maxsize=32)
+def _model_image(grid, basis, zx, zy, instrument, lens_light):
+    """Jitted ``(theta_E, amplitudes) -> (N_pix,)``: the model image of the amplitudes (the
+    lens's flux last with lens light) through the telescope."""
+    K = basis.size
+
+    def image(t, a):
+        flux = None if lens_light is None else a[K]
+        return telescope_image(grid, basis, a[:K], zx, zy, t, instrument, flux).ravel()
+
+    return jax.jit(image)
+
+
 @lru_cache(maxsize=32)
 def _jitted(fn):
     """``jax.jit(fn)``, one per function (the normal-equation builders above are cached per
-    geometry, so a likelihood's normal matrix compiles once, not op by op each call)."""
-    return jax.jit(fn)
+    geometry, so a likelihood's normal matrix compiles once, not op by op each call); ``fn``
+    itself where it calls a jitted program."""
+    return fn if getattr(fn, "jitted", False) else jax.jit(fn)
 
 
 def _instrument(instrument, data):
@@ -430,17 +472,22 @@ class ThetaFit:
 
         workers = self._workers()
 
-        def prefetch(*xs):  # the grid's builds side by side (inference.parallel)
+        def prefetch(*xs, compiled=False):  # builds side by side (inference.parallel)
             todo = list(dict.fromkeys(float(x) for x in xs if float(x) not in memo))
             if workers > 1:
-                map_builds(value, todo, workers)
+                if compiled:
+                    side_by_side([partial(value, x) for x in todo], workers)
+                else:  # (the first alone: it may compile the program)
+                    map_builds(value, todo, workers)
 
         try:
-            return self._best_fit(lo, hi, n_grid, grid, f, value, locate, prefetch)
+            return self._best_fit(lo, hi, n_grid, grid, f, value, locate, prefetch,
+                                  lambda calls: side_by_side(calls, workers))
         finally:
             bar.close()
 
-    def _best_fit(self, lo, hi, n_grid, grid, f, value, locate=False, prefetch=lambda *xs: None):
+    def _best_fit(self, lo, hi, n_grid, grid, f, value, locate=False, prefetch=lambda *xs, compiled=False: None,
+                  together=lambda calls: [c() for c in calls]):
 
         if grid is not None and len(grid[0]) >= 10 and np.allclose(grid[0], np.linspace(lo, hi, len(grid[0])),
                                                                  rtol=0, atol=1e-12 * hi):
@@ -489,10 +536,13 @@ class ThetaFit:
         # two grid points can sit below an end point that is the grid's lowest (on real galaxies
         # the evidence's fine bases give such wells; the lowest point alone ran fits to the range's end)
         # (the lowest point's basin to full precision, each other one probed and refined only if deeper)
+        # (the lowest basin's search and the probes of the others side by side: each value is a
+        # function of theta_E alone, so the result is the same as one after another)
         first, *others = grid_basins(vals)
-        t, fmin, sig_grid = refine(first)
-        for i in others:
-            if refine(i, probe=True)[1] < fmin:
+        (t, fmin, sig_grid), *probes = together([partial(refine, first)]
+                                                + [partial(refine, i, probe=True) for i in others])
+        for i, p in zip(others, probes):
+            if p[1] < fmin:
                 t, fmin, sig_grid = min((t, fmin, sig_grid), refine(i), key=lambda r: r[1])
         if locate:
             return t
@@ -501,6 +551,7 @@ class ThetaFit:
         step = min(k * sig_grid, 0.5 * dt)
         for _ in range(3):  # a coarse grid overestimates sigma: shrink the stencil to it
             c = min(max(t, lo + step), hi - step)
+            prefetch(c + step, c - step, *([] if c == t else [c]), compiled=True)
             h = (f(c + step) - 2 * (fmin if c == t else f(c)) + f(c - step)) / step**2
             if not (h > 0 and math.isfinite(h)) or step <= 1.5 * k * math.sqrt(2.0 / h):
                 break
@@ -571,8 +622,10 @@ class ThetaFit:
         # on the upper edge the minimum lies beyond the range: no upper crossing to look for
         # (searching would rebuild the fast path for ever larger theta_E to no purpose)
         upper_edge = at_bracket_edge(t, lo, hi) and t > 0.5 * (lo + hi)
-        err_plus = float("nan") if upper_edge else crossing(+1)
-        err_minus = crossing(-1)
+        if upper_edge:
+            err_plus, err_minus = float("nan"), crossing(-1)
+        else:  # (side by side on the dense path; the fast path rebuilds itself in crossing(+1): one at a time)
+            err_plus, err_minus = together([partial(crossing, +1), partial(crossing, -1)])
         # at an end of the range the data bound theta_E on one side only: the one-sided 95 % limit
         # where -2 ln L has risen LIMIT_DELTA above the end's value (if the minimum lies beyond the
         # end, its value is lower and the true limit tighter: this one is conservative)
@@ -746,7 +799,18 @@ class LensLikelihood(ThetaFit):
         self._f = lambda t: core(t, *args).neg2lnl
         if self.method == "direct":  # evaluations solve cached normal equations (inference.normals)
             key = (self._normal, normals.data_key(d, w))
-            self._fn = lambda t: _solve(*self._cached_normal(key, t), prior)
+            n, dt = self.n_linear, d.dtype
+            # the solve compiles in the background while the first normal equations are built
+            solve_key = ("solve", n, str(dt), None if prior is None else prior.shape)
+            ahead.start(solve_key, _solve, jax.ShapeDtypeStruct((n, n), dt), jax.ShapeDtypeStruct((n,), dt),
+                        jax.ShapeDtypeStruct((), dt), prior)
+
+            def fn(t):
+                A, P, dWd = self._cached_normal(key, t)
+                ahead.wait(solve_key)
+                return _solve(A, P, dWd, prior)
+
+            self._fn = fn
             self._normal_key = key
 
     def _ensure_range(self, theta_max, grow=1.0):
@@ -761,7 +825,8 @@ class LensLikelihood(ThetaFit):
 
     def _cached_normal(self, key, t):
         t = float(t)
-        return normals.NORMALS.get(key + (t,), lambda: _jitted(self._normal)(jnp.asarray(t), *self._args))
+        return normals.NORMALS.get(key + (t,), lambda: _jitted(self._normal)(_theta_arg(self._normal, t),
+                                                                              *self._args))
 
     def normal_at(self, theta_e):
         """``(A, P, d'Wd)`` at ``theta_E`` (numpy; no prior in ``A``): the normal equations of
@@ -771,7 +836,7 @@ class LensLikelihood(ThetaFit):
         if self.method == "direct":
             v = self._cached_normal(self._normal_key, t)
         else:
-            v = _jitted(self._normal)(jnp.asarray(t), *self._args)
+            v = _jitted(self._normal)(_theta_arg(self._normal, t), *self._args)
         return tuple(np.asarray(x) for x in v)
 
     def n_effective(self, theta_e):
@@ -791,18 +856,21 @@ class LensLikelihood(ThetaFit):
         information on theta_E (``w (dm/dtheta_E)^2``, the model's derivative at the fitted
         amplitudes by central differences) and the residual chi^2 over them, against its
         share of the fit's dof (``n_near dof / N_good``), in sigma (:func:`chi2_sigma`).
-        Three dense designs (memory-checked)."""
+        The amplitudes at the fit (:meth:`amplitudes`: on the dense path its kept normal
+        equations), then three model images of them (:func:`~nsmass.model.image.telescope_image`,
+        one pass through the telescope each, not a design of K columns)."""
         t = float(fit.theta_e)
         h = 1e-3 * t
-        L, Lp, Lm = map_builds(self._dense_design, (t, t + h, t - h), self._workers())
-        a = self._amplitudes_of(L)[0]
-        g = (Lp - Lm) @ a / (2 * h)
+        a = jnp.asarray(self.amplitudes(t)[0])
+        image = _model_image(self.grid, self.basis, self.zx, self.zy, self.instrument, self.lens_light)
+        m, mp, mm = (np.asarray(image(jnp.asarray(x), a)) for x in (t, t + h, t - h))
+        g = (mp - mm) / (2 * h)
         w, d = np.asarray(self._w).ravel(), np.asarray(self._d).ravel()
         info = w * g * g
         order = np.argsort(-info)
         n = int(np.searchsorted(np.cumsum(info[order]) / info.sum(), fraction)) + 1
         sel = order[:n]
-        r = d - L @ a
+        r = d - m
         chi2 = float(np.sum(w[sel] * r[sel] ** 2))
         nu = n * fit.dof / self.data.n_good
         xx, yy = self.grid.coordinates()
@@ -846,8 +914,13 @@ class LensLikelihood(ThetaFit):
     def amplitudes(self, theta_e):
         """Best-fit linear amplitudes at ``theta_E`` and their covariance (conditional on
         theta_E): ``(a_hat (K[+1],), C (K[+1], K[+1]))``; with lens light the last entry
-        is the lens's flux [photons].  One dense evaluation, on either path."""
-        return self._amplitudes_of(self._dense_design(float(self._check_theta(theta_e)[0])))
+        is the lens's flux [photons].  Exact on either path: the dense path's normal
+        equations (kept, :mod:`~nsmass.inference.normals`), on the fast path a dense design."""
+        t = float(self._check_theta(theta_e)[0])
+        if self.method == "direct":
+            A, P, _ = self.normal_at(t)
+            return solve_dense(A, P, self.prior)
+        return self._amplitudes_of(self._dense_design(t))
 
     def lens_flux(self, theta_e, sigma_theta=None):
         """``(flux, error)`` of the lens's own light [photons] at ``theta_E``, the shapelet

@@ -15,7 +15,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import jax
 
-__all__ = ["MAX_WORKERS", "build_workers", "map_builds"]
+__all__ = ["MAX_WORKERS", "build_workers", "map_builds", "side_by_side"]
 
 MAX_WORKERS = 2  # measured on 2 cores; more threads would multiply the builds' temporaries
 
@@ -42,3 +42,15 @@ def map_builds(fn, xs, workers=1):
     first = fn(xs[0])
     with ThreadPoolExecutor(min(workers, len(xs) - 1)) as ex:
         return [first] + list(ex.map(fn, xs[1:]))
+
+
+def side_by_side(calls, workers=1):
+    """``[c() for c in calls]``, up to ``workers`` at once (threads; the order kept; an
+    exception in one is raised here).  Unlike :func:`map_builds` none runs alone first: for
+    calls of programs already compiled (the best fit's Brent searches in two basins, its two
+    error crossings)."""
+    calls = list(calls)
+    if workers <= 1 or len(calls) < 2:
+        return [c() for c in calls]
+    with ThreadPoolExecutor(min(workers, len(calls))) as ex:
+        return [f.result() for f in [ex.submit(c) for c in calls]]

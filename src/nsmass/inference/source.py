@@ -41,6 +41,7 @@ from ..model.design import design_bytes, lensed_columns, through_bytes, through_
 from ..model.pixels import validate_lens
 from ..model.shapelets import ShapeletBasis
 from ..model.source_prior import DECAY_RANGE, OrderHyperprior, OrderPrior
+from . import ahead
 
 __all__ = ["SOURCES", "SourceChoice", "choose_source", "refine_choice", "optimise_order_prior", "order_prior_neg2lnz",
            "NMAX_LADDER", "DECAY_BOUNDS", "STOP_GAIN"]
@@ -55,6 +56,9 @@ BETA_XATOL = 0.01  # in ln beta
 # it ends on that window's edge: the optimum moves by 0.02-0.07 between rungs (a 41 x 41 AEGIS
 # image through the 30-m H PSF), and Brent's first points on +-0.5 lie ~0.2 away, each a build
 WARM_WINDOW = 0.15
+# the pilot's rungs gained this much: the next rung's program is compiled ahead during the
+# pilot's theta_E search (inference.ahead)
+AHEAD_GAIN = 3 * STOP_GAIN
 REFIT_AMPLITUDE, REFIT_DECAY = 0.05, 0.02  # the prior "moved" at the fitted theta_E: refit (refine_choice)
 
 
@@ -237,12 +241,29 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
     ladder = NMAX_LADDER if n_max is None else (int(n_max),)
     budget = memory_budget() if budget is None else budget
 
-    def rung(n, theta, near=None):
-        """Best beta and prior for n_max = n at theta: ``(row, warnings)``."""
+    token = object()  # this search's programs compiled ahead
+
+    def admissible(n, done):
+        """None if rung ``n`` runs after ``done`` rungs, else why not ('pixels', 'memory')."""
+        K = ShapeletBasis(blo, n, kind).size
+        if n_max is None and done and 3 * K > data.n_good:
+            return "pixels"
+        return "memory" if _rung_bytes(data, inst, K) > budget else None
+
+    def static_of(n):
+        n1, n2 = ShapeletBasis(blo, n, kind).indices
+        return dict(n1=tuple(int(i) for i in n1), n2=tuple(int(i) for i in n2), n_max=int(n), instrument=inst)
+
+    def compile_ahead(n):  # rung n's program, in the background (inference.ahead)
+        ahead.start((token, n), normal_at_beta, float(blo), *args, float(theta_e), point, **static_of(n))
+
+    def rung(n, theta, near=None, first_value=None):
+        """Best beta and prior for n_max = n at theta: ``(row, warnings)``; ``first_value``
+        is called with the first beta's -2 ln Z (an upper bound on the rung's)."""
         probe = ShapeletBasis(blo, n, kind)
-        n1, n2 = probe.indices
-        static = dict(n1=tuple(int(i) for i in n1), n2=tuple(int(i) for i in n2), n_max=int(n), instrument=inst)
+        static = static_of(n)
         memo, last = {}, [near["prior"] if near else None]
+        ahead.wait((token, n))
 
         def at_beta(logb):
             b = float(np.exp(logb))
@@ -255,6 +276,8 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
                                                      decay_bounds=(dlo, dhi))
             memo[logb] = (b, prior, v, hit)
             last[0] = prior
+            if first_value is not None and len(memo) == 1:
+                first_value(v)
             return v
 
         warns = []
@@ -287,6 +310,8 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
             raise InputError(f"the theta_E range must satisfy 0 < lo < hi arcsec, got [{tlo:g}, {thi:g}]")
         first, _ = rung(ladder[0], theta_e)
         pilot, _ = rung(ladder[1], theta_e, first)
+        if first["neg2lnz"] - pilot["neg2lnz"] >= AHEAD_GAIN and admissible(ladder[2], 1) is None:
+            compile_ahead(ladder[2])  # (the ladder will very likely climb past the pilot's rung)
         fixed = ShapeletBasis(pilot["beta"], pilot["nmax"], kind)
         n1, n2 = fixed.indices
         static = dict(n1=tuple(int(i) for i in n1), n2=tuple(int(i) for i in n2), n_max=fixed.n_max, instrument=inst)
@@ -307,20 +332,26 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
     best = None
     bar = tqdm(total=len(ladder), disable=not progress, desc="source model (evidence)", unit="n_max")
     try:
-        for n in ladder:
+        for i, n in enumerate(ladder):
             K = ShapeletBasis(blo, n, kind).size
-            if n_max is None and cands and 3 * K > data.n_good:
-                stopped = f"n_max {n} would fit {K} coefficients to {data.n_good} pixels (> 1/3)"
-                break
-            if _rung_bytes(data, inst, K) > budget:
-                if not cands:
-                    from ..memory import require_memory
+            why = admissible(n, len(cands))
+            if why == "memory" and not cands:
+                from ..memory import require_memory
 
-                    require_memory(_rung_bytes(data, inst, K), f"the evidence search ({K} shapelets on "
-                                   f"{data.grid.npix} pixels)", "lower --nmax or fit a smaller field", budget)
-                stopped = f"n_max {n} would exceed the memory budget"
+                require_memory(_rung_bytes(data, inst, K), f"the evidence search ({K} shapelets on "
+                               f"{data.grid.npix} pixels)", "lower --nmax or fit a smaller field", budget)
+            if why is not None:
+                stopped = (f"n_max {n} would fit {K} coefficients to {data.n_good} pixels (> 1/3)" if why == "pixels"
+                           else f"n_max {n} would exceed the memory budget")
                 break
-            row, w = rung(n, theta_e, cands[-1] if cands else None)
+            nxt = ladder[i + 1] if i + 1 < len(ladder) and admissible(ladder[i + 1], 1) is None else None
+
+            def first_value(v, nxt=nxt, bound=None if best is None else best["neg2lnz"] - STOP_GAIN):
+                # this rung gains at least bound - v + STOP_GAIN >= STOP_GAIN: the ladder goes on to nxt
+                if nxt is not None and bound is not None and v <= bound:
+                    compile_ahead(nxt)
+
+            row, w = rung(n, theta_e, cands[-1] if cands else None, first_value)
             warns += w
             cands.append(row)
             bar.update(1)
@@ -332,6 +363,7 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
                 break
     finally:
         bar.close()
+        ahead.discard(lambda key: key[0] is token)  # (a rung compiled ahead that did not run)
     if n_max is not None:
         stopped = f"n_max {n_max} given"
     elif best is cands[-1] and stopped == "the n_max ladder ended" and len(cands) == len(NMAX_LADDER):

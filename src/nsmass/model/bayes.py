@@ -34,7 +34,7 @@ import numpyro.distributions as dist
 
 from ..errors import InputError
 from .core.poisson import poisson
-from .image import lensed_image
+from .image import telescope_image
 from .pixels import PixelGrid
 from .priors import DistancePrior, LensPrior, SkyPrior, StrengthPrior, mass_from_theta_e_jax, theta_e_from_mass_jax
 from .shapelets import ShapeletBasis
@@ -217,21 +217,10 @@ def _good(spec):
 
 def frame_image(spec, coef, zx, zy, theta_e, flux=None, source_shift=(0.0, 0.0)):
     """The model image of one frame [counts/pixel]: the lensed shapelets through the frame's
-    instrument (pixel centres without one), plus ``flux`` x the PSF at the lens.
+    instrument (pixel centres without one), plus ``flux`` x the PSF at the lens
+    (:func:`~nsmass.model.image.telescope_image`).
     ``source_shift`` [arcsec]: the galaxy moved from the basis centre (a registration offset)."""
-    basis, grid = spec.basis, spec.grid
-    inst = spec.instrument
-    if inst is None:
-        x, y = (jnp.asarray(v) for v in grid.coordinates())
-        mu = lensed_image(x, y, basis, coef, zx, zy, theta_e, source_shift)
-    else:  # sky on the instrument's padded sub-pixels -> PSF -> pixel response
-        x, y = (jnp.asarray(v) for v in inst.sub_coordinates())
-        mu = inst.apply(lensed_image(x, y, basis, coef, zx, zy, theta_e, source_shift))
-    if flux is not None:
-        from .instrument import Instrument
-
-        mu = mu + flux * (inst or Instrument(grid)).point_source(zx, zy)
-    return mu
+    return telescope_image(spec.grid, spec.basis, coef, zx, zy, theta_e, spec.instrument, flux, source_shift)
 
 
 class Poisson(dist.Poisson):

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 from .core.lens import deflect
 from .core.shapelets import shapelet_factors
 
-__all__ = ["coefficient_table", "lensed_image"]
+__all__ = ["coefficient_table", "lensed_image", "telescope_image"]
 
 
 def coefficient_table(coef, basis):
@@ -41,3 +41,22 @@ def lensed_image(x, y, basis, coef, zx, zy, theta_e, source_shift=(0.0, 0.0)):
     table = coefficient_table(coef, basis)
     img = jnp.einsum("n...,nm,m...->...", fx[0], table, fy[0])
     return jnp.where(at_lens, 0.0, img)
+
+
+def telescope_image(grid, basis, coef, zx, zy, theta_e, instrument=None, flux=None, source_shift=(0.0, 0.0)):
+    """The model image ``(ny, nx)`` [counts/pixel] of the coefficients through the telescope:
+    the lensed galaxy on the instrument's padded sub-pixels, through its PSF and pixel
+    response (pixel centres without one), plus ``flux`` times the image of a point at the
+    lens -- ``telescope_design(...) @ [coef, flux]`` (:mod:`~nsmass.model.design`) with one
+    pass through the operator instead of one per column."""
+    if instrument is None:
+        x, y = (jnp.asarray(v) for v in grid.coordinates())
+        mu = lensed_image(x, y, basis, coef, zx, zy, theta_e, source_shift)
+    else:  # sky on the instrument's padded sub-pixels -> PSF -> pixel response
+        x, y = (jnp.asarray(v) for v in instrument.sub_coordinates())
+        mu = instrument.apply(lensed_image(x, y, basis, coef, zx, zy, theta_e, source_shift))
+    if flux is not None:
+        from .instrument import Instrument
+
+        mu = mu + flux * (instrument or Instrument(grid)).point_source(zx, zy)
+    return mu
