@@ -43,10 +43,25 @@ def image(npix, path):
     write_fits(path, counts - SKY, mu + SKY, PIX, psf=psf)
 
 
+def machine_reference():
+    """Seconds of a fixed numpy workload (40 rfft2 of 16 x 288 x 288, one thread, the fastest
+    of 3) just before a run: the machine's speed at that moment, so that tables measured in
+    its fast and slow phases can be compared (a scan's time scales with it roughly)."""
+    x = np.random.default_rng(0).normal(size=(16, 288, 288))
+    best = float("inf")
+    for _ in range(3):
+        t0 = time.perf_counter()
+        for _ in range(40):
+            np.fft.rfft2(x)
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
 def run(npix):
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / f"real{npix}.fits"
         image(npix, path)
+        ref = machine_reference()
         cmd = [sys.executable, "-m", "nsmass", "scan", str(path), "--lens-pix", "2.5", "-2.5", "--grid", "0.004",
                "0.016", "13", "--json", "--no-progress"]
         t0 = time.time()
@@ -62,7 +77,7 @@ def run(npix):
                 "sigma": out["best"]["sigma_laplace"], "reduced_chi2": out["best"]["reduced_chi2"],
                 "nmax": out["nmax"], "coefficients": (out["nmax"] + 1) * (out["nmax"] + 2) // 2,
                 "method": out["method"], "psf_sampling_mas": 1e3 * out["psf_sampling"][0]["scale"],
-                "warnings": out["warnings"]}
+                "warnings": out["warnings"], "machine_reference_s": ref}
 
 
 def markdown(rows):
@@ -70,15 +85,17 @@ def markdown(rows):
     lines = ["# A default `nsmass scan` of a real galaxy through an AO PSF given at 0.8 mas", "",
              "Written by `benchmarks/bench_default_scan.py` (do not edit by hand): the whole command in a fresh "
              "process, compilation cache off, this project's 2-core machine. Targets (issue 28): 41 x 41 in <= 20 s, "
-             "71 x 71 in <= 60 s and <= 4 GiB.", "",
+             "71 x 71 in <= 60 s and <= 4 GiB. The machine's speed swings by tens of per cent from minute to minute: "
+             "'reference' is a fixed numpy FFT workload timed just before the fastest run (lower is faster).", "",
              "| image | wall [s] (fastest; slowest of n) | CPU [s] | peak RSS [GiB] | n_max (K) | path | PSF cell [mas] | "
-             "theta_E (true 0.010) |",
-             "|---|---|---|---|---|---|---|---|"]
+             "theta_E (true 0.010) | reference [s] |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows.values():
         spread = f" ({r['wall_s_slowest']:.0f} of {r['repeats']})" if r.get("repeats", 1) > 1 else ""
         lines.append(f"| {r['npix']} x {r['npix']} | {r['wall_s']:.0f}{spread} | {r['cpu_s']:.0f} | {r['max_rss_gib']:.2f} | "
                      f"{r['nmax']} ({r['coefficients']}) | {r['method']} | {r['psf_sampling_mas']:.2f} | "
-                     f"{r['theta_e']:.5f} +- {r['sigma']:.5f} |")
+                     f"{r['theta_e']:.5f} +- {r['sigma']:.5f} | "
+                     + (f"{r['machine_reference_s']:.2f} |" if "machine_reference_s" in r else "— |"))
     return "\n".join(lines) + "\n"
 
 

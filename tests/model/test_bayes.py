@@ -17,8 +17,8 @@ from scipy import stats
 from nsmass.errors import InputError
 from nsmass.model import PixelGrid, ShapeletBasis
 from nsmass.model.bayes import LensModelSpec, default_coef_sigma, lens_model
-from nsmass.model.design import lensed_design
-from nsmass.model.image import lensed_image
+from nsmass.model.design import lensed_design, telescope_design
+from nsmass.model.image import lensed_image, telescope_image
 from nsmass.model.priors import (DistancePrior, LensPrior, SkyPrior, StrengthPrior, mass_from_theta_e_jax,
                                  theta_e_from_mass_jax)
 from nsmass.model.simulate import SimulationConfig, mean_counts, simulate
@@ -42,6 +42,22 @@ def test_lensed_image_matches_design_matrix_product():
         want = lensed_design(x.ravel(), y.ravel(), b, 0.01, -0.01, 0.005) @ a
         got = lensed_image(x, y, b, a, 0.01, -0.01, 0.005).ravel()
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * float(jnp.max(jnp.abs(want))))
+
+
+def test_telescope_image_is_the_design_through_the_telescope_times_the_amplitudes():
+    """One pass of the coefficients' image through the PSF and pixel response, plus the lens's
+    light, equals the design built column by column times ``[coef, flux]`` (the misfit's model)."""
+    from nsmass.model.instrument import Instrument
+    from nsmass.model.psf import PSF
+
+    inst = Instrument(GRID, PSF.airy(30.0, 1.25, 0.004 / 3, obscuration=0.3, half=20))
+    b = ShapeletBasis(0.015, 6, "triangular")
+    a = np.random.default_rng(5).normal(0.0, 10.0, b.size)
+    for instrument, flux in ((inst, 300.0), (inst, None), (None, 50.0)):
+        L = telescope_design(GRID, b, 0.01, -0.01, 0.005, instrument, None if flux is None else "point")
+        want = np.asarray(L) @ (a if flux is None else np.r_[a, flux])
+        got = np.asarray(telescope_image(GRID, b, jnp.asarray(a), 0.01, -0.01, 0.005, instrument, flux)).ravel()
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * np.abs(want).max())
 
 
 def test_full_log_density_equals_hand_written_scipy_sum():

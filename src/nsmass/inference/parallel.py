@@ -4,10 +4,14 @@ One build of a dense design through the telescope keeps about one core busy (its
 largely on one thread): on this project's 2-core machine six builds of 496 shapelets on a
 71 x 71 image through the 30-m H PSF took 3.8 s one after another and 2.7 s dispatched from
 two threads, the same numbers bit for bit.  So where a fit needs several builds that do not
-depend on each other -- a scan's grid, the best fit's own grid, the misfit's three designs --
-they go :data:`MAX_WORKERS` at a time, the first alone (see :func:`map_builds`).  Only on a CPU backend (a GPU
-runs one program at a time anyway), and only where that many builds fit the memory budget
-together (the caller's check).
+depend on each other -- a scan's grid, the best fit's own grid -- they go :data:`MAX_WORKERS`
+at a time, the first alone (see :func:`map_builds`); searches that do not depend on each
+other -- the best fit's Brent in its lowest basin and the probes of the others, its two error
+crossings -- run side by side (:func:`side_by_side`).  Only on a CPU backend (a GPU runs one
+program at a time anyway), and only where that many builds fit the memory budget together
+(the caller's check).  (A build split into two halves of its columns from two threads was
+measured and not kept: 0.53 -> 0.43 s a build alone, but slower in a whole default scan, 41 x 41
+47 / 40 -> 48 / 51 s, with more system time for the halves' copies.)
 """
 
 import os
