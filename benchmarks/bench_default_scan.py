@@ -86,7 +86,7 @@ def markdown(rows):
              "Written by `benchmarks/bench_default_scan.py` (do not edit by hand): the whole command in a fresh "
              "process, compilation cache off, this project's 2-core machine. Targets (issue 28): 41 x 41 in <= 20 s, "
              "71 x 71 in <= 60 s and <= 4 GiB. The machine's speed swings by tens of per cent from minute to minute: "
-             "'reference' is a fixed numpy FFT workload timed just before the fastest run (lower is faster).", "",
+             "'reference' is a fixed numpy FFT workload timed just before the fastest run (lower is faster; a rough indicator: the scan does not follow it closely).", "",
              "| image | wall [s] (fastest; slowest of n) | CPU [s] | peak RSS [GiB] | n_max (K) | path | PSF cell [mas] | "
              "theta_E (true 0.010) | reference [s] |",
              "|---|---|---|---|---|---|---|---|---|"]
