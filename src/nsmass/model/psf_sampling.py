@@ -20,6 +20,8 @@ by +0.19 / -0.05 / +0.01 sigma -- the sky's sub-pixel sampling, not the kernel, 
 limit (tests/model/test_psf_sampling.py).
 """
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from ..errors import InputError
@@ -70,7 +72,9 @@ def _epsf(psf, pixscale, offsets):
 
     n = 2 * int(np.ceil(psf.radius / pixscale)) + 3
     inst = Instrument(PixelGrid(n, n, pixscale), psf)
-    return np.array([np.asarray(inst.point_source(dx * pixscale, dy * pixscale)) for dx, dy in offsets])
+    dx, dy = (jnp.asarray([o[i] * pixscale for o in offsets]) for i in (0, 1))
+    # (one program for all offsets: op by op it was ~20 small compilations and dispatches per PSF)
+    return np.asarray(jax.jit(jax.vmap(inst.point_source))(dx, dy))
 
 
 def coarsest_sampling(psf, pixscale, tol=EPSF_TOL):
