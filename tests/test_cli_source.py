@@ -24,8 +24,11 @@ SCAN = ["--lens-pix", "2.5", "-2.5", "--grid", "0.002", "0.01", "10", "--no-prog
 
 def test_auto_reports_its_choice_and_the_misfit(image, capsys):
     capsys.readouterr()
-    assert main(["scan", str(image), *SCAN, "--json"]) == 0
+    assert main(["scan", str(image), *SCAN[:-1], "--json"]) == 0  # (with its progress bars)
     cap = capsys.readouterr()
+    # every stage shows progress, the evidence's pilot too (a few seconds before its ladder)
+    for bar in ("source model (pilot theta_E)", "source model (evidence)", "scan:", "best fit:"):
+        assert bar in cap.err
     res = json.loads(cap.out)
     src = res["source"]
     assert src["source"] == "shapelets-prior" and src["basis"] == "triangular"

@@ -242,6 +242,7 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
     budget = memory_budget() if budget is None else budget
 
     token = object()  # this search's programs compiled ahead
+    ticks = []  # progress callbacks of each build (the pilot's bar)
 
     def admissible(n, done):
         """None if rung ``n`` runs after ``done`` rungs, else why not ('pixels', 'memory')."""
@@ -276,6 +277,8 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
                                                      decay_bounds=(dlo, dhi))
             memo[logb] = (b, prior, v, hit)
             last[0] = prior
+            for tick in ticks:
+                tick()
             if first_value is not None and len(memo) == 1:
                 first_value(v)
             return v
@@ -308,8 +311,15 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
         tlo, thi = (float(v) for v in theta_range)
         if not (0 < tlo < thi):
             raise InputError(f"the theta_E range must satisfy 0 < lo < hi arcsec, got [{tlo:g}, {thi:g}]")
-        first, _ = rung(ladder[0], theta_e)
-        pilot, _ = rung(ladder[1], theta_e, first)
+        # (the pilot: its two rungs and its theta_E search, a few seconds before the ladder starts)
+        pbar = tqdm(disable=not progress, desc="source model (pilot theta_E)", unit="build")
+        ticks.append(pbar.update)
+        try:
+            first, _ = rung(ladder[0], theta_e)
+            pilot, _ = rung(ladder[1], theta_e, first)
+        except BaseException:
+            pbar.close()
+            raise
         if first["neg2lnz"] - pilot["neg2lnz"] >= AHEAD_GAIN and admissible(ladder[2], 1) is None:
             compile_ahead(ladder[2])  # (the ladder will very likely climb past the pilot's rung)
         fixed = ShapeletBasis(pilot["beta"], pilot["nmax"], kind)
@@ -321,12 +331,17 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
             A, P, dWd = (np.asarray(v) for v in normal_at_beta(fixed.beta, *args, float(t), point, **static))
             prior, v, _ = optimise_order_prior(A, P, float(dWd), fixed, decay_bounds=(dlo, dhi), start=start[0])
             start[0] = prior
+            pbar.update()
             return v
 
         # (a narrow well elsewhere in the range is left to the best fit's basin search; the prior
         # is then chosen again at the fitted theta_E, refine_choice)
-        theta_e = float(minimize_scalar(at_theta, bounds=(tlo, thi), method="bounded",
-                                        options={"xatol": 1e-3 * (thi - tlo)}).x)
+        try:
+            theta_e = float(minimize_scalar(at_theta, bounds=(tlo, thi), method="bounded",
+                                            options={"xatol": 1e-3 * (thi - tlo)}).x)
+        finally:
+            pbar.close()
+            ticks.clear()
 
     cands, warns, stopped = [], [], "the n_max ladder ended"
     best = None
