@@ -25,7 +25,7 @@ from ..model.pixels import validate_lens
 from ..model.shapelets import ShapeletBasis
 from .fit import prior_precision
 from .marginal import check_conditioning, solve_normal
-from .source import normal_at_beta
+from .source import normal_at_beta, normal_static
 
 __all__ = ["refregier_beta", "evidence_beta"]
 
@@ -86,10 +86,9 @@ def evidence_beta(data, lens_pix, theta_e, n_max=21, kind="square", bounds=None,
     px, py = validate_lens(g, lens_pix)
     zx, zy = g.pix_to_arcsec(px, py)
     xx, yy = g.coordinates() if inst is None else inst.sub_coordinates()
-    n1, n2 = probe.indices
     args = (jnp.asarray(xx.ravel()), jnp.asarray(yy.ravel()), jnp.asarray(data.clean_image.ravel()),
             jnp.asarray(data.weights.ravel()), zx, zy, float(theta_e), prior_precision(prior_sigma, probe))
-    static = dict(n1=tuple(int(i) for i in n1), n2=tuple(int(i) for i in n2), n_max=int(n_max), instrument=inst)
+    static = normal_static(probe, inst)
 
     def f(logb):
         b = float(np.exp(logb))

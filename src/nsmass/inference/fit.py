@@ -247,16 +247,14 @@ def _direct_normal(grid, basis, zx, zy, instrument, lens_light):
     # the evidence search's program (beta traced, inference.source.normal_at_beta): the rung of
     # the chosen n_max, compiled there, serves the fit -- one compilation fewer
     from ..model.instrument import Instrument
-    from .source import normal_at_beta
+    from .source import normal_at_beta, normal_static
 
     with jax.ensure_compile_time_eval():  # (cached: concrete arrays even if first built in a trace)
         xx, yy = grid.coordinates() if instrument is None else instrument.sub_coordinates()
         x, y = jnp.asarray(xx.ravel()), jnp.asarray(yy.ravel())
         point = None if lens_light is None else jnp.asarray(
             np.asarray((instrument or Instrument(grid)).point_source(zx, zy)).ravel())
-    n1, n2 = basis.indices
-    static = dict(n1=tuple(int(i) for i in n1), n2=tuple(int(i) for i in n2), n_max=int(basis.n_max),
-                  instrument=instrument)
+    static = normal_static(basis, instrument)
     beta = float(basis.beta)
 
     def normal(t, d, w, prior):

@@ -29,7 +29,7 @@ from scipy.special import logsumexp
 
 from ..errors import InputError
 from ..model.source_grid import NodeGrid
-from .source import _source_setup, normal_at_beta, order_prior_neg2lnz
+from .source import _source_setup, normal_at_beta, normal_static, order_prior_neg2lnz
 
 __all__ = ["PatchFit", "PatchSystem", "fit_with_patch", "patch_neg2lnz", "optimise_patch", "PATCH_RADIUS_PIX",
            "ELL_BOUNDS_H", "SIGMA_BOUNDS"]
@@ -185,9 +185,7 @@ def fit_with_patch(data, lens_pix, basis, prior, theta_pilot, theta_range, *, in
     zx, zy = args[4], args[5]
     h = g.pixscale if spacing is None else float(spacing)
     patch = NodeGrid.around(zx, zy, radius_pix * g.pixscale, h)
-    n1, n2 = basis.indices
-    static = dict(n1=tuple(int(i) for i in n1), n2=tuple(int(i) for i in n2), n_max=int(basis.n_max), patch=patch,
-                  instrument=inst)
+    static = normal_static(basis, inst, patch=patch)
     lam_s = 1.0 / prior.sigma(basis) ** 2
     n_flat = 0 if point is None else 1
     peak = float(np.max(np.abs(data.clean_image)))

@@ -160,6 +160,14 @@ def normal_at_beta(beta, x, y, d, w, zx, zy, theta_e, point, *, n1, n2, n_max, i
     return L.T @ Lw, Lw.T @ d, jnp.sum(w * d * d)
 
 
+def normal_static(basis, instrument=None, **extra):
+    """:func:`normal_at_beta`'s static arguments for ``basis`` (its orders and n_max; beta is
+    traced, so one program serves every beta of that n_max) through ``instrument``."""
+    n1, n2 = basis.indices
+    return dict(n1=tuple(int(i) for i in n1), n2=tuple(int(i) for i in n2), n_max=int(basis.n_max),
+                instrument=instrument, **extra)
+
+
 @dataclass
 class SourceChoice:
     """What the evidence chose: the basis, its prior and the table of candidates."""
@@ -252,8 +260,7 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
         return "memory" if _rung_bytes(data, inst, K) > budget else None
 
     def static_of(n):
-        n1, n2 = ShapeletBasis(blo, n, kind).indices
-        return dict(n1=tuple(int(i) for i in n1), n2=tuple(int(i) for i in n2), n_max=int(n), instrument=inst)
+        return normal_static(ShapeletBasis(blo, n, kind), inst)
 
     def compile_ahead(n):  # rung n's program, in the background (inference.ahead)
         ahead.start((token, n), normal_at_beta, float(blo), *args, float(theta_e), point, **static_of(n))
@@ -317,26 +324,21 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
         try:
             first, _ = rung(ladder[0], theta_e)
             pilot, _ = rung(ladder[1], theta_e, first)
-        except BaseException:
-            pbar.close()
-            raise
-        if first["neg2lnz"] - pilot["neg2lnz"] >= AHEAD_GAIN and admissible(ladder[2], 1) is None:
-            compile_ahead(ladder[2])  # (the ladder will very likely climb past the pilot's rung)
-        fixed = ShapeletBasis(pilot["beta"], pilot["nmax"], kind)
-        n1, n2 = fixed.indices
-        static = dict(n1=tuple(int(i) for i in n1), n2=tuple(int(i) for i in n2), n_max=fixed.n_max, instrument=inst)
-        start = [pilot["prior"]]
+            if first["neg2lnz"] - pilot["neg2lnz"] >= AHEAD_GAIN and admissible(ladder[2], 1) is None:
+                compile_ahead(ladder[2])  # (the ladder will very likely climb past the pilot's rung)
+            fixed = ShapeletBasis(pilot["beta"], pilot["nmax"], kind)
+            static = normal_static(fixed, inst)
+            start = [pilot["prior"]]
 
-        def at_theta(t):
-            A, P, dWd = (np.asarray(v) for v in normal_at_beta(fixed.beta, *args, float(t), point, **static))
-            prior, v, _ = optimise_order_prior(A, P, float(dWd), fixed, decay_bounds=(dlo, dhi), start=start[0])
-            start[0] = prior
-            pbar.update()
-            return v
+            def at_theta(t):
+                A, P, dWd = (np.asarray(v) for v in normal_at_beta(fixed.beta, *args, float(t), point, **static))
+                prior, v, _ = optimise_order_prior(A, P, float(dWd), fixed, decay_bounds=(dlo, dhi), start=start[0])
+                start[0] = prior
+                pbar.update()
+                return v
 
-        # (a narrow well elsewhere in the range is left to the best fit's basin search; the prior
-        # is then chosen again at the fitted theta_E, refine_choice)
-        try:
+            # (a narrow well elsewhere in the range is left to the best fit's basin search; the prior
+            # is then chosen again at the fitted theta_E, refine_choice)
             theta_e = float(minimize_scalar(at_theta, bounds=(tlo, thi), method="bounded",
                                             options={"xatol": 1e-3 * (thi - tlo)}).x)
         finally:

@@ -20,6 +20,8 @@ by +0.19 / -0.05 / +0.01 sigma -- the sky's sub-pixel sampling, not the kernel, 
 limit (tests/model/test_psf_sampling.py).
 """
 
+from functools import lru_cache
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -73,8 +75,14 @@ def _epsf(psf, pixscale, offsets):
     n = 2 * int(np.ceil(psf.radius / pixscale)) + 3
     inst = Instrument(PixelGrid(n, n, pixscale), psf)
     dx, dy = (jnp.asarray([o[i] * pixscale for o in offsets]) for i in (0, 1))
-    # (one program for all offsets: op by op it was ~20 small compilations and dispatches per PSF)
-    return np.asarray(jax.jit(jax.vmap(inst.point_source))(dx, dy))
+    return np.asarray(_point_images(inst)(dx, dy))
+
+
+@lru_cache(maxsize=16)
+def _point_images(inst):
+    """Jitted ``(dx, dy) -> point-source images`` at each offset through ``inst`` (one program
+    for all offsets, kept per instrument: op by op it was ~20 small compilations per PSF)."""
+    return jax.jit(jax.vmap(inst.point_source))
 
 
 def coarsest_sampling(psf, pixscale, tol=EPSF_TOL):
