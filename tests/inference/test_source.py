@@ -143,3 +143,58 @@ def test_bad_ranges_are_refused(in_basis):
         choose_source(data, LENS_PIX, 0.006, n_max=6, beta_bounds=(0.03, 0.01))
     with pytest.raises(InputError, match="theta_E"):
         choose_source(data, LENS_PIX, -1.0)
+
+
+def test_the_ladder_builds_most_rungs_once_and_chooses_what_searching_every_rung_chooses(in_basis):
+    """The ladder builds a rung once at its neighbour's beta and searches beta only where
+    the gain rule is in doubt or for the rung chosen.  Reference: every rung's beta searched
+    on the whole range at the same theta_E (``n_max`` given), the stop rule applied to those:
+    the same n_max (the true 10: the ladder stops at 14), its beta within 2 BETA_XATOL in ln
+    beta and -2 ln Z within 0.05; a rung built once lies above its searched value (an upper
+    bound, as the rule assumes)."""
+    from nsmass.inference.source import BETA_XATOL, STOP_GAIN
+
+    data, _, nmax = in_basis
+    ch = choose_source(data, LENS_PIX, 0.006, theta_range=(0.003, 0.012))
+    ref = {c["nmax"]: choose_source(data, LENS_PIX, ch.theta_pilot, n_max=c["nmax"]) for c in ch.candidates}
+    stop = next(n for n in sorted(ref)[1:] if ref[n - 4].neg2lnz - ref[n].neg2lnz < STOP_GAIN)
+    want = min((n for n in ref if n <= stop), key=lambda n: ref[n].neg2lnz)
+    assert want == nmax and ch.basis.n_max == nmax and [c["nmax"] for c in ch.candidates][-1] == stop
+    assert abs(np.log(ch.basis.beta / ref[nmax].basis.beta)) < 2 * BETA_XATOL
+    assert ch.neg2lnz == pytest.approx(ref[nmax].neg2lnz, abs=0.05)
+    rows = {c["nmax"]: c for c in ch.candidates}
+    assert rows[nmax]["searched"] and rows[stop]["searched"] and not rows[6]["searched"]
+    assert rows[6]["neg2lnz"] >= ref[6].neg2lnz - 1e-6
+
+
+def test_normal_equations_through_a_telescope_share_their_programs_across_n_max(compile_events):
+    """Through an instrument, the normal equations of every n_max run the same lensed-factor
+    and column-block programs (only the K-sized products compile per rung), and equal numpy
+    products of the dense design (model.design.telescope_design) to 1e-10, with the lens's
+    light."""
+    import jax.numpy as jnp
+
+    from nsmass.inference.source import _source_setup, normal_at_beta, normal_static
+    from nsmass.model.design import telescope_design
+    from nsmass.model.instrument import Instrument
+
+    psf = PSF.airy(30.0, 1.25, PIX / 2, obscuration=0.3, half=15)
+    rng = np.random.default_rng(5)
+    img = rng.normal(1.0, 0.1, (15, 15))
+    data = ImageData(img, np.full(img.shape, 0.01), PIX, psf=psf)
+    inst, args, point = _source_setup(data, LENS_PIX, None, "point")
+    got = {}
+    for n in (6, 10):
+        seen = len(compile_events)
+        basis = ShapeletBasis(0.015, n, "triangular")
+        got[n] = [np.asarray(v) for v in normal_at_beta(0.015, *args, 0.008, point, **normal_static(basis, inst))]
+        new = compile_events[seen:]
+        if n == 10:
+            assert new and all("_products" in c for c in new), new
+        L = np.asarray(telescope_design(data.grid, basis, *LENS_XY, jnp.asarray(0.008), Instrument(data.grid, psf),
+                                        "point"))
+        w, d = data.weights.ravel(), data.clean_image.ravel()
+        A, P, dWd = got[n]
+        np.testing.assert_allclose(A, L.T @ (L * w[:, None]), rtol=0, atol=1e-10 * np.abs(A).max())
+        np.testing.assert_allclose(P, L.T @ (w * d), rtol=0, atol=1e-10 * np.abs(P).max())
+        assert dWd == pytest.approx(np.sum(w * d * d), rel=1e-12)

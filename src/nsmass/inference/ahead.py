@@ -1,14 +1,13 @@
 """Programs compiled ahead, in one background thread, while the caller computes.
 
-A default scan compiles about ten large programs one after another (each rung of the
-evidence's n_max ladder, the fit's solve): ~0.7 s each on this project's 2-core machine,
-while one likelihood build keeps about one core busy.  :func:`start` lowers and compiles a
+A default scan compiles several large programs one after another (the fit's solve among
+them): ~0.7 s each on this project's 2-core machine, while one likelihood build keeps about
+one core busy.  :func:`start` lowers and compiles a
 jitted function for given arguments (their shapes and dtypes: ``jax.ShapeDtypeStruct`` or
 arrays) in a background thread, so that its first call finds it compiled; :func:`wait`,
 called just before that first call, blocks until it is, so a program is never compiled
 twice.  A failed compilation is dropped here: the real call compiles again and raises
-where it always did.  Callers start programs they will call, or (the evidence ladder's
-pilot) very likely will: one that is not called cost CPU for nothing.
+where it always did.  Callers start programs they will call: one that is not called cost CPU for nothing.
 """
 
 import threading

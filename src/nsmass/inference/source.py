@@ -16,6 +16,12 @@ compare).  :func:`choose_source` maximises ``Z`` at a pilot theta_E:
   design through the telescope with ``beta`` traced (one compilation serves every beta);
 * ``n_max``: up a ladder (6, 10, ..., 30) until ``-2 ln Z`` gains less than
   :data:`STOP_GAIN` (a Bayes factor of e^5) or the memory budget or the pixel count stops it.
+  Each rung is built once, at the beta of its neighbour (the pilot's of the same n_max, else
+  the rung below's; the optimum moves by 0.02-0.09 in ln beta between rungs): that value is an
+  upper bound on the rung's ``-2 ln Z``, and a rung that gains ``STOP_GAIN`` on it climbs on.
+  Beta is searched where the rule is in doubt (a gain short of ``STOP_GAIN`` there: then for
+  both rungs, and the gain taken again) and for the rung chosen -- one build for most rungs
+  instead of ~6 (the candidates' ``searched`` says which).
 
 The basis is the triangular set (``n1 + n2 <= n_max``): the prior is a law in the total
 order, and the square set's corner (orders up to ``2 n_max``) would be prior-suppressed
@@ -25,23 +31,23 @@ taken silently for a maximum.
 
 import math
 from dataclasses import dataclass, field
-from functools import partial
+from functools import lru_cache, partial
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve
+from scipy.linalg import cho_solve, cholesky, get_lapack_funcs
 from scipy.optimize import minimize, minimize_scalar
 
 from ..errors import InputError
 from ..memory import memory_budget
 from ..model.core.lens import deflect
-from ..model.core.shapelets import shapelet_basis
-from ..model.design import design_bytes, lensed_columns, through_bytes, through_instrument
+from ..model.core.shapelets import shapelet_basis, shapelet_factors
+from ..model.design import DESIGN_CHUNK, design_bytes, lensed_columns, through_bytes, through_instrument
 from ..model.pixels import validate_lens
 from ..model.shapelets import ShapeletBasis
 from ..model.source_prior import DECAY_RANGE, OrderHyperprior, OrderPrior
-from . import ahead
+from .parallel import build_workers, side_by_side
 
 __all__ = ["SOURCES", "SourceChoice", "choose_source", "refine_choice", "optimise_order_prior", "order_prior_neg2lnz",
            "NMAX_LADDER", "DECAY_BOUNDS", "STOP_GAIN"]
@@ -56,9 +62,6 @@ BETA_XATOL = 0.01  # in ln beta
 # it ends on that window's edge: the optimum moves by 0.02-0.07 between rungs (a 41 x 41 AEGIS
 # image through the 30-m H PSF), and Brent's first points on +-0.5 lie ~0.2 away, each a build
 WARM_WINDOW = 0.15
-# the pilot's rungs gained this much: the next rung's program is compiled ahead during the
-# pilot's theta_E search (inference.ahead)
-AHEAD_GAIN = 3 * STOP_GAIN
 REFIT_AMPLITUDE, REFIT_DECAY = 0.05, 0.02  # the prior "moved" at the fitted theta_E: refit (refine_choice)
 
 
@@ -70,15 +73,24 @@ def order_prior_neg2lnz(A, P, dWd, lam):
     lam = np.asarray(lam, float)
     M = A + np.diag(lam)
     s = 1.0 / np.sqrt(np.diag(M))
-    c, low = cho_factor(M * s[:, None] * s[None, :], lower=True)
-    Ci = cho_solve((c, low), np.eye(len(P)))
-    C = Ci * s[:, None] * s[None, :]
-    a = C @ P
+    # (scipy's LAPACK throughout: numpy's is another OpenBLAS, whose threads spin against these)
+    c = cholesky(M * s[:, None] * s[None, :], lower=True, check_finite=False)  # (raises LinAlgError)
+    a = s * cho_solve((c, True), s * P, check_finite=False)
+    # diag C from the triangular inverse (C = S c^-T c^-1 S: column sums of squares), a third of
+    # the inverse's flops: on 496 coefficients this was most of the prior's optimisation
+    ci, info = _trtri(c, lower=1)
+    if info:
+        raise np.linalg.LinAlgError("singular Cholesky factor in the evidence")
+    diag_c = s * s * np.einsum("ki,ki->i", ci, ci)
     free = lam > 0
     logdet = 2.0 * np.sum(np.log(np.diag(c))) + np.sum(np.log(np.diag(M)))
     val = dWd - P @ a + logdet - np.sum(np.log(lam[free]))
-    grad = np.where(free, a * a + np.diag(C) - 1.0 / np.where(free, lam, 1.0), 0.0)
+    grad = np.where(free, a * a + diag_c - 1.0 / np.where(free, lam, 1.0), 0.0)
     return float(val), grad
+
+
+def _trtri(c, lower):
+    return get_lapack_funcs("trtri", (c,))(c, lower=lower)
 
 
 def _precisions(u, decay, log1n, n_flat):
@@ -133,13 +145,68 @@ def optimise_order_prior(A, P, dWd, basis, *, amplitude_bounds=None, decay_bound
 
 
 # --------------------------------------------------------------------------- normal equations
-@partial(jax.jit, static_argnames=("n1", "n2", "n_max", "instrument", "patch"))
 def normal_at_beta(beta, x, y, d, w, zx, zy, theta_e, point, *, n1, n2, n_max, instrument=None, patch=None):
     """``(A, P, d'Wd)`` of the dense design through the telescope, ``beta`` traced: one
     compilation serves every beta.  ``x, y``: pixel centres (no instrument) or the
     instrument's sub-pixels; ``point``: the lens's light column (N,) or None; ``patch``: a
     :class:`~nsmass.model.source_grid.NodeGrid` whose B-spline columns follow the shapelets'
-    (:mod:`~nsmass.inference.local_source`), or None."""
+    (:mod:`~nsmass.inference.local_source`), or None.
+
+    Called on concrete arrays through an instrument (the evidence's rungs, a dense fit's
+    builds) it runs three programs that do not depend on the basis's orders: the lensed
+    per-axis shapelet factors up to :data:`FACTOR_NMAX` (the recurrence's low orders do not
+    depend on its top), the columns through the telescope :data:`~nsmass.model.design.DESIGN_CHUNK`
+    at a time (the orders of a block traced), and the products (one per K): every rung of
+    the ladder and the fit share the first two, where one program per n_max compiled ~1 s
+    each.  Traced inside another program (a joint fit's core) it is that one program."""
+    if instrument is None or patch is not None or any(
+            isinstance(v, jax.core.Tracer) for v in (beta, x, y, d, w, zx, zy, theta_e, point)):
+        return _normal_one_program(beta, x, y, d, w, zx, zy, theta_e, point, n1=n1, n2=n2, n_max=n_max,
+                                   instrument=instrument, patch=patch)
+    fx, fy = _lensed_factors(beta, x, y, zx, zy, theta_e, shape=instrument.sub_shape,
+                             n_top=max(int(n_max), FACTOR_NMAX))
+    cols = tuple(_through_block(fx, fy, i1, i2, instrument=instrument) for i1, i2 in _blocks(n1, n2))
+    return _products(cols, point, d, w, K=len(n1))
+
+
+FACTOR_NMAX = NMAX_LADDER[-1]
+
+
+@partial(jax.jit, static_argnames=("shape", "n_top"))
+def _lensed_factors(beta, x, y, zx, zy, theta_e, *, shape, n_top):
+    """The per-axis factors ``(n_top + 1, *shape)`` of the shapelets at the lensed sub-pixels
+    (:func:`~nsmass.model.design.lensed_columns`'s), zero on the lens."""
+    px, py, at_lens = (v.reshape(shape) for v in deflect(x, y, zx, zy, theta_e * theta_e))
+    fx, fy = (f[0] for f in shapelet_factors(px, py, beta, n_top))
+    return jnp.where(at_lens, 0.0, fx), fy
+
+
+@partial(jax.jit, static_argnames=("instrument",))
+def _through_block(fx, fy, i1, i2, *, instrument):
+    """Columns ``(len(i1), N_pix)`` of orders ``(i1, i2)`` (traced) through the telescope."""
+    return instrument.apply(jnp.take(fx, i1, axis=0) * jnp.take(fy, i2, axis=0)).reshape(len(i1), -1)
+
+
+@lru_cache(maxsize=64)
+def _blocks(n1, n2, chunk=DESIGN_CHUNK):
+    """The orders in blocks of ``chunk`` (the last padded with the last order)."""
+    K = len(n1)
+    i = np.minimum(np.arange(-(-K // chunk) * chunk), K - 1).reshape(-1, chunk)
+    return [(jnp.asarray(np.asarray(n1)[b]), jnp.asarray(np.asarray(n2)[b])) for b in i]
+
+
+@partial(jax.jit, static_argnames=("K",))
+def _products(cols, point, d, w, *, K):
+    L = jnp.concatenate(cols, axis=0)[:K].T
+    if point is not None:
+        L = jnp.concatenate([L, point[:, None]], axis=1)
+    Lw = L * w[:, None]
+    return L.T @ Lw, Lw.T @ d, jnp.sum(w * d * d)
+
+
+@partial(jax.jit, static_argnames=("n1", "n2", "n_max", "instrument", "patch"))
+def _normal_one_program(beta, x, y, d, w, zx, zy, theta_e, point, *, n1, n2, n_max, instrument=None, patch=None):
+    """:func:`normal_at_beta` as one program (no instrument, a patch, or traced)."""
     px, py, at_lens = deflect(x, y, zx, zy, theta_e * theta_e)
     if instrument is None:
         L = shapelet_basis(px, py, beta, np.asarray(n1), np.asarray(n2), n_max)
@@ -249,7 +316,6 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
     ladder = NMAX_LADDER if n_max is None else (int(n_max),)
     budget = memory_budget() if budget is None else budget
 
-    token = object()  # this search's programs compiled ahead
     ticks = []  # progress callbacks of each build (the pilot's bar)
 
     def admissible(n, done):
@@ -259,19 +325,13 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
             return "pixels"
         return "memory" if _rung_bytes(data, inst, K) > budget else None
 
-    def static_of(n):
-        return normal_static(ShapeletBasis(blo, n, kind), inst)
-
-    def compile_ahead(n):  # rung n's program, in the background (inference.ahead)
-        ahead.start((token, n), normal_at_beta, float(blo), *args, float(theta_e), point, **static_of(n))
-
-    def rung(n, theta, near=None, first_value=None):
-        """Best beta and prior for n_max = n at theta: ``(row, warnings)``; ``first_value``
-        is called with the first beta's -2 ln Z (an upper bound on the rung's)."""
+    def rung(n, theta, near=None, once=None):
+        """Best beta and prior for n_max = n at theta: ``(row, warnings)``.  ``once``: a beta
+        [arcsec] at which the rung is evaluated alone, not searched (the row's ``searched``
+        false; ``near`` then gives the prior's warm start)."""
         probe = ShapeletBasis(blo, n, kind)
-        static = static_of(n)
+        static = normal_static(probe, inst)
         memo, last = {}, [near["prior"] if near else None]
-        ahead.wait((token, n))
 
         def at_beta(logb):
             b = float(np.exp(logb))
@@ -286,13 +346,11 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
             last[0] = prior
             for tick in ticks:
                 tick()
-            if first_value is not None and len(memo) == 1:
-                first_value(v)
             return v
 
         warns = []
-        if beta is not None:
-            lb = math.log(beta)
+        if beta is not None or once is not None:
+            lb = math.log(beta if beta is not None else once)
             at_beta(lb)
         else:
             lo_, hi_ = math.log(blo), math.log(bhi)
@@ -312,8 +370,10 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
                              f"{bhi:.4g}]\" (widen --beta-range)")
         b, prior, v, hit = memo[lb]
         return ({"nmax": n, "beta": b, "coefficients": probe.size, "amplitude": prior.amplitude,
-                 "decay": prior.decay, "neg2lnz": v, "prior": prior}, warns + [f"n_max {n}: {h}" for h in hit])
+                 "decay": prior.decay, "neg2lnz": v, "searched": once is None, "prior": prior},
+                warns + [f"n_max {n}: {h}" for h in hit])
 
+    prior_rows = {}  # n_max -> the pilot's row of it (its beta and prior start the ladder's)
     if theta_range is not None and n_max is None:
         tlo, thi = (float(v) for v in theta_range)
         if not (0 < tlo < thi):
@@ -324,8 +384,7 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
         try:
             first, _ = rung(ladder[0], theta_e)
             pilot, _ = rung(ladder[1], theta_e, first)
-            if first["neg2lnz"] - pilot["neg2lnz"] >= AHEAD_GAIN and admissible(ladder[2], 1) is None:
-                compile_ahead(ladder[2])  # (the ladder will very likely climb past the pilot's rung)
+            prior_rows.update({ladder[0]: first, ladder[1]: pilot})
             fixed = ShapeletBasis(pilot["beta"], pilot["nmax"], kind)
             static = normal_static(fixed, inst)
             start = [pilot["prior"]]
@@ -345,9 +404,26 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
             pbar.close()
             ticks.clear()
 
-    cands, warns, stopped = [], [], "the n_max ladder ended"
-    best = None
-    bar = tqdm(total=len(ladder), disable=not progress, desc="source model (evidence)", unit="n_max")
+    cands, rung_warns, stopped = [], {}, "the n_max ladder ended"
+
+    def search(*js):
+        """Rungs ``cands[j]``, each evaluated once at its neighbour's beta, with their betas
+        searched about those (the better of the two kept; two rungs side by side,
+        :func:`~nsmass.inference.parallel.side_by_side`): the rows replaced, returned."""
+        rows = [cands[j] for j in js]
+        workers = build_workers(max(_rung_bytes(data, inst, r["coefficients"]) for r in rows), budget)
+        done = side_by_side([partial(rung, r["nmax"], theta_e, r) for r in rows], workers)
+        for j, row, (new, w) in zip(js, rows, done):
+            if row["neg2lnz"] < new["neg2lnz"]:
+                new = dict(row, searched=True)
+            cands[j], rung_warns[row["nmax"]] = new, w
+        return [cands[j] for j in js]
+
+    def lowest():
+        return min(range(len(cands)), key=lambda j: cands[j]["neg2lnz"])
+
+    bar = tqdm(disable=not progress, desc="source model (evidence)", unit="build")
+    ticks.append(bar.update)
     try:
         for i, n in enumerate(ladder):
             K = ShapeletBasis(blo, n, kind).size
@@ -361,26 +437,32 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
                 stopped = (f"n_max {n} would fit {K} coefficients to {data.n_good} pixels (> 1/3)" if why == "pixels"
                            else f"n_max {n} would exceed the memory budget")
                 break
-            nxt = ladder[i + 1] if i + 1 < len(ladder) and admissible(ladder[i + 1], 1) is None else None
+            bj = lowest() if cands else None
+            best = None if bj is None else cands[bj]
 
-            def first_value(v, nxt=nxt, bound=None if best is None else best["neg2lnz"] - STOP_GAIN):
-                # this rung gains at least bound - v + STOP_GAIN >= STOP_GAIN: the ladder goes on to nxt
-                if nxt is not None and bound is not None and v <= bound:
-                    compile_ahead(nxt)
-
-            row, w = rung(n, theta_e, cands[-1] if cands else None, first_value)
-            warns += w
+            # each rung once at its neighbour's beta (the pilot's of that n_max, else the last
+            # rung's): an upper bound on its -2 ln Z, and beta is searched only where the gain
+            # rule needs it or the rung is chosen
+            bar.set_postfix_str(f"n_max {n}")
+            guess = prior_rows.get(n) or (cands[-1] if cands else None)
+            row, rung_warns[n] = rung(n, theta_e, guess, once=None if guess is None else guess["beta"])
             cands.append(row)
-            bar.update(1)
             gain = None if best is None else best["neg2lnz"] - row["neg2lnz"]
-            if best is None or row["neg2lnz"] < best["neg2lnz"]:
-                best = row
+            if gain is not None and gain < STOP_GAIN and not (row["searched"] and best["searched"]):
+                # short of the rule at one beta: the gain again from the two rungs' searched betas
+                js = [j for j in (bj, len(cands) - 1) if not cands[j]["searched"]]
+                search(*js)
+                best, row = cands[bj], cands[-1]
+                gain = best["neg2lnz"] - row["neg2lnz"]
             if gain is not None and gain < STOP_GAIN:
                 stopped = f"n_max {n} gained {gain:.1f} < {STOP_GAIN:g} in -2 ln Z"
                 break
+        j = lowest()
+        best = cands[j] if cands[j]["searched"] else search(j)[0]  # (the chosen rung's beta searched)
     finally:
         bar.close()
-        ahead.discard(lambda key: key[0] is token)  # (a rung compiled ahead that did not run)
+        ticks.clear()
+    warns = [w for n in ladder for w in rung_warns.get(n, ())]
     if n_max is not None:
         stopped = f"n_max {n_max} given"
     elif best is cands[-1] and stopped == "the n_max ladder ended" and len(cands) == len(NMAX_LADDER):
