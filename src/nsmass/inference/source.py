@@ -153,51 +153,60 @@ def normal_at_beta(beta, x, y, d, w, zx, zy, theta_e, point, *, n1, n2, n_max, i
     (:mod:`~nsmass.inference.local_source`), or None.
 
     Called on concrete arrays through an instrument (the evidence's rungs, a dense fit's
-    builds) it runs three programs that do not depend on the basis's orders: the lensed
+    builds) it runs two programs: the columns through the telescope, from the lensed
     per-axis shapelet factors up to :data:`FACTOR_NMAX` (the recurrence's low orders do not
-    depend on its top), the columns through the telescope :data:`~nsmass.model.design.DESIGN_CHUNK`
-    at a time (the orders of a block traced), and the products (one per K): every rung of
-    the ladder and the fit share the first two, where one program per n_max compiled ~1 s
-    each.  Traced inside another program (a joint fit's core) it is that one program."""
+    depend on its top), :data:`~nsmass.model.design.DESIGN_CHUNK` at a time with the orders
+    traced -- one program for every rung of the ladder and the fit, where one per n_max
+    compiled ~1 s each -- and their products (one per K).  Traced inside another program (a
+    joint fit's core) it is that one program."""
     if instrument is None or patch is not None or any(
             isinstance(v, jax.core.Tracer) for v in (beta, x, y, d, w, zx, zy, theta_e, point)):
         return _normal_one_program(beta, x, y, d, w, zx, zy, theta_e, point, n1=n1, n2=n2, n_max=n_max,
                                    instrument=instrument, patch=patch)
-    fx, fy = _lensed_factors(beta, x, y, zx, zy, theta_e, shape=instrument.sub_shape,
-                             n_top=max(int(n_max), FACTOR_NMAX))
-    cols = tuple(_through_block(fx, fy, i1, i2, instrument=instrument) for i1, i2 in _blocks(n1, n2))
+    i1, i2, nb = _blocks(n1, n2)
+    cols = _lensed_through(beta, x, y, zx, zy, theta_e, i1, i2, nb, shape=instrument.sub_shape,
+                           n_top=max(int(n_max), FACTOR_NMAX), instrument=instrument)
     return _products(cols, point, d, w, K=len(n1))
 
 
 FACTOR_NMAX = NMAX_LADDER[-1]
 
 
-@partial(jax.jit, static_argnames=("shape", "n_top"))
-def _lensed_factors(beta, x, y, zx, zy, theta_e, *, shape, n_top):
-    """The per-axis factors ``(n_top + 1, *shape)`` of the shapelets at the lensed sub-pixels
-    (:func:`~nsmass.model.design.lensed_columns`'s), zero on the lens."""
+@partial(jax.jit, static_argnames=("shape", "n_top", "instrument"))
+def _lensed_through(beta, x, y, zx, zy, theta_e, i1, i2, nb, *, shape, n_top, instrument):
+    """The first ``nb`` blocks of columns (orders ``i1[b], i2[b]``, traced) through the
+    telescope, in a ``(blocks x chunk, N_pix)`` buffer (the rest zero): the per-axis factors of
+    the shapelets at the lensed sub-pixels (:func:`~nsmass.model.design.lensed_columns`'s)
+    up to ``n_top``, then a loop over blocks whose buffers are reused (separate calls per
+    block allocated them afresh: 5x the system time on 71 x 71)."""
     px, py, at_lens = (v.reshape(shape) for v in deflect(x, y, zx, zy, theta_e * theta_e))
     fx, fy = (f[0] for f in shapelet_factors(px, py, beta, n_top))
-    return jnp.where(at_lens, 0.0, fx), fy
+    fx = jnp.where(at_lens, 0.0, fx)
+    n_blocks, chunk = i1.shape
 
+    def block(b, out):
+        cols = instrument.apply(jnp.take(fx, i1[b], axis=0) * jnp.take(fy, i2[b], axis=0)).reshape(chunk, -1)
+        return jax.lax.dynamic_update_slice(out, cols, (b * chunk, 0))
 
-@partial(jax.jit, static_argnames=("instrument",))
-def _through_block(fx, fy, i1, i2, *, instrument):
-    """Columns ``(len(i1), N_pix)`` of orders ``(i1, i2)`` (traced) through the telescope."""
-    return instrument.apply(jnp.take(fx, i1, axis=0) * jnp.take(fy, i2, axis=0)).reshape(len(i1), -1)
+    out = jnp.zeros((n_blocks * chunk, instrument.grid.npix), fx.dtype)
+    return jax.lax.fori_loop(0, nb, block, out)
 
 
 @lru_cache(maxsize=64)
 def _blocks(n1, n2, chunk=DESIGN_CHUNK):
-    """The orders in blocks of ``chunk`` (the last padded with the last order)."""
+    """The orders in blocks of ``chunk`` (the last padded with the last order), as many
+    blocks as the ladder's top rung needs (one program for every rung): ``(i1, i2, nb)``,
+    ``nb`` the blocks these orders fill."""
     K = len(n1)
-    i = np.minimum(np.arange(-(-K // chunk) * chunk), K - 1).reshape(-1, chunk)
-    return [(jnp.asarray(np.asarray(n1)[b]), jnp.asarray(np.asarray(n2)[b])) for b in i]
+    nb = -(-K // chunk)
+    n_blocks = max(nb, -(-ShapeletBasis(1.0, FACTOR_NMAX, "triangular").size // chunk))
+    i = np.minimum(np.arange(n_blocks * chunk), K - 1).reshape(-1, chunk)
+    return jnp.asarray(np.asarray(n1)[i]), jnp.asarray(np.asarray(n2)[i]), nb
 
 
 @partial(jax.jit, static_argnames=("K",))
 def _products(cols, point, d, w, *, K):
-    L = jnp.concatenate(cols, axis=0)[:K].T
+    L = cols[:K].T
     if point is not None:
         L = jnp.concatenate([L, point[:, None]], axis=1)
     Lw = L * w[:, None]
