@@ -145,26 +145,45 @@ def test_bad_ranges_are_refused(in_basis):
         choose_source(data, LENS_PIX, -1.0)
 
 
-def test_the_ladder_builds_most_rungs_once_and_chooses_what_searching_every_rung_chooses(in_basis):
-    """The ladder builds a rung once at its neighbour's beta and searches beta only where
-    the gain rule is in doubt or for the rung chosen.  Reference: every rung's beta searched
-    on the whole range at the same theta_E (``n_max`` given), the stop rule applied to those:
-    the same n_max (the true 10: the ladder stops at 14), its beta within 2 BETA_XATOL in ln
-    beta and -2 ln Z within 0.05; a rung built once lies above its searched value (an upper
-    bound, as the rule assumes)."""
-    from nsmass.inference.source import BETA_XATOL, STOP_GAIN
+@pytest.fixture(scope="module")
+def in_basis_14():
+    """A lenstronomy-rendered source in the n_max = 14 basis (order-law coefficients), no
+    PSF, Gaussian noise of 1 % of the peak: the ladder climbs past it on rungs built once."""
+    nmax = 14
+    a = _coefficients(nmax, OrderPrior(300.0, 1.0), 1)
+    img = render_lensed(shapelet_source(a, nmax, BETA), 0.006, LENS_XY, npix=31, pixscale=PIX, supersample=1,
+                        pad_arcsec=0.0)
+    sig = 1e-2 * img.max()
+    noisy = img + np.random.default_rng(11).normal(0.0, sig, img.shape)
+    return ImageData(noisy, np.full(img.shape, sig**2), PIX), None, nmax
 
-    data, _, nmax = in_basis
+
+@pytest.mark.parametrize("case", ["in_basis", "in_basis_14"])
+def test_the_ladder_builds_rungs_once_and_chooses_what_searching_every_rung_chooses(case, request):
+    """The ladder builds a rung once at its neighbour's beta and searches beta where the gain
+    rule is in doubt, for the rung chosen and below it while that is built once.  Reference:
+    every rung's beta searched by Brent on the whole range at the same theta_E (``n_max``
+    given) and the stop rule applied to those: the same n_max (the true one), its beta within
+    2 BETA_XATOL in ln beta and -2 ln Z within 0.5 (BETA_FTOL); the ladder climbs at least as
+    far; a rung built once lies above its searched value (an upper bound, as the rule
+    assumes).  The n_max 10 source at 0.1 % noise has an evidence so sharp in beta that its
+    rung 10, built at the pilot's beta, looked 570 worse than its optimum 0.006 away."""
+    from nsmass.inference.source import BETA_FTOL, BETA_XATOL, STOP_GAIN
+
+    data, _, nmax = request.getfixturevalue(case)
     ch = choose_source(data, LENS_PIX, 0.006, theta_range=(0.003, 0.012))
     ref = {c["nmax"]: choose_source(data, LENS_PIX, ch.theta_pilot, n_max=c["nmax"]) for c in ch.candidates}
     stop = next(n for n in sorted(ref)[1:] if ref[n - 4].neg2lnz - ref[n].neg2lnz < STOP_GAIN)
     want = min((n for n in ref if n <= stop), key=lambda n: ref[n].neg2lnz)
-    assert want == nmax and ch.basis.n_max == nmax and [c["nmax"] for c in ch.candidates][-1] == stop
+    assert want == nmax and ch.basis.n_max == nmax and ch.candidates[-1]["nmax"] >= stop
     assert abs(np.log(ch.basis.beta / ref[nmax].basis.beta)) < 2 * BETA_XATOL
-    assert ch.neg2lnz == pytest.approx(ref[nmax].neg2lnz, abs=0.05)
+    assert ch.neg2lnz == pytest.approx(ref[nmax].neg2lnz, abs=BETA_FTOL)
     rows = {c["nmax"]: c for c in ch.candidates}
-    assert rows[nmax]["searched"] and rows[stop]["searched"] and not rows[6]["searched"]
-    assert rows[6]["neg2lnz"] >= ref[6].neg2lnz - 1e-6
+    assert rows[nmax]["searched"] and rows[stop]["searched"]
+    once = [n for n in rows if not rows[n]["searched"]]
+    assert all(rows[n]["neg2lnz"] >= ref[n].neg2lnz - 1e-6 for n in once)
+    if case == "in_basis_14":
+        assert once == [6]
 
 
 def test_normal_equations_through_a_telescope_share_their_programs_across_n_max(compile_events):
@@ -198,3 +217,30 @@ def test_normal_equations_through_a_telescope_share_their_programs_across_n_max(
         np.testing.assert_allclose(A, L.T @ (L * w[:, None]), rtol=0, atol=1e-10 * np.abs(A).max())
         np.testing.assert_allclose(P, L.T @ (w * d), rtol=0, atol=1e-10 * np.abs(P).max())
         assert dWd == pytest.approx(np.sum(w * d * d), rel=1e-12)
+
+
+def test_parabolic_search_finds_minima_to_its_tolerance_in_few_evaluations():
+    """Against the analytic minima: a quadratic (found at its first vertex), a skewed smooth
+    curve (exp(x) - 2x, minimum at ln 2) started 0.09 and 0.3 away, and a minimum beyond the
+    bound (the bound returned); the known start value costs no evaluation."""
+    from nsmass.inference.source import BETA_XATOL, parabolic_search
+
+    def counted(fn):
+        calls = []
+
+        def f(x):
+            calls.append(x)
+            return fn(x)
+
+        return f, calls
+
+    f, calls = counted(lambda x: 16.0 * (x - 0.03) ** 2)
+    pts = parabolic_search(f, 0.0, -0.5, 0.5, known={0.0: 16.0 * 0.03**2})
+    assert min(pts, key=pts.get) == pytest.approx(0.03, abs=1e-12) and len(calls) == 3 and 0.0 not in calls
+    for start in (np.log(2) + 0.09, np.log(2) - 0.3):
+        f, calls = counted(lambda x: 1e3 * (np.exp(x) - 2 * x))
+        pts = parabolic_search(f, start, start - 0.5, start + 0.5)
+        assert abs(min(pts, key=pts.get) - np.log(2)) < BETA_XATOL and len(calls) <= 8
+    f, calls = counted(lambda x: (x - 1.0) ** 2)
+    pts = parabolic_search(f, 0.0, -0.5, 0.2)
+    assert max(pts) == 0.2 and min(pts, key=pts.get) == 0.2

@@ -58,10 +58,12 @@ DECAY_BOUNDS = DECAY_RANGE  # (0, 3): the hyperprior's too (nsmass.model.source_
 AMPLITUDE_BOUNDS = (1e-3, 1e2)  # times the largest coefficient fitted alone
 STOP_GAIN = 10.0  # -2 ln Z gain below which the n_max ladder stops (Bayes factor e^5)
 BETA_XATOL = 0.01  # in ln beta
-# a rung's beta is searched within +-WARM_WINDOW (in ln beta) of the last rung's, and on +-0.5 if
-# it ends on that window's edge: the optimum moves by 0.02-0.07 between rungs (a 41 x 41 AEGIS
-# image through the 30-m H PSF), and Brent's first points on +-0.5 lie ~0.2 away, each a build
-WARM_WINDOW = 0.15
+# a rung's beta is searched from its neighbour's, within +-WARM_WINDOW in ln beta of it
+# (parabolic_search): the optimum moves by 0.02-0.09 between rungs (AEGIS images through the
+# 30-m H PSF, 41 x 41 and 71 x 71), where Brent's first points on a window lie far from it
+WARM_WINDOW = 0.5
+BETA_STEP = 0.05  # the parabolic search's first step in ln beta (parabolic_search)
+BETA_FTOL = 0.5  # ... and the -2 ln Z its last vertex may still promise (of STOP_GAIN 10)
 REFIT_AMPLITUDE, REFIT_DECAY = 0.05, 0.02  # the prior "moved" at the fitted theta_E: refit (refine_choice)
 
 
@@ -236,6 +238,63 @@ def _normal_one_program(beta, x, y, d, w, zx, zy, theta_e, point, *, n1, n2, n_m
     return L.T @ Lw, Lw.T @ d, jnp.sum(w * d * d)
 
 
+def parabolic_search(f, x0, lo, hi, *, known=None, step=BETA_STEP, xatol=BETA_XATOL, ftol=BETA_FTOL, workers=1,
+                     max_evals=24):
+    """Minimise ``f`` on ``[lo, hi]`` from ``x0`` by successive parabolic interpolation:
+    ``f`` at ``x0 -+ step`` (side by side with ``workers`` 2; ``known``: values already
+    had, e.g. ``{x0: f(x0)}``), stepping outward by ``2 step`` while the lowest point is the
+    last on its side, then the vertex of the parabola through the lowest point and its two
+    neighbours until it lies within ``xatol`` of the lowest point and promises less than
+    ``ftol`` below it, the last point having gained less than ``ftol`` (or a bound is
+    reached).
+    Returns ``{x: f(x)}`` of every point evaluated.  From a start near the minimum (an
+    evidence ladder's next rung) it takes 3-5 evaluations where Brent's bounded search on a
+    window of +-3 steps took ~6, and ``known`` and the first pair cost one round."""
+    pts = dict(known or {})
+    first = [x for x in (x0, x0 - step, x0 + step) if lo <= x <= hi and x not in pts]
+    for x, v in zip(first, side_by_side([partial(f, x) for x in first], workers)):
+        pts[x] = v
+    gained = np.inf
+    while len(pts) < max_evals:
+        b = min(pts, key=pts.get)
+        left, right = [x for x in pts if x < b], [x for x in pts if x > b]
+        if not left or not right:  # the lowest point is an end: outward, to the parabola's vertex
+            out = -1.0 if not left else 1.0  # (through it and its two neighbours) if that is convex
+            near2 = sorted(left or right, key=lambda x: abs(x - b))[:2]
+            x = b + out * 2 * step
+            if len(near2) == 2:
+                a, c = near2
+                curv = 2.0 * ((pts[a] - pts[b]) / (a - b) - (pts[c] - pts[b]) / (c - b)) / (a - c)
+                if curv > 0:
+                    slope = (pts[a] - pts[b]) / (a - b) - 0.5 * curv * (a - b)  # f'(b) of the parabola
+                    x = b + min(max(-slope / curv, -2 * step), 2 * step)
+            x = min(max(x, lo), hi)
+            if abs(x - b) < 0.5 * xatol or x in pts:
+                break
+            pts[x] = f(x)
+            gained = pts[b] - pts[x]
+            continue
+        a, c = max(left), min(right)
+        fa, fb, fc = pts[a], pts[b], pts[c]
+        den = (b - a) * (fb - fc) - (b - c) * (fb - fa)
+        if den >= 0:  # (flat, not convex: bisect the wider side)
+            x, gain = (0.5 * (a + b) if b - a > c - b else 0.5 * (b + c)), np.inf
+        else:
+            x = b - 0.5 * ((b - a) ** 2 * (fb - fc) - (b - c) ** 2 * (fb - fa)) / den
+            curv = 2.0 * ((fa - fb) / (a - b) - (fc - fb) / (c - b)) / (a - c)  # the parabola's f''
+            gain = 0.5 * curv * (x - b) ** 2  # what the vertex promises below f(b)
+        # done when the vertex lies within xatol of the lowest point, promises less than ftol
+        # and the last point gained less than ftol (an evidence sharp in beta -- a source in the
+        # basis at high S/N, or 71 x 71 pixels -- needs beta finer than xatol, and a parabola
+        # through points 0.05 apart can promise too little)
+        if (abs(x - b) < xatol and gain < ftol and gained < ftol) or abs(x - b) < 1e-9 * max(1.0, abs(b)) \
+                or x in pts:
+            break
+        pts[x] = f(x)
+        gained = pts[b] - pts[x]
+    return pts
+
+
 def normal_static(basis, instrument=None, **extra):
     """:func:`normal_at_beta`'s static arguments for ``basis`` (its orders and n_max; beta is
     traced, so one program serves every beta of that n_max) through ``instrument``."""
@@ -334,10 +393,12 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
             return "pixels"
         return "memory" if _rung_bytes(data, inst, K) > budget else None
 
-    def rung(n, theta, near=None, once=None):
-        """Best beta and prior for n_max = n at theta: ``(row, warnings)``.  ``once``: a beta
+    def rung(n, theta, near=None, once=None, workers=1):
+        """Best beta and prior for n_max = n at theta: ``(row, warnings)``.  ``near``: a row
+        whose beta the search starts from (:func:`parabolic_search`; its value serves when it
+        is this rung's at this theta) and whose prior starts the prior's.  ``once``: a beta
         [arcsec] at which the rung is evaluated alone, not searched (the row's ``searched``
-        false; ``near`` then gives the prior's warm start)."""
+        false).  ``workers``: builds side by side within the search."""
         probe = ShapeletBasis(blo, n, kind)
         static = normal_static(probe, inst)
         memo, last = {}, [near["prior"] if near else None]
@@ -363,14 +424,11 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
             at_beta(lb)
         else:
             lo_, hi_ = math.log(blo), math.log(bhi)
-            if near is not None:  # the optimum moves little between rungs: search near the last one
+            if near is not None:  # the optimum moves little between rungs: search about the last one
                 lb0 = math.log(near["beta"])
-                wlo, whi = max(lo_, lb0 - WARM_WINDOW), min(hi_, lb0 + WARM_WINDOW)
-                minimize_scalar(at_beta, bounds=(wlo, whi), method="bounded", options={"xatol": BETA_XATOL})
-                lb = min(memo, key=lambda k: memo[k][2])
-                if (lb - wlo < 2 * BETA_XATOL and wlo > lo_) or (whi - lb < 2 * BETA_XATOL and whi < hi_):
-                    lo_, hi_ = max(lo_, lb0 - 0.5), min(hi_, lb0 + 0.5)  # on the window's edge: the wide one
-                    minimize_scalar(at_beta, bounds=(lo_, hi_), method="bounded", options={"xatol": BETA_XATOL})
+                known = {lb0: near["neg2lnz"]} if near["nmax"] == n and near["theta"] == theta else {}
+                parabolic_search(at_beta, lb0, max(lo_, lb0 - WARM_WINDOW), min(hi_, lb0 + WARM_WINDOW),
+                                 known=known, workers=workers)
             else:
                 minimize_scalar(at_beta, bounds=(lo_, hi_), method="bounded", options={"xatol": BETA_XATOL})
             lb = min(memo, key=lambda k: memo[k][2])
@@ -379,7 +437,7 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
                              f"{bhi:.4g}]\" (widen --beta-range)")
         b, prior, v, hit = memo[lb]
         return ({"nmax": n, "beta": b, "coefficients": probe.size, "amplitude": prior.amplitude,
-                 "decay": prior.decay, "neg2lnz": v, "searched": once is None, "prior": prior},
+                 "decay": prior.decay, "neg2lnz": v, "searched": once is None, "prior": prior, "theta": theta},
                 warns + [f"n_max {n}: {h}" for h in hit])
 
     prior_rows = {}  # n_max -> the pilot's row of it (its beta and prior start the ladder's)
@@ -421,7 +479,8 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
         :func:`~nsmass.inference.parallel.side_by_side`): the rows replaced, returned."""
         rows = [cands[j] for j in js]
         workers = build_workers(max(_rung_bytes(data, inst, r["coefficients"]) for r in rows), budget)
-        done = side_by_side([partial(rung, r["nmax"], theta_e, r) for r in rows], workers)
+        inner = workers if len(rows) == 1 else 1  # (two rungs side by side, or one's builds)
+        done = side_by_side([partial(rung, r["nmax"], theta_e, r, workers=inner) for r in rows], workers)
         for j, row, (new, w) in zip(js, rows, done):
             if row["neg2lnz"] < new["neg2lnz"]:
                 new = dict(row, searched=True)
@@ -466,8 +525,17 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
             if gain is not None and gain < STOP_GAIN:
                 stopped = f"n_max {n} gained {gain:.1f} < {STOP_GAIN:g} in -2 ln Z"
                 break
-        j = lowest()
-        best = cands[j] if cands[j]["searched"] else search(j)[0]  # (the chosen rung's beta searched)
+        # the chosen rung's beta searched, and the rung below's while it is built once only (its
+        # value there is an upper bound: at high S/N the evidence can be so sharp in beta that a
+        # rung built at its neighbour's beta looks thousands worse than it is), downwards while
+        # that one turns out better
+        while True:
+            j = lowest()
+            js = [k for k in (j, j - 1) if k >= 0 and not cands[k]["searched"]]
+            if not js:
+                break
+            search(*js)
+        best = cands[j]
     finally:
         bar.close()
         ticks.clear()
@@ -479,7 +547,7 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
                      "structure than the largest basis tried")
     basis = ShapeletBasis(best["beta"], best["nmax"], kind)
     for c in cands:
-        del c["prior"]
+        del c["prior"], c["theta"]
     return SourceChoice(basis, OrderPrior(best["amplitude"], best["decay"]), best["neg2lnz"], float(theta_e),
                         cands, warns, stopped)
 
