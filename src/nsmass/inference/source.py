@@ -12,16 +12,20 @@ compare).  :func:`choose_source` maximises ``Z`` at a pilot theta_E:
 
 * ``amplitude``, ``decay``: L-BFGS-B on ``(ln amplitude, decay)`` with the exact gradient
   ``d(-2 ln Z)/d lambda_k = a_k^2 + C_kk - 1/lambda_k`` (``a = C P``, ``C = (A+Lambda)^-1``);
-* ``beta``: Brent's bounded search on ``ln beta``, the normal equations from the dense
-  design through the telescope with ``beta`` traced (one compilation serves every beta);
+* ``beta``: on ``ln beta``, Brent's bounded search for the first rung, parabolic steps from
+  the neighbouring rung's beta for the others (:func:`parabolic_search`); the normal
+  equations from the dense design through the telescope with ``beta`` traced (one
+  compilation serves every beta and every n_max);
 * ``n_max``: up a ladder (6, 10, ..., 30) until ``-2 ln Z`` gains less than
   :data:`STOP_GAIN` (a Bayes factor of e^5) or the memory budget or the pixel count stops it.
   Each rung is built once, at the beta of its neighbour (the pilot's of the same n_max, else
   the rung below's; the optimum moves by 0.02-0.09 in ln beta between rungs): that value is an
   upper bound on the rung's ``-2 ln Z``, and a rung that gains ``STOP_GAIN`` on it climbs on.
   Beta is searched where the rule is in doubt (a gain short of ``STOP_GAIN`` there: then for
-  both rungs, and the gain taken again) and for the rung chosen -- one build for most rungs
-  instead of ~6 (the candidates' ``searched`` says which).
+  both rungs, and the gain taken again), for the rung chosen and for the rung below it while
+  that one was built once only (an upper bound can be far above the optimum where the
+  evidence is sharp in beta) -- one build for most rungs instead of ~6 (the candidates'
+  ``searched`` says which).
 
 The basis is the triangular set (``n1 + n2 <= n_max``): the prior is a law in the total
 order, and the square set's corner (orders up to ``2 n_max``) would be prior-suppressed
