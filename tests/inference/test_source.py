@@ -244,3 +244,15 @@ def test_parabolic_search_finds_minima_to_its_tolerance_in_few_evaluations():
     f, calls = counted(lambda x: (x - 1.0) ** 2)
     pts = parabolic_search(f, 0.0, -0.5, 0.2)
     assert max(pts) == 0.2 and min(pts, key=pts.get) == 0.2
+
+
+def test_a_beta_search_that_ends_on_its_bound_warns(in_basis):
+    """beta_bounds that exclude the source's true beta (0.02"): the first rung's Brent, the
+    ladder's parabolic searches and the chosen rung all end on the range's lower bound, and
+    the choice says so for the rung chosen (and the rung is not silently kept inside)."""
+    data, _, _ = in_basis
+    ch = choose_source(data, LENS_PIX, 0.006, theta_range=(0.003, 0.012), beta_bounds=(0.03, 0.06))
+    assert ch.basis.beta == pytest.approx(0.03, rel=0.03)
+    assert any(f"n_max {ch.basis.n_max}: beta stopped at the bound" in w for w in ch.warnings), ch.warnings
+    one = choose_source(data, LENS_PIX, 0.006, n_max=10, beta_bounds=(0.03, 0.06))
+    assert any("beta stopped at the bound" in w for w in one.warnings)

@@ -430,7 +430,10 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
             lo_, hi_ = math.log(blo), math.log(bhi)
             if near is not None:  # the optimum moves little between rungs: search about the last one
                 lb0 = math.log(near["beta"])
-                known = {lb0: near["neg2lnz"]} if near["nmax"] == n and near["theta"] == theta else {}
+                known = {}
+                if near["nmax"] == n and near["theta"] == theta:  # (this rung's own value at lb0)
+                    known = {lb0: near["neg2lnz"]}
+                    memo[lb0] = (near["beta"], near["prior"], near["neg2lnz"], near["hit"])
                 parabolic_search(at_beta, lb0, max(lo_, lb0 - WARM_WINDOW), min(hi_, lb0 + WARM_WINDOW),
                                  known=known, workers=workers)
             else:
@@ -441,7 +444,8 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
                              f"{bhi:.4g}]\" (widen --beta-range)")
         b, prior, v, hit = memo[lb]
         return ({"nmax": n, "beta": b, "coefficients": probe.size, "amplitude": prior.amplitude,
-                 "decay": prior.decay, "neg2lnz": v, "searched": once is None, "prior": prior, "theta": theta},
+                 "decay": prior.decay, "neg2lnz": v, "searched": once is None, "prior": prior, "theta": theta,
+                 "hit": hit},
                 warns + [f"n_max {n}: {h}" for h in hit])
 
     prior_rows = {}  # n_max -> the pilot's row of it (its beta and prior start the ladder's)
@@ -479,15 +483,13 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
 
     def search(*js):
         """Rungs ``cands[j]``, each evaluated once at its neighbour's beta, with their betas
-        searched about those (the better of the two kept; two rungs side by side,
+        searched from those (that value among the search's; two rungs side by side,
         :func:`~nsmass.inference.parallel.side_by_side`): the rows replaced, returned."""
         rows = [cands[j] for j in js]
         workers = build_workers(max(_rung_bytes(data, inst, r["coefficients"]) for r in rows), budget)
         inner = workers if len(rows) == 1 else 1  # (two rungs side by side, or one's builds)
         done = side_by_side([partial(rung, r["nmax"], theta_e, r, workers=inner) for r in rows], workers)
         for j, row, (new, w) in zip(js, rows, done):
-            if row["neg2lnz"] < new["neg2lnz"]:
-                new = dict(row, searched=True)
             cands[j], rung_warns[row["nmax"]] = new, w
         return [cands[j] for j in js]
 
@@ -551,7 +553,7 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
                      "structure than the largest basis tried")
     basis = ShapeletBasis(best["beta"], best["nmax"], kind)
     for c in cands:
-        del c["prior"], c["theta"]
+        del c["prior"], c["theta"], c["hit"]
     return SourceChoice(basis, OrderPrior(best["amplitude"], best["decay"]), best["neg2lnz"], float(theta_e),
                         cands, warns, stopped)
 
