@@ -7,7 +7,8 @@ jitted function for given arguments (their shapes and dtypes: ``jax.ShapeDtypeSt
 arrays) in a background thread, so that its first call finds it compiled; :func:`wait`,
 called just before that first call, blocks until it is, so a program is never compiled
 twice.  A failed compilation is dropped here: the real call compiles again and raises
-where it always did.  Callers start programs they will call: one that is not called cost CPU for nothing.
+where it always did.  Callers start only programs they will call (never a guess whose loss
+would cost CPU for nothing).
 """
 
 import threading

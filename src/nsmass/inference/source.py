@@ -46,7 +46,7 @@ from scipy.optimize import minimize, minimize_scalar
 from ..errors import InputError
 from ..memory import memory_budget
 from ..model.core.lens import deflect
-from ..model.core.shapelets import shapelet_basis, shapelet_factors
+from ..model.core.shapelets import shapelet_basis
 from ..model.design import DESIGN_CHUNK, design_bytes, lensed_columns, through_bytes, through_instrument
 from ..model.pixels import validate_lens
 from ..model.shapelets import ShapeletBasis
@@ -61,6 +61,7 @@ NMAX_LADDER = (6, 10, 14, 18, 22, 26, 30)
 DECAY_BOUNDS = DECAY_RANGE  # (0, 3): the hyperprior's too (nsmass.model.source_prior)
 AMPLITUDE_BOUNDS = (1e-3, 1e2)  # times the largest coefficient fitted alone
 STOP_GAIN = 10.0  # -2 ln Z gain below which the n_max ladder stops (Bayes factor e^5)
+FACTOR_NMAX = NMAX_LADDER[-1]  # the shared normal-equation program's factors go this far (normal_at_beta)
 BETA_XATOL = 0.01  # in ln beta
 # a rung's beta is searched from its neighbour's, within +-WARM_WINDOW in ln beta of it
 # (parabolic_search): the optimum moves by 0.02-0.09 between rungs (AEGIS images through the
@@ -175,9 +176,6 @@ def normal_at_beta(beta, x, y, d, w, zx, zy, theta_e, point, *, n1, n2, n_max, i
     return _products(cols, point, d, w, K=len(n1))
 
 
-FACTOR_NMAX = NMAX_LADDER[-1]
-
-
 @partial(jax.jit, static_argnames=("shape", "n_top", "instrument"))
 def _lensed_through(beta, x, y, zx, zy, theta_e, i1, i2, nb, *, shape, n_top, instrument):
     """The first ``nb`` blocks of columns (orders ``i1[b], i2[b]``, traced) through the
@@ -186,15 +184,14 @@ def _lensed_through(beta, x, y, zx, zy, theta_e, i1, i2, nb, *, shape, n_top, in
     up to ``n_top``, then a loop over blocks whose buffers are reused (separate calls per
     block allocated them afresh: 5x the system time on 71 x 71)."""
     px, py, at_lens = (v.reshape(shape) for v in deflect(x, y, zx, zy, theta_e * theta_e))
-    fx, fy = (f[0] for f in shapelet_factors(px, py, beta, n_top))
-    fx = jnp.where(at_lens, 0.0, fx)
     n_blocks, chunk = i1.shape
+    columns = lensed_columns(px, py, at_lens, beta, i1.ravel(), i2.ravel(), n_top)
 
     def block(b, out):
-        cols = instrument.apply(jnp.take(fx, i1[b], axis=0) * jnp.take(fy, i2[b], axis=0)).reshape(chunk, -1)
+        cols = instrument.apply(columns(b * chunk + jnp.arange(chunk))).reshape(chunk, -1)
         return jax.lax.dynamic_update_slice(out, cols, (b * chunk, 0))
 
-    out = jnp.zeros((n_blocks * chunk, instrument.grid.npix), fx.dtype)
+    out = jnp.zeros((n_blocks * chunk, instrument.grid.npix), px.dtype)
     return jax.lax.fori_loop(0, nb, block, out)
 
 
@@ -448,7 +445,7 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
                  "hit": hit},
                 warns + [f"n_max {n}: {h}" for h in hit])
 
-    prior_rows = {}  # n_max -> the pilot's row of it (its beta and prior start the ladder's)
+    pilot_rows = {}  # n_max -> the pilot's row of it (its beta and prior start the ladder's)
     if theta_range is not None and n_max is None:
         tlo, thi = (float(v) for v in theta_range)
         if not (0 < tlo < thi):
@@ -459,7 +456,7 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
         try:
             first, _ = rung(ladder[0], theta_e)
             pilot, _ = rung(ladder[1], theta_e, first)
-            prior_rows.update({ladder[0]: first, ladder[1]: pilot})
+            pilot_rows.update({ladder[0]: first, ladder[1]: pilot})
             fixed = ShapeletBasis(pilot["beta"], pilot["nmax"], kind)
             static = normal_static(fixed, inst)
             start = [pilot["prior"]]
@@ -518,7 +515,7 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
             # rung's): an upper bound on its -2 ln Z, and beta is searched only where the gain
             # rule needs it or the rung is chosen
             bar.set_postfix_str(f"n_max {n}")
-            guess = prior_rows.get(n) or (cands[-1] if cands else None)
+            guess = pilot_rows.get(n) or (cands[-1] if cands else None)
             row, rung_warns[n] = rung(n, theta_e, guess, once=None if guess is None else guess["beta"])
             cands.append(row)
             gain = None if best is None else best["neg2lnz"] - row["neg2lnz"]
