@@ -223,7 +223,10 @@ def test_parabolic_search_finds_minima_to_its_tolerance_in_few_evaluations():
     """Against the analytic minima: a quadratic (found at its first vertex), a skewed smooth
     curve (exp(x) - 2x, minimum at ln 2) started 0.09 and 0.3 away, and a minimum beyond the
     bound (the bound returned); the known start value costs no evaluation."""
-    from nsmass.inference.source import BETA_XATOL, parabolic_search
+    from nsmass.inference.optimize import parabolic_search
+    from nsmass.inference.source import BETA_FTOL, BETA_STEP, BETA_XATOL
+
+    tol = dict(step=BETA_STEP, xatol=BETA_XATOL, ftol=BETA_FTOL)
 
     def counted(fn):
         calls = []
@@ -235,14 +238,14 @@ def test_parabolic_search_finds_minima_to_its_tolerance_in_few_evaluations():
         return f, calls
 
     f, calls = counted(lambda x: 16.0 * (x - 0.03) ** 2)
-    pts = parabolic_search(f, 0.0, -0.5, 0.5, known={0.0: 16.0 * 0.03**2})
+    pts = parabolic_search(f, 0.0, -0.5, 0.5, known={0.0: 16.0 * 0.03**2}, **tol)
     assert min(pts, key=pts.get) == pytest.approx(0.03, abs=1e-12) and len(calls) == 3 and 0.0 not in calls
     for start in (np.log(2) + 0.09, np.log(2) - 0.3):
         f, calls = counted(lambda x: 1e3 * (np.exp(x) - 2 * x))
-        pts = parabolic_search(f, start, start - 0.5, start + 0.5)
+        pts = parabolic_search(f, start, start - 0.5, start + 0.5, **tol)
         assert abs(min(pts, key=pts.get) - np.log(2)) < BETA_XATOL and len(calls) <= 8
     f, calls = counted(lambda x: (x - 1.0) ** 2)
-    pts = parabolic_search(f, 0.0, -0.5, 0.2)
+    pts = parabolic_search(f, 0.0, -0.5, 0.2, **tol)
     assert max(pts) == 0.2 and min(pts, key=pts.get) == 0.2
 
 

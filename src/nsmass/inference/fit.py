@@ -12,7 +12,7 @@ from functools import lru_cache, partial
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy.optimize import brentq, minimize_scalar
+from scipy.optimize import brentq
 
 from ..errors import InputError
 from ..memory import memory_budget, require_memory
@@ -25,7 +25,7 @@ from .expansion import (DEFAULT_EPS, DEFAULT_ORDER, expansion_marginal, expansio
 from . import ahead, normals
 from .parallel import build_workers, map_builds, side_by_side
 from .marginal import check_conditioning, marginal_likelihood, normal_equations, solve_normal
-from .optimize import OPTIMISER_CONSTANTS
+from .optimize import OPTIMISER_CONSTANTS, parabolic_search
 from .rules import at_bracket_edge
 
 __all__ = ["LensLikelihood", "ThetaFit", "FitResult", "memory_budget", "validate_lens", "prior_precision", "likelihood_bytes",
@@ -41,12 +41,9 @@ MISFIT_SIGMA = 3.0
 # The near-lens region of the misfit test: the pixels that hold this fraction of the
 # Fisher information on theta_E (where theta_E is measured).
 NEAR_INFORMATION = 0.9
-# The best fit's Brent search starts within this many grid-curvature sigma of the grid
-# parabola's vertex and the lowest grid point (and falls back to the grid's whole bracket if it
-# ends on that edge).
-BRACKET_SIGMAS = 3.0
-# ... and ends when theta_E is known to this many grid-curvature sigma (scipy's xatol): the
-# errors are quoted to 2-3 digits, and each further digit costs a likelihood build.
+# The best fit's parabolic steps (from the grid parabola's vertex, in the lowest grid point's
+# bracket) end when theta_E is known to this many grid-curvature sigma: the errors are quoted
+# to 2-3 digits, and each further digit costs a likelihood build.
 BRENT_SIGMAS = 1e-4
 # ... in each of the grid's (at most) MAX_BASINS lowest basins, keeping the lowest minimum.
 MAX_BASINS = 4
@@ -54,6 +51,10 @@ MAX_BASINS = 4
 # percentile (scipy.stats.chi2.ppf(0.90, 1)), a Gaussian's 1.645 sigma
 LIMIT_DELTA = 2.705543454095404
 PROBE_EVALS = 8  # likelihood builds to probe a basin other than the lowest grid point's
+# The parabolic steps' other stopping rule (optimize.parabolic_search): the last vertex promises,
+# and the last point gained, less than this in -2 ln L (in the lowest basin; in a probe); and the
+# builds the lowest basin's search may take
+FIT_FTOL, PROBE_FTOL, FIT_EVALS = 1e-3, 0.1, 20
 
 
 def chi2_sigma(chi2, dof):
@@ -421,9 +422,9 @@ class ThetaFit:
         return n2, c2
 
     def best_fit(self, lo, hi, n_grid=24, grid=None, progress=False, locate=False):
-        """Best theta_E in ``[lo, hi]``: ``n_grid`` equally spaced points, then Brent's
-        bounded minimisation in the lowest point's basin (to 1e-4 of the grid's curvature
-        sigma) and in each other basin the grid sees (probed; refined if deeper); the
+        """Best theta_E in ``[lo, hi]``: ``n_grid`` equally spaced points, then parabolic
+        steps from the grid's own values in the lowest point's basin (to 1e-4 of the grid's
+        curvature sigma) and in each other basin the grid sees (probed; refined if deeper); the
         curvature error ``sigma_laplace`` from a central second difference at +-h about the
         minimum (h a quarter of the grid's curvature error, at most half a grid step, the
         stencil inside ``[lo, hi]``: the campaigns' rule); errors from the
@@ -450,7 +451,7 @@ class ThetaFit:
         from tqdm.auto import tqdm
 
         bar = tqdm(disable=not progress, desc="best fit", unit="eval")
-        # Brent, the stencil and the crossings revisit points (each a likelihood build); kept with
+        # the searches, the stencil and the crossings revisit points (each a likelihood build); kept with
         # the build it belongs to (a located fit followed by the full one reuses them)
         store = getattr(self, "_value_memo", None)
         if store is None or store[0] is not self._f:
@@ -480,12 +481,12 @@ class ThetaFit:
 
         try:
             return self._best_fit(lo, hi, n_grid, grid, f, value, locate, prefetch,
-                                  lambda calls: side_by_side(calls, workers))
+                                  lambda calls: side_by_side(calls, workers), workers)
         finally:
             bar.close()
 
     def _best_fit(self, lo, hi, n_grid, grid, f, value, locate=False, prefetch=lambda *xs, compiled=False: None,
-                  together=lambda calls: [c() for c in calls]):
+                  together=lambda calls: [c() for c in calls], workers=1):
 
         if grid is not None and len(grid[0]) >= 10 and np.allclose(grid[0], np.linspace(lo, hi, len(grid[0])),
                                                                  rtol=0, atol=1e-12 * hi):
@@ -501,46 +502,34 @@ class ThetaFit:
         dt = ts[1] - ts[0]
 
         def refine(i, probe=False):
-            """Brent in grid point ``i``'s basin: ``(theta, -2 ln L, grid sigma)``; ``probe``: to
-            a tenth of the grid sigma in at most PROBE_EVALS steps (is there a deeper minimum here?)."""
+            """Parabolic steps in grid point ``i``'s basin (:func:`parabolic_search` from that
+            point and its neighbours' known values, the first pair side by side, steps of the
+            grid sigma): ``(theta, -2 ln L, grid sigma)``, theta to BRENT_SIGMAS of the grid
+            sigma; ``probe``: to a tenth of it in at most PROBE_EVALS builds (is there a deeper
+            minimum here?)."""
             j = min(max(i, 1), n_grid - 2)
             h_grid = (vals[j + 1] - 2 * vals[j] + vals[j - 1]) / dt**2
             sig_grid = math.sqrt(2.0 / h_grid) if math.isfinite(h_grid) and h_grid > 0 else dt
-            lo_i, hi_i = ts[max(i - 1, 0)], ts[min(i + 1, n_grid - 1)]
-            a, b = lo_i, hi_i
-            if 0 < i < n_grid - 1 and sig_grid < dt:
-                # Brent within +-BRACKET_SIGMAS grid sigma of the grid parabola's vertex (fewer golden
-                # steps far from the minimum); a minimum found on that bracket's edge is looked for
-                # again on the whole of the grid's
-                v = ts[i] - 0.5 * dt * (vals[i + 1] - vals[i - 1]) / (vals[i + 1] - 2 * vals[i] + vals[i - 1])
-                # (the vertex of points a coarse step apart can be a few sigma off on a skewed curve:
-                # the bracket spans it and the lowest point, with the margin on both)
-                a = max(a, min(v, ts[i]) - BRACKET_SIGMAS * sig_grid)
-                b = min(b, max(v, ts[i]) + BRACKET_SIGMAS * sig_grid)
-            xatol = max(1e-10 * (hi - lo), BRENT_SIGMAS * sig_grid)
-            if probe:
-                opt = minimize_scalar(f, bounds=(lo_i, hi_i), method="bounded",
-                                      options={"xatol": 0.1 * sig_grid, "maxiter": PROBE_EVALS})
-                return float(opt.x), float(opt.fun), sig_grid
-            opt = minimize_scalar(f, bounds=(a, b), method="bounded", options={"xatol": xatol})
-            edge = 1e-3 * (b - a)
-            if (a > lo_i and opt.x - a < edge) or (b < hi_i and b - opt.x < edge):
-                opt = minimize_scalar(f, bounds=(lo_i, hi_i), method="bounded", options={"xatol": xatol})
-            if opt.fun <= vals[i]:
-                return float(opt.x), float(opt.fun), sig_grid
-            return float(ts[i]), float(vals[i]), sig_grid
+            near = range(max(i - 1, 0), min(i + 1, n_grid - 1) + 1)
+            known = {float(ts[k]): float(vals[k]) for k in near}
+            xatol = 0.1 * sig_grid if probe else max(1e-10 * (hi - lo), BRENT_SIGMAS * sig_grid)
+            pts = parabolic_search(f, float(ts[i]), float(ts[near[0]]), float(ts[near[-1]]),
+                                   step=min(sig_grid, 0.5 * dt), xatol=xatol, ftol=PROBE_FTOL if probe else FIT_FTOL,
+                                   known=known, workers=workers,
+                                   max_evals=len(known) + (PROBE_EVALS if probe else FIT_EVALS))
+            x = min(pts, key=pts.get)
+            return float(x), float(pts[x]), sig_grid
 
         # every basin the grid sees, not only the lowest point's: a narrow, deep minimum between
         # two grid points can sit below an end point that is the grid's lowest (on real galaxies
         # the evidence's fine bases give such wells; the lowest point alone ran fits to the range's end)
-        # (the lowest point's basin to full precision, each other one probed and refined only if deeper)
-        # (the lowest basin's search and the probes of the others side by side: each value is a
-        # function of theta_E alone, so the result is the same as one after another)
+        # (the lowest point's basin to full precision, each other one probed and refined only if
+        # deeper; one after another, each search's first pair side by side: beside each other
+        # the lowest basin's search ran its first points one at a time)
         first, *others = grid_basins(vals)
-        (t, fmin, sig_grid), *probes = together([partial(refine, first)]
-                                                + [partial(refine, i, probe=True) for i in others])
-        for i, p in zip(others, probes):
-            if p[1] < fmin:
+        t, fmin, sig_grid = refine(first)
+        for i in others:
+            if refine(i, probe=True)[1] < fmin:
                 t, fmin, sig_grid = min((t, fmin, sig_grid), refine(i), key=lambda r: r[1])
         if locate:
             return t

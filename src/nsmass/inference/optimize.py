@@ -1,12 +1,21 @@
-"""The campaigns' jittable bounded scalar minimiser: a grid scan, then successive parabolic
-steps and a curvature stencil, one copy of the likelihood in its program.  (A single
-image's best fit, :meth:`~nsmass.inference.fit.ThetaFit.best_fit`, runs the same grid and
-stencil rule from Python on the build's compiled likelihood, with Brent's method between.)"""
+"""One-dimensional minimisers of likelihood builds.
+
+* :func:`minimise_parabolic`: the campaigns' jittable bounded minimiser -- a grid scan, then
+  successive parabolic steps and a curvature stencil, one copy of the likelihood in its program;
+* :func:`parabolic_search`: the same steps from Python on values that each cost a build (a
+  single image's best fit, :meth:`~nsmass.inference.fit.ThetaFit.best_fit`, and the evidence's
+  beta, :mod:`~nsmass.inference.source`), starting from points already had, the first few
+  side by side."""
+
+from functools import partial
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-__all__ = ["minimise_parabolic", "OPTIMISER_CONSTANTS"]
+from .parallel import side_by_side
+
+__all__ = ["minimise_parabolic", "parabolic_search", "OPTIMISER_CONSTANTS"]
 
 # constants that change the numbers a campaign produces (they enter its checkpoint digest)
 OPTIMISER_CONSTANTS = {"curvature_step": 0.25, "min_step_frac": 1e-3, "tie_frac": 1e-4, "curvature_stencil": "inside"}
@@ -101,3 +110,88 @@ def minimise_parabolic(f, lo, hi, n_grid=7, n_iter=4, curvature_step=0.25, has_a
     h = curvature_step_of(vals)
     result = (b, fb, (fp - 2 * fc0 + fm) / h**2)
     return result + (eb,) if has_aux else result
+
+
+# a lowest point whose neighbours lie this many times farther on one side than on the other
+# takes its parabola through its two nearest points instead (parabolic_search)
+LOPSIDED = 4.0
+
+
+def _vertex_of(pts, a, b, c):
+    """The vertex of the parabola through ``a, b, c`` (any order) and what it promises below
+    ``f(b)``; not convex: the midpoint of the wider side of ``b`` among them, promising inf."""
+    fa, fb, fc = pts[a], pts[b], pts[c]
+    den = (b - a) * (fb - fc) - (b - c) * (fb - fa)
+    curv = 2.0 * ((fa - fb) / (a - b) - (fc - fb) / (c - b)) / (a - c)  # the parabola's f''
+    if not curv > 0:
+        lo_, hi_ = min(a, b, c), max(a, b, c)
+        return (0.5 * (lo_ + b) if b - lo_ > hi_ - b else 0.5 * (b + hi_)), np.inf
+    x = b - 0.5 * ((b - a) ** 2 * (fb - fc) - (b - c) ** 2 * (fb - fa)) / den
+    return x, 0.5 * curv * (x - b) ** 2
+
+
+def parabolic_search(f, x0, lo, hi, *, step, xatol, ftol, known=None, workers=1, max_evals=24):
+    """Minimise ``f`` on ``[lo, hi]`` from ``x0`` by successive parabolic interpolation:
+    ``f`` at ``x0 -+ step`` (side by side with ``workers`` 2; ``known``: values already
+    had, e.g. ``{x0: f(x0)}``), stepping outward by ``2 step`` while the lowest point is the
+    last on its side, then the vertex of the parabola through the lowest point and its two
+    neighbours until it lies within ``xatol`` of the lowest point and promises less than
+    ``ftol`` below it, the last point having gained less than ``ftol`` (or a bound is
+    reached).
+    Where the lowest point's neighbour on one side lies more than :data:`LOPSIDED` times
+    farther than on the other, the parabola goes through its two nearest points instead (a far
+    neighbour made the steps creep in from the near side, 20 builds on a best fit's skewed
+    theta_E curve); and the search ends when a last point within ``2 xatol`` did not gain
+    and the next vertex promises less than ``ftol`` (the curve's rounding).
+    Returns ``{x: f(x)}`` of every point evaluated.  From a start near the minimum (an
+    evidence ladder's next rung, a best fit's lowest grid point) it takes 3-5 evaluations where
+    Brent's bounded search on a window of +-3 steps took 6-8, and ``known`` and the first pair
+    cost one round."""
+    pts = dict(known or {})
+    first = [x for x in (x0, x0 - step, x0 + step) if lo <= x <= hi and x not in pts]
+    for x, v in zip(first, side_by_side([partial(f, x) for x in first], workers)):
+        pts[x] = v
+    gained, last = np.inf, np.inf
+    while len(pts) < max_evals:
+        b = min(pts, key=pts.get)
+        left, right = [x for x in pts if x < b], [x for x in pts if x > b]
+        if not left or not right:  # the lowest point is an end: outward, to the parabola's vertex
+            out = -1.0 if not left else 1.0  # (through it and its two neighbours) if that is convex
+            near2 = sorted(left or right, key=lambda x: abs(x - b))[:2]
+            x = b + out * 2 * step
+            if len(near2) == 2:
+                a, c = near2
+                curv = 2.0 * ((pts[a] - pts[b]) / (a - b) - (pts[c] - pts[b]) / (c - b)) / (a - c)
+                if curv > 0:
+                    slope = (pts[a] - pts[b]) / (a - b) - 0.5 * curv * (a - b)  # f'(b) of the parabola
+                    x = b + min(max(-slope / curv, -2 * step), 2 * step)
+            x = min(max(x, lo), hi)
+            if abs(x - b) < 0.5 * xatol or x in pts:
+                break
+            last = x
+            pts[x] = f(x)
+            gained = pts[b] - pts[x]
+            continue
+        a, c = max(left), min(right)
+        x, gain = _vertex_of(pts, a, b, c)
+        if max(b - a, c - b) > LOPSIDED * min(b - a, c - b):
+            # one neighbour far: its parabola creeps towards the minimum from the near side
+            # (linearly, 20 steps on a skewed theta_E curve); the one through the two points
+            # nearest the lowest converges as the secant does, kept inside (a, c)
+            p, q = sorted(sorted((x for x in pts if x != b), key=lambda x: abs(x - b))[:2])
+            xn, gn = _vertex_of(pts, p, b, q)
+            if np.isfinite(gn) and a < xn < c:
+                x, gain = xn, gn
+        # done when the vertex lies within xatol of the lowest point, promises less than ftol
+        # and the last point gained less than ftol (an evidence sharp in beta -- a source in the
+        # basis at high S/N, or 71 x 71 pixels -- needs beta finer than xatol, and a parabola
+        # through points 0.05 apart can promise too little)
+        # (or when the last point, within 2 xatol of the lowest, did not gain and the next
+        # promises less than ftol: the curve's own rounding there, where parabolas are noise)
+        if (abs(x - b) < xatol and gain < ftol and gained < ftol) or abs(x - b) < 1e-9 * max(1.0, abs(b)) \
+                or x in pts or (gained <= 0 and abs(last - b) < 2 * xatol and gain < ftol):
+            break
+        last = x
+        pts[x] = f(x)
+        gained = pts[b] - pts[x]
+    return pts

@@ -6,8 +6,8 @@ largely on one thread): on this project's 2-core machine six builds of 496 shape
 two threads, the same numbers bit for bit.  So where a fit needs several builds that do not
 depend on each other -- a scan's grid, the best fit's own grid -- they go :data:`MAX_WORKERS`
 at a time, the first alone (see :func:`map_builds`); searches that do not depend on each
-other -- the best fit's Brent in its lowest basin and the probes of the others, its two error
-crossings -- run side by side (:func:`side_by_side`).  Only on a CPU backend (a GPU runs one
+other -- the best fit's two error crossings, the evidence's two rungs in doubt, a parabolic
+search's first points -- run side by side (:func:`side_by_side`).  Only on a CPU backend (a GPU runs one
 program at a time anyway), and only where that many builds fit the memory budget together
 (the caller's check).  (A build split into two halves of its columns from two threads was
 measured and not kept: 0.53 -> 0.43 s a build alone, but slower in a whole default scan, 41 x 41
@@ -51,8 +51,8 @@ def map_builds(fn, xs, workers=1):
 def side_by_side(calls, workers=1):
     """``[c() for c in calls]``, up to ``workers`` at once (threads; the order kept; an
     exception in one is raised here).  Unlike :func:`map_builds` none runs alone first: for
-    calls of programs already compiled (the best fit's Brent searches in two basins, its two
-    error crossings)."""
+    calls of programs already compiled (the best fit's two error crossings, a search's first
+    points)."""
     calls = list(calls)
     if workers <= 1 or len(calls) < 2:
         return [c() for c in calls]

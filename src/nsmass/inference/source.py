@@ -13,9 +13,10 @@ compare).  :func:`choose_source` maximises ``Z`` at a pilot theta_E:
 * ``amplitude``, ``decay``: L-BFGS-B on ``(ln amplitude, decay)`` with the exact gradient
   ``d(-2 ln Z)/d lambda_k = a_k^2 + C_kk - 1/lambda_k`` (``a = C P``, ``C = (A+Lambda)^-1``);
 * ``beta``: on ``ln beta``, Brent's bounded search for the first rung, parabolic steps from
-  the neighbouring rung's beta for the others (:func:`parabolic_search`); the normal
-  equations from the dense design through the telescope with ``beta`` traced (one
-  compilation serves every beta and every n_max);
+  the neighbouring rung's beta for the others
+  (:func:`~nsmass.inference.optimize.parabolic_search`); the normal equations from the dense
+  design through the telescope with ``beta`` traced (one compilation serves every beta and
+  every n_max);
 * ``n_max``: up a ladder (6, 10, ..., 30) until ``-2 ln Z`` gains less than
   :data:`STOP_GAIN` (a Bayes factor of e^5) or the memory budget or the pixel count stops it.
   Each rung is built once, at the beta of its neighbour (the pilot's of the same n_max, else
@@ -51,6 +52,7 @@ from ..model.design import DESIGN_CHUNK, design_bytes, lensed_columns, through_b
 from ..model.pixels import validate_lens
 from ..model.shapelets import ShapeletBasis
 from ..model.source_prior import DECAY_RANGE, OrderHyperprior, OrderPrior
+from .optimize import parabolic_search
 from .parallel import build_workers, side_by_side
 
 __all__ = ["SOURCES", "SourceChoice", "choose_source", "refine_choice", "optimise_order_prior", "order_prior_neg2lnz",
@@ -239,63 +241,6 @@ def _normal_one_program(beta, x, y, d, w, zx, zy, theta_e, point, *, n1, n2, n_m
     return L.T @ Lw, Lw.T @ d, jnp.sum(w * d * d)
 
 
-def parabolic_search(f, x0, lo, hi, *, known=None, step=BETA_STEP, xatol=BETA_XATOL, ftol=BETA_FTOL, workers=1,
-                     max_evals=24):
-    """Minimise ``f`` on ``[lo, hi]`` from ``x0`` by successive parabolic interpolation:
-    ``f`` at ``x0 -+ step`` (side by side with ``workers`` 2; ``known``: values already
-    had, e.g. ``{x0: f(x0)}``), stepping outward by ``2 step`` while the lowest point is the
-    last on its side, then the vertex of the parabola through the lowest point and its two
-    neighbours until it lies within ``xatol`` of the lowest point and promises less than
-    ``ftol`` below it, the last point having gained less than ``ftol`` (or a bound is
-    reached).
-    Returns ``{x: f(x)}`` of every point evaluated.  From a start near the minimum (an
-    evidence ladder's next rung) it takes 3-5 evaluations where Brent's bounded search on a
-    window of +-3 steps took ~6, and ``known`` and the first pair cost one round."""
-    pts = dict(known or {})
-    first = [x for x in (x0, x0 - step, x0 + step) if lo <= x <= hi and x not in pts]
-    for x, v in zip(first, side_by_side([partial(f, x) for x in first], workers)):
-        pts[x] = v
-    gained = np.inf
-    while len(pts) < max_evals:
-        b = min(pts, key=pts.get)
-        left, right = [x for x in pts if x < b], [x for x in pts if x > b]
-        if not left or not right:  # the lowest point is an end: outward, to the parabola's vertex
-            out = -1.0 if not left else 1.0  # (through it and its two neighbours) if that is convex
-            near2 = sorted(left or right, key=lambda x: abs(x - b))[:2]
-            x = b + out * 2 * step
-            if len(near2) == 2:
-                a, c = near2
-                curv = 2.0 * ((pts[a] - pts[b]) / (a - b) - (pts[c] - pts[b]) / (c - b)) / (a - c)
-                if curv > 0:
-                    slope = (pts[a] - pts[b]) / (a - b) - 0.5 * curv * (a - b)  # f'(b) of the parabola
-                    x = b + min(max(-slope / curv, -2 * step), 2 * step)
-            x = min(max(x, lo), hi)
-            if abs(x - b) < 0.5 * xatol or x in pts:
-                break
-            pts[x] = f(x)
-            gained = pts[b] - pts[x]
-            continue
-        a, c = max(left), min(right)
-        fa, fb, fc = pts[a], pts[b], pts[c]
-        den = (b - a) * (fb - fc) - (b - c) * (fb - fa)
-        if den >= 0:  # (flat, not convex: bisect the wider side)
-            x, gain = (0.5 * (a + b) if b - a > c - b else 0.5 * (b + c)), np.inf
-        else:
-            x = b - 0.5 * ((b - a) ** 2 * (fb - fc) - (b - c) ** 2 * (fb - fa)) / den
-            curv = 2.0 * ((fa - fb) / (a - b) - (fc - fb) / (c - b)) / (a - c)  # the parabola's f''
-            gain = 0.5 * curv * (x - b) ** 2  # what the vertex promises below f(b)
-        # done when the vertex lies within xatol of the lowest point, promises less than ftol
-        # and the last point gained less than ftol (an evidence sharp in beta -- a source in the
-        # basis at high S/N, or 71 x 71 pixels -- needs beta finer than xatol, and a parabola
-        # through points 0.05 apart can promise too little)
-        if (abs(x - b) < xatol and gain < ftol and gained < ftol) or abs(x - b) < 1e-9 * max(1.0, abs(b)) \
-                or x in pts:
-            break
-        pts[x] = f(x)
-        gained = pts[b] - pts[x]
-    return pts
-
-
 def normal_static(basis, instrument=None, **extra):
     """:func:`normal_at_beta`'s static arguments for ``basis`` (its orders and n_max; beta is
     traced, so one program serves every beta of that n_max) through ``instrument``."""
@@ -396,10 +341,10 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
 
     def rung(n, theta, near=None, once=None, workers=1):
         """Best beta and prior for n_max = n at theta: ``(row, warnings)``.  ``near``: a row
-        whose beta the search starts from (:func:`parabolic_search`; its value serves when it
-        is this rung's at this theta) and whose prior starts the prior's.  ``once``: a beta
-        [arcsec] at which the rung is evaluated alone, not searched (the row's ``searched``
-        false).  ``workers``: builds side by side within the search."""
+        whose beta the search starts from (:func:`~nsmass.inference.optimize.parabolic_search`;
+        its value serves when it is this rung's at this theta) and whose prior starts the
+        prior's.  ``once``: a beta [arcsec] at which the rung is evaluated alone, not searched
+        (the row's ``searched`` false).  ``workers``: builds side by side within the search."""
         probe = ShapeletBasis(blo, n, kind)
         static = normal_static(probe, inst)
         memo, last = {}, [near["prior"] if near else None]
@@ -432,7 +377,7 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
                     known = {lb0: near["neg2lnz"]}
                     memo[lb0] = (near["beta"], near["prior"], near["neg2lnz"], near["hit"])
                 parabolic_search(at_beta, lb0, max(lo_, lb0 - WARM_WINDOW), min(hi_, lb0 + WARM_WINDOW),
-                                 known=known, workers=workers)
+                                 step=BETA_STEP, xatol=BETA_XATOL, ftol=BETA_FTOL, known=known, workers=workers)
             else:
                 minimize_scalar(at_beta, bounds=(lo_, hi_), method="bounded", options={"xatol": BETA_XATOL})
             lb = min(memo, key=lambda k: memo[k][2])
