@@ -186,6 +186,42 @@ def test_the_ladder_builds_rungs_once_and_chooses_what_searching_every_rung_choo
         assert once == [6]
 
 
+def test_rungs_built_once_at_one_beta_share_one_build_of_the_highest(in_basis_14, monkeypatch):
+    """Rungs the ladder builds once at one beta take their normal equations from one build of
+    the highest admissible rung there (the triangular basis is nested, the lens's light the
+    last column): every rung evaluated that way has the (A, P, d'Wd) of its own build to 1e-12
+    (relative to A's largest entry), and that (beta, theta_E) is built once above its size."""
+    import nsmass.inference.source as S
+
+    data, _, _ = in_basis_14
+    builds, evals = [], []
+    build, prior = S.normal_at_beta, S.optimise_order_prior
+
+    def spy_build(beta, *a, **k):
+        builds.append((len(k["n1"]), float(beta), float(a[6])))
+        return build(beta, *a, **k)
+
+    def spy_prior(A, P, dWd, basis, **k):
+        evals.append((np.array(A), np.array(P), float(dWd), basis, builds[-1][2]))  # (the theta_E last built)
+        return prior(A, P, dWd, basis, **k)
+
+    monkeypatch.setattr(S, "normal_at_beta", spy_build)
+    monkeypatch.setattr(S, "optimise_order_prior", spy_prior)
+    ch = choose_source(data, LENS_PIX, 0.006, theta_range=(0.003, 0.012), lens_light="point")
+    monkeypatch.undo()
+    inst, args, point = S._source_setup(data, LENS_PIX, None, "point")
+    shared = [e for e in evals if (e[3].size, e[3].beta, e[4]) not in builds]
+    assert len({e[3].n_max for e in shared}) >= 2 and {e[4] for e in shared} == {ch.theta_pilot}, shared
+    for A, P, dWd, basis, theta in shared:
+        above = [b for b in builds if b[1:] == (basis.beta, theta) and b[0] > basis.size]
+        assert len(above) == 1, builds
+        own = [np.asarray(v) for v in build(basis.beta, *args, theta, point, **S.normal_static(basis, inst))]
+        assert A.shape == (basis.size + 1,) * 2
+        np.testing.assert_allclose(A, own[0], rtol=0, atol=1e-12 * np.abs(own[0]).max())
+        np.testing.assert_allclose(P, own[1], rtol=0, atol=1e-12 * np.abs(own[1]).max())
+        assert dWd == pytest.approx(float(own[2]), rel=1e-14)
+
+
 def test_normal_equations_through_a_telescope_share_their_programs_across_n_max(compile_events):
     """Through an instrument, the normal equations of every n_max run the same lensed-factor
     and column-block programs (only the K-sized products compile per rung), and equal numpy

@@ -22,6 +22,9 @@ compare).  :func:`choose_source` maximises ``Z`` at a pilot theta_E:
   Each rung is built once, at the beta of its neighbour (the pilot's of the same n_max, else
   the rung below's; the optimum moves by 0.02-0.09 in ln beta between rungs): that value is an
   upper bound on the rung's ``-2 ln Z``, and a rung that gains ``STOP_GAIN`` on it climbs on.
+  The rungs built once at one beta share one build, of the highest admissible rung (the
+  triangular basis is nested: a rung's normal equations are the leading block of any rung
+  above it's).
   Beta is searched where the rule is in doubt (a gain short of ``STOP_GAIN`` there: then for
   both rungs, and the gain taken again), for the rung chosen and for the rung below it while
   that one was built once only (an upper bound can be far above the optimum where the
@@ -37,6 +40,7 @@ taken silently for a maximum.
 import math
 from dataclasses import dataclass, field
 from functools import lru_cache, partial
+from itertools import takewhile
 
 import jax
 import jax.numpy as jnp
@@ -339,19 +343,42 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
             return "pixels"
         return "memory" if _rung_bytes(data, inst, K) > budget else None
 
-    def rung(n, theta, near=None, once=None, workers=1):
+    shared = {}  # (beta, theta) -> (K, (A, P, d'Wd)) of a build made for the rungs above it too
+
+    def normal_of(n, b, theta, n_build=None):
+        """``(A, P, d'Wd)`` of rung ``n`` at ``(b, theta)``: the leading block of a larger rung's
+        built there (the triangular basis is nested: rung n's orders are the first of every rung
+        above it), else a build -- of rung ``n_build`` when given (>= n; kept for the rungs above)."""
+        K = ShapeletBasis(blo, n, kind).size
+        key = (f"{b:.12e}", float(theta))
+        got = shared.get(key)
+        if got is None or got[0] < K:
+            st = normal_static(ShapeletBasis(blo, n if n_build is None else n_build, kind), inst)
+            built = tuple(np.asarray(v) for v in normal_at_beta(b, *args, float(theta), point, **st))
+            got = (len(st["n1"]), built)
+            if n_build is not None and n_build != n:
+                shared.clear()  # (only the latest: the ladder's next rungs are built once at this beta)
+                shared[key] = got
+        Kb, (A, P, dWd) = got
+        if Kb == K:
+            return A, P, dWd
+        idx = np.r_[np.arange(K), np.arange(Kb, A.shape[0])]  # (and the lens light's column, last)
+        return A[np.ix_(idx, idx)], P[idx], dWd
+
+    def rung(n, theta, near=None, once=None, workers=1, n_build=None):
         """Best beta and prior for n_max = n at theta: ``(row, warnings)``.  ``near``: a row
         whose beta the search starts from (:func:`~nsmass.inference.optimize.parabolic_search`;
         its value serves when it is this rung's at this theta) and whose prior starts the
         prior's.  ``once``: a beta [arcsec] at which the rung is evaluated alone, not searched
-        (the row's ``searched`` false).  ``workers``: builds side by side within the search."""
+        (the row's ``searched`` false), from a build of rung ``n_build`` when given (the rungs
+        above will be built once at the same beta: one build serves them all).  ``workers``:
+        builds side by side within the search."""
         probe = ShapeletBasis(blo, n, kind)
-        static = normal_static(probe, inst)
         memo, last = {}, [near["prior"] if near else None]
 
-        def at_beta(logb):
+        def at_beta(logb, n_build=None):
             b = float(np.exp(logb))
-            built = normal if normal is not None else normal_at_beta(b, *args, float(theta), point, **static)
+            built = normal if normal is not None else normal_of(n, b, theta, n_build)
             A, P, dWd = (np.asarray(v) for v in built)
             prior, v, hit = optimise_order_prior(A, P, float(dWd), ShapeletBasis(b, n, kind), decay_bounds=(dlo, dhi),
                                                  start=last[0])
@@ -367,7 +394,7 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
         warns = []
         if beta is not None or once is not None:
             lb = math.log(beta if beta is not None else once)
-            at_beta(lb)
+            at_beta(lb, n_build if beta is None else None)
         else:
             lo_, hi_ = math.log(blo), math.log(bhi)
             if near is not None:  # the optimum moves little between rungs: search about the last one
@@ -461,7 +488,14 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
             # rule needs it or the rung is chosen
             bar.set_postfix_str(f"n_max {n}")
             guess = pilot_rows.get(n) or (cands[-1] if cands else None)
-            row, rung_warns[n] = rung(n, theta_e, guess, once=None if guess is None else guess["beta"])
+            # (the rungs above are built once at this beta as well, unless the pilot has their own:
+            # one build of the highest admissible serves them, the ladder being nested)
+            n_build = None
+            if guess is not None and i + 1 < len(ladder) and ladder[i + 1] not in pilot_rows:
+                up = list(takewhile(lambda m: admissible(m, len(cands) + 1) is None, ladder[i + 1:]))
+                n_build = up[-1] if up else None
+            row, rung_warns[n] = rung(n, theta_e, guess, once=None if guess is None else guess["beta"],
+                                      n_build=n_build)
             cands.append(row)
             gain = None if best is None else best["neg2lnz"] - row["neg2lnz"]
             if gain is not None and gain < STOP_GAIN and not (row["searched"] and best["searched"]):
