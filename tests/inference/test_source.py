@@ -257,8 +257,9 @@ def test_normal_equations_through_a_telescope_share_their_programs_across_n_max(
 
 def test_parabolic_search_finds_minima_to_its_tolerance_in_few_evaluations():
     """Against the analytic minima: a quadratic (found at its first vertex), a skewed smooth
-    curve (exp(x) - 2x, minimum at ln 2) started 0.09 and 0.3 away, and a minimum beyond the
-    bound (the bound returned); the known start value costs no evaluation."""
+    curve (exp(x) - 2x, minimum at ln 2) started 0.09 and 0.3 away, a minimum beyond the
+    bound (the bound returned), and a cubic from a grid point with a far neighbour (to xatol in
+    8 evaluations); the known start value costs no evaluation."""
     from nsmass.inference.optimize import parabolic_search
     from nsmass.inference.source import BETA_FTOL, BETA_STEP, BETA_XATOL
 
@@ -283,6 +284,13 @@ def test_parabolic_search_finds_minima_to_its_tolerance_in_few_evaluations():
     f, calls = counted(lambda x: (x - 1.0) ** 2)
     pts = parabolic_search(f, 0.0, -0.5, 0.2, **tol)
     assert max(pts) == 0.2 and min(pts, key=pts.get) == 0.2
+    # a best fit's start: the lowest of a coarse grid's points, its far neighbour known (the
+    # parabolas through the neighbours crept in from the near side: 19 evaluations, short of xatol)
+    cubic = lambda x: (x - 0.7) ** 2 + 0.2 * (x - 0.7) ** 3  # noqa: E731
+    f, calls = counted(cubic)
+    pts = parabolic_search(f, 0.3, -1.0, 3.0, step=0.05, xatol=1e-6, ftol=1e-9,
+                           known={x: cubic(x) for x in (-1.0, 0.3, 3.0)}, max_evals=40)
+    assert abs(min(pts, key=pts.get) - 0.7) < 1e-6 and len(calls) <= 8
 
 
 def test_a_beta_search_that_ends_on_its_bound_warns(in_basis):
