@@ -24,7 +24,10 @@ it ``sigma_total = hypot(s sigma_stat, f theta_E)`` with ``(s, f)`` from
 interval covers 68 %, and the floor makes every stratum's coverage as close to that as it can;
 ``(s95, f95)`` the same for the 95 % (1.96 sigma_total) interval, held to contain the 68 % one at
 every sigma_stat / theta_E (``1.96 s95 >= s``, ``1.96 f95 >= f``).  The paper's flat-prior
-shapelets are not calibrated (their misfit is warned instead).
+shapelets are not calibrated (their misfit is warned instead).  The lens light's flux
+(:func:`nsmass.inference.systematics.calibrate_flux`: a shift and a scale on its error) is
+calibrated on the images of every run given, calibration and ``--check`` runs alike, and
+checked run by run against the factors of all the other runs (leave one run out).
 
 The ``--check`` runs (other seeds: images the factors never saw) measure the coverage the factors
 give, next to a scale alone and a floor alone calibrated on the same images (the rules shipped
@@ -36,6 +39,7 @@ over every run given: why the rule is both.  Writes ``src/nsmass/inference/sourc
 
 import argparse
 import json
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -79,6 +83,53 @@ def _arrays(rows, model):
     return (np.array([r["truth"]["theta_e"] for r in use]), np.array([x["theta_e"] for x in f]),
             np.array([x["err_minus"] for x in f]), np.array([x["err_plus"] for x in f]),
             np.array([r["truth"]["galaxy"].startswith("GalSim") for r in use]))
+
+
+def _fluxes(rows, model):
+    """``(true, fitted, err)`` lens fluxes of the fits that fitted a lens light [photons]."""
+    use = [(r["truth"]["lens_flux"], r["fits"][model]) for r in rows
+           if model in r["fits"] and r["fits"][model].get("lens_flux") is not None
+           and r["fits"][model].get("lens_flux_err")]
+    return tuple(np.array(v, float) for v in zip(*[(t, f["lens_flux"], f["lens_flux_err"]) for t, f in use])) \
+        if use else (np.zeros(0),) * 3
+
+
+def _flux_coverages(t, f, e, fs):
+    """The lens flux's coverage with its statistical error and with the shipped factors ``fs``
+    (:class:`~nsmass.inference.systematics.FluxSystematic`), and the mean pull in the shipped
+    error about the shipped centre."""
+    c = f + fs.shift * e
+    return {"n": int(t.size), "stat68": float(np.mean(np.abs(f - t) <= e)),
+            "stat95": float(np.mean(np.abs(f - t) <= 1.96 * e)),
+            "shipped68": float(np.mean(np.abs(c - t) <= fs.scale * e)),
+            "shipped95": float(np.mean(np.abs(c - t) <= 1.96 * fs.scale95 * e)),
+            "shipped_pull": float(np.mean((c - t) / (fs.scale * e)))}
+
+
+def flux_cross_check(runs, n_cal, model="auto"):
+    """The lens flux's factors checked run by run, each run against the factors calibrated on
+    all the others (leave one run out): ``{runs: [...], pooled: {...}}``, each with its
+    statistical and cross-checked coverages and mean pull; and ``calibration_only``: the
+    factors of the first ``n_cal`` runs (the calibration's) on the others."""
+    from nsmass.inference.systematics import calibrate_flux
+
+    cal = _fluxes([r for *_, rw in runs[:n_cal] for r in rw], model)
+    rest = _fluxes([r for *_, rw in runs[n_cal:] for r in rw], model)
+    only = ({"n_cal": int(cal[0].size), **_flux_coverages(*rest, calibrate_flux(*cal))}
+            if cal[0].size and rest[0].size else None)
+    out, parts = [], []
+    for i, (label, seed, rows) in enumerate(runs):
+        fl = _fluxes(rows, model)
+        others = _fluxes([r for j, (*_, rw) in enumerate(runs) if j != i for r in rw], model)
+        if not (fl[0].size and others[0].size):
+            continue
+        c = _flux_coverages(*fl, calibrate_flux(*others))
+        out.append({"run": label, "seed": seed, **c})
+        parts.append(c)
+    n = sum(c["n"] for c in parts)
+    pooled = {"n": n, **{k: sum(c[k] * c["n"] for c in parts) / n
+                         for k in ("stat68", "stat95", "shipped68", "shipped95", "shipped_pull")}}
+    return {"runs": out, "pooled": pooled, "calibration_only": only}
 
 
 def _rules(t, th, em, ep, shipped):
@@ -217,6 +268,29 @@ def markdown(cal, chk=None):
                 md.append(f"| ... of which {'AEGIS' if name == 'aegis' else 'RandomKnots'} | | | {cells(r[name])} |")
     if "pooled" in chk:
         md.append(f"| **all held-out runs** | | | {cells(chk['pooled'])} |")
+    lf, lc = cal.get("auto", {}).get("lens_flux"), chk.get("lens_flux")
+    if lf and lc:
+        md += ["", "## The lens's flux", "",
+               "The images with a lens light (`--lens-light point`, 3e4 photons): its fitted flux lies low and its "
+               "statistical error is too narrow, for the same reason as theta_E's. The factors: the interval about "
+               f"flux + b_L err, half-width s_L err (68 %) and 1.96 s95_L err (95 %), a scale alone; b_L = "
+               f"{lf['shift']:+.3f}, s_L = {lf['scale']:.3f}, s95_L = {lf['scale95']:.3f} from the {lf['n_images']} "
+               "images of every run above that hold one, calibration and held-out runs alike "
+               f"(nsmass.inference.systematics.calibrate_flux; there {lf['coverage68_stat']:.0%} / "
+               f"{lf['coverage95_stat']:.0%} with the statistical error). "
+               + (f"Calibrated on the calibration runs alone ({lc['calibration_only']['n_cal']} images) they cover "
+                  f"the held-out runs' {lc['calibration_only']['n']} {lc['calibration_only']['shipped68']:.0%} / "
+                  f"{lc['calibration_only']['shipped95']:.0%} (a 68th percentile of "
+                  f"{lc['calibration_only']['n_cal']} images is uncertain by "
+                  f"+-{100 * (0.68 * 0.32 / lc['calibration_only']['n_cal']) ** 0.5:.0f} % in coverage), so every run "
+                  "holds its part. " if lc.get("calibration_only") else "")
+               + "Each run is checked against the factors calibrated on all the others (leave one run out; mean "
+               "pull in that error about that centre):", "",
+               "| run | seed | images with a lens light | statistical | left out of the calibration | mean pull |",
+               "|---|---|---|---|---|---|"]
+        for r in lc["runs"] + [{"run": "**all runs**", "seed": "", **lc["pooled"]}]:
+            md.append(f"| {r['run']} | {r['seed']} | {r['n']} | {r['stat68']:.0%} / {r['stat95']:.0%} | "
+                      f"{r['shipped68']:.0%} / {r['shipped95']:.0%} | {r['shipped_pull']:+.2f} |")
     md += ["", "## Why a scale and a floor", "",
            "Over every run above: the 68th percentile of |pull| (the offset from the truth in sigma_stat) and of "
            "the relative offset |theta_E - true| / theta_E, and the median sigma_stat / theta_E. A scale alone on "
@@ -238,15 +312,15 @@ def markdown(cal, chk=None):
 
 
 def main(argv=None):
-    from nsmass.inference.systematics import (SYSTEMATIC_FILE, calibrate_hybrid, calibrate_shift, calibrated_centre,
-                                              coverage, total_errors)
+    from nsmass.inference.systematics import (SYSTEMATIC_FILE, calibrate_flux, calibrate_hybrid, calibrate_shift,
+                                              calibrated_centre, coverage, total_errors)
     from nsmass.observation.io import atomic_write_text
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("runs", nargs="+", help="the calibration runs (grouped into strata by their photons)")
     ap.add_argument("--check", nargs="*", default=[], help="held-out runs to check the factors on")
     a = ap.parse_args(argv)
-    cal_runs, seeds, _, photons = _load_runs(a.runs)
+    cal_runs, seeds, cal_labels, photons = _load_runs(a.runs)
     chk_runs, chk_seeds, chk_labels, chk_photons = _load_runs(a.check) if a.check else ([], [], [], [])
     if set(seeds) & set(chk_seeds):
         raise SystemExit(f"a check run shares a seed with the calibration ({sorted(set(seeds) & set(chk_seeds))})")
@@ -275,6 +349,13 @@ def main(argv=None):
                                   "coverage68": a68, "coverage95": a95}
                                  for lv, st, a68, a95 in zip(levels, strata, c68, c95)],
                       "written_by": "benchmarks/calibrate_source_systematic.py"}
+    flux_check = None
+    if "auto" in out:  # the lens light's factors, on every run's images that hold one
+        runs = list(zip(cal_labels, seeds, cal_runs)) + list(zip(chk_labels, chk_seeds, chk_runs))
+        fl = _fluxes([r for *_, rows in runs for r in rows], "auto")
+        if fl[0].size:
+            out["auto"]["lens_flux"] = asdict(calibrate_flux(*fl, seeds=[sd for _, sd, _ in runs]))
+            flux_check = flux_cross_check(runs, len(cal_runs)) if len(runs) > 1 else None
     atomic_write_text(SYSTEMATIC_FILE, json.dumps(out, indent=2) + "\n")
     chk = None
     if chk_runs and "auto" in out:
@@ -282,6 +363,8 @@ def main(argv=None):
         chk = check(rows, list(zip(chk_labels, chk_seeds, chk_photons, chk_runs)),
                     ((d["scale"], d["floor"]), (d["scale95"], d["floor95"])),
                     every_run=list(zip(photons, cal_runs)), shift=d["shift"])
+        if flux_check is not None:
+            chk["lens_flux"] = flux_check
         atomic_write_text(CHECK_FILE, json.dumps(chk, indent=2) + "\n")
     elif CHECK_FILE.exists():
         CHECK_FILE.unlink()

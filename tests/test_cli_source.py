@@ -69,6 +69,33 @@ def test_auto_reports_its_choice_and_the_misfit(image, capsys):
         assert b["interval95"][1] == pytest.approx(c + 1.96 * np.hypot(sy["scale95"] * b["err_plus"], fl95), rel=1e-12)
 
 
+def test_auto_with_lens_light_reports_the_fluxs_calibrated_interval(tmp_path, capsys):
+    """``--lens-light point`` on an image with 2e4 photons from the lens: ``best`` holds the lens
+    flux's interval with the shipped factors, centred on flux + shift err, half-widths scale err
+    and 1.96 scale95 err (nsmass.inference.systematics.FluxSystematic), and the text says so."""
+    path = tmp_path / "lens.fits"
+    assert main(["simulate", "--theta-e", "0.006", "--seed", "4", "--npix", "21", "--photons", "2e6",
+                 "--lens-flux", "2e4", "--out", str(path)]) == 0
+    capsys.readouterr()
+    assert main(["scan", str(path), *SCAN, "--lens-light", "point", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    b, sy = res["best"], load_systematic("auto")
+    if sy is None or sy.lens_flux is None:
+        assert "lens_flux_err_total" not in b
+        return
+    lf = res["source_systematic"]["lens_flux"]
+    assert lf["scale"] == sy.lens_flux.scale and lf["shift"] == sy.lens_flux.shift
+    c = b["lens_flux"] + lf["shift"] * b["lens_flux_err"]
+    assert b["lens_flux_calibrated"] == pytest.approx(c, rel=1e-12)
+    assert b["lens_flux_err_total"] == pytest.approx(lf["scale"] * b["lens_flux_err"], rel=1e-12)
+    assert b["lens_flux_interval68"] == pytest.approx([c - b["lens_flux_err_total"], c + b["lens_flux_err_total"]])
+    w95 = 1.96 * lf["scale95"] * b["lens_flux_err"]
+    assert b["lens_flux_interval95"] == pytest.approx([c - w95, c + w95])
+    assert abs(b["lens_flux"] - 2e4) < 5 * b["lens_flux_err"]  # (a smooth galaxy the basis holds)
+    assert main(["scan", str(path), *SCAN, "--lens-light", "point"]) == 0
+    assert "lens light with the source model's systematic" in capsys.readouterr().out
+
+
 @pytest.mark.parametrize("argv, needle", [
     (["--source", "pixels"], "invalid choice: 'pixels'"),
     (["--decay-range", "2", "1"], "decay range"),

@@ -6,9 +6,10 @@ import json
 import numpy as np
 import pytest
 
-from nsmass.inference.systematics import (SNR_MARGIN, SYSTEMATIC_FILE, SourceSystematic, calibrate_floor,
-                                          calibrate_hybrid, calibrate_scale, calibrate_shift, calibrated_centre,
-                                          coverage, from_dict, image_snr, load_systematic, total_errors)
+from nsmass.inference.systematics import (SNR_MARGIN, SYSTEMATIC_FILE, FluxSystematic, SourceSystematic,
+                                          calibrate_floor, calibrate_flux, calibrate_hybrid, calibrate_scale,
+                                          calibrate_shift, calibrated_centre, coverage, from_dict, image_snr,
+                                          load_systematic, total_errors)
 
 
 def test_scale_is_the_order_statistic_of_the_pulls():
@@ -64,6 +65,42 @@ def test_the_shipped_calibration_is_what_its_script_wrote():
     assert sy.written_by == "benchmarks/calibrate_source_systematic.py"
     assert sy.snr_range == tuple(raw["auto"]["snr_range"]) and 0 < sy.snr_range[0] <= sy.snr_range[1]
     assert load_systematic("shapelets") is None
+    lf = raw["auto"].get("lens_flux")
+    if lf is not None:  # the lens light's factors, from every run's images with a lens light
+        assert sy.lens_flux == FluxSystematic(**{**lf, "seeds": tuple(lf["seeds"])})
+        assert set(sy.seeds) <= set(sy.lens_flux.seeds) and sy.lens_flux.n_images >= 24
+        assert 1.96 * sy.lens_flux.scale95 >= sy.lens_flux.scale > 0
+        assert sy.lens_flux.coverage68 >= 0.68 and sy.lens_flux.coverage95 >= 0.95
+
+
+def test_the_flux_factors_recover_the_shift_and_scale_they_were_drawn_with():
+    """Lens fluxes whose true errors are 1.6 x the reported ones and which lie 0.4 reported errors
+    low: the shift is the median pull (0.4, to the median's sampling error), the scale the
+    order statistic of the centred |pulls| (1.6 x 0.994, Gaussian's 68th percentile of |z|; 95 %:
+    1.6 x 1.96), and the intervals cover the drawn shares on fresh draws to binomial 3 sigma."""
+    rng = np.random.default_rng(8)
+
+    def draw(n):
+        err = rng.uniform(2e3, 4e3, n)
+        return np.full(n, 3e4), 3e4 + err * (1.6 * rng.normal(size=n) - 0.4), err
+
+    t, f, e = draw(4000)
+    fs = calibrate_flux(t, f, e, seeds=(1, 2))
+    se = 1.6 * 1.2533 / np.sqrt(4000)  # the median's standard error
+    assert fs.shift == pytest.approx(0.4, abs=3 * se) and fs.seeds == (1, 2) and fs.n_images == 4000
+    assert fs.scale == pytest.approx(1.6 * 0.9945, rel=0.04) and fs.scale95 == pytest.approx(1.6, rel=0.05)
+    assert fs.coverage68 == pytest.approx(0.68, abs=1e-3) and fs.coverage95 == pytest.approx(0.95, abs=1e-3)
+    t, f, e = draw(4000)
+    iv = [fs.intervals(a, b) for a, b in zip(f, e)]
+    for key, share in (("lens_flux_interval68", 0.68), ("lens_flux_interval95", 0.95)):
+        got = np.mean([i[key][0] <= x <= i[key][1] for i, x in zip(iv, t)])
+        assert got == pytest.approx(share, abs=3 * np.sqrt(share * (1 - share) / 4000))
+    one = fs.intervals(3e4, 2e3)
+    c = 3e4 + fs.shift * 2e3
+    assert one["lens_flux_calibrated"] == pytest.approx(c) and one["lens_flux_err_total"] == pytest.approx(fs.scale * 2e3)
+    assert one["lens_flux_interval95"] == pytest.approx([c - 1.96 * fs.scale95 * 2e3, c + 1.96 * fs.scale95 * 2e3])
+    with pytest.raises(ValueError, match="finite error > 0"):
+        calibrate_flux(t[:3], f[:3], np.array([1.0, 0.0, 1.0]))
 
 
 def test_image_snr_and_the_warning_outside_the_calibrated_range(tmp_path):

@@ -210,7 +210,7 @@ def cmd_scan(a):
     if a.source == "patch" and np.isfinite(best.theta_e):
         patch, best_patch = _patch_fit(frames[0], geo[0].lens_pix, source, best, lo, hi, lens_light)
         problems += [f"source patch: {w}" for w in patch["warnings"]]
-    systematic, total = _source_systematic(source if a.source == "auto" else None, best, frames)
+    systematic, total = _source_systematic(source if a.source == "auto" else None, best, frames, flux, flux_err)
     if systematic is not None and systematic.get("snr_problem"):
         problems.append(f"source systematic: {systematic['snr_problem']}")
     out = {"theta_e": thetas.tolist(), "neg2lnl": neg2lnl.tolist(), "chi2": chi2.tolist(),
@@ -269,6 +269,12 @@ def cmd_scan(a):
             if fx is not None:
                 print(f"lens light{f' in {name}' if several else ''}: {fx:.1f} +- {fe:.1f} photons "
                       "(theta_E's error included)")
+        if "lens_flux_calibrated" in total:
+            lf = systematic["lens_flux"]
+            print(f"lens light with the source model's systematic (centred on the flux {lf['shift']:+.3g} sigma; "
+                  f"errors x {lf['scale']:.3g}, x {lf['scale95']:.3g} for the 95 % interval): "
+                  f"{total['lens_flux_calibrated']:.1f} +- {total['lens_flux_err_total']:.1f} photons; 95 % interval "
+                  f"[{total['lens_flux_interval95'][0]:.1f}, {total['lens_flux_interval95'][1]:.1f}]")
         if registration is not None:
             print(f"registration: theta_E registered as given {registration['theta_e_registered']:.6f}; with the "
                   f"offsets fitted {best.theta_e:.6f} (curvature sigma {best.sigma_laplace:.6f} given the offsets, "
@@ -312,18 +318,24 @@ def _patch_fit(data, lens_pix, source, best, lo, hi, lens_light):
     return d, keys
 
 
-def _source_systematic(source, best, frames):
+def _source_systematic(source, best, frames, flux=None, flux_err=None):
     """``(the shipped factors' dict or None, the best fit's total-error keys)`` for an
     evidence-chosen source (:mod:`nsmass.inference.systematics`); none for the paper's set.
     The dict also holds the frames' S/N (``snr``: each frame's total-flux S/N added in
     quadrature) and, when it lies outside the calibration's S/N range by more than its margin, the warning
-    (``snr_problem``)."""
+    (``snr_problem``).  With a fitted lens light (``flux +- flux_err``) the keys gain its
+    calibrated interval (``lens_flux_calibrated``, ``lens_flux_err_total``,
+    ``lens_flux_interval68/95``) where the factors hold one."""
     from ..inference.systematics import load_systematic
 
     sy = None if source is None else load_systematic("auto")
     if sy is None or not np.isfinite(best.theta_e):
         return None, {}
-    return sy.for_frames(frames), sy.intervals(best.theta_e, best.err_minus, best.err_plus)
+    total = sy.intervals(best.theta_e, best.err_minus, best.err_plus)
+    if sy.lens_flux is not None and flux is not None and flux_err is not None and np.isfinite(flux_err) \
+            and flux_err > 0:
+        total |= sy.lens_flux.intervals(flux, flux_err)
+    return sy.for_frames(frames), total
 
 
 def _source_model(a, frames, geo, lo, hi, lens_light):

@@ -41,6 +41,15 @@ study draws (41x41 pixels of 4 mas, 30-m J/H/K AO PSFs, theta_E 4-12 mas) over t
 they were calibrated at (:func:`image_snr`, ``snr_range``); a fit whose image is brighter than
 ``SNR_MARGIN`` times its top, or fainter than its bottom over ``SNR_MARGIN``, is warned
 (:meth:`SourceSystematic.snr_problem`).
+
+The lens's own light (``--lens-light point``) is fitted beside the source, and the structure the
+source does not hold near the lens moves its flux too: on the same study images its statistical
+error covered 46 % / 75 % of the truths at 68 % / 95 %, the fluxes lying low by a third of an
+error.  Its factors (:class:`FluxSystematic`, :func:`calibrate_flux`) are a centre shift and a
+scale alone, ``flux + b_L err`` and ``s_L err`` (``s95_L`` for the 95 % interval, held to
+``1.96 s95_L >= s_L``), calibrated on every study run's images that hold a lens light (the
+calibration runs alone, 84 such images, left its 68th percentile too uncertain) and checked
+run by run against the factors of all the other runs.
 """
 
 import json
@@ -50,7 +59,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["SourceSystematic", "load_systematic", "calibrate_scale", "calibrate_floor", "calibrate_hybrid", "calibrate_shift",
+__all__ = ["SourceSystematic", "FluxSystematic", "calibrate_flux", "load_systematic", "calibrate_scale", "calibrate_floor", "calibrate_hybrid", "calibrate_shift",
            "calibrated_centre", "total_errors", "coverage",
            "image_snr", "frames_snr", "from_dict",
            "SYSTEMATIC_FILE", "LEVELS", "RULE", "SNR_MARGIN"]
@@ -61,6 +70,52 @@ SNR_MARGIN = 1.25  # an image outside the calibration's S/N range by more than t
 RULE = ("the intervals about theta_E + shift sigma_stat (sigma_stat the mean of err_minus and err_plus); "
         "sigma_total = hypot(scale sigma_stat, floor theta_E) per side (the 68 % interval); the 95 % interval is "
         "1.96 hypot(scale95 sigma_stat, floor95 theta_E)")
+
+
+@dataclass(frozen=True)
+class FluxSystematic:
+    """Calibrated factors on the lens flux's statistical error (the interval about
+    ``flux + shift err``, half-widths ``scale err`` and ``1.96 scale95 err``)."""
+
+    shift: float
+    scale: float
+    scale95: float
+    n_images: int
+    coverage68: float  # on the calibration images, with the factors
+    coverage95: float
+    coverage68_stat: float  # ... and with the statistical error alone
+    coverage95_stat: float
+    seeds: tuple = ()  # the study runs calibrated on
+
+    def intervals(self, flux, err):
+        """``{lens_flux_calibrated, lens_flux_err_total, lens_flux_interval68,
+        lens_flux_interval95}`` of one fit's ``flux +- err`` [photons]."""
+        c = float(flux) + self.shift * float(err)
+        e, e95 = self.scale * float(err), 1.96 * self.scale95 * float(err)
+        return {"lens_flux_calibrated": c, "lens_flux_err_total": e, "lens_flux_interval68": [c - e, c + e],
+                "lens_flux_interval95": [c - e95, c + e95]}
+
+
+def calibrate_flux(flux_true, flux_fit, err, seeds=()):
+    """A :class:`FluxSystematic` from fits of known lens fluxes: the shift the median of
+    ``(true - fit) / err`` (:func:`calibrate_shift`), then about the shifted centre the
+    smallest scales that cover 68 % at 1 and 95 % at 1.96 ``scale err`` (order statistics), the
+    95 % one held to ``1.96 scale95 >= scale``; ``seeds``: the study runs they came from."""
+    t, f, e = (np.asarray(v, float) for v in (flux_true, flux_fit, err))
+    if not (t.size and np.all(np.isfinite(f)) and np.all(np.isfinite(e)) and np.all(e > 0)):
+        raise ValueError("every lens flux fit needs a finite flux and a finite error > 0 to calibrate on")
+    b = calibrate_shift(t, f, e, e)
+    c = f + b * e
+    need = np.abs(c - t) / e  # (each fit's scale at k = 1)
+    s68 = _order_statistic(need, 0.68)
+    s95 = max(_order_statistic(need / 1.96, 0.95), s68 / 1.96)
+    return FluxSystematic(b, s68, s95, int(t.size), float(np.mean(need <= s68)), float(np.mean(need <= 1.96 * s95)),
+                          float(np.mean(np.abs(f - t) <= e)), float(np.mean(np.abs(f - t) <= 1.96 * e)), tuple(seeds))
+
+
+def _order_statistic(need, share):
+    """The ``ceil(share n)``-th smallest of ``need`` (a hair above: it is covered itself)."""
+    return float(np.sort(need)[math.ceil(share * need.size - 1e-9) - 1]) * (1 + 1e-12)
 
 
 @dataclass(frozen=True)
@@ -79,6 +134,7 @@ class SourceSystematic:
     floor: float = 0.0  # f: in proportion to theta_E, added to s sigma_stat in quadrature (0 in older files)
     floor95: float = 0.0
     shift: float = 0.0  # b: the intervals' centre theta_E + b sigma_stat (calibrated_centre; 0 in older files)
+    lens_flux: FluxSystematic = None  # the lens light's factors (None in older files)
 
     def to_dict(self):
         d = asdict(self)
@@ -143,10 +199,14 @@ def from_dict(model, d):
     if d is None:
         return None
     snr = d.get("snr_range")
+    fl = d.get("lens_flux")
     return SourceSystematic(model, float(d["scale"]), float(d["scale95"]), int(d["n_images"]), tuple(d["seeds"]),
                             float(d["coverage68"]), float(d["coverage95"]), str(d["written_by"]),
                             None if snr is None else (float(snr[0]), float(snr[1])), float(d.get("floor", 0.0)),
-                            float(d.get("floor95", 0.0)), float(d.get("shift", 0.0)))
+                            float(d.get("floor95", 0.0)), float(d.get("shift", 0.0)),
+                            None if fl is None else FluxSystematic(**{k: tuple(fl[k]) if k == "seeds" else fl[k]
+                                                                       for k in FluxSystematic.__dataclass_fields__
+                                                                       if k in fl}))
 
 
 def image_snr(image, variance):
@@ -229,15 +289,13 @@ def _side(theta_true, theta_fit, err_minus, err_plus):
 def _needed_scale(t, th, side, floor, share, k):
     """The smallest ``s`` for which ``k hypot(s side, floor th)`` covers ``share`` of the fits:
     each fit needs ``sqrt((|offset| / k)^2 - (floor th)^2) / side`` (0 where the floor covers it)."""
-    need = np.sqrt(np.maximum(0.0, (np.abs(th - t) / k) ** 2 - (floor * th) ** 2)) / side
-    return float(np.sort(need)[math.ceil(share * need.size - 1e-9) - 1]) * (1 + 1e-12)
+    return _order_statistic(np.sqrt(np.maximum(0.0, (np.abs(th - t) / k) ** 2 - (floor * th) ** 2)) / side, share)
 
 
 def _needed_floor(t, th, side, share, k):
     """The smallest ``f`` for which ``k hypot(side, f th)`` covers ``share`` of the fits: each
     fit needs ``sqrt((|offset| / k)^2 - side^2) / th`` (0 where its statistical error covers it)."""
-    need = np.sqrt(np.maximum(0.0, (np.abs(th - t) / k) ** 2 - side**2)) / th
-    return float(np.sort(need)[math.ceil(share * need.size - 1e-9) - 1]) * (1 + 1e-12)
+    return _order_statistic(np.sqrt(np.maximum(0.0, (np.abs(th - t) / k) ** 2 - side**2)) / th, share)
 
 
 def calibrate_floor(theta_true, theta_fit, err_minus, err_plus, share, k):

@@ -233,6 +233,14 @@ def _summary(rows, model, seed=None):
         fz = np.array([(a - c) / b for a, b, c in fl])
         out.update({"lens_flux_mean_pull": float(fz.mean()), "lens_flux_within_1sigma": float(np.mean(np.abs(fz) < 1)),
                     "n_lens_light": len(fl)})
+        if sy is not None and sy.lens_flux is not None:  # the shipped factors on the flux's error
+            iv = [sy.lens_flux.intervals(a, b) | {"true": c} for a, b, c in fl]
+            out.update({"lens_flux_coverage68_total": float(np.mean([i["lens_flux_interval68"][0] <= i["true"]
+                                                                     <= i["lens_flux_interval68"][1] for i in iv])),
+                        "lens_flux_coverage95_total": float(np.mean([i["lens_flux_interval95"][0] <= i["true"]
+                                                                     <= i["lens_flux_interval95"][1] for i in iv])),
+                        "lens_flux_seeds": list(sy.lens_flux.seeds),
+                        "lens_flux_held_out": seed is not None and seed not in sy.lens_flux.seeds})
     return out
 
 
@@ -282,6 +290,14 @@ def realgal_markdown(rows, quick, seed=None, photons=PHOTONS):
                     + (f"; their one-sided 95 % limits hold the truth in {s['n_limits_holding']} of {s['n_limits']}"
                        if s.get("n_limits") else "") + ") -- "
                     + ("images held out of the calibration (seed " + str(seed) + ")" if s["held_out"]
+                       else "**in-sample**: these images were part of the calibration")]
+    for s in S:
+        if "lens_flux_coverage68_total" in s:
+            out += ["", f"The lens's flux with its shipped factors ({s['model']}; docs/reproduction/source_systematic.md"
+                    f", the lens's flux): 68 % coverage {s['lens_flux_coverage68_total']:.0%}, 95 % coverage "
+                    f"{s['lens_flux_coverage95_total']:.0%} of {s['n_lens_light']} images with a lens light (with "
+                    f"its statistical error {s['lens_flux_within_1sigma']:.0%} within 1 sigma) -- "
+                    + ("images held out of the calibration" if s["lens_flux_held_out"]
                        else "**in-sample**: these images were part of the calibration")]
     out += ["", "Per image (theta_E true and fitted [mas], pull):", "",
             "| # | galaxy | band | span [\"] | lens light | true | " + " | ".join(models) + " |",
