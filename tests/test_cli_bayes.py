@@ -263,6 +263,16 @@ def test_summarize_reads_the_factors_and_the_floor_of_earlier_files():
                                                                      "n_images": 64})
     q = _with_source_systematic(idata)["intervals"]["theta_e"]
     assert 0.5 * (q["p84"] - q["p16"]) == pytest.approx(np.hypot(2e-4, 0.03 * 0.01), rel=0.05)
+    # the lens flux's factors: its draws' median + shift sigma, their spread about it x scale (scale95)
+    flux = 2e4 + 1e3 * rng.standard_normal(t.shape)
+    idata = az.from_dict(posterior={"theta_e": t, "lens_flux": flux})
+    idata.posterior.attrs["nsmass_source_systematic"] = json.dumps(
+        {"scale": 1.0, "scale95": 1.0, "n_images": 64, "lens_flux": {"shift": 0.3, "scale": 1.5, "scale95": 1.4}})
+    q = _with_source_systematic(idata)["intervals"]["lens_flux"]
+    med, sig = np.median(flux), 0.5 * (np.percentile(flux, 84) - np.percentile(flux, 16))
+    assert q["median"] == pytest.approx(med + 0.3 * sig, rel=1e-9)
+    assert q["p84"] - q["median"] == pytest.approx(1.5 * (np.percentile(flux, 84) - med), rel=1e-9)
+    assert q["median"] - q["p2.5"] == pytest.approx(1.4 * (med - np.percentile(flux, 2.5)), rel=1e-9)
 
 
 def test_summarize_repeats_the_stored_snr_warning(tmp_path, capsys):

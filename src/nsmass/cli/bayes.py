@@ -371,7 +371,10 @@ def cmd_summarize(a):
             from ..inference.systematics import from_dict
 
             for name, q in systematic["intervals"].items():
-                rule = (from_dict("auto", systematic).describe() if "seeds" in systematic
+                lf = systematic.get("lens_flux")
+                rule = (f"centred on the flux {lf['shift']:+.3g} sigma; errors x {lf['scale']:.3g}, x "
+                        f"{lf['scale95']:.3g} for the 95 % interval" if name == "lens_flux"
+                        else from_dict("auto", systematic).describe() if "seeds" in systematic
                         else f"errors x {systematic['scale']:.3g}" if "scale" in systematic
                         else f"{100 * systematic['fraction']:.2g} % of theta_E")
                 print(f"{name} with the source model's systematic ({rule}, "
@@ -393,7 +396,9 @@ def _with_source_systematic(idata, seed=0):
     median + ``shift`` sigma), with ``sigma_total = hypot(scale sigma, floor theta_E)``
     (``scale95``, ``floor95`` for the 95 % interval; sigma the draws' 16-84 % half-width, theta_E
     the centre; files without a floor or a shift: 0), the mass's with them (``M ~ theta_E^2``: each draw times its theta_E's ratio
-    squared, so the distance's share is kept); None without one.  Files written before the
+    squared, so the distance's share is kept), and the lens flux's (its ``lens_flux`` factors:
+    the draws' median + ``shift`` sigma, their spread about the median times ``scale``,
+    ``scale95``); None without one.  Files written before the
     factors (a ``fraction`` floor, ``theta_E (1 + f z)``, ``z ~ N(0, 1)``) are read as written."""
     raw = idata.posterior.attrs.get("nsmass_source_systematic")
     sy = json.loads(raw) if raw else None
@@ -420,6 +425,16 @@ def _with_source_systematic(idata, seed=0):
         p2, p97 = np.percentile(v95, [2.5, 97.5])
         out[name] = {"median": float(p50), "p16": float(p16), "p84": float(p84), "p2.5": float(p2),
                      "p97.5": float(p97)}
+    lf = sy.get("lens_flux")
+    if lf and "lens_flux" in post:  # the lens flux's: a shift and a scale about its draws' median
+        x = np.asarray(post["lens_flux"]).ravel()
+        med = np.median(x)
+        sig = 0.5 * float(np.subtract(*np.percentile(x, [84, 16])))
+        c = med + lf["shift"] * sig
+        p16, p50, p84 = np.percentile(c + lf["scale"] * (x - med), [16, 50, 84])
+        p2, p97 = np.percentile(c + lf["scale95"] * (x - med), [2.5, 97.5])
+        out["lens_flux"] = {"median": float(p50), "p16": float(p16), "p84": float(p84), "p2.5": float(p2),
+                            "p97.5": float(p97)}
     return {**sy, "intervals": out}
 
 
