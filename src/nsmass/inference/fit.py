@@ -421,6 +421,10 @@ class ThetaFit:
         self._check(rc)
         return n2, c2
 
+    def _built_thetas(self):
+        """theta_E whose likelihood costs no build here (none by default)."""
+        return []
+
     def best_fit(self, lo, hi, n_grid=24, grid=None, progress=False, locate=False):
         """Best theta_E in ``[lo, hi]``: ``n_grid`` equally spaced points, then parabolic
         steps from the grid's own values in the lowest point's basin (to 1e-4 of the grid's
@@ -481,12 +485,12 @@ class ThetaFit:
 
         try:
             return self._best_fit(lo, hi, n_grid, grid, f, value, locate, prefetch,
-                                  lambda calls: side_by_side(calls, workers), workers)
+                                  lambda calls: side_by_side(calls, workers), workers, self._built_thetas())
         finally:
             bar.close()
 
     def _best_fit(self, lo, hi, n_grid, grid, f, value, locate=False, prefetch=lambda *xs, compiled=False: None,
-                  together=lambda calls: [c() for c in calls], workers=1):
+                  together=lambda calls: [c() for c in calls], workers=1, built=()):
 
         if grid is not None and len(grid[0]) >= 10 and np.allclose(grid[0], np.linspace(lo, hi, len(grid[0])),
                                                                  rtol=0, atol=1e-12 * hi):
@@ -512,10 +516,15 @@ class ThetaFit:
             sig_grid = math.sqrt(2.0 / h_grid) if math.isfinite(h_grid) and h_grid > 0 else dt
             near = range(max(i - 1, 0), min(i + 1, n_grid - 1) + 1)
             known = {float(ts[k]): float(vals[k]) for k in near}
+            x0, fresh = float(ts[i]), True
+            kept = [x for x in built if ts[near[0]] < x < ts[near[-1]] and x not in known]
+            if not probe and len(kept) >= 2:  # (a refit with a new prior: solves, not builds)
+                known.update({x: f(x) for x in kept})
+                x0, fresh = min(known, key=known.get), False
             xatol = 0.1 * sig_grid if probe else max(1e-10 * (hi - lo), BRENT_SIGMAS * sig_grid)
-            pts = parabolic_search(f, float(ts[i]), float(ts[near[0]]), float(ts[near[-1]]),
+            pts = parabolic_search(f, x0, float(ts[near[0]]), float(ts[near[-1]]),
                                    step=min(sig_grid, 0.5 * dt), xatol=xatol, ftol=PROBE_FTOL if probe else FIT_FTOL,
-                                   known=known, workers=workers,
+                                   known=known, workers=workers, first_round=fresh,
                                    max_evals=len(known) + (PROBE_EVALS if probe else FIT_EVALS))
             x = min(pts, key=pts.get)
             return float(x), float(pts[x]), sig_grid
@@ -814,6 +823,14 @@ class LensLikelihood(ThetaFit):
         t = float(t)
         return normals.NORMALS.get(key + (t,), lambda: _jitted(self._normal)(_theta_arg(self._normal, t),
                                                                               *self._args))
+
+    def _built_thetas(self):
+        """The theta_E whose normal equations this likelihood's geometry and image keep (the dense
+        path, :mod:`~nsmass.inference.normals`): a likelihood there costs a solve, not a build."""
+        key = getattr(self, "_normal_key", None)
+        if self.method != "direct" or key is None:
+            return []
+        return [k[-1] for k in normals.NORMALS.keys() if k[:-1] == key]
 
     def normal_at(self, theta_e):
         """``(A, P, d'Wd)`` at ``theta_E`` (numpy; no prior in ``A``): the normal equations of

@@ -130,7 +130,7 @@ def _vertex_of(pts, a, b, c):
     return x, 0.5 * curv * (x - b) ** 2
 
 
-def parabolic_search(f, x0, lo, hi, *, step, xatol, ftol, known=None, workers=1, max_evals=24):
+def parabolic_search(f, x0, lo, hi, *, step, xatol, ftol, known=None, workers=1, max_evals=24, first_round=True):
     """Minimise ``f`` on ``[lo, hi]`` from ``x0`` by successive parabolic interpolation:
     ``f`` at ``x0 -+ step`` (side by side with ``workers`` 2; ``known``: values already
     had, e.g. ``{x0: f(x0)}``), stepping outward by ``2 step`` while the lowest point is the
@@ -143,12 +143,14 @@ def parabolic_search(f, x0, lo, hi, *, step, xatol, ftol, known=None, workers=1,
     neighbour made the steps creep in from the near side, 20 builds on a best fit's skewed
     theta_E curve); and the search ends when a last point within ``2 xatol`` did not gain
     and the next vertex promises less than ``ftol`` (the curve's rounding).
+    ``first_round`` false: no first points, the steps start from ``known`` alone (points about the
+    minimum already had).
     Returns ``{x: f(x)}`` of every point evaluated.  From a start near the minimum (an
     evidence ladder's next rung, a best fit's lowest grid point) it takes 3-5 evaluations where
     Brent's bounded search on a window of +-3 steps took 6-8, and ``known`` and the first pair
     cost one round."""
     pts = dict(known or {})
-    first = [x for x in (x0, x0 - step, x0 + step) if lo <= x <= hi and x not in pts]
+    first = [x for x in (x0, x0 - step, x0 + step) if lo <= x <= hi and x not in pts] if first_round else []
     for x, v in zip(first, side_by_side([partial(f, x) for x in first], workers)):
         pts[x] = v
     gained, last = np.inf, np.inf
