@@ -190,7 +190,8 @@ def test_rungs_built_once_at_one_beta_share_one_build_of_the_highest(in_basis_14
     """Rungs the ladder builds once at one beta take their normal equations from one build of
     the highest admissible rung there (the triangular basis is nested, the lens's light the
     last column): every rung evaluated that way has the (A, P, d'Wd) of its own build to 1e-12
-    (relative to A's largest entry), and that (beta, theta_E) is built once above its size."""
+    (relative to A's largest entry), and that (beta, theta_E) is built once above its size.  The
+    square set is not nested: there every evaluation has its own build's normal equations."""
     import nsmass.inference.source as S
 
     data, _, _ = in_basis_14
@@ -220,6 +221,16 @@ def test_rungs_built_once_at_one_beta_share_one_build_of_the_highest(in_basis_14
         np.testing.assert_allclose(A, own[0], rtol=0, atol=1e-12 * np.abs(own[0]).max())
         np.testing.assert_allclose(P, own[1], rtol=0, atol=1e-12 * np.abs(own[1]).max())
         assert dWd == pytest.approx(float(own[2]), rel=1e-14)
+    # the square set is not nested: every rung's normal equations are its own
+    builds.clear(), evals.clear()
+    monkeypatch.setattr(S, "normal_at_beta", spy_build)
+    monkeypatch.setattr(S, "optimise_order_prior", spy_prior)
+    choose_source(data, LENS_PIX, 0.006, theta_range=(0.003, 0.012), kind="square", lens_light="point")
+    monkeypatch.undo()
+    assert len({e[3].n_max for e in evals}) >= 3
+    for A, P, dWd, basis, theta in evals:
+        own = np.asarray(build(basis.beta, *args, theta, point, **S.normal_static(basis, inst))[0])
+        np.testing.assert_allclose(A, own, rtol=0, atol=1e-12 * np.abs(own).max())
 
 
 def test_normal_equations_through_a_telescope_share_their_programs_across_n_max(compile_events):

@@ -23,8 +23,8 @@ compare).  :func:`choose_source` maximises ``Z`` at a pilot theta_E:
   the rung below's; the optimum moves by 0.02-0.09 in ln beta between rungs): that value is an
   upper bound on the rung's ``-2 ln Z``, and a rung that gains ``STOP_GAIN`` on it climbs on.
   The rungs built once at one beta share one build, of the highest admissible rung (the
-  triangular basis is nested: a rung's normal equations are the leading block of any rung
-  above it's).
+  triangular basis is nested: a rung's normal equations are the leading block of those of
+  every rung above it; the square one is not, and builds each).
   Beta is searched where the rule is in doubt (a gain short of ``STOP_GAIN`` there: then for
   both rungs, and the gain taken again), for the rung chosen and for the rung below it while
   that one was built once only (an upper bound can be far above the optimum where the
@@ -199,6 +199,14 @@ def _lensed_through(beta, x, y, zx, zy, theta_e, i1, i2, nb, *, shape, n_top, in
 
     out = jnp.zeros((n_blocks * chunk, instrument.grid.npix), px.dtype)
     return jax.lax.fori_loop(0, nb, block, out)
+
+
+@lru_cache(maxsize=64)
+def _nested(kind, n, m):
+    """Whether the ``kind`` basis of ``n_max = n`` is the first of ``n_max = m``'s orders (the
+    triangular set's are; the square set's are not)."""
+    a, b = ShapeletBasis(1.0, n, kind).indices, ShapeletBasis(1.0, m, kind).indices
+    return all(np.array_equal(x, y[:x.size]) for x, y in zip(a, b))
 
 
 @lru_cache(maxsize=64)
@@ -492,7 +500,8 @@ def choose_source(data, lens_pix, theta_e, *, instrument=None, lens_light=None, 
             # one build of the highest admissible serves them, the ladder being nested)
             n_build = None
             if guess is not None and i + 1 < len(ladder) and ladder[i + 1] not in pilot_rows:
-                up = list(takewhile(lambda m: admissible(m, len(cands) + 1) is None, ladder[i + 1:]))
+                up = [m for m in takewhile(lambda m: admissible(m, len(cands) + 1) is None, ladder[i + 1:])
+                      if _nested(kind, n, m)]
                 n_build = up[-1] if up else None
             row, rung_warns[n] = rung(n, theta_e, guess, once=None if guess is None else guess["beta"],
                                       n_build=n_build)
