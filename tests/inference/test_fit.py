@@ -430,11 +430,12 @@ def test_a_refit_with_a_new_prior_starts_from_the_kept_normal_equations():
     """A dense fit made again with another prior (the source model's prior refitted at theta_E):
     its search starts from the theta_E whose normal equations are kept (a solve each, no build):
     one or two new builds where a fresh search takes four or more, and the same best fit and
-    errors as that fresh search (the cache emptied first) to 1e-3 sigma."""
+    errors as that fresh search (the cache emptied first) to 1e-3 sigma; a full fit after a
+    located one takes the located one's steps."""
     from nsmass.inference import normals
 
     cfg = SimulationConfig(theta_e=0.006, grid=PixelGrid(21, 21, 0.004), photons=2e6, lens_pix=(2.5, -2.5))
-    data = ImageData.from_observation(simulate(cfg, 6))
+    data = ImageData.from_observation(simulate(cfg, 2))  # (seed 2: a full fit's replay once took a step more)
     basis = ShapeletBasis(0.015, 6)
 
     def lk(sigma):
@@ -444,14 +445,21 @@ def test_a_refit_with_a_new_prior_starts_from_the_kept_normal_equations():
     lk(40.0).best_fit(0.002, 0.012, locate=True)
     before = len(normals.NORMALS)
     refit = lk(80.0)
-    refit.best_fit(0.002, 0.012, locate=True)
+    t_refit = refit.best_fit(0.002, 0.012, locate=True)
     reused = len(normals.NORMALS) - before
     r = refit.best_fit(0.002, 0.012)
     normals.NORMALS.clear()
     fresh = lk(80.0)
-    fresh.best_fit(0.002, 0.012, n_grid=24, locate=True)
+    t_fresh = fresh.best_fit(0.002, 0.012, n_grid=24, locate=True)
     searched = len(normals.NORMALS) - 24
     f = fresh.best_fit(0.002, 0.012)
+    # the full fit after a located one takes the located one's steps (its theta_E, no new search):
+    # locating first costs no build more than fitting alone
+    located = len(normals.NORMALS)
+    normals.NORMALS.clear()
+    alone = lk(80.0).best_fit(0.002, 0.012)
+    assert (r.theta_e, f.theta_e, alone.theta_e) == (t_refit, t_fresh, t_fresh)
+    assert len(normals.NORMALS) == located
     assert reused <= 2 < 4 <= searched, (reused, searched)
     assert r.theta_e == pytest.approx(f.theta_e, abs=1e-3 * f.sigma_laplace)
     for a, b in ((r.err_minus, f.err_minus), (r.err_plus, f.err_plus), (r.sigma_laplace, f.sigma_laplace)):

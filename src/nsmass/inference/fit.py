@@ -41,9 +41,9 @@ MISFIT_SIGMA = 3.0
 # The near-lens region of the misfit test: the pixels that hold this fraction of the
 # Fisher information on theta_E (where theta_E is measured).
 NEAR_INFORMATION = 0.9
-# The best fit's parabolic steps (from the grid parabola's vertex, in the lowest grid point's
-# bracket) end when theta_E is known to this many grid-curvature sigma: the errors are quoted
-# to 2-3 digits, and each further digit costs a likelihood build.
+# The best fit's parabolic steps (from the lowest grid point, in its bracket) end when theta_E
+# is known to this many grid-curvature sigma: the errors are quoted to 2-3 digits, and each
+# further digit costs a likelihood build.
 BRENT_SIGMAS = 1e-4
 # ... in each of the grid's (at most) MAX_BASINS lowest basins, keeping the lowest minimum.
 MAX_BASINS = 4
@@ -457,9 +457,12 @@ class ThetaFit:
         bar = tqdm(disable=not progress, desc="best fit", unit="eval")
         # the searches, the stencil and the crossings revisit points (each a likelihood build); kept with
         # the build it belongs to (a located fit followed by the full one reuses them)
+        # (and the theta_E whose normal equations were kept before this build's first fit: a
+        # refit with a new prior searches from them -- taken once per build, so that a located fit
+        # and the full one after it take the same steps)
         store = getattr(self, "_value_memo", None)
         if store is None or store[0] is not self._f:
-            store = self._value_memo = (self._f, {})
+            store = self._value_memo = (self._f, {}, tuple(self._built_thetas()))
         memo = store[1]
 
         def value(x):
@@ -485,7 +488,7 @@ class ThetaFit:
 
         try:
             return self._best_fit(lo, hi, n_grid, grid, f, value, locate, prefetch,
-                                  lambda calls: side_by_side(calls, workers), workers, self._built_thetas())
+                                  lambda calls: side_by_side(calls, workers), workers, store[2])
         finally:
             bar.close()
 
