@@ -71,6 +71,13 @@ def test_source_systematic():
     assert script.markdown(_load(SYSTEMATIC_FILE), chk) == md.read_text()
 
 
+def test_range_end_study():
+    path = REPRO / "range_end.json"
+    if not path.exists():
+        pytest.skip("the study has not been run")
+    assert _script_at("studies/range_end").markdown(_load(path)) == (REPRO / "range_end.md").read_text()
+
+
 def test_source_prior_bias_study():
     path = REPRO / "source_prior_bias.json"
     if not path.exists():
