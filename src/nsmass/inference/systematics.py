@@ -43,9 +43,9 @@ they were calibrated at (:func:`image_snr`, ``snr_range``); a fit whose image is
 (:meth:`SourceSystematic.snr_problem`).
 
 The lens's own light (``--lens-light point``) is fitted beside the source, and the structure the
-source does not hold near the lens moves its flux too: on the same study images its statistical
-error covered 46 % / 75 % of the truths at 68 % / 95 %, the fluxes lying low by a third of an
-error.  Its factors (:class:`FluxSystematic`, :func:`calibrate_flux`) are a centre shift and a
+source does not hold near the lens moves its flux too: on the study's images its statistical
+error covered about half of the truths at 68 % and four in five at 95 %, the fluxes lying low by
+about a third of an error (docs/reproduction/source_systematic.md).  Its factors (:class:`FluxSystematic`, :func:`calibrate_flux`) are a centre shift and a
 scale alone, ``flux + b_L err`` and ``s_L err`` (``s95_L`` for the 95 % interval, held to
 ``1.96 s95_L >= s_L``), calibrated on every study run's images that hold a lens light (the
 calibration runs alone, 84 such images, left its 68th percentile too uncertain) and checked
