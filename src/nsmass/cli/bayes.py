@@ -420,22 +420,22 @@ def _with_source_systematic(idata, seed=0):
         if name not in post:
             continue
         # the 68 % interval (and the median) with the first, the 95 % one with the second
-        v68, v95 = ((np.asarray(post[name]) * r**power).ravel() for r in ratios)
-        p16, p50, p84 = np.percentile(v68, [16, 50, 84])
-        p2, p97 = np.percentile(v95, [2.5, 97.5])
-        out[name] = {"median": float(p50), "p16": float(p16), "p84": float(p84), "p2.5": float(p2),
-                     "p97.5": float(p97)}
+        out[name] = _quantiles(*((np.asarray(post[name]) * r**power).ravel() for r in ratios))
     lf = sy.get("lens_flux")
     if lf and "lens_flux" in post:  # the lens flux's: a shift and a scale about its draws' median
         x = np.asarray(post["lens_flux"]).ravel()
         med = np.median(x)
         sig = 0.5 * float(np.subtract(*np.percentile(x, [84, 16])))
         c = med + lf["shift"] * sig
-        p16, p50, p84 = np.percentile(c + lf["scale"] * (x - med), [16, 50, 84])
-        p2, p97 = np.percentile(c + lf["scale95"] * (x - med), [2.5, 97.5])
-        out["lens_flux"] = {"median": float(p50), "p16": float(p16), "p84": float(p84), "p2.5": float(p2),
-                            "p97.5": float(p97)}
+        out["lens_flux"] = _quantiles(c + lf["scale"] * (x - med), c + lf["scale95"] * (x - med))
     return {**sy, "intervals": out}
+
+
+def _quantiles(v68, v95):
+    """The median and 68 % interval of the draws ``v68``, the 95 % interval of ``v95``."""
+    p16, p50, p84 = np.percentile(v68, [16, 50, 84])
+    p2, p97 = np.percentile(v95, [2.5, 97.5])
+    return {"median": float(p50), "p16": float(p16), "p84": float(p84), "p2.5": float(p2), "p97.5": float(p97)}
 
 
 def cmd_compare(a):

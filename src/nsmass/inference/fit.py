@@ -44,7 +44,7 @@ NEAR_INFORMATION = 0.9
 # The best fit's parabolic steps (from the lowest grid point, in its bracket) end when theta_E
 # is known to this many grid-curvature sigma: the errors are quoted to 2-3 digits, and each
 # further digit costs a likelihood build.
-BRENT_SIGMAS = 1e-4
+FIT_SIGMAS = 1e-4
 # ... in each of the grid's (at most) MAX_BASINS lowest basins, keeping the lowest minimum.
 MAX_BASINS = 4
 # A fit at an end of the range reports a one-sided 95 % limit: -2 ln L risen by chi2_1's 90th
@@ -511,7 +511,7 @@ class ThetaFit:
         def refine(i, probe=False):
             """Parabolic steps in grid point ``i``'s basin (:func:`parabolic_search` from that
             point and its neighbours' known values, the first pair side by side, steps of the
-            grid sigma): ``(theta, -2 ln L, grid sigma)``, theta to BRENT_SIGMAS of the grid
+            grid sigma): ``(theta, -2 ln L, grid sigma)``, theta to FIT_SIGMAS of the grid
             sigma; ``probe``: to a tenth of it in at most PROBE_EVALS builds (is there a deeper
             minimum here?)."""
             j = min(max(i, 1), n_grid - 2)
@@ -524,7 +524,7 @@ class ThetaFit:
             if not probe and len(kept) >= 2:  # (a refit with a new prior: solves, not builds)
                 known.update({x: f(x) for x in kept})
                 x0, fresh = min(known, key=known.get), False
-            xatol = 0.1 * sig_grid if probe else max(1e-10 * (hi - lo), BRENT_SIGMAS * sig_grid)
+            xatol = 0.1 * sig_grid if probe else max(1e-10 * (hi - lo), FIT_SIGMAS * sig_grid)
             pts = parabolic_search(f, x0, float(ts[near[0]]), float(ts[near[-1]]),
                                    step=min(sig_grid, 0.5 * dt), xatol=xatol, ftol=PROBE_FTOL if probe else FIT_FTOL,
                                    known=known, workers=workers, first_round=fresh,

@@ -223,7 +223,11 @@ def _blocks(n1, n2, chunk=DESIGN_CHUNK):
 
 @partial(jax.jit, static_argnames=("K",))
 def _products(cols, point, d, w, *, K):
-    L = cols[:K].T
+    return _normal_products(cols[:K].T, point, d, w)
+
+
+def _normal_products(L, point, d, w):
+    """``(A, P, d'Wd)`` of a design ``L`` (N_pix, K), the lens light's column ``point`` appended."""
     if point is not None:
         L = jnp.concatenate([L, point[:, None]], axis=1)
     Lw = L * w[:, None]
@@ -247,10 +251,7 @@ def _normal_one_program(beta, x, y, d, w, zx, zy, theta_e, point, *, n1, n2, n_m
             B = jnp.where(at_lens.ravel()[:, None], 0.0, patch.evaluate(px.ravel(), py.ravel()))
             Kp = B.shape[-1]
             L = jnp.concatenate([L, instrument.apply(B.T.reshape((Kp,) + shape)).reshape(Kp, -1).T], axis=1)
-    if point is not None:
-        L = jnp.concatenate([L, point[:, None]], axis=1)
-    Lw = L * w[:, None]
-    return L.T @ Lw, Lw.T @ d, jnp.sum(w * d * d)
+    return _normal_products(L, point, d, w)
 
 
 def normal_static(basis, instrument=None, **extra):
