@@ -97,7 +97,13 @@ def test_auto_with_lens_light_reports_the_fluxs_calibrated_interval(tmp_path, ca
 
 
 @pytest.mark.parametrize("argv, needle", [
-    (["--source", "pixels"], "invalid choice: 'pixels'"),
+    (["--source", "pixels", "--nmax", "12"], "--source pixels has no shapelets: drop --nmax"),
+    (["--source", "pixels", "--beta", "0.02"], "--source pixels has no shapelets: drop --beta"),
+    (["--source", "pixels", "--regularisation-range", "10", "1"], "regularisation range"),
+    (["--source", "pixels", "--method", "direct"], "--method chooses the shapelets' likelihood path"),
+    (["--source", "pixels", "--bias-check"], "--bias-check refits the shapelets"),
+    (["--mesh-stride", "3"], "--mesh-stride set the pixelated source: give --source pixels"),
+    (["--source", "shapelets", "--regularisation", "gradient"], "--regularisation set the pixelated source"),
     (["--decay-range", "2", "1"], "decay range"),
     (["--beta-range", "0.03", "0.01"], "beta range"),
     (["--coef-sigma", "5"], "--source shapelets with --coef-sigma"),
@@ -237,3 +243,40 @@ def test_realgal_photons_scale_the_same_draw_and_belong_to_realgal(tmp_path, cap
     np.testing.assert_allclose(mu_a.sum(), PHOTONS + lens, rtol=1e-9)
     assert main(["reproduce", "table1", "--photons", "1e5", "--out", str(tmp_path / "t")]) == 2
     assert "--photons is realgal's" in capsys.readouterr().err
+
+
+def test_pixels_scan_is_fit_pixels_on_the_file(image, capsys):
+    """``--source pixels`` (wiring; the numbers are tested in tests/inference/test_pixel_source.py):
+    ``best`` is :func:`~nsmass.inference.pixel_source.fit_pixels` on the same file with the
+    scan's grid as its coarse points (theta_E to 1e-12), the grid's -2 ln Z and chi^2 are the
+    scan's curves, and ``pixels`` holds the mesh, prior and candidates; no calibrated
+    systematic, said."""
+    from nsmass.inference.pixel_source import fit_pixels
+    from nsmass.observation.io import read_fits
+
+    capsys.readouterr()
+    assert main(["scan", str(image), *SCAN, "--source", "pixels", "--json"]) == 0
+    cap = capsys.readouterr()
+    res = json.loads(cap.out)
+    b, p = res["best"], res["pixels"]
+    assert "a pixelated source plane" in cap.err and b["source"] == "pixels" and res["method"] == "pixels"
+    grid = np.linspace(0.002, 0.01, 10)
+    f = fit_pixels(read_fits(image), (2.5, -2.5), (0.002, 0.01), grid=grid)
+    assert b["theta_e"] == pytest.approx(f.theta_e, rel=1e-12) and b["interval95"] == pytest.approx(list(f.interval95))
+    assert res["neg2lnl"] == pytest.approx(list(f.scan_neg2lnz)) and len(res["chi2"]) == 10
+    assert min(res["neg2lnl"]) >= b["neg2lnl"] - 1e-9  # (the mode is at or below every grid point)
+    assert p["mesh"]["vertices"] == f.mesh.size and set(p["candidates"]) == {"gradient", "curvature"}
+    assert p["regularisation"] == min(p["candidates"], key=p["candidates"].get)
+    assert res["source_systematic"] is None and any("not calibrated" in w for w in res["warnings"])
+    assert set(res["misfit"]) >= {"rule", "npix", "chi2", "dof", "sigma", "significant"}
+
+
+def test_pixels_refuses_several_frames_and_a_mesh_over_the_budget(image, tmp_path, capsys, monkeypatch):
+    other = tmp_path / "other.fits"
+    assert main(["simulate", "--theta-e", "0.006", "--seed", "3", "--npix", "21", "--out", str(other)]) == 0
+    assert main(["scan", str(image), str(other), *SCAN, "--source", "pixels"]) == 2
+    assert "--source pixels fits one frame" in capsys.readouterr().err
+    monkeypatch.setenv("NSMASS_MEMORY_BUDGET", "1000000")
+    assert main(["scan", str(image), *SCAN, "--source", "pixels"]) == 2
+    err = capsys.readouterr().err
+    assert "mesh vertices" in err and "raise --mesh-stride" in err and "Traceback" not in err

@@ -130,6 +130,9 @@ def cmd_scan(a):
     else:
         _, _, g, lens = lens_offset(a, frames[0], names[0])
         geo = [g]
+    _check_source_flags(a, several)
+    if a.source == "pixels":
+        return _scan_pixels(a, frames[0], names[0], geo[0], lens, np.linspace(lo, hi, n), lens_light, psf_sampling)
     b, prior_sigma, source = _source_model(a, frames, geo, lo, hi, lens_light)
 
     def build(b, prior_sigma):
@@ -282,6 +285,97 @@ def cmd_scan(a):
         if check is not None:
             print(f"bias check: the noise-free best-fit model refits at theta_E = {check['theta_e_refit']:.6f} "
                   f"({check['bias']:+.6f} arcsec)")
+
+
+PIXEL_FLAGS = (("mesh_stride", "--mesh-stride"), ("regularisation", "--regularisation"),
+               ("regularisation_range", "--regularisation-range"))
+SHAPELET_FLAGS = (("nmax", "--nmax"), ("beta", "--beta"), ("basis", "--basis"), ("prior_sigma", "--coef-sigma"),
+                  ("beta_range", "--beta-range"))
+
+
+def _check_source_flags(a, several):
+    """Each source model's flags with that model only (none is dropped unsaid)."""
+    if a.source != "pixels":
+        given = [flag for dest, flag in PIXEL_FLAGS if getattr(a, dest) is not None]
+        if given:
+            raise InputError(f"{', '.join(given)} set the pixelated source: give --source pixels with them, or drop "
+                             "them")
+        return
+    if several:
+        raise InputError("--source pixels fits one frame: give one image, or --source auto for several")
+    given = [flag for dest, flag in SHAPELET_FLAGS if getattr(a, dest) is not None]
+    if given:
+        raise InputError(f"--source pixels has no shapelets: drop {', '.join(given)} (the mesh is set by --mesh-stride, "
+                         "its prior by --regularisation and --regularisation-range)")
+    if a.method != "auto":
+        raise InputError("--method chooses the shapelets' likelihood path; --source pixels has its own: drop it")
+    if a.bias_check:
+        raise InputError("--bias-check refits the shapelets' best-fit model: it is not made for --source pixels")
+
+
+def _scan_pixels(a, data, name, geo, lens, thetas, lens_light, psf_sampling):
+    """``scan --source pixels``: theta_E's evidence posterior with a pixelated source
+    (:func:`~nsmass.inference.pixel_source.fit_pixels`) on the scan's grid, written with the
+    keys of every scan (``neg2lnl``/``chi2`` on the grid: -2 ln Z and the residual chi^2 there,
+    the hyperparameters maximised at each point) and the fit's own in ``pixels``."""
+    from ..inference.fit import chi2_sigma
+    from ..inference.pixel_source import STRENGTH_BOUNDS, STRIDE, fit_pixels
+
+    lo, hi = float(thetas[0]), float(thetas[-1])
+    if len(thetas) < 3:
+        raise InputError("--source pixels needs a --grid of at least 3 points (its posterior's coarse search)")
+    f = fit_pixels(data, geo.lens_pix, (lo, hi), lens_light=lens_light, grid=thetas,
+                   stride=a.mesh_stride or STRIDE, regularisation=a.regularisation or "auto",
+                   strength_bounds=tuple(a.regularisation_range or STRENGTH_BOUNDS), progress=not a.no_progress)
+    pix = f.to_dict()
+    print(f"nsmass scan: source: a pixelated source plane ({f.mesh.size} mesh vertices, {f.regularisation} "
+          f"regularisation of strength {f.strength:.3g}, -2 ln Z = {f.neg2lnz:.2f}; "
+          + ", ".join(f"{k} {v:.2f}" for k, v in f.candidates.items()) + " at the range's middle)", file=sys.stderr)
+    problems = list(f.warnings)
+    problems.append("the pixelated source's intervals are statistical: its systematic is not calibrated yet "
+                    "(docs/source_model.md)")
+    two = not f.at_end
+    best = {"theta_e": f.theta_e, "err_minus": pix["err_minus"], "err_plus": pix["err_plus"], "neg2lnl": f.neg2lnz,
+            "chi2": f.chi2, "dof": f.dof, "sigma_laplace": f.sigma_curvature, "reduced_chi2": f.reduced_chi2,
+            "chi2_sigma": chi2_sigma(f.chi2, f.dof), "at_grid_edge": f.at_end, "limit95": f.limit95,
+            "lens_flux": f.lens_flux, "lens_flux_err": f.lens_flux_err, "interval68": pix["interval68"],
+            "interval95": pix["interval95"], "source": "pixels"}
+    out = {"theta_e": thetas.tolist(), "neg2lnl": f.scan_neg2lnz.tolist(), "chi2": f.scan_chi2.tolist(),
+           "best": best, "lens_pix": list(geo.lens_pix),
+           "lens_radec": None if geo.lens_radec is None else list(geo.lens_radec),
+           "beta": None, "nmax": None, "basis": None,
+           "source": {k: v for k, v in pix.items() if k not in ("grid", "neg2lnz_grid")},
+           "misfit": f.misfit, "source_systematic": None, "patch": None, "pixels": pix,
+           "method": "pixels", "method_reason": "--source pixels: the mesh design through the telescope",
+           "psf": None if data.psf is None else data.psf.name, "lens_light": a.lens_light, "bias_check": None,
+           "psf_sampling": psf_sampling,
+           "frames": [{"image": name, **geo.to_dict(), "psf": None if data.psf is None else data.psf.name,
+                       "lens_flux": f.lens_flux, "lens_flux_err": f.lens_flux_err}],
+           "lens": lens.to_attrs() if hasattr(lens, "to_attrs") else None, "registration": None,
+           "warnings": problems}
+    for p in problems:
+        warn("scan", p)
+    if a.plot:
+        from ..plots import plot_chi2_curve
+
+        plot_chi2_curve(thetas, f.scan_neg2lnz, f.scan_chi2, f.dof, a.plot, theta_true=data.meta.get("TRUE_TE"),
+                        best=f.theta_e)
+    if a.json:
+        print_json(out)
+        return
+    print(f"{'theta_E[arcsec]':>16} {'-2lnZ':>14} {'chi2':>14} {'chi2/dof':>9}")
+    for t, v, c in zip(thetas, f.scan_neg2lnz, f.scan_chi2):
+        print(f"{t:16.6f} {v:14.3f} {c:14.3f} {c / f.dof:9.4f}")
+    if two:
+        print(f"best theta_E = {f.theta_e:.6f} -{f.err_minus:.6f} +{f.err_plus:.6f} arcsec (the evidence posterior's "
+              f"mode and 68 % interval; 95 % [{f.interval95[0]:.6f}, {f.interval95[1]:.6f}]); chi2 = {f.chi2:.1f}, "
+              f"dof = {f.dof:.6g}, chi2/dof = {f.reduced_chi2:.4f}")
+    else:
+        lim = f.limit95
+        print(f"theta_E at the range's end {f.theta_e:.6f}: no measurement; 95 % {lim['kind']} limit "
+              f"{lim['theta_e']:.6f} arcsec")
+    if f.lens_flux is not None:
+        print(f"lens light: {f.lens_flux:.1f} +- {f.lens_flux_err:.1f} photons (at the best theta_E)")
 
 
 def _coarsest_psfs(frames, names):

@@ -232,8 +232,23 @@ def add_basis_args(p, method=True, prior=True, source=False):
                             "sigma_n = A (1+n)^-decay (n = n1+n2) are chosen by the evidence (reported on stderr "
                             "and in the JSON's 'source'); patch = auto plus a local patch of B-splines about the "
                             "lens with a Matern GP prior chosen by the evidence, theta_E from its posterior (one "
-                            "frame; the JSON's 'patch'); shapelets = the paper's flat-prior set with --beta/--nmax "
-                            "(default: %(default)s)")
+                            "frame; the JSON's 'patch'); pixels = a pixelated source plane (a Delaunay mesh of the "
+                            "pixel centres, --mesh-stride) with a gradient or curvature regularisation whose strength "
+                            "the evidence sets, theta_E from its evidence posterior (one frame; the JSON's 'pixels'); "
+                            "shapelets = the paper's flat-prior set with --beta/--nmax (default: %(default)s)")
+        from ..inference.pixel_source import STRENGTH_BOUNDS, STRIDE
+
+        p.add_argument("--mesh-stride", type=positive_int, default=None,
+                       help=f"--source pixels: image pixels per source-mesh vertex along each axis away from the lens "
+                            f"(every pixel within 6 of it is one) (default: {STRIDE})")
+        p.add_argument("--regularisation", choices=("auto", "gradient", "curvature"), default=None,
+                       help="--source pixels: the prior's form, sum of squared differences over mesh edges "
+                            "(gradient) or of each vertex from its neighbours' mean (curvature); auto: the one of "
+                            "higher evidence (default: auto)")
+        p.add_argument("--regularisation-range", type=positive_float, nargs=2, default=None, metavar=("LO", "HI"),
+                       help="--source pixels: the evidence's search range of the regularisation strength, in units "
+                            "of the data's weight per vertex (default: "
+                            f"{STRENGTH_BOUNDS[0]:g} {STRENGTH_BOUNDS[1]:g})")
         p.add_argument("--beta-range", type=positive_float, nargs=2, default=None, metavar=("LO", "HI"),
                        help="--source auto: the evidence's search range of beta [arcsec] (default: one pixel to "
                             "half the field)")

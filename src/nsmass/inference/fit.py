@@ -29,7 +29,7 @@ from .optimize import OPTIMISER_CONSTANTS, parabolic_search
 from .rules import at_bracket_edge
 
 __all__ = ["LensLikelihood", "ThetaFit", "FitResult", "memory_budget", "validate_lens", "prior_precision", "likelihood_bytes",
-           "near_count", "chi2_sigma", "MISFIT_SIGMA", "NEAR_INFORMATION", "choose_method", "path_bytes", "grid_basins"]
+           "near_count", "chi2_sigma", "near_lens_misfit", "misfit_problems", "MISFIT_SIGMA", "NEAR_INFORMATION", "choose_method", "path_bytes", "grid_basins"]
 
 METHODS = ("fast", "direct")
 # the near disc's share of the pixels above which the fast path is no faster than the dense
@@ -871,32 +871,15 @@ class LensLikelihood(ThetaFit):
         a = jnp.asarray(self.amplitudes(t)[0])
         image = _model_image(self.grid, self.basis, self.zx, self.zy, self.instrument, self.lens_light)
         m, mp, mm = (np.asarray(image(jnp.asarray(x), a)) for x in (t, t + h, t - h))
-        g = (mp - mm) / (2 * h)
         w, d = np.asarray(self._w).ravel(), np.asarray(self._d).ravel()
-        info = w * g * g
-        order = np.argsort(-info)
-        n = int(np.searchsorted(np.cumsum(info[order]) / info.sum(), fraction)) + 1
-        sel = order[:n]
-        r = d - m
-        chi2 = float(np.sum(w[sel] * r[sel] ** 2))
-        nu = n * fit.dof / self.data.n_good
-        xx, yy = self.grid.coordinates()
-        radius = float(np.max(np.hypot(xx.ravel()[sel] - self.zx, yy.ravel()[sel] - self.zy))) / self.grid.pixscale
-        z = chi2_sigma(chi2, nu)
-        return {"rule": f"pixels holding {fraction:.0%} of the Fisher information on theta_E; residual chi^2 against "
-                        f"its share of the dof; warn above {MISFIT_SIGMA:g} sigma",
-                "npix": n, "radius_pix": radius, "chi2": chi2, "dof": nu, "reduced_chi2": chi2 / nu, "sigma": z,
-                "significant": bool(math.isfinite(z) and z > MISFIT_SIGMA)}
+        return near_lens_misfit(d, w, m.ravel(), ((mp - mm) / (2 * h)).ravel(), fit.dof, self.data.n_good, self.grid,
+                                self.zx, self.zy, fraction)
 
     @staticmethod
     def misfit_problems(m):
         """The warning of a :meth:`misfit` result (empty when not significant)."""
-        if not m["significant"]:
-            return []
-        return [f"the residuals near the lens are significant: chi^2 = {m['chi2']:.1f} over {m['dof']:.0f} dof in the "
-                f"{m['npix']} pixels that hold {NEAR_INFORMATION:.0%} of the theta_E information (within "
-                f"{m['radius_pix']:.1f} pixels of the lens) is {m['sigma']:.1f} sigma high (rule: > {MISFIT_SIGMA:g} "
-                "sigma): the source model puts unmodelled structure into theta_E there -- try --source auto"]
+        return misfit_problems(m, "try --source auto")
+
 
     # ------------------------------------------------------------------ public
     def _dense_design(self, t):
@@ -968,3 +951,36 @@ class LensLikelihood(ThetaFit):
         model = (L @ self._amplitudes_of(L)[0]).reshape(self.grid.shape)  # one dense build serves both
         twin = self._twin(model, max(self.theta_e_max, hi))
         return twin.best_fit(lo, hi)
+
+
+def near_lens_misfit(d, w, m, g, dof, n_good, grid, zx, zy, fraction=NEAR_INFORMATION):
+    """The residual test near the lens (:meth:`LensLikelihood.misfit`'s rule, for any source
+    model): data ``d``, weights ``w``, model image ``m`` and its theta_E derivative ``g`` (all
+    (N_pix,)), the fit's ``dof`` of ``n_good`` good pixels.  The pixels that hold ``fraction``
+    of the Fisher information ``w g^2``; their residual chi^2 against its share of the dof."""
+    info = w * g * g
+    order = np.argsort(-info)
+    n = int(np.searchsorted(np.cumsum(info[order]) / info.sum(), fraction)) + 1
+    sel = order[:n]
+    r = d - m
+    chi2 = float(np.sum(w[sel] * r[sel] ** 2))
+    nu = n * dof / n_good
+    xx, yy = grid.coordinates()
+    radius = float(np.max(np.hypot(xx.ravel()[sel] - zx, yy.ravel()[sel] - zy))) / grid.pixscale
+    z = chi2_sigma(chi2, nu)
+    return {"rule": f"pixels holding {fraction:.0%} of the Fisher information on theta_E; residual chi^2 against "
+                    f"its share of the dof; warn above {MISFIT_SIGMA:g} sigma",
+            "npix": n, "radius_pix": radius, "chi2": chi2, "dof": nu, "reduced_chi2": chi2 / nu, "sigma": z,
+            "significant": bool(math.isfinite(z) and z > MISFIT_SIGMA)}
+
+
+def misfit_problems(m, advice):
+    """The warning of a :func:`near_lens_misfit` result (empty when not significant), ending
+    with ``advice``."""
+    if not m["significant"]:
+        return []
+    return [f"the residuals near the lens are significant: chi^2 = {m['chi2']:.1f} over {m['dof']:.0f} dof in the "
+            f"{m['npix']} pixels that hold {NEAR_INFORMATION:.0%} of the theta_E information (within "
+            f"{m['radius_pix']:.1f} pixels of the lens) is {m['sigma']:.1f} sigma high (rule: > {MISFIT_SIGMA:g} "
+            f"sigma): the source model puts unmodelled structure into theta_E there -- {advice}"]
+

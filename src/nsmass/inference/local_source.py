@@ -29,6 +29,7 @@ from scipy.special import logsumexp
 
 from ..errors import InputError
 from ..model.source_grid import NodeGrid
+from .evidence_curve import evidence_posterior
 from .source import _source_setup, normal_at_beta, normal_static, order_prior_neg2lnz
 
 __all__ = ["PatchFit", "PatchSystem", "fit_with_patch", "patch_neg2lnz", "optimise_patch", "PATCH_RADIUS_PIX",
@@ -159,13 +160,6 @@ class PatchFit:
                 "warnings": self.warnings}
 
 
-def _quantiles(t, v, qs):
-    p = np.exp(-0.5 * (v - v.min()))
-    c = np.concatenate([[0.0], np.cumsum(0.5 * (p[1:] + p[:-1]) * np.diff(t))])
-    c /= c[-1]
-    return [float(np.interp(q, c, t)) for q in qs]
-
-
 def fit_with_patch(data, lens_pix, basis, prior, theta_pilot, theta_range, *, instrument=None, lens_light=None,
                    radius_pix=PATCH_RADIUS_PIX, spacing=None, n_grid=9, refine=15, amplitude="profile"):
     """theta_E with the evidence's shapelet source (``basis``, ``prior``: an
@@ -223,35 +217,11 @@ def fit_with_patch(data, lens_pix, basis, prior, theta_pilot, theta_range, *, in
             memo[t] = at(t)
         return memo[t][0]
 
-    coarse = np.linspace(lo, hi, n_grid)
-    i = int(np.argmin([value(t) for t in coarse]))
-    # the mode: Brent within the coarse minimum's bracket and, when the pilot lies outside it,
-    # within the pilot's too (a narrow peak can fall between coarse points)
-    step = coarse[1] - coarse[0]
-    brackets = [(coarse[max(i - 1, 0)], coarse[min(i + 1, n_grid - 1)])]
-    if not brackets[0][0] <= theta_pilot <= brackets[0][1]:
-        brackets.append((max(lo, theta_pilot - step), min(hi, theta_pilot + step)))
-    modes = []
-    for a, b in brackets:
-        modes.append(float(minimize_scalar(value, bounds=(a, b), method="bounded",
-                                           options={"xatol": 1e-4 * (b - a)}).x))
-        value(modes[-1])
-    t = min(modes, key=value)
-    a, b = brackets[modes.index(t)]
-    # the width from a parabola through the points near the mode, then a fine grid over +-5 of it
-    ts = np.array(sorted(memo))
-    vs = np.array([memo[k][0] for k in ts])
-    near = np.argsort(np.abs(ts - t))[:5]
-    c2 = np.polyfit(ts[near] - t, vs[near], 2)[0]
-    width = 1.0 / math.sqrt(c2) if c2 > 0 else (b - a)
-    fine = np.linspace(max(lo, t - 5 * width), min(hi, t + 5 * width), refine)
-    for tt in fine:
-        value(float(tt))
-    if t - lo < 1e-3 * (hi - lo) or hi - t < 1e-3 * (hi - lo):
+    curve = evidence_posterior(value, lo, hi, theta_pilot, n_grid=n_grid, refine=refine)
+    if curve.at_end:
         warns.append(f"theta_E's posterior peaks at the end of the range [{lo:g}, {hi:g}]\"")
-    ts = np.array(sorted(memo))
-    vs = np.array([memo[k][0] for k in ts])
-    q16, q84, q025, q975 = _quantiles(ts, vs, (0.16, 0.84, 0.025, 0.975))
+    t, ts, vs = curve.theta_e, curve.grid, curve.neg2lnz
+    (q16, q84), (q025, q975) = curve.interval68, curve.interval95
     v_patch, s, (A, P, dWd, v_shap) = memo[t]
     # the residual chi^2 at the posterior mean amplitudes, over the good pixels
     T = np.eye(len(P))

@@ -62,7 +62,9 @@ from .parallel import build_workers, side_by_side
 __all__ = ["SOURCES", "SourceChoice", "choose_source", "refine_choice", "optimise_order_prior", "order_prior_neg2lnz",
            "NMAX_LADDER", "DECAY_BOUNDS", "STOP_GAIN"]
 
-SOURCES = ("auto", "patch", "shapelets")  # patch: auto plus a local GP patch (inference.local_source)
+# patch: auto plus a local GP patch (inference.local_source); pixels: a pixelated source plane
+# with an evidence-set regularisation (inference.pixel_source)
+SOURCES = ("auto", "patch", "pixels", "shapelets")
 NMAX_LADDER = (6, 10, 14, 18, 22, 26, 30)
 DECAY_BOUNDS = DECAY_RANGE  # (0, 3): the hyperprior's too (nsmass.model.source_prior)
 AMPLITUDE_BOUNDS = (1e-3, 1e2)  # times the largest coefficient fitted alone
