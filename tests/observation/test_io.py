@@ -92,3 +92,47 @@ def test_atomic_writes_get_the_permissions_of_a_plain_write(tmp_path):
         os.umask(old)
     assert (tmp_path / "a.json").stat().st_mode & 0o777 == 0o644
     assert (tmp_path / "a.json").stat().st_mode & 0o777 == (tmp_path / "plain.txt").stat().st_mode & 0o777
+
+
+def _with_headers(path, image=None, primary=None, psf=None):
+    """A foreign file whose keywords sit where asked: ``image``/``primary``/``psf`` header dicts."""
+    hdus = [fits.PrimaryHDU()]
+    hdus[0].header.update(primary or {})
+    img = fits.ImageHDU(np.ones((5, 5)), name="IMAGE")
+    img.header.update(image or {})
+    hdus += [img, fits.ImageHDU(np.ones((5, 5)), name="VARIANCE")]
+    if psf is not None:
+        k = np.zeros((9, 9))
+        k[4, 4] = 1.0
+        k[3:6, 3:6] += 0.1
+        h = fits.ImageHDU(k, name="PSF")
+        h.header.update(psf)
+        hdus.append(h)
+    fits.HDUList(hdus).writeto(path)
+
+
+def test_keywords_come_from_the_extension_they_describe_else_the_primary(tmp_path):
+    """SKYPIX and PIXSCALE in the IMAGE header alone are read (issue 44: SKYPIX was read from the
+    primary only); PSFSCALE and PSFTYPE in the primary alone serve the PSF extension (INHERIT);
+    DATE-OBS in the IMAGE header alone dates the frame."""
+    _with_headers(tmp_path / "a.fits", image={"PIXSCALE": 0.004, "SKYPIX": 812.5, "DATE-OBS": "2027-03-01T00:00:00"},
+                  primary={"PSFSCALE": 0.002, "PSFTYPE": "OPTICAL"}, psf={})
+    d = read_fits(tmp_path / "a.fits")
+    assert d.pixscale == 0.004 and d.sky == 812.5 and d.meta["SKYPIX"] == 812.5
+    assert d.psf.scale == 0.002 and d.psf.kind == "optical"
+    assert d.epoch.utc.isot.startswith("2027-03-01T00:00:00")
+    _with_headers(tmp_path / "b.fits", image={"PIXSCALE": 0.004}, primary={"PIXSCALE": 0.004, "SKYPIX": 10.0})
+    assert read_fits(tmp_path / "b.fits").sky == 10.0  # (the same value in both headers is no conflict)
+
+
+@pytest.mark.parametrize("image, primary, psf, needle", [
+    ({"PIXSCALE": 0.004}, {"PIXSCALE": 0.005}, None, "PIXSCALE = 0.004 in the IMAGE header disagrees"),
+    ({"PIXSCALE": 0.004, "SKYPIX": 800.0}, {"SKYPIX": 810.0}, None, "SKYPIX = 800.0 in the IMAGE header disagrees"),
+    ({"PIXSCALE": 0.004}, {"PSFSCALE": 0.001}, {"PSFSCALE": 0.002}, "PSFSCALE = 0.002 in the PSF header disagrees"),
+    ({"PIXSCALE": 0.004, "DATE-OBS": "2027-03-01"}, {"DATE-OBS": "2027-03-02"}, None, "observation time in the IMAGE"),
+])
+def test_a_keyword_that_disagrees_between_the_headers_is_refused(tmp_path, image, primary, psf, needle):
+    _with_headers(tmp_path / "c.fits", image=image, primary=primary, psf=psf)
+    with pytest.raises(InputError, match="fix one of them") as exc:
+        read_fits(tmp_path / "c.fits")
+    assert needle in str(exc.value)

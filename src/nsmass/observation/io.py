@@ -29,7 +29,7 @@ from ..errors import InputError
 from .exposure import Exposure
 
 __all__ = ["atomic_file", "write_fits", "read_fits", "read_psf", "read_frame", "write_psf", "psf_from_hdu", "atomic_write_bytes", "atomic_write_text", "write_json", "json_safe",
-           "TRUTH_KEYS", "PIXSCALE_RANGE"]
+           "TRUTH_KEYS", "PIXSCALE_RANGE", "header_keyword"]
 
 # plausible pixel scales [arcsec]: below 10 micro-arcsec is a unit error (degrees?), above
 # 10 arcsec no Einstein radius of a stellar-mass lens can be resolved
@@ -172,6 +172,24 @@ def _header_number(value, key, where):
         raise InputError(f"{key} in {where} is not a number: {value!r}") from exc
 
 
+def _same(a, b):
+    if isinstance(a, (int, float, np.number)) and isinstance(b, (int, float, np.number)) \
+            and not isinstance(a, bool) and not isinstance(b, bool):
+        return abs(float(a) - float(b)) <= 1e-12 * max(abs(float(a)), abs(float(b)))
+    return str(a).strip() == str(b).strip()
+
+
+def header_keyword(key, ext, primary, where, ext_name):
+    """``key`` from the header of the extension it describes (``ext``), else from the primary
+    header (the FITS ``INHERIT`` convention); None if in neither.  Present in both with values
+    that differ: an :class:`InputError` naming both."""
+    if key in ext and key in primary and not _same(ext[key], primary[key]):
+        raise InputError(f"{where}: {key} = {ext[key]!r} in the {ext_name} header disagrees with {key} = "
+                         f"{primary[key]!r} in the primary header: fix one of them (the extension's is the one it "
+                         "describes)")
+    return ext[key] if key in ext else primary.get(key)
+
+
 def _pixscale(value, path):
     ps = _header_number(value, "PIXSCALE", path)
     lo, hi = PIXSCALE_RANGE
@@ -226,8 +244,12 @@ def read_fits(path):
 
         head, prim = hdul["IMAGE"].header, hdul[0].header
         wcs = frame_wcs(head, f"{path}[IMAGE]")
-        epoch = frame_epoch(head, f"{path}[IMAGE]") or frame_epoch(prim, f"{path}[0]")
-        pixscale = head.get("PIXSCALE", prim.get("PIXSCALE"))
+        epoch, epoch0 = frame_epoch(head, f"{path}[IMAGE]"), frame_epoch(prim, f"{path}[0]")
+        if epoch is not None and epoch0 is not None and abs((epoch - epoch0).sec) > 1.0:
+            raise InputError(f"{path}: the observation time in the IMAGE header ({epoch.utc.isot} UTC) disagrees with "
+                             f"the primary header's ({epoch0.utc.isot} UTC): fix one of them")
+        epoch = epoch if epoch is not None else epoch0
+        pixscale = header_keyword("PIXSCALE", head, prim, path, "IMAGE")
         if pixscale is None and wcs is None:
             raise InputError(f"{path} has no PIXSCALE keyword (arcsec per pixel) in the IMAGE or primary header "
                              "and no celestial WCS")
@@ -236,10 +258,9 @@ def read_fits(path):
         if wcs_scale is not None and abs(wcs_scale - pixscale) > SQUARE_TOL * pixscale:
             raise InputError(f"{path}: PIXSCALE = {pixscale:.6g}\" disagrees with the WCS's pixel scale "
                              f"{wcs_scale:.6g}\": fix one of them")
-        meta = {k: prim[k] for k in TRUTH_KEYS if k in prim}
-        if "FILTER" in head:  # where real frames keep it
-            meta["FILTER"] = head["FILTER"]
-        psf = psf_from_hdu(hdul["PSF"], pixscale, f"{path}[PSF]") if "PSF" in names else None
+        meta = {k: header_keyword(k, head, prim, path, "IMAGE") for k in (*TRUTH_KEYS, "FILTER")
+                if k in head or k in prim}
+        psf = psf_from_hdu(hdul["PSF"], pixscale, f"{path}[PSF]", primary=prim) if "PSF" in names else None
     if image.ndim != 2:
         raise InputError(f"IMAGE in {path} must be 2-D, got shape {image.shape}")
     sky = meta.get("SKYPIX")
@@ -248,8 +269,9 @@ def read_fits(path):
     return Exposure(image, variance, pixscale, mask=mask, meta=meta, psf=psf, sky=sky, wcs=wcs, epoch=epoch)
 
 
-def psf_from_hdu(hdu, pixscale, where):
-    """A :class:`~nsmass.model.psf.PSF` from a FITS HDU with ``PSFSCALE`` [and ``PSFTYPE``]."""
+def psf_from_hdu(hdu, pixscale, where, primary=None):
+    """A :class:`~nsmass.model.psf.PSF` from a FITS HDU with ``PSFSCALE`` [and ``PSFTYPE``]
+    (from its own header, else from ``primary``'s: :func:`header_keyword`)."""
     from ..model.psf import PSF
 
     try:
@@ -258,14 +280,16 @@ def psf_from_hdu(hdu, pixscale, where):
         raise InputError(f"{where}: the PSF data cannot be read: {exc}") from exc
     if data is None:
         raise InputError(f"{where} holds no PSF image")
-    scale = hdu.header.get("PSFSCALE")
+    prim = {} if primary is None or primary is hdu.header else primary
+    scale = header_keyword("PSFSCALE", hdu.header, prim, where, "PSF")
     if scale is None:
         raise InputError(f"{where} has no PSFSCALE keyword (arcsec per PSF pixel)")
     scale = _header_number(scale, "PSFSCALE", where)
-    kind = hdu.header.get("PSFTYPE")
+    kind = header_keyword("PSFTYPE", hdu.header, prim, where, "PSF")
     if kind is None:
         kind = "effective" if pixscale is not None and abs(scale - pixscale) <= 1e-9 * pixscale else "optical"
-    psf = PSF(np.asarray(data, dtype=float), scale, str(kind).strip().lower(), str(hdu.header.get("PSFNAME", where)))
+    psf = PSF(np.asarray(data, dtype=float), scale, str(kind).strip().lower(),
+              str(header_keyword("PSFNAME", hdu.header, prim, where, "PSF") or where))
     errors, warns = psf.light_problems(pixscale)
     if errors:
         raise InputError(f"{where}: " + "; ".join(errors))
