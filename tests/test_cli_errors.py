@@ -54,8 +54,9 @@ def test_truncated_fits(image, tmp_path, capsys):
 @pytest.mark.parametrize("value, needle", [(True, "boolean"), (1e6, "not a plausible pixel size"),
                                            ("abc", "not a number")])
 def test_bad_pixscale(image, tmp_path, capsys, value, needle):
-    def edit(h):
+    def edit(h):  # (in both headers, where nsmass writes it: one alone is a disagreement, refused as such)
         h["IMAGE"].header["PIXSCALE"] = value
+        h[0].header["PIXSCALE"] = value
     bad = _edit_fits(image, tmp_path / "p.fits", edit)
     fails(capsys, ["scan", "--source", "shapelets", "--method", "fast", bad, "--lens-pix", 2.5, -2.5, "--grid", 0.002, 0.01, 5], "PIXSCALE", needle)
 
@@ -284,3 +285,27 @@ def test_readme_exptime_example_reproduces_table4(capsys):
     assert main(argv + ["--json"]) == 0
     hours = json.loads(capsys.readouterr().out)["hours"]
     assert hours == pytest.approx(20.8, rel=0.04)  # paper Table 4: J = 19.496 -> 20.8 h
+
+
+def test_no_command_writes_over_its_own_inputs(tmp_path, capsys):
+    """``pairs --out`` onto its --galaxies table or --psrcat database and ``forecast --out`` onto its
+    --pairs table or --psrcat database are refused before anything is read (issue 45); the files
+    survive byte for byte."""
+    gal, db, pairs = tmp_path / "gal.ecsv", tmp_path / "psr.db", tmp_path / "pairs.ecsv"
+    for p in (gal, db, pairs):
+        p.write_text("keep me")
+    fails(capsys, ["pairs", "--galaxies", gal, "--psrcat", db, "--out", gal], "is the command's input --galaxies")
+    fails(capsys, ["pairs", "--galaxies", gal, "--psrcat", db, "--out", db], "is the command's input --psrcat")
+    fails(capsys, ["forecast", "--hours", 2, "--pairs", pairs, "--psrcat", db, "--out", pairs], "is the command's input --pairs")
+    fails(capsys, ["forecast", "--hours", 2, "--pairs", pairs, "--psrcat", db, "--out", db], "is the command's input --psrcat")
+    assert all(p.read_text() == "keep me" for p in (gal, db, pairs))
+    fails(capsys, ["forecast", "--hours", 2, "--pairs", pairs, "--psrcat", tmp_path / "none.db"],
+          "no such psrcat database")
+
+
+def test_contradictory_or_infinite_settings_are_refused(tmp_path, capsys, monkeypatch):
+    fails(capsys, ["compare", "--only-mass", "--no-mass", "--out", tmp_path / "c"], "exclude each other")
+    assert not (tmp_path / "c").exists()
+    monkeypatch.setenv("NSMASS_MEMORY_BUDGET", "inf")
+    fails(capsys, ["simulate", "--theta-e", 0.005, "--out", tmp_path / "s.fits"] + TINY,
+          "NSMASS_MEMORY_BUDGET must be a finite number of bytes")

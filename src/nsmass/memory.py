@@ -7,6 +7,7 @@ Estimates are deliberately simple upper bounds of the dominant arrays (float64);
 caller documents what it counts.
 """
 
+import math
 import os
 
 from .errors import InputError, MemoryBudgetError
@@ -21,9 +22,13 @@ def memory_budget():
     env = os.environ.get("NSMASS_MEMORY_BUDGET")
     if env:
         try:
-            value = int(float(env))
+            value = float(env)
         except ValueError as exc:
             raise InputError(f"NSMASS_MEMORY_BUDGET must be a number of bytes, got {env!r}") from exc
+        if not math.isfinite(value):
+            raise InputError(f"NSMASS_MEMORY_BUDGET must be a finite number of bytes, got {env!r} (unset it for half "
+                             "the RAM)")
+        value = int(value)
         if value <= 0:
             raise InputError(f"NSMASS_MEMORY_BUDGET must be > 0 bytes, got {env!r}")
         return value

@@ -450,6 +450,8 @@ def cmd_compare(a):
     from ..model.pixels import PixelGrid
     from ..model.shapelets import ShapeletBasis
 
+    if a.only_mass and a.no_mass:
+        raise InputError("--only-mass and --no-mass exclude each other (there would be nothing to compare): give one")
     out = Path(check_output_dir(a.out))
     out.mkdir(parents=True, exist_ok=True)
     if a.only_mass:

@@ -3,6 +3,7 @@ observations (paper Sect. 4)."""
 
 import io
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -39,7 +40,7 @@ def cmd_pairs(a):
     radius = _quantity(a.radius, "angle", "--radius", "3arcsec")
     horizon = _quantity(a.horizon, "time", "--horizon", "100yr")
     epoch = parse_epoch(a.epoch, "--epoch")
-    check_output_file(a.out)
+    check_output_file(a.out, "--out", inputs=[("--galaxies", a.galaxies), ("--psrcat", a.psrcat)])
     gal = read_galaxies(a.galaxies, ra=a.ra_col, dec=a.dec_col, mag=a.mag_col, size=a.size_col, name=a.name_col,
                         format=a.galaxy_format)
     psr = load_pulsars(a.psrcat)
@@ -225,8 +226,10 @@ def _forecast_pairs(a):
     from ..observation.io import atomic_write_text
     from ..units import theta_e_from_mass
 
+    check_output_file(a.out, "--out", inputs=[("--pairs", a.pairs), ("--psrcat", a.psrcat)])  # (before reading)
+    if a.psrcat is not None and not Path(a.psrcat).is_file():  # (else every pair would fail, one by one)
+        raise InputError(f"no such psrcat database: --psrcat {a.psrcat}")
     t = _read_pairs(a.pairs)
-    check_output_file(a.out, "--out")
     npix = int(round(a.box / a.pixscale))
     npix += 1 - npix % 2
     rows = []
