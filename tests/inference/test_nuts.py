@@ -104,7 +104,13 @@ def test_collapsed_nuts_recovers_theta(problem):
     assert np.sqrt(np.mean(resid**2)) < 0.2  # mean predictive image within a fraction of the noise
 
 
-def test_diagonal_mass_matrix_gives_the_same_answer(problem):
+def test_diagonal_mass_matrix_gives_the_same_answer(problem, monkeypatch):
+    """... and takes no Hessian (issue 44: the MAP's dense autodiff Hessian through a PSF was the
+    run's largest allocation, taken whatever the mass matrix): jax.hessian raises here."""
+    def no_hessian(*a, **k):
+        raise AssertionError("a Hessian was taken with --mass-matrix diagonal")
+
+    monkeypatch.setattr(jax, "hessian", no_hessian)
     spec, counts, var, exact = problem
     res = sample_posterior(spec, counts, model="full",
                            config=SamplerConfig(chains=1, warmup=150, samples=250, seed=3, mass_matrix="diagonal",
@@ -275,3 +281,22 @@ def test_chain_methods_fall_back_and_match_numpyros_route():
                                theirs.get_samples(group_by_chain=True)["x"], rtol=1e-12, atol=1e-15)
     with pytest.raises(InputError, match="chain method"):
         SamplerConfig(chain_method="threads")
+
+
+def test_a_laplace_hessian_over_the_budget_is_refused_naming_diagonal(psf_problem, monkeypatch):
+    """Through a PSF the Laplace mass matrix's Hessian holds a tangent per parameter, each with
+    the K columns' passes through the telescope: with a budget between its estimate and the
+    diagonal's, sample is refused before anything is built, naming --mass-matrix diagonal; the
+    diagonal run's estimate fits."""
+    from nsmass.errors import MemoryBudgetError
+    from nsmass.inference.nuts import check_counts, sampler_bytes
+
+    spec, counts, var, exact = psf_problem
+    lap, diag = sampler_bytes(spec, "full"), sampler_bytes(spec, "full", "diagonal")
+    inst = spec.instrument
+    D = BASIS.size + 4 + (0 if spec.lens.fixed else 2) + 1  # (the coefficients, 4 non-linear sites, the lens, its flux)
+    assert lap - diag >= (D - 1) * BASIS.size * inst.bytes_per_column()
+    monkeypatch.setenv("NSMASS_MEMORY_BUDGET", str((lap + diag) // 2))
+    with pytest.raises(MemoryBudgetError, match="use --mass-matrix diagonal"):
+        check_counts(spec, counts, "full")
+    check_counts(spec, counts, "full", mass_matrix="diagonal")

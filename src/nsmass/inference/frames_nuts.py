@@ -168,7 +168,7 @@ def sample_frames(specs, counts, *, model="collapsed", config=SamplerConfig(), v
     specs = check_frame_specs(specs)
     if len(counts) != len(specs):
         raise InputError(f"{len(specs)} frames need {len(specs)} images of counts, got {len(counts)}")
-    counts = [check_counts(s, c, model, f"frame {k + 1}") for k, (s, c) in enumerate(zip(specs, counts))]
+    counts = [check_counts(s, c, model, f"frame {k + 1}", config.mass_matrix) for k, (s, c) in enumerate(zip(specs, counts))]
     wall = {}
     t0 = time.perf_counter()
     jl, fit, lo, t_hi = joint_start(specs, counts, variances)
@@ -212,7 +212,8 @@ def sample_frames(specs, counts, *, model="collapsed", config=SamplerConfig(), v
             lk = FramesCollapsedLikelihood(specs, counts, variances, registration=True)
         model_fn, kwargs = frames_collapsed_model, {"specs": specs, "likelihood": lk, "prior": prior}
     hyper = model == "full" and specs[0].coef_hyperprior is not None
-    z_map, H, order, pot, constrain = find_map(model_fn, kwargs, init, hold=HYPER_SITES if hyper else ())
+    z_map, H, order, pot, constrain = find_map(model_fn, kwargs, init, hold=HYPER_SITES if hyper else (),
+                                               hessian=config.mass_matrix == "laplace")
     map_values = {k: np.asarray(v) for k, v in constrain(z_map).items()}
     wall["map_s"] = time.perf_counter() - t0
     cov, mcmc, n_warm, split, t1, t3 = run_nuts(pot, constrain, z_map, H, config, forward=model == "collapsed",

@@ -28,7 +28,7 @@ from jax.flatten_util import ravel_pytree
 from numpyro.infer import MCMC, NUTS
 
 from ..errors import IllConditionedError, InputError
-from ..memory import require_memory
+from ..memory import memory_budget, require_memory
 from ..model.bayes import HYPER_SITES, initial_coefficients, lens_model
 from ..model.priors import theta_e_from_mass_jax
 from ..observation.exposure import ImageData
@@ -99,25 +99,30 @@ class SampleResult:
         return {k: np.asarray(v) for k, v in self.mcmc.get_extra_fields(group_by_chain=True).items()}
 
 
-def sampler_bytes(spec, model):
+def sampler_bytes(spec, model, mass_matrix="laplace"):
     """Peak bytes of :func:`sample_posterior`.
 
     Full model (D = K + a few parameters): the MAP Hessian by forward-over-reverse
     autodiff holds D tangents of the image's intermediates, ``2 D (n+1) N_pix``, plus ~6
     dense ``D x D`` matrices (Hessian, its factor, the Laplace covariance, NUTS's mass
-    matrix and its factor).  Collapsed model: the likelihood build plus ~4 ``K x K``
-    matrices per forward-mode tangent (one per non-linear parameter and the value)."""
+    matrix and its factor); through an instrument each tangent also carries the K columns'
+    passes through it (``D K`` column buffers: the 41 x 41, 190-shapelet, 1-mas-PSF case of
+    issue 44 ran out of memory at 37.7 GB).  ``mass_matrix`` other than ``laplace``: no Hessian
+    (:func:`find_map` by L-BFGS-B), the gradient's one tangent.  Collapsed model: the likelihood
+    build plus ~4 ``K x K`` matrices per forward-mode tangent (one per non-linear parameter and
+    the value)."""
     g, b = spec.grid, spec.basis
     n_nonlin = 4 + (0 if spec.lens.fixed else 2)
     t_hi = spec.strength.hi if spec.strength.param == "theta_e" else 0.05
     lk = likelihood_bytes(g, b, "fast", min(t_hi, 0.05))
     if model == "full":
         D = b.size + n_nonlin + (spec.lens_light is not None)
+        T = D if mass_matrix == "laplace" else 1  # the tangents held at once (the Hessian's, or the gradient's)
         inst = spec.instrument
         if inst is None:
-            return lk + 8 * (6 * D * D + 2 * D * (b.n_max + 1) * g.npix)
+            return lk + 8 * (6 * D * D + 2 * T * (b.n_max + 1) * g.npix)
         # through the instrument: the tangents live on the padded sub-pixel grid and its FFTs
-        return 2 * lk + 8 * (6 * D * D + 2 * D * (b.n_max + 1) * inst.n_sub) + D * inst.bytes_per_column()
+        return 2 * lk + 8 * (6 * D * D + 2 * T * (b.n_max + 1) * inst.n_sub) + T * b.size * inst.bytes_per_column()
     dense = 0 if spec.lens.fixed else likelihood_bytes(g, b, "direct")
     return lk + dense + 8 * 4 * b.size * b.size * (n_nonlin + 1)
 
@@ -213,7 +218,7 @@ def _compiled_model(model_fn, model_kwargs):
 HELD_SD = 0.5  # a held site's width in the mass matrix [unconstrained units]: adaptation refines it
 
 
-def find_map(model_fn, model_kwargs, init, *, max_iter=30, hold=()):
+def find_map(model_fn, model_kwargs, init, *, max_iter=30, hold=(), hessian=True):
     """Damped-Newton MAP in numpyro's unconstrained space.
 
     Returns ``(z_map dict, hessian (D, D), site_order, potential_fn, constrain_fn)``;
@@ -222,7 +227,10 @@ def find_map(model_fn, model_kwargs, init, *, max_iter=30, hold=()):
     Newton arithmetic is numpy (no per-operation compilation).  ``hold``: sites kept at
     their ``init`` values (the source prior's hyperparameters, whose joint mode with the
     coefficients is a funnel's neck, not a posterior summary); their rows and columns of
-    the Hessian are replaced by ``1 / HELD_SD^2`` on the diagonal.
+    the Hessian are replaced by ``1 / HELD_SD^2`` on the diagonal.  ``hessian=False``: no
+    Hessian at all (a diagonal or adapted mass matrix needs none, and through a PSF the dense
+    autodiff Hessian is the largest allocation of a run): the MAP by L-BFGS-B on the gradient,
+    ``hessian`` returned None.
     """
     from scipy.linalg import cho_solve
 
@@ -238,7 +246,7 @@ def find_map(model_fn, model_kwargs, init, *, max_iter=30, hold=()):
     # two programs, not three: the line search uses the value-and-gradient program too,
     # and its accepted point's gradient is the next step's (no separate value program)
     vg = jax.jit(jax.value_and_grad(u))
-    hess = jax.jit(jax.hessian(u))
+    hess = jax.jit(jax.hessian(u)) if hessian else None
 
     def value_grad(q):
         f, g = vg(jnp.asarray(q))
@@ -260,6 +268,17 @@ def find_map(model_fn, model_kwargs, init, *, max_iter=30, hold=()):
     f, g = value_grad(q)
     if not np.isfinite(f):
         raise InputError("the starting point has zero posterior density: check the priors against the data")
+    if not hessian:
+        from scipy.optimize import minimize
+
+        def fg(x):
+            f, g = value_grad(np.where(free, x, q0))
+            return (f, g) if np.isfinite(f) else (np.inf, np.zeros_like(g))
+
+        r = minimize(fg, q, jac=True, method="L-BFGS-B", options={"maxiter": 50 * max_iter, "gtol": 1e-6})
+        if not np.isfinite(r.fun):
+            raise IllConditionedError("the MAP search left the posterior's support: check the priors against the data")
+        return unravel(jnp.asarray(np.where(free, r.x, q0))), None, sorted(z0), pot, constrain
     # Chord Newton: the posterior is close to Gaussian, so one Hessian factor serves
     # several steps; it is refreshed after a damped step and checked at the end.
     c = factor(q)
@@ -353,14 +372,19 @@ def set_host_devices(n):
     return jax.local_device_count()
 
 
-def check_counts(spec, counts, model, what="the image"):
+def check_counts(spec, counts, model, what="the image", mass_matrix="laplace"):
     """The raw counts of one frame, checked against its spec and model (memory included);
     rounded to integers for the Poisson likelihood."""
     counts = np.asarray(counts, float)
     if counts.shape != spec.grid.shape:
         raise InputError(f"counts shape {counts.shape} of {what} does not match the grid {spec.grid.shape}")
-    require_memory(sampler_bytes(spec, model), f"the {model} model with {spec.basis.size} shapelets on "
-                                              f"{spec.grid.npix} pixels", "lower n_max or fit a smaller field")
+    laplace = model == "full" and mass_matrix == "laplace"
+    if laplace and sampler_bytes(spec, model, "diagonal") <= memory_budget() < sampler_bytes(spec, model):
+        require_memory(sampler_bytes(spec, model), f"the Laplace mass matrix (the MAP's dense Hessian of "
+                       f"{spec.basis.size} shapelets through the telescope)",
+                       "use --mass-matrix diagonal, which takes no Hessian")
+    require_memory(sampler_bytes(spec, model, mass_matrix), f"the {model} model with {spec.basis.size} shapelets on "
+                                                            f"{spec.grid.npix} pixels", "lower n_max or fit a smaller field")
     good = np.ones(counts.shape, bool) if spec.mask is None else ~np.asarray(spec.mask, bool)
     if not np.all(np.isfinite(counts[good])):
         raise InputError(f"{what} has non-finite unmasked pixels: mask them")
@@ -377,13 +401,14 @@ def sample_posterior(spec, counts, *, model="full", config=SamplerConfig(), vari
     """Run NUTS.  ``counts``: raw counts (image + sky), ``(ny, nx)``."""
     if model not in MODELS:
         raise InputError(f"model must be one of {MODELS}, got {model!r}")
-    counts = check_counts(spec, counts, model)
+    counts = check_counts(spec, counts, model, mass_matrix=config.mass_matrix)
     wall = {}
     t0 = time.perf_counter()
     init, fit = initial_values(spec, counts, variance, model)
     model_fn, kwargs, lk = _model_and_kwargs(spec, counts, model, variance, fit)
     hyper = model == "full" and spec.coef_hyperprior is not None
-    z_map, H, order, pot, constrain = find_map(model_fn, kwargs, init, hold=HYPER_SITES if hyper else ())
+    z_map, H, order, pot, constrain = find_map(model_fn, kwargs, init, hold=HYPER_SITES if hyper else (),
+                                               hessian=config.mass_matrix == "laplace")
     map_values = {k: np.asarray(v) for k, v in constrain(z_map).items()}
     notes = []
     if hyper and config.mass_matrix == "laplace":
