@@ -22,7 +22,7 @@ import numpy as np
 
 from nsmass.observation.distance import ne2025_distance_pc
 from nsmass.errors import InputError
-from nsmass.survey.pulsars import read_psrcat
+from nsmass.observation.psrcat import read_psrcat
 
 MIN_SNR = 5.0
 HERE = Path(__file__).resolve().parents[1]

@@ -104,7 +104,8 @@ def _edited(path, out, edit):
 
 
 @pytest.mark.parametrize("edit, needle", [
-    (lambda h: h["IMAGE"].header.update(PIXSCALE=0.005), "disagrees with the WCS"),
+    # (PIXSCALE in both headers, where nsmass writes it: in IMAGE alone it disagrees with the primary's first)
+    (lambda h: (h["IMAGE"].header.update(PIXSCALE=0.005), h[0].header.update(PIXSCALE=0.005)), "disagrees with the WCS"),
     (lambda h: h["IMAGE"].header.update(CTYPE1="XPOS", CTYPE2="YPOS", CUNIT1="m", CUNIT2="m"), "not celestial"),
     (lambda h: h[0].header.update({"DATE-OBS": "last tuesday"}), "not an ISO date"),
     (lambda h: h[0].header.update({"MJD-OBS": "soon"}), "MJD-OBS"),

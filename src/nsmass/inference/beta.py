@@ -77,9 +77,9 @@ def evidence_beta(data, lens_pix, theta_e, n_max=21, kind="square", bounds=None,
     probe = ShapeletBasis(lo, n_max, kind)
     require_memory(design_bytes(g.npix, probe.size), f"the evidence search ({probe.size} shapelets on {g.npix} "
                                                       "pixels)", "lower n_max")
-    from .fit import _instrument
+    from ..model.instrument import instrument_for
 
-    inst = _instrument(instrument, data)
+    inst = instrument_for(data, instrument)
     if inst is not None:
         require_memory(through_bytes(inst, probe.size), f"the evidence search through the PSF "
                        f"({probe.size} shapelets on {inst.n_sub} sub-pixels)", "lower n_max")

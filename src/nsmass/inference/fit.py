@@ -18,6 +18,7 @@ from ..errors import InputError
 from ..memory import memory_budget, require_memory
 from ..model.design import design_bytes, telescope_design, through_bytes
 from ..model.image import telescope_image
+from ..model.instrument import instrument_for
 from ..model.pixels import validate_lens
 from ..model.shapelets import ShapeletBasis
 from .expansion import (DEFAULT_EPS, DEFAULT_ORDER, expansion_marginal, expansion_normal, expansion_terms, in_range,
@@ -304,26 +305,6 @@ def _jitted(fn):
     geometry, so a likelihood's normal matrix compiles once, not op by op each call); ``fn``
     itself where it calls a jitted program."""
     return fn if getattr(fn, "jitted", False) else jax.jit(fn)
-
-
-def _instrument(instrument, data):
-    """The exposure's optics/detector operator (None = point sampling, no PSF): from the
-    argument, else from ``data.psf``."""
-    from ..model.instrument import Instrument
-    from ..model.psf import PSF
-
-    if instrument is None and getattr(data, "psf", None) is not None:
-        instrument = data.psf
-    if isinstance(instrument, PSF):
-        instrument = Instrument(data.grid, instrument)
-    if instrument is None:
-        return None
-    if not isinstance(instrument, Instrument):
-        raise InputError("instrument must be a nsmass.model.instrument.Instrument or a PSF")
-    if instrument.grid != data.grid:
-        raise InputError(f"the instrument's grid {instrument.grid} is not the image's {data.grid}")
-    trivial = instrument.psf is None and instrument.supersample == 1
-    return None if trivial else instrument
 
 
 def amplitude_with_theta_error(amplitudes, j, theta_e, sigma_theta=None):
@@ -728,7 +709,7 @@ class LensLikelihood(ThetaFit):
         self.prior = prior_precision(prior_sigma, basis)
         if self.prior is not None and lens_light is not None:  # a flat prior on the lens's flux
             self.prior = jnp.concatenate([self.prior, jnp.zeros(1)])
-        self.instrument = _instrument(instrument, data)
+        self.instrument = instrument_for(data, instrument)
         self.order = int(order)
         self.eps_max = float(eps_max)
         self.method_reason = f"{method}: as asked"

@@ -294,12 +294,12 @@ class SourceChoice:
 
 
 def _source_setup(data, lens_pix, instrument, lens_light):
-    from .fit import _instrument
+    from ..model.instrument import instrument_for
 
     g = data.grid
     px, py = validate_lens(g, lens_pix)
     zx, zy = g.pix_to_arcsec(px, py)
-    inst = _instrument(instrument, data)
+    inst = instrument_for(data, instrument)
     xx, yy = g.coordinates() if inst is None else inst.sub_coordinates()
     point = None
     if lens_light is not None:

@@ -27,7 +27,7 @@ from ..errors import InputError
 from .pixels import PixelGrid
 from .psf import PSF
 
-__all__ = ["Instrument"]
+__all__ = ["Instrument", "instrument_for"]
 
 
 def _fft_size(n):
@@ -249,3 +249,22 @@ class Instrument:
             return self.n_sub * 8 * 2
         _, (fh, fw), *_ = self._bin_fft
         return self.n_sub * 8 * 2 + fh * fw * 8 * 3
+
+
+def instrument_for(data, instrument=None):
+    """The exposure's optics/detector operator, or None for point sampling without a PSF:
+    ``instrument`` (an :class:`Instrument`, or a :class:`~nsmass.model.psf.PSF` on the data's
+    grid), else the data's own ``psf``.  ``data``: anything with ``grid`` and ``psf`` (an
+    :class:`~nsmass.observation.exposure.ImageData`)."""
+    if instrument is None and getattr(data, "psf", None) is not None:
+        instrument = data.psf
+    if isinstance(instrument, PSF):
+        instrument = Instrument(data.grid, instrument)
+    if instrument is None:
+        return None
+    if not isinstance(instrument, Instrument):
+        raise InputError("instrument must be a nsmass.model.instrument.Instrument or a PSF")
+    if instrument.grid != data.grid:
+        raise InputError(f"the instrument's grid {instrument.grid} is not the image's {data.grid}")
+    trivial = instrument.psf is None and instrument.supersample == 1
+    return None if trivial else instrument

@@ -23,11 +23,11 @@ is the user's to add with ``--lens-err``.
 import math
 import warnings
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
 
 from ..errors import InputError
+from .psrcat import catalogue
 from .distance import NE2025_SIGMA_LN, YMW16_SIGMA_LN, ne2025_available, ne2025_distance_pc
 
 __all__ = ["LensEphemeris", "FRAME_TIE_MAS", "DM_MODELS", "NE2025_SIGMA_LN", "YMW16_SIGMA_LN", "from_psrcat",
@@ -35,15 +35,6 @@ __all__ = ["LensEphemeris", "FRAME_TIE_MAS", "DM_MODELS", "NE2025_SIGMA_LN", "YM
 
 FRAME_TIE_MAS = 1.0
 DM_MODELS = ("auto", "ne2025", "ymw16")
-
-
-def query_atnf():
-    """psrqpy's ``QueryATNF``, imported so that the warning display survives it (psrqpy pulls
-    in mwprop, whose import replaces ``warnings.showwarning`` with a print to stdout -- which
-    would land in a command's JSON)."""
-    with warnings.catch_warnings():  # restores showwarning on exit
-        from psrqpy import QueryATNF
-    return QueryATNF
 
 
 def _opt(v):
@@ -172,18 +163,6 @@ class LensEphemeris:
         return out
 
 
-PSRCAT_PARAMS = ["PSRJ", "PSRB", "RAJ", "DECJ", "PMRA", "PMDEC", "POSEPOCH", "PX", "DM", "DIST_DM"]
-
-
-@lru_cache(maxsize=4)
-def _catalogue(path):
-    """The catalogue's table of :data:`PSRCAT_PARAMS` (read once per file and session: psrqpy
-    parses the whole database, ~1 s)."""
-    from ..survey.pulsars import read_psrcat
-
-    return read_psrcat(path, PSRCAT_PARAMS)
-
-
 def from_psrcat(name, psrcat=None):
     """The :class:`LensEphemeris` of pulsar ``name`` (J or B name) from the ATNF catalogue:
     a local ``psrcat.db`` (``psrcat``), else online through psrqpy.  Position errors:
@@ -194,8 +173,7 @@ def from_psrcat(name, psrcat=None):
     from astropy import units as u
     from astropy.time import Time
 
-    QueryATNF = query_atnf()
-    t = _catalogue(str(psrcat)) if psrcat is not None else QueryATNF(params=PSRCAT_PARAMS).table
+    t = catalogue(None if psrcat is None else str(psrcat))
     key = str(name).strip().upper()
     rows = [i for i in range(len(t))
             if str(t["PSRJ"][i]).upper() == key or ("PSRB" in t.colnames and str(t["PSRB"][i]).upper() == key)]

@@ -7,8 +7,6 @@ Online by default (psrqpy downloads and caches the catalogue), or offline from a
 ``in_gc`` (globular-cluster association).
 """
 
-import warnings
-from pathlib import Path
 
 import numpy as np
 from astropy.coordinates import SkyCoord
@@ -16,10 +14,9 @@ from astropy.table import Table
 from astropy import units as u
 
 from ..errors import InputError
+from ..observation.psrcat import PARAMS, catalogue, read_psrcat  # (one reader and one parameter list)
 
 __all__ = ["load_pulsars", "read_psrcat", "pulsar_table", "PARAMS"]
-
-PARAMS = ["PSRJ", "RAJ", "DECJ", "PMRA", "PMDEC", "POSEPOCH", "DIST", "ASSOC"]
 
 
 def _col(t, name, fill=np.nan):
@@ -64,33 +61,6 @@ def pulsar_table(raw):
     return out
 
 
-def read_psrcat(psrcat, params=PARAMS):
-    """The raw psrqpy table of ``params`` from a local ``psrcat.db`` file (checked)."""
-    from ..observation.ephemeris import query_atnf
-
-    QueryATNF = query_atnf()
-
-    path = Path(psrcat)
-    if not path.exists():
-        raise InputError(f"no psrcat database at {path}")
-    try:
-        with warnings.catch_warnings():
-            # psrqpy 1.3 calls a pandas API that pandas 3 deprecates; not ours to fix
-            warnings.filterwarnings("ignore", message=".*inplace keyword.*")
-            raw = QueryATNF(params=list(params), loadfromdb=str(path)).table
-    except Exception as exc:  # psrqpy raises bare Exceptions on bad files
-        raise InputError(f"{path} could not be read as a psrcat database: {exc}") from exc
-    if len(raw) == 0 or "PSRJ" not in raw.colnames:
-        raise InputError(f"{path} could not be read as a psrcat database: no pulsars found")
-    return raw
-
-
 def load_pulsars(psrcat=None):
     """The ATNF catalogue: from ``psrcat`` (a local psrcat.db path) or online via psrqpy."""
-    if psrcat is not None:
-        raw = read_psrcat(psrcat)
-    else:  # pragma: no cover - needs the network
-        from ..observation.ephemeris import query_atnf
-
-        raw = query_atnf()(params=PARAMS).table
-    return pulsar_table(raw)
+    return pulsar_table(catalogue(None if psrcat is None else str(psrcat)))
