@@ -85,6 +85,25 @@ def test_summarize_a_netcdf_that_is_not_a_posterior(tmp_path, capsys):
     fails(capsys, ["summarize", tmp_path], "is a directory")
 
 
+def test_summarize_a_posterior_with_a_corrupt_chunk(tmp_path, capsys):
+    """A posterior file whose compressed data chunk is garbled, its headers intact (located by
+    h5py): one line, exit 2 (issue 45: a clean summary line, then a traceback at the lazy read)."""
+    import arviz as az
+    import h5py
+
+    path = tmp_path / "post.nc"
+    draws = np.random.default_rng(0).normal(0.01, 1e-4, (2, 500))
+    az.from_dict(posterior={"theta_e": draws}).to_netcdf(path, engine="h5netcdf")
+    assert main(["summarize", str(path)]) == 0
+    with h5py.File(path, "r") as h:
+        info = h["posterior/theta_e"].id.get_chunk_info(0)
+    raw = bytearray(path.read_bytes())
+    mid = info.byte_offset + info.size // 4
+    raw[mid:mid + info.size // 2] = np.random.default_rng(1).integers(0, 256, info.size // 2, dtype=np.uint8).tobytes()
+    path.write_bytes(bytes(raw))
+    fails(capsys, ["summarize", path], "not a readable NetCDF/HDF5 posterior")
+
+
 # ------------------------------------------------------------------ values refused at parse time
 @pytest.mark.parametrize("argv, needle", [
     (["simulate", "--theta-e", "0.005", "--seed", str(2**70), "--out", "x.fits"], "an integer in [0, 2^32 - 1] (a seed)"),
@@ -309,3 +328,31 @@ def test_contradictory_or_infinite_settings_are_refused(tmp_path, capsys, monkey
     monkeypatch.setenv("NSMASS_MEMORY_BUDGET", "inf")
     fails(capsys, ["simulate", "--theta-e", 0.005, "--out", tmp_path / "s.fits"] + TINY,
           "NSMASS_MEMORY_BUDGET must be a finite number of bytes")
+
+
+def test_sigterm_mid_write_leaves_no_temporary_file(tmp_path, capsys, monkeypatch):
+    """SIGTERM while a file is being written (here: just before the temporary file would replace
+    the output) exits 143 and removes the temporary file, as Ctrl-C does (issue 45: it was left
+    as a hidden ``.NAME.*.tmp``)."""
+    import os
+    import signal
+
+    import nsmass.observation.io as io_mod
+
+    def replace_then_term(src, dst):
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    monkeypatch.setattr(io_mod.os, "replace", replace_then_term)
+    fails(capsys, ["simulate", "--theta-e", 0.005, "--out", tmp_path / "s.fits"] + TINY, "terminated (SIGTERM)",
+          code=143)
+    assert list(tmp_path.iterdir()) == []
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # (restored after the command)
+
+
+def test_a_scheduler_address_that_is_not_one_is_refused_before_anything_is_made(tmp_path, capsys):
+    """``--scheduler garbage`` (issue 45: a ValueError traceback; grid left a half-made --out)."""
+    fails(capsys, ["mc", "--theta-e", 0.005, "--scheduler", "garbage"] + TINY, "is not a Dask scheduler address")
+    spec = tmp_path / "g.toml"
+    spec.write_text("")
+    fails(capsys, ["grid", spec, "--out", tmp_path / "g", "--scheduler", "garbage"], "is not a Dask scheduler address")
+    assert not (tmp_path / "g").exists()

@@ -73,8 +73,34 @@ def _nsmass_warnings_as_lines():
         yield
 
 
+class Terminated(BaseException):
+    """SIGTERM during a command, raised so that what is being written is cleaned up as on
+    Ctrl-C (:func:`~nsmass.observation.io.atomic_file` removes its temporary file)."""
+
+
+@contextlib.contextmanager
+def _sigterm_raises():
+    """SIGTERM as :class:`Terminated` while a command runs (main thread only), restored after."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        raise Terminated()
+
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
 def main(argv=None):
-    """Run one command; returns the exit code (0 ok, 2 bad input, 130 interrupted)."""
+    """Run one command; returns the exit code (0 ok, 2 bad input, 130 interrupted, 143
+    terminated)."""
     try:
         args = build_parser().parse_args(_protect_coordinates(argv))
     except SystemExit as exc:  # argparse: --help (0) or a bad flag (2, message already printed)
@@ -83,7 +109,7 @@ def main(argv=None):
     enable_compilation_cache()
     try:
         resolve_aliases(args, args.command)
-        with _nsmass_warnings_as_lines():
+        with _nsmass_warnings_as_lines(), _sigterm_raises():
             args.func(args)
     except NsmassError as exc:
         print(f"nsmass {args.command}: error: {exc}", file=sys.stderr)
@@ -91,4 +117,7 @@ def main(argv=None):
     except KeyboardInterrupt:
         print(f"nsmass {args.command}: interrupted", file=sys.stderr)
         return 130
+    except Terminated:
+        print(f"nsmass {args.command}: terminated (SIGTERM); no file was left half-written", file=sys.stderr)
+        return 143
     return 0

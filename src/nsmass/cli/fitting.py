@@ -532,7 +532,10 @@ def cmd_mc(a):
     from ..inference.montecarlo import CampaignSpec, run_campaign
     from ..model.shapelets import ShapeletBasis
 
+    from ..forecast.run import check_scheduler
+
     check_output_file(a.checkpoint, "--checkpoint")
+    check_scheduler(a.scheduler)
     cfg, fit_psf, sim_psf = telescope(a, sim_config(a))
     beta = a.beta if a.beta is not None else basis(a, cfg.grid).beta
     lo, hi = a.bracket if a.bracket else (0.5 * cfg.theta_e, 1.5 * cfg.theta_e)

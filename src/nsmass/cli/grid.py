@@ -9,11 +9,12 @@ __all__ = ["add_parsers", "cmd_grid"]
 
 def cmd_grid(a):
     from ..forecast import ResultStore, grid_table, plot_map, read_grid_spec, run_grid, write_table
-    from ..forecast.run import require_grid_memory
+    from ..forecast.run import check_scheduler, require_grid_memory
     from ..inference.rules import BIAS_SE_WARN, RULES
     from ..observation.io import write_json
 
     check_output_dir(a.out)
+    check_scheduler(a.scheduler)  # (before the folder is made)
     grid = read_grid_spec(a.spec)
     require_grid_memory(grid)  # before the folder is made
     store = ResultStore(a.out, grid)  # refuses a folder of another grid before anything runs

@@ -58,6 +58,21 @@ def run_chunk(grid, point, indices):
 
 
 @contextmanager
+def check_scheduler(address, flag="--scheduler"):
+    """Refuse an address that is not a Dask scheduler's (``tcp://host:port``), before anything
+    is made; returns it."""
+    if address is None or address == "serial":
+        return address
+    from distributed.comm.addressing import parse_address, parse_host_port
+
+    try:
+        scheme, loc = parse_address(str(address))
+        parse_host_port(loc)
+    except (ValueError, TypeError) as exc:
+        raise InputError(f"{flag} {address!r} is not a Dask scheduler address (e.g. tcp://host:8786): {exc}") from None
+    return address
+
+
 def dask_client(scheduler=None, workers=None, timeout=SCHEDULER_TIMEOUT_S, quiet=False):
     """A ``distributed.Client``: to ``scheduler`` (an address; refused after ``timeout`` s if
     unreachable), or to an embedded ``LocalCluster`` of ``workers`` processes (default: one
@@ -65,9 +80,10 @@ def dask_client(scheduler=None, workers=None, timeout=SCHEDULER_TIMEOUT_S, quiet
     from distributed import Client, LocalCluster
 
     if scheduler:
+        check_scheduler(scheduler)
         try:
             client = Client(scheduler, timeout=f"{timeout}s")
-        except (OSError, TimeoutError) as exc:
+        except (OSError, TimeoutError, ValueError) as exc:
             raise InputError(f"could not reach the Dask scheduler at {scheduler} within {timeout:g} s ({exc})") from None
         try:
             yield client

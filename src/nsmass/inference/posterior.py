@@ -199,6 +199,8 @@ def load_netcdf(path):
         raise InputError(f"{path} is a directory, not a posterior file")
     try:
         idata = az.from_netcdf(path, engine="h5netcdf")
+        for g in idata.groups():  # every array read now: a corrupt chunk fails here, not at a later lazy read
+            getattr(idata, g).load()
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise InputError(f"{path} is not a readable NetCDF/HDF5 posterior ({exc})") from exc
     if "posterior" not in idata.groups() or "theta_e" not in idata.posterior.data_vars:
