@@ -97,6 +97,8 @@ def test_auto_with_lens_light_reports_the_fluxs_calibrated_interval(tmp_path, ca
 
 
 @pytest.mark.parametrize("argv, needle", [
+    (["--source", "shapelets", "--beta-range", "0.01", "0.03"], "--beta-range bound the evidence's search"),
+    (["--source", "shapelets", "--decay-range", "0", "2"], "--decay-range bound the evidence's search"),
     (["--source", "pixels", "--nmax", "12"], "--source pixels has no shapelets: drop --nmax"),
     (["--source", "pixels", "--beta", "0.02"], "--source pixels has no shapelets: drop --beta"),
     (["--source", "pixels", "--regularisation-range", "10", "1"], "regularisation range"),

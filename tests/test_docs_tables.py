@@ -162,3 +162,8 @@ def test_analytic_vs_sampled_tables(name):
 
     j = _load(REPRO / "sampled" / f"{name}.json")
     assert comparison_markdown(j["cases"], j["mass"]) + "\n" == (REPRO / "sampled" / f"{name}.md").read_text()
+
+
+def test_pixel_source_study():
+    j = _load(REPRO / "pixel_source.json")
+    assert _script_at("studies/pixel_source").markdown(j) == (REPRO / "pixel_source.md").read_text()

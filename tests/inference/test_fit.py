@@ -464,3 +464,18 @@ def test_a_refit_with_a_new_prior_starts_from_the_kept_normal_equations():
     assert r.theta_e == pytest.approx(f.theta_e, abs=1e-3 * f.sigma_laplace)
     for a, b in ((r.err_minus, f.err_minus), (r.err_plus, f.err_plus), (r.sigma_laplace, f.sigma_laplace)):
         assert a == pytest.approx(b, rel=1e-3)
+
+
+def test_chi2_rules_fire_on_either_side_at_three_sigma():
+    """The whole image's chi^2 rule, both tails, at scipy's chi^2 quantiles of -/+3.1 and 2.9
+    Gaussian sigma (issue 45: a constant image fitted at reduced chi^2 0.014 was not flagged)."""
+    from scipy.stats import chi2 as chi2_dist, norm
+
+    from nsmass.inference.fit import chi2_problems
+
+    dof = 1500.0
+    at = lambda z: float(chi2_dist.ppf(norm.cdf(z), dof))  # noqa: E731
+    assert chi2_problems(at(3.1), dof, "advice") and "advice" in chi2_problems(at(3.1), dof, "advice")[0]
+    assert "VARIANCE" in chi2_problems(at(-3.1), dof, "advice")[0]
+    assert chi2_problems(at(2.9), dof, "x") == [] and chi2_problems(at(-2.9), dof, "x") == []
+    assert "immeasurably far below" in chi2_problems(1e-9, dof, "x")[0]

@@ -290,11 +290,23 @@ def cmd_scan(a):
 PIXEL_FLAGS = (("mesh_stride", "--mesh-stride"), ("regularisation", "--regularisation"),
                ("regularisation_range", "--regularisation-range"))
 SHAPELET_FLAGS = (("nmax", "--nmax"), ("beta", "--beta"), ("basis", "--basis"), ("prior_sigma", "--coef-sigma"),
-                  ("beta_range", "--beta-range"))
+                  ("beta_range", "--beta-range"), ("decay_range", "--decay-range"))
+
+
+def _decay_range(a):
+    from ..inference.source import DECAY_BOUNDS
+
+    return tuple(a.decay_range) if a.decay_range is not None else DECAY_BOUNDS
 
 
 def _check_source_flags(a, several):
     """Each source model's flags with that model only (none is dropped unsaid)."""
+    if a.source == "shapelets":
+        given = [flag for dest, flag in (("beta_range", "--beta-range"), ("decay_range", "--decay-range"))
+                 if getattr(a, dest) is not None]
+        if given:
+            raise InputError(f"{', '.join(given)} bound the evidence's search of --source auto (or patch); "
+                             "--source shapelets takes --beta and --nmax as given: drop them, or give --source auto")
     if a.source != "pixels":
         given = [flag for dest, flag in PIXEL_FLAGS if getattr(a, dest) is not None]
         if given:
@@ -445,7 +457,7 @@ def _source_model(a, frames, geo, lo, hi, lens_light):
 
     k = next(i for i, g in enumerate(geo) if g.on_frame)
     ch = choose_source(frames[k], geo[k].lens_pix, math.sqrt(lo * hi), lens_light=lens_light, n_max=a.nmax,
-                       beta=a.beta, beta_bounds=a.beta_range, decay_bounds=tuple(a.decay_range),
+                       beta=a.beta, beta_bounds=a.beta_range, decay_bounds=_decay_range(a),
                        kind=a.basis or "triangular", theta_range=(lo, hi), progress=not a.no_progress)
     print(f"nsmass scan: source: {ch.summary()}" + (f" (on frame {k + 1})" if len(frames) > 1 else ""),
           file=sys.stderr)
@@ -460,7 +472,7 @@ def _refine_source(a, ch, frames, geo, theta_e, lens_light, lk=None):
 
     k = next(i for i, g in enumerate(geo) if g.on_frame)
     new, moved = refine_choice(ch, frames[k], geo[k].lens_pix, theta_e, lens_light=lens_light,
-                               beta_bounds=a.beta_range, decay_bounds=tuple(a.decay_range),
+                               beta_bounds=a.beta_range, decay_bounds=_decay_range(a),
                                likelihood=lk if len(frames) == 1 else None)
     if moved:
         print(f"nsmass scan: source: at the fitted theta_E = {theta_e:.5g}\" the prior is amplitude "

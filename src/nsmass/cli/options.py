@@ -252,8 +252,9 @@ def add_basis_args(p, method=True, prior=True, source=False):
         p.add_argument("--beta-range", type=positive_float, nargs=2, default=None, metavar=("LO", "HI"),
                        help="--source auto: the evidence's search range of beta [arcsec] (default: one pixel to "
                             "half the field)")
-        p.add_argument("--decay-range", type=finite_float, nargs=2, default=DECAY_BOUNDS, metavar=("LO", "HI"),
-                       help="--source auto: the search range of the prior's decay with order (default: 0 3)")
+        p.add_argument("--decay-range", type=finite_float, nargs=2, default=None, metavar=("LO", "HI"),
+                       help=f"--source auto: the search range of the prior's decay with order (default: "
+                            f"{DECAY_BOUNDS[0]:g} {DECAY_BOUNDS[1]:g})")
     p.add_argument("--beta", type=positive_float, default=None,
                    help="shapelet scale [arcsec] (default: Refregier rule sqrt(pixel*field) rounded to 1 "
                         "significant figure, 0.03 for the paper set-up" + ("; with --source auto: chosen by the "

@@ -30,7 +30,7 @@ from .optimize import OPTIMISER_CONSTANTS, parabolic_search
 from .rules import at_bracket_edge
 
 __all__ = ["LensLikelihood", "ThetaFit", "FitResult", "memory_budget", "validate_lens", "prior_precision", "likelihood_bytes",
-           "near_count", "chi2_sigma", "near_lens_misfit", "misfit_problems", "MISFIT_SIGMA", "NEAR_INFORMATION", "choose_method", "path_bytes", "grid_basins"]
+           "near_count", "chi2_sigma", "chi2_problems", "near_lens_misfit", "misfit_problems", "MISFIT_SIGMA", "NEAR_INFORMATION", "choose_method", "path_bytes", "grid_basins"]
 
 METHODS = ("fast", "direct")
 # the near disc's share of the pixels above which the fast path is no faster than the dense
@@ -159,12 +159,8 @@ class FitResult:
         for name in ("err_minus", "err_plus", "sigma_laplace"):
             if not math.isfinite(getattr(self, name)):
                 out.append(f"{name} could not be determined (the likelihood is flat or not convex there)")
-        z = self.chi2_sigma
-        if math.isfinite(z) and z > MISFIT_SIGMA:
-            out.append(f"the model does not hold the data: reduced chi^2 = {self.reduced_chi2:.4f} over {self.dof:.0f} "
-                       f"dof is {z:.1f} sigma above 1 (rule: > {MISFIT_SIGMA:g} sigma); theta_E and its error are "
-                       "not to be trusted -- try --source auto, a larger basis or check the PSF and variance")
-        return out
+        return out + chi2_problems(self.chi2, self.dof, "try --source auto, a larger basis or check the PSF and "
+                                                          "variance")
 
     def limit_dict(self):
         """``limit95`` as the JSON holds it: None or ``{"kind", "theta_e"}``."""
@@ -965,3 +961,23 @@ def misfit_problems(m, advice):
             f"{m['radius_pix']:.1f} pixels of the lens) is {m['sigma']:.1f} sigma high (rule: > {MISFIT_SIGMA:g} "
             f"sigma): the source model puts unmodelled structure into theta_E there -- {advice}"]
 
+
+def chi2_problems(chi2, dof, advice):
+    """The whole image's chi^2 rules (:data:`MISFIT_SIGMA` either way): a chi^2 too high says the
+    model does not hold the data (``advice`` ends the line); one too low, that the variance
+    overstates the noise or the image is not photon counts (a constant, a model image), so the
+    errors mean nothing."""
+    z = chi2_sigma(chi2, dof)  # (-inf where chi^2 is ~0: its lower tail underflows)
+    if math.isnan(z):
+        return []
+    if z > MISFIT_SIGMA:
+        return [f"the model does not hold the data: reduced chi^2 = {chi2 / dof:.4f} over {dof:.0f} dof is {z:.1f} "
+                f"sigma above 1 (rule: > {MISFIT_SIGMA:g} sigma); theta_E and its error are not to be trusted -- "
+                f"{advice}"]
+    if z < -MISFIT_SIGMA:
+        below = f"{-z:.1f} sigma" if math.isfinite(z) else "immeasurably far"
+        return [f"the residuals are far smaller than the VARIANCE says: reduced chi^2 = {chi2 / dof:.3g} over "
+                f"{dof:.0f} dof is {below} below 1 (rule: > {MISFIT_SIGMA:g} sigma): the variance overstates "
+                "the noise, or the image is not photon counts of a galaxy (a constant, a noise-free model?); "
+                "theta_E's errors mean nothing here"]
+    return []

@@ -37,7 +37,7 @@ from ..model.core.lens import deflect
 from ..model.design import through_bytes, through_instrument
 from ..model.source_mesh import REGULARISATIONS, SourceMesh, barycentric, mesh_bytes
 from .evidence_curve import evidence_posterior, one_sided
-from .fit import misfit_problems, near_lens_misfit
+from .fit import chi2_problems, misfit_problems, near_lens_misfit
 from .source import _normal_products, _source_setup, order_prior_neg2lnz
 
 __all__ = ["PixelFit", "MeshSystem", "fit_pixels", "mesh_normal", "STRENGTH_BOUNDS", "ZEROTH_BOUNDS", "STRIDE"]
@@ -349,6 +349,7 @@ def fit_pixels(data, lens_pix, theta_range, *, instrument=None, lens_light=None,
     if curve.at_end:
         warns.append(f"pixelated source: theta_E's posterior peaks at the end of the range [{lo:g}, {hi:g}]\": "
                      "a bound, not a measurement")
+    warns += chi2_problems(chi2, dof, "a finer mesh stride, or check the PSF and variance")
     warns += misfit_problems(misfit, "the pixelated source does not hold the galaxy there (a finer mesh stride, or "
                                      "the lens position)")
     flux, flux_err = (float(a[mesh.size]), float(np.sqrt(C[mesh.size, mesh.size]))) if n_flat else (None, None)
