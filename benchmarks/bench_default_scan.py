@@ -57,13 +57,14 @@ def machine_reference():
     return best
 
 
-def run(npix):
+def run(npix, extra=()):
+    """One timed ``nsmass scan`` of the ``npix`` image (``extra``: flags after the default's)."""
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / f"real{npix}.fits"
         image(npix, path)
         ref = machine_reference()
         cmd = [sys.executable, "-m", "nsmass", "scan", str(path), "--lens-pix", "2.5", "-2.5", "--grid", "0.004",
-               "0.016", "13", "--json", "--no-progress"]
+               "0.016", "13", "--json", "--no-progress", *extra]
         t0 = time.time()
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
         p = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "NSMASS_JAX_CACHE": "off"})
@@ -75,7 +76,8 @@ def run(npix):
         return {"npix": npix, "wall_s": wall, "cpu_s": (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime),
                 "max_rss_gib": after.ru_maxrss / 2**20, "theta_e": out["best"]["theta_e"],
                 "sigma": out["best"]["sigma_laplace"], "reduced_chi2": out["best"]["reduced_chi2"],
-                "nmax": out["nmax"], "coefficients": (out["nmax"] + 1) * (out["nmax"] + 2) // 2,
+                "nmax": out["nmax"], "coefficients": None if out["nmax"] is None else (out["nmax"] + 1) * (out["nmax"] + 2) // 2,
+                "vertices": (out.get("pixels") or {}).get("mesh", {}).get("vertices"),
                 "method": out["method"], "psf_sampling_mas": 1e3 * out["psf_sampling"][0]["scale"],
                 "warnings": out["warnings"], "machine_reference_s": ref}
 
