@@ -34,6 +34,7 @@ from _results import write_results  # noqa: E402
 
 GRID = (0.002, 0.018, 17)  # the scans' grid [arcsec]: the study's THETA_RANGE, 1 mas steps
 MODELS = {"auto": [], "pixels": ["--source", "pixels"]}
+UNCALIBRATED = "intervals are statistical: its systematic is not calibrated"  # (every pixel fit's: not counted)
 DOC = ROOT / "docs" / "reproduction" / "pixel_source.json"
 
 
@@ -111,9 +112,11 @@ def _pull(fit, truth):
     return (fit["theta_e"] - truth) / _sigma(fit)
 
 
-def _covered(fit, truth, which):
-    iv = fit.get(which)
-    if iv is None:  # the shapelets' statistical intervals: +-1 / +-1.96 of their errors
+def _covered(fit, truth, which, model):
+    """Whether the *statistical* interval holds the truth: the pixels' evidence-posterior interval;
+    for the shapelets +-1 / +-1.96 of their errors (their ``best.interval68/95`` are the calibrated)."""
+    iv = fit.get(which) if model == "pixels" else None
+    if iv is None:
         k = 1.0 if which == "interval68" else 1.959964
         if fit["err_minus"] is None:
             return False
@@ -136,9 +139,9 @@ def summarise(rows):
                            "pull_se": float(pulls.std(ddof=1) / math.sqrt(len(pulls))) if len(pulls) > 1 else None,
                            "rms_pull": float(np.sqrt(np.mean(pulls**2))) if len(pulls) else None,
                            "mean_pull_lens_light": float(np.mean([_pull(f, t) for f, t in ll])) if ll else None,
-                           "cover68": sum(_covered(f, t, "interval68") for f, t in inside),
-                           "cover95": sum(_covered(f, t, "interval95") for f, t in inside),
-                           "warned": sum(bool(f["warnings"]) for f, _ in fits),
+                           "cover68": sum(_covered(f, t, "interval68", m) for f, t in inside),
+                           "cover95": sum(_covered(f, t, "interval95", m) for f, t in inside),
+                           "warned": sum(bool([w for w in f["warnings"] if UNCALIBRATED not in w]) for f, _ in fits),
                            "wall_s_median": float(np.median([f["wall_s"] for f, _ in fits]))}
     return out
 
@@ -179,7 +182,8 @@ def markdown(res):
              f"{GRID[2]} points) with the default source (`auto`: the evidence's shapelets) and with "
              "`--source pixels`.  Pulls and coverage use the *statistical* errors, before any calibration "
              "(the shapelets' `err_minus/err_plus`; the pixels' evidence-posterior 68 % interval); fits at the "
-             "range's end are counted apart.", "",
+             "range's end are counted apart; 'warned' counts fits with a warning other than the pixels' standing "
+             "'not calibrated'.", "",
              f"nsmass {res['nsmass']}, commit {res['commit']}; {res['n_rows']} images "
              f"(seeds {', '.join(str(s) for s in res['seeds'])}).", "",
              "| images | model | n | at range end | mean pull (se) | mean pull, lens light | rms pull | 68 % cover | "

@@ -248,3 +248,17 @@ def test_floor_alone_is_the_order_statistic_of_the_needed_floors():
         tot = total_errors(em, ep, 1.0, f, th)
         assert coverage(t, th, *tot, k) == np.ceil(share * 400) / 400
         assert coverage(t, th, *total_errors(em, ep, 1.0, f * (1 - 1e-6), th), k) < share
+
+
+def test_intervals_never_reach_below_zero():
+    """theta_E's and the lens flux's calibrated intervals are held at 0 from below (issue 45: an
+    interval95 below theta_E = 0); above, and where they stay positive, unchanged."""
+    sy = SourceSystematic("auto", 1.5, 1.4, 64, (0, 1), 0.69, 0.95, "test", (100.0, 2000.0), 0.016, 0.02, 0.5)
+    lo = sy.intervals(0.001, 0.002, 0.002)
+    assert lo["interval68"][0] == 0.0 and lo["interval95"][0] == 0.0
+    hi = sy.intervals(0.010, 0.0001, 0.0001)
+    c, em = hi["theta_e_calibrated"], hi["err_minus_total"]
+    assert c - em > 0 and hi["interval68"][0] == pytest.approx(c - em)
+    fl = FluxSystematic(0.3, 1.4, 1.3, 10, 0.68, 0.95, 0.5, 0.8).intervals(20.0, 100.0)
+    assert fl["lens_flux_interval68"][0] == 0.0 and fl["lens_flux_interval95"][1] == pytest.approx(
+        20.0 + 0.3 * 100 + 1.96 * 1.3 * 100)

@@ -260,7 +260,7 @@ def cmd_scan(a):
             print(f"with the local patch: theta_E = {patch['theta_e']:.6f} -{patch['err_minus']:.6f} "
                   f"+{patch['err_plus']:.6f} arcsec; 95 % interval [{patch['interval95'][0]:.6f}, "
                   f"{patch['interval95'][1]:.6f}] (evidence gain {patch['evidence_gain']:.1f} in -2 ln Z)")
-        if total:
+        if total.get("interval95") is not None:
             from ..inference.systematics import from_dict
 
             print(f"with the source model's systematic ({from_dict('auto', systematic).describe()}; calibrated on "
@@ -437,6 +437,9 @@ def _source_systematic(source, best, frames, flux=None, flux_err=None):
     sy = None if source is None else load_systematic("auto")
     if sy is None or not np.isfinite(best.theta_e):
         return None, {}
+    if best.at_edge:  # a bound (best.limit95), not a measurement: no two-sided interval
+        return sy.for_frames(frames), {k: None for k in ("theta_e_calibrated", "err_minus_total", "err_plus_total",
+                                                          "interval68", "interval95")}
     total = sy.intervals(best.theta_e, best.err_minus, best.err_plus)
     if sy.lens_flux is not None and flux is not None and flux_err is not None and np.isfinite(flux_err) \
             and flux_err > 0:

@@ -92,8 +92,8 @@ class FluxSystematic:
         lens_flux_interval95}`` of one fit's ``flux +- err`` [photons]."""
         c = float(flux) + self.shift * float(err)
         e, e95 = self.scale * float(err), 1.96 * self.scale95 * float(err)
-        return {"lens_flux_calibrated": c, "lens_flux_err_total": e, "lens_flux_interval68": [c - e, c + e],
-                "lens_flux_interval95": [c - e95, c + e95]}
+        return {"lens_flux_calibrated": c, "lens_flux_err_total": e, "lens_flux_interval68": [max(0.0, c - e), c + e],
+                "lens_flux_interval95": [max(0.0, c - e95), c + e95]}  # (light is never negative)
 
 
 def calibrate_flux(flux_true, flux_fit, err, seeds=()):
@@ -177,12 +177,14 @@ class SourceSystematic:
 
     def intervals(self, theta, err_minus, err_plus):
         """``{theta_e_calibrated, err_minus_total, err_plus_total, interval68, interval95}`` of
-        one fit: the intervals about the calibrated centre (:func:`calibrated_centre`)."""
+        one fit: the intervals about the calibrated centre (:func:`calibrated_centre`), their
+        lower ends held at 0."""
         c = float(calibrated_centre(theta, err_minus, err_plus, self.shift))
         em, ep = (float(v) for v in total_errors(err_minus, err_plus, self.scale, self.floor, c))
         em95, ep95 = (float(v) for v in total_errors(err_minus, err_plus, self.scale95, self.floor95, c))
-        return {"theta_e_calibrated": c, "err_minus_total": em, "err_plus_total": ep, "interval68": [c - em, c + ep],
-                "interval95": [c - 1.96 * em95, c + 1.96 * ep95]}
+        return {"theta_e_calibrated": c, "err_minus_total": em, "err_plus_total": ep,
+                "interval68": [max(0.0, c - em), c + ep],  # (an Einstein radius is never below 0)
+                "interval95": [max(0.0, c - 1.96 * em95), c + 1.96 * ep95]}
 
 
 def load_systematic(model="auto", path=SYSTEMATIC_FILE):
