@@ -1,7 +1,6 @@
 """``simulate``, ``scan``, ``mc``, ``beta``, ``reproduce``, ``demo``: one image or one
 Monte-Carlo campaign at a fixed lens position."""
 
-import math
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -92,7 +91,6 @@ def cmd_simulate(a):
 
 
 # --------------------------------------------------------------------------- scan
-NEGATIVE_FLUX_SIGMA = 3.0  # a lens flux this many sigma below 0 is warned
 def _frame_psfs(a, frames, names):
     """Each frame with the PSF the fit uses: ``--psf``/preset for all (refused across bands),
     else the frame's own PSF extension."""
@@ -105,8 +103,7 @@ def _frame_psfs(a, frames, names):
 
 
 def cmd_scan(a):
-    from ..inference.fit import LensLikelihood
-    from ..inference.joint import JointLikelihood
+    from ..inference.pipeline import ScanOptions, scan_frames
     from ..observation.io import read_fits
 
     lo, hi, n = grid_spec(a.grid)
@@ -114,394 +111,89 @@ def cmd_scan(a):
     check_distinct_frames(a.image)
     names = [str(p) for p in a.image]
     frames = _frame_psfs(a, [read_fits(p) for p in a.image], names)
-    psf_sampling = None
-    if a.psf_sampling == "coarsest":
-        frames, psf_sampling = _coarsest_psfs(frames, names)
-    method = a.method
-    lens_light = None if a.lens_light == "none" else a.lens_light
+    options = ScanOptions.from_args(a)
     several = len(frames) > 1
-    if a.source == "patch" and several:
-        raise InputError("--source patch fits one frame: give one image, or --source auto for several")
-    registration = None
-    if a.registration_err_mas and not several:
-        raise InputError("--registration-err-mas needs several frames (frame 1 is the reference)")
     if several:
         geo, lens = lens_geometry(a, frames, names)
     else:
         _, _, g, lens = lens_offset(a, frames[0], names[0])
         geo = [g]
-    _check_source_flags(a, several)
-    if a.source == "pixels":
-        return _scan_pixels(a, frames[0], names[0], geo[0], lens, np.linspace(lo, hi, n), lens_light, psf_sampling)
-    b, prior_sigma, source = _source_model(a, frames, geo, lo, hi, lens_light)
-
-    def build(b, prior_sigma):
-        if several:
-            return JointLikelihood.from_exposures(frames, b, [g.lens_pix for g in geo],
-                                                  source_offsets=[g.source_offset for g in geo],
-                                                  lens_light=lens_light, prior_sigma=prior_sigma, method=method,
-                                                  theta_e_max=hi)
-        return LensLikelihood(frames[0], b, geo[0].lens_pix, prior_sigma=prior_sigma, method=method, theta_e_max=hi,
-                              lens_light=lens_light)
-
     thetas = np.linspace(lo, hi, n)
-    lk = build(b, prior_sigma)
-    if source is not None:  # the prior again at the fitted theta_E; refit if it moved
-        neg2lnl, chi2 = lk.scan(thetas, progress=not a.no_progress)
-        t_fit = lk.best_fit(lo, hi, grid=(thetas, neg2lnl), progress=not a.no_progress, locate=True)
-        source, moved = _refine_source(a, source, frames, geo, t_fit, lens_light, lk)
-        if moved:
-            lk = build(source.basis, source.prior_sigma)
-        else:  # (the located fit's values are reused: only the errors cost builds)
-            best = lk.best_fit(lo, hi, grid=(thetas, neg2lnl), progress=not a.no_progress)
-    if several and a.registration_err_mas:
-        lk, registration = _register(a, lk, frames, lens, lo, hi)
-    if source is None or moved or registration is not None:
-        neg2lnl, chi2 = lk.scan(thetas, progress=not a.no_progress)
-        best = lk.best_fit(lo, hi, grid=(thetas, neg2lnl), progress=not a.no_progress)
-    b = lk.basis
-    first = lk.frames[0] if several else lk
-    problems = best.problems()
-    misfit = None
-    if not several and np.isfinite(best.theta_e):
-        from ..errors import MemoryBudgetError
+    out = scan_frames(frames, geo, thetas, options, names=names,
+                      lens_attrs=lens.to_attrs() if hasattr(lens, "to_attrs") else None,
+                      moves_lens=several and lens_moves_with_frame(lens), say=lambda m: print(m, file=sys.stderr))
+    for p in out["warnings"]:
+        warn("scan", p)
+    if a.plot:
+        from ..plots import plot_chi2_curve
 
-        try:
-            misfit = lk.misfit(best)
-            problems += lk.misfit_problems(misfit)
-        except MemoryBudgetError as exc:
-            misfit = {"skipped": str(exc)}
-    if source is not None:
-        problems += [f"source model: {w}" for w in source.warnings]
-    fluxes = []
-    for k, g in enumerate(geo):
-        if lens_light is None or not g.on_frame:
-            fluxes.append((None, None))
-        elif several:
-            fluxes.append(lk.lens_flux(best.theta_e, k, best.sigma_laplace))
+        plot_chi2_curve(thetas, np.asarray(out["neg2lnl"]), np.asarray(out["chi2"]), out["grid_dof"], a.plot,
+                        theta_true=frames[0].meta.get("TRUE_TE"), best=out["best"]["theta_e"])
+    if a.json:
+        print_json(out)
+    else:
+        _print_scan(out, names)
+
+
+def _limit_text(limit):
+    if limit is None or limit.get("theta_e") is None or not np.isfinite(limit["theta_e"]):
+        return ""
+    return f"theta_E {'<' if limit['kind'] == 'upper' else '>'} {limit['theta_e']:.6f} arcsec (95 %, one-sided)"
+
+
+def _print_scan(out, names):
+    """``scan``'s text output, from its JSON."""
+    b, several = out["best"], len(names) > 1
+    pixels = out["method"] == "pixels"
+    print(f"{'theta_E[arcsec]':>16} {'-2lnZ' if pixels else '-2lnL':>14} {'chi2':>14} {'chi2/dof':>9}")
+    for t, v, c in zip(out["theta_e"], out["neg2lnl"], out["chi2"]):
+        print(f"{t:16.6f} {v:14.3f} {c:14.3f} {c / out['grid_dof']:9.4f}")
+    if pixels:
+        if b["interval95"] is not None:
+            print(f"best theta_E = {b['theta_e']:.6f} -{b['err_minus']:.6f} +{b['err_plus']:.6f} arcsec (the evidence "
+                  f"posterior's mode and 68 % interval; 95 % [{b['interval95'][0]:.6f}, {b['interval95'][1]:.6f}]); "
+                  f"chi2 = {b['chi2']:.1f}, dof = {b['dof']:.6g}, chi2/dof = {b['reduced_chi2']:.4f}")
         else:
-            fluxes.append(lk.lens_flux(best.theta_e, best.sigma_laplace))
-    flux, flux_err = fluxes[0]
-    for name, (fx, fe) in zip(names, fluxes):
-        if fx is not None and fe is not None and fe > 0 and fx < -NEGATIVE_FLUX_SIGMA * fe:
-            problems.append(f"{name + ': ' if several else ''}the lens's light comes out negative, {fx:.1f} +- "
-                            f"{fe:.1f} photons ({fx / fe:.1f} sigma): light cannot be negative, so the model lacks "
-                            "something at the lens (the source's structure, the PSF, the lens position)")
-    for name, g, f in zip(names, geo, frames):
-        if g.on_frame and g.lens_err_mas is not None and max(g.lens_err_mas) > 0.1 * 1e3 * f.pixscale:
-            problems.append(f"{name}: the lens position is uncertain by ({g.lens_err_mas[0]:.2g}, "
-                            f"{g.lens_err_mas[1]:.2g}) mas = {max(g.lens_err_mas) / (1e3 * f.pixscale):.2g} pixels, "
-                            "which the scan (lens fixed) does not include: use nsmass sample, which samples it")
-    check = None
-    if a.bias_check and np.isfinite(best.theta_e):
-        refit = lk.noise_free_refit(best.theta_e, lo, hi)
-        shift = refit.theta_e - best.theta_e
-        sig = best.sigma_laplace
-        check = {"theta_e_refit": refit.theta_e, "bias": shift,
-                 "bias_sigma": shift / sig if np.isfinite(sig) and sig > 0 else None}
-        if check["bias_sigma"] is not None and abs(check["bias_sigma"]) > 0.25:
-            problems.append(f"the estimator is biased here: a noise-free image of the best-fit model refits at "
-                            f"theta_E = {refit.theta_e:.6g}\" ({shift:+.3g}\", {check['bias_sigma']:+.2f} sigma; the "
-                            "marginal likelihood's Occam term, large where the PSF blurs the lensing signal): "
-                            "theta_E is likely high by at least this much (docs/reproduction/telescope.md)")
-    i_min = int(np.argmin(neg2lnl))
-    if i_min in (0, n - 1) and not best.at_edge:
-        problems.append(f"the scanned curve is lowest at its end point theta_E = {thetas[i_min]:.6g}\": "
-                        "the grid may not contain the minimum")
-    psf = frames[0].psf
-    patch = None
-    if a.source == "patch" and np.isfinite(best.theta_e):
-        patch, best_patch = _patch_fit(frames[0], geo[0].lens_pix, source, best, lo, hi, lens_light)
-        problems += [f"source patch: {w}" for w in patch["warnings"]]
-    systematic, total = _source_systematic(source if a.source == "auto" else None, best, frames, flux, flux_err)
-    if systematic is not None and systematic.get("snr_problem"):
-        problems.append(f"source systematic: {systematic['snr_problem']}")
-    out = {"theta_e": thetas.tolist(), "neg2lnl": neg2lnl.tolist(), "chi2": chi2.tolist(),
-           "best": {"theta_e": best.theta_e, "err_minus": best.err_minus, "err_plus": best.err_plus,
-                    "neg2lnl": best.neg2lnl, "chi2": best.chi2, "dof": best.dof,
-                    "sigma_laplace": best.sigma_laplace, "reduced_chi2": best.reduced_chi2,
-                    "chi2_sigma": best.chi2_sigma,
-                    "at_grid_edge": best.at_edge, "limit95": best.limit_dict(),
-                    "lens_flux": flux, "lens_flux_err": flux_err, **total},
-           "lens_pix": list(geo[0].lens_pix), "lens_radec": None if geo[0].lens_radec is None else list(geo[0].lens_radec),
-           "beta": b.beta, "nmax": b.n_max, "basis": b.kind,
-           "source": {"source": "shapelets", "prior_sigma": a.prior_sigma} if source is None else source.to_dict(),
-           "misfit": misfit, "source_systematic": systematic, "patch": patch,
-           "method": first.method, "method_reason": first.method_reason,
-           "psf": None if psf is None else psf.name, "lens_light": a.lens_light,
-           "bias_check": check, "psf_sampling": psf_sampling,
-           "frames": [{"image": name, **g.to_dict(), "psf": None if f.psf is None else f.psf.name,
-                       "lens_flux": fl[0], "lens_flux_err": fl[1]}
-                      for name, g, f, fl in zip(names, geo, frames, fluxes)],
-           "lens": lens.to_attrs() if hasattr(lens, "to_attrs") else None,
-           "registration": registration,
-           "warnings": problems}
-    if patch is not None:  # best: theta_E and its intervals from the patch's posterior; the shapelets' kept
-        out["best"].update(best_patch)
-    for p in problems:
-        warn("scan", p)
-    if a.plot:
-        from ..plots import plot_chi2_curve
-
-        truth = frames[0].meta.get("TRUE_TE")
-        plot_chi2_curve(thetas, neg2lnl, chi2, lk.dof, a.plot, theta_true=truth, best=best.theta_e)
-    if a.json:
-        print_json(out)
-    else:
-        print(f"{'theta_E[arcsec]':>16} {'-2lnL':>14} {'chi2':>14} {'chi2/dof':>9}")
-        for t, v, c in zip(thetas, neg2lnl, chi2):
-            print(f"{t:16.6f} {v:14.3f} {c:14.3f} {c / lk.dof:9.4f}")
-        print(f"best theta_E = {best.theta_e:.6f} -{best.err_minus:.6f} +{best.err_plus:.6f} arcsec "
-              f"(curvature sigma {best.sigma_laplace:.6f}); chi2 = {best.chi2:.1f}, dof = {best.dof:.6g}, "
-              f"chi2/dof = {best.reduced_chi2:.4f}" + ("  [AT THE GRID EDGE]" if best.at_edge else "")
-              + (f"; {best.limit_text('.6f', ' arcsec')}" if best.limit_text() else "")
-              + (f"; {len(frames)} frames fitted together" if several else ""))
-        if patch is not None:
-            print(f"with the local patch: theta_E = {patch['theta_e']:.6f} -{patch['err_minus']:.6f} "
-                  f"+{patch['err_plus']:.6f} arcsec; 95 % interval [{patch['interval95'][0]:.6f}, "
-                  f"{patch['interval95'][1]:.6f}] (evidence gain {patch['evidence_gain']:.1f} in -2 ln Z)")
-        if total.get("interval95") is not None:
-            from ..inference.systematics import from_dict
-
-            print(f"with the source model's systematic ({from_dict('auto', systematic).describe()}; calibrated on "
-                  f"{systematic['n_images']} real galaxies): theta_E = {total['theta_e_calibrated']:.6f} "
-                  f"-{total['err_minus_total']:.6f} "
-                  f"+{total['err_plus_total']:.6f} arcsec; 95 % interval [{total['interval95'][0]:.6f}, "
-                  f"{total['interval95'][1]:.6f}]")
-        for name, (fx, fe) in zip(names, fluxes):
-            if fx is not None:
-                print(f"lens light{f' in {name}' if several else ''}: {fx:.1f} +- {fe:.1f} photons "
-                      "(theta_E's error included)")
-        if "lens_flux_calibrated" in total:
-            lf = systematic["lens_flux"]
-            print(f"lens light with the source model's systematic (centred on the flux {lf['shift']:+.3g} sigma; "
-                  f"errors x {lf['scale']:.3g}, x {lf['scale95']:.3g} for the 95 % interval): "
-                  f"{total['lens_flux_calibrated']:.1f} +- {total['lens_flux_err_total']:.1f} photons; 95 % interval "
-                  f"[{total['lens_flux_interval95'][0]:.1f}, {total['lens_flux_interval95'][1]:.1f}]")
-        if registration is not None:
-            print(f"registration: theta_E registered as given {registration['theta_e_registered']:.6f}; with the "
-                  f"offsets fitted {best.theta_e:.6f} (curvature sigma {best.sigma_laplace:.6f} given the offsets, "
-                  f"{registration['sigma_theta_e_marginal']:.6f} with them marginalised)")
-        if check is not None:
-            print(f"bias check: the noise-free best-fit model refits at theta_E = {check['theta_e_refit']:.6f} "
-                  f"({check['bias']:+.6f} arcsec)")
-
-
-PIXEL_FLAGS = (("mesh_stride", "--mesh-stride"), ("regularisation", "--regularisation"),
-               ("regularisation_range", "--regularisation-range"))
-SHAPELET_FLAGS = (("nmax", "--nmax"), ("beta", "--beta"), ("basis", "--basis"), ("prior_sigma", "--coef-sigma"),
-                  ("beta_range", "--beta-range"), ("decay_range", "--decay-range"))
-
-
-def _decay_range(a):
-    from ..inference.source import DECAY_BOUNDS
-
-    return tuple(a.decay_range) if a.decay_range is not None else DECAY_BOUNDS
-
-
-def _check_source_flags(a, several):
-    """Each source model's flags with that model only (none is dropped unsaid)."""
-    if a.source == "shapelets":
-        given = [flag for dest, flag in (("beta_range", "--beta-range"), ("decay_range", "--decay-range"))
-                 if getattr(a, dest) is not None]
-        if given:
-            raise InputError(f"{', '.join(given)} bound the evidence's search of --source auto (or patch); "
-                             "--source shapelets takes --beta and --nmax as given: drop them, or give --source auto")
-    if a.source != "pixels":
-        given = [flag for dest, flag in PIXEL_FLAGS if getattr(a, dest) is not None]
-        if given:
-            raise InputError(f"{', '.join(given)} set the pixelated source: give --source pixels with them, or drop "
-                             "them")
+            print(f"theta_E at the range's end {b['theta_e']:.6f}: no measurement; {_limit_text(b['limit95'])}")
+        if b["lens_flux"] is not None:
+            print(f"lens light: {b['lens_flux']:.1f} +- {b['lens_flux_err']:.1f} photons (at the best theta_E)")
         return
-    if several:
-        raise InputError("--source pixels fits one frame: give one image, or --source auto for several")
-    given = [flag for dest, flag in SHAPELET_FLAGS if getattr(a, dest) is not None]
-    if given:
-        raise InputError(f"--source pixels has no shapelets: drop {', '.join(given)} (the mesh is set by --mesh-stride, "
-                         "its prior by --regularisation and --regularisation-range)")
-    if a.method != "auto":
-        raise InputError("--method chooses the shapelets' likelihood path; --source pixels has its own: drop it")
-    if a.bias_check:
-        raise InputError("--bias-check refits the shapelets' best-fit model: it is not made for --source pixels")
+    sh = (out["patch"] or {}).get("shapelets_best") or b  # (with the patch, best's theta_E is the patch's)
+    lim = _limit_text(b["limit95"])
+    print(f"best theta_E = {sh['theta_e']:.6f} -{sh['err_minus']:.6f} +{sh['err_plus']:.6f} arcsec "
+          f"(curvature sigma {b['sigma_laplace']:.6f}); chi2 = {b['chi2']:.1f}, dof = {b['dof']:.6g}, "
+          f"chi2/dof = {b['reduced_chi2']:.4f}" + ("  [AT THE GRID EDGE]" if b["at_grid_edge"] else "")
+          + (f"; {lim}" if lim else "") + (f"; {len(names)} frames fitted together" if several else ""))
+    patch, systematic, registration, check = out["patch"], out["source_systematic"], out["registration"], \
+        out["bias_check"]
+    if patch is not None:
+        print(f"with the local patch: theta_E = {patch['theta_e']:.6f} -{patch['err_minus']:.6f} "
+              f"+{patch['err_plus']:.6f} arcsec; 95 % interval [{patch['interval95'][0]:.6f}, "
+              f"{patch['interval95'][1]:.6f}] (evidence gain {patch['evidence_gain']:.1f} in -2 ln Z)")
+    if b.get("interval95") is not None and systematic is not None and patch is None:
+        from ..inference.systematics import from_dict
 
-
-def _scan_pixels(a, data, name, geo, lens, thetas, lens_light, psf_sampling):
-    """``scan --source pixels``: theta_E's evidence posterior with a pixelated source
-    (:func:`~nsmass.inference.pixel_source.fit_pixels`) on the scan's grid, written with the
-    keys of every scan (``neg2lnl``/``chi2`` on the grid: -2 ln Z and the residual chi^2 there,
-    the hyperparameters maximised at each point) and the fit's own in ``pixels``."""
-    from ..inference.fit import chi2_sigma
-    from ..inference.pixel_source import STRENGTH_BOUNDS, STRIDE, fit_pixels
-
-    lo, hi = float(thetas[0]), float(thetas[-1])
-    if len(thetas) < 3:
-        raise InputError("--source pixels needs a --grid of at least 3 points (its posterior's coarse search)")
-    f = fit_pixels(data, geo.lens_pix, (lo, hi), lens_light=lens_light, grid=thetas,
-                   stride=a.mesh_stride or STRIDE, regularisation=a.regularisation or "auto",
-                   strength_bounds=tuple(a.regularisation_range or STRENGTH_BOUNDS), progress=not a.no_progress)
-    pix = f.to_dict()
-    print(f"nsmass scan: source: a pixelated source plane ({f.mesh.size} mesh vertices, {f.regularisation} "
-          f"regularisation of strength {f.strength:.3g}, -2 ln Z = {f.neg2lnz:.2f}; "
-          + ", ".join(f"{k} {v:.2f}" for k, v in f.candidates.items()) + " at the range's middle)", file=sys.stderr)
-    problems = list(f.warnings)
-    problems.append("the pixelated source's intervals are statistical: its systematic is not calibrated yet "
-                    "(docs/source_model.md)")
-    two = not f.at_end
-    best = {"theta_e": f.theta_e, "err_minus": pix["err_minus"], "err_plus": pix["err_plus"], "neg2lnl": f.neg2lnz,
-            "chi2": f.chi2, "dof": f.dof, "sigma_laplace": f.sigma_curvature, "reduced_chi2": f.reduced_chi2,
-            "chi2_sigma": chi2_sigma(f.chi2, f.dof), "at_grid_edge": f.at_end, "limit95": f.limit95,
-            "lens_flux": f.lens_flux, "lens_flux_err": f.lens_flux_err, "interval68": pix["interval68"],
-            "interval95": pix["interval95"], "source": "pixels"}
-    out = {"theta_e": thetas.tolist(), "neg2lnl": f.scan_neg2lnz.tolist(), "chi2": f.scan_chi2.tolist(),
-           "best": best, "lens_pix": list(geo.lens_pix),
-           "lens_radec": None if geo.lens_radec is None else list(geo.lens_radec),
-           "beta": None, "nmax": None, "basis": None,
-           "source": {k: v for k, v in pix.items() if k not in ("grid", "neg2lnz_grid")},
-           "misfit": f.misfit, "source_systematic": None, "patch": None, "pixels": pix,
-           "method": "pixels", "method_reason": "--source pixels: the mesh design through the telescope",
-           "psf": None if data.psf is None else data.psf.name, "lens_light": a.lens_light, "bias_check": None,
-           "psf_sampling": psf_sampling,
-           "frames": [{"image": name, **geo.to_dict(), "psf": None if data.psf is None else data.psf.name,
-                       "lens_flux": f.lens_flux, "lens_flux_err": f.lens_flux_err}],
-           "lens": lens.to_attrs() if hasattr(lens, "to_attrs") else None, "registration": None,
-           "warnings": problems}
-    for p in problems:
-        warn("scan", p)
-    if a.plot:
-        from ..plots import plot_chi2_curve
-
-        plot_chi2_curve(thetas, f.scan_neg2lnz, f.scan_chi2, f.dof, a.plot, theta_true=data.meta.get("TRUE_TE"),
-                        best=f.theta_e)
-    if a.json:
-        print_json(out)
-        return
-    print(f"{'theta_E[arcsec]':>16} {'-2lnZ':>14} {'chi2':>14} {'chi2/dof':>9}")
-    for t, v, c in zip(thetas, f.scan_neg2lnz, f.scan_chi2):
-        print(f"{t:16.6f} {v:14.3f} {c:14.3f} {c / f.dof:9.4f}")
-    if two:
-        print(f"best theta_E = {f.theta_e:.6f} -{f.err_minus:.6f} +{f.err_plus:.6f} arcsec (the evidence posterior's "
-              f"mode and 68 % interval; 95 % [{f.interval95[0]:.6f}, {f.interval95[1]:.6f}]); chi2 = {f.chi2:.1f}, "
-              f"dof = {f.dof:.6g}, chi2/dof = {f.reduced_chi2:.4f}")
-    else:
-        lim = f.limit95
-        print(f"theta_E at the range's end {f.theta_e:.6f}: no measurement; 95 % {lim['kind']} limit "
-              f"{lim['theta_e']:.6f} arcsec")
-    if f.lens_flux is not None:
-        print(f"lens light: {f.lens_flux:.1f} +- {f.lens_flux_err:.1f} photons (at the best theta_E)")
-
-
-def _coarsest_psfs(frames, names):
-    """Each frame's optical PSF at the coarsest sampling that keeps it
-    (:func:`~nsmass.model.psf_sampling.coarsest_sampling`), said on stderr when resampled."""
-    from ..model.psf_sampling import coarsest_sampling
-
-    out, infos = [], []
-    for name, f in zip(names, frames):
-        psf, info = coarsest_sampling(f.psf, f.pixscale)
-        infos.append(info)
-        if info is not None and info["scale"] != info["given_scale"]:
-            print(f"nsmass scan: {name}: PSF resampled from {1e3 * info['given_scale']:.3g} to {1e3 * info['scale']:.3g} "
-                  f"mas cells ({info['rule']}: point-source image within "
-                  f"{info['tried'][-1]['epsf_max_diff']:.1%}); --psf-sampling given keeps it", file=sys.stderr)
-        out.append(f.with_psf(psf))
-    return out, (None if all(i is None for i in infos) else infos)
-
-
-def _patch_fit(data, lens_pix, source, best, lo, hi, lens_light):
-    """``scan --source patch``: the evidence's shapelets plus a local GP patch about the lens
-    (:func:`~nsmass.inference.local_source.fit_with_patch`), piloted at the shapelets' best
-    fit.  Returns ``(the JSON's 'patch', the keys of 'best' it replaces)``."""
-    from ..inference.local_source import fit_with_patch
-
-    f = fit_with_patch(data, lens_pix, source.basis, source.prior, best.theta_e, (lo, hi), lens_light=lens_light)
-    print(f"nsmass scan: source: plus a local patch ({f.patch.n} x {f.patch.n} B-spline nodes of "
-          f"{1e3 * f.patch.h:.3g} mas about the lens, Matern-3/2 prior): sigma = {f.sigma:.3g}, ell = "
-          f"{1e3 * f.ell:.3g} mas, evidence gain {f.evidence_gain:.1f} in -2 ln Z", file=sys.stderr)
-    d = f.to_dict()
-    d["shapelets_best"] = {"theta_e": best.theta_e, "err_minus": best.err_minus, "err_plus": best.err_plus}
-    keys = {"theta_e": f.theta_e, "err_minus": f.err_minus, "err_plus": f.err_plus,
-            "interval68": list(f.interval68), "interval95": list(f.interval95), "source": "shapelets+patch"}
-    return d, keys
-
-
-def _source_systematic(source, best, frames, flux=None, flux_err=None):
-    """``(the shipped factors' dict or None, the best fit's total-error keys)`` for an
-    evidence-chosen source (:mod:`nsmass.inference.systematics`); none for the paper's set.
-    The dict also holds the frames' S/N (``snr``: each frame's total-flux S/N added in
-    quadrature) and, when it lies outside the calibration's S/N range by more than its margin, the warning
-    (``snr_problem``).  With a fitted lens light (``flux +- flux_err``) the keys gain its
-    calibrated interval (``lens_flux_calibrated``, ``lens_flux_err_total``,
-    ``lens_flux_interval68/95``) where the factors hold one."""
-    from ..inference.systematics import load_systematic
-
-    sy = None if source is None else load_systematic("auto")
-    if sy is None or not np.isfinite(best.theta_e):
-        return None, {}
-    if best.at_edge:  # a bound (best.limit95), not a measurement: no two-sided interval
-        return sy.for_frames(frames), {k: None for k in ("theta_e_calibrated", "err_minus_total", "err_plus_total",
-                                                          "interval68", "interval95")}
-    total = sy.intervals(best.theta_e, best.err_minus, best.err_plus)
-    if sy.lens_flux is not None and flux is not None and flux_err is not None and np.isfinite(flux_err) \
-            and flux_err > 0:
-        total |= sy.lens_flux.intervals(flux, flux_err)
-    return sy.for_frames(frames), total
-
-
-def _source_model(a, frames, geo, lo, hi, lens_light):
-    """``(basis, prior_sigma, SourceChoice or None)``: the paper's flat-prior shapelets
-    (``--source shapelets``), or the evidence's choice at the geometric middle of the grid on
-    the first frame that holds the lens (``--source auto``, reported on stderr)."""
-    if a.source == "shapelets":
-        return basis(a, frames[0].grid), a.prior_sigma, None
-    if a.prior_sigma is not None:
-        raise InputError("--coef-sigma sets one width for every coefficient by hand, while --source auto chooses "
-                         "the prior by the evidence: give --source shapelets with --coef-sigma, or drop it")
-    from ..inference.source import choose_source
-
-    k = next(i for i, g in enumerate(geo) if g.on_frame)
-    ch = choose_source(frames[k], geo[k].lens_pix, math.sqrt(lo * hi), lens_light=lens_light, n_max=a.nmax,
-                       beta=a.beta, beta_bounds=a.beta_range, decay_bounds=_decay_range(a),
-                       kind=a.basis or "triangular", theta_range=(lo, hi), progress=not a.no_progress)
-    print(f"nsmass scan: source: {ch.summary()}" + (f" (on frame {k + 1})" if len(frames) > 1 else ""),
-          file=sys.stderr)
-    return ch.basis, ch.prior_sigma, ch
-
-
-def _refine_source(a, ch, frames, geo, theta_e, lens_light, lk=None):
-    """The evidence's prior again at the fitted ``theta_e`` (basis held):
-    ``(choice, moved)`` (:func:`~nsmass.inference.source.refine_choice`), said on stderr when
-    it moved."""
-    from ..inference.source import refine_choice
-
-    k = next(i for i, g in enumerate(geo) if g.on_frame)
-    new, moved = refine_choice(ch, frames[k], geo[k].lens_pix, theta_e, lens_light=lens_light,
-                               beta_bounds=a.beta_range, decay_bounds=_decay_range(a),
-                               likelihood=lk if len(frames) == 1 else None)
-    if moved:
-        print(f"nsmass scan: source: at the fitted theta_E = {theta_e:.5g}\" the prior is amplitude "
-              f"{new.prior.amplitude:.3g}, decay {new.prior.decay:.3g}: refitted", file=sys.stderr)
-    return new, moved
-
-
-def _register(a, lk, frames, lens, lo, hi):
-    """``scan A B ... --registration-err-mas S``: frames 2..F's registration offsets fitted
-    (:func:`~nsmass.inference.joint.register_frames`); the joint fit rebuilt at them."""
-    from ..inference.joint import register_frames
-
-    moves = lens_moves_with_frame(lens)
-    sig = [a.registration_err_mas / (1e3 * f.pixscale) for f in frames[1:]]
-    print(f"registration: fitting frames 2..{len(frames)}'s offsets from frame 1 (prior sd "
-          f"{a.registration_err_mas:g} mas per axis" + ("; the lens, placed from the sky, moves with its frame)"
-                                                         if moves else ")"), file=sys.stderr)
-    lk, r, info = register_frames(lk, sig, lo, hi, moves_lens=moves)
-    before = info["registered_fit"]
-    for k, (rk, ek) in enumerate(zip(r, info["offsets_err"]), 2):
-        print(f"registration: frame {k} offset ({rk[0]:+.4f} +- {ek[0]:.4f}, {rk[1]:+.4f} +- {ek[1]:.4f}) pixels",
-              file=sys.stderr)
-    return lk, {"sigma_mas": a.registration_err_mas, "sigma_pix": sig, "moves_lens": moves,
-                "offsets_pix": r.tolist(), "offsets_err_pix": info["offsets_err"].tolist(),
-                "theta_e_registered": before.theta_e, "sigma_laplace_registered": before.sigma_laplace,
-                "sigma_theta_e_marginal": info["sigma_theta_e"]}
+        print(f"with the source model's systematic ({from_dict('auto', systematic).describe()}; calibrated on "
+              f"{systematic['n_images']} real galaxies): theta_E = {b['theta_e_calibrated']:.6f} "
+              f"-{b['err_minus_total']:.6f} +{b['err_plus_total']:.6f} arcsec; 95 % interval "
+              f"[{b['interval95'][0]:.6f}, {b['interval95'][1]:.6f}]")
+    for name, fr in zip(names, out["frames"]):
+        if fr["lens_flux"] is not None:
+            print(f"lens light{f' in {name}' if several else ''}: {fr['lens_flux']:.1f} +- {fr['lens_flux_err']:.1f} "
+                  "photons (theta_E's error included)")
+    if "lens_flux_calibrated" in b:
+        lf = systematic["lens_flux"]
+        print(f"lens light with the source model's systematic (centred on the flux {lf['shift']:+.3g} sigma; "
+              f"errors x {lf['scale']:.3g}, x {lf['scale95']:.3g} for the 95 % interval): "
+              f"{b['lens_flux_calibrated']:.1f} +- {b['lens_flux_err_total']:.1f} photons; 95 % interval "
+              f"[{b['lens_flux_interval95'][0]:.1f}, {b['lens_flux_interval95'][1]:.1f}]")
+    if registration is not None:
+        print(f"registration: theta_E registered as given {registration['theta_e_registered']:.6f}; with the "
+              f"offsets fitted {b['theta_e']:.6f} (curvature sigma {b['sigma_laplace']:.6f} given the offsets, "
+              f"{registration['sigma_theta_e_marginal']:.6f} with them marginalised)")
+    if check is not None:
+        print(f"bias check: the noise-free best-fit model refits at theta_E = {check['theta_e_refit']:.6f} "
+              f"({check['bias']:+.6f} arcsec)")
 
 
 # --------------------------------------------------------------------------- mc

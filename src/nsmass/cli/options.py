@@ -218,7 +218,7 @@ def add_sampler_args(p, seed_help="random seed, 0 to 2^32-1"):
                         "(on CPU: one per core, made at start-up) (default: %(default)s)")
 
 
-PAPER_NMAX = 21
+from ..model.shapelets import PAPER_NMAX  # noqa: E402  (the paper's n_max, one home)
 
 
 def add_basis_args(p, method=True, prior=True, source=False):
@@ -289,11 +289,10 @@ def add_basis_args(p, method=True, prior=True, source=False):
 
 
 def basis(a, grid):
-    from ..inference.beta import refregier_beta
-    from ..model.shapelets import ShapeletBasis
+    """The paper's flat-prior set from the flags (:func:`nsmass.inference.pipeline.paper_basis`)."""
+    from ..inference.pipeline import paper_basis
 
-    beta = a.beta if a.beta is not None else refregier_beta(grid.pixscale, max(grid.field), sig=1)
-    return ShapeletBasis(beta, PAPER_NMAX if a.nmax is None else a.nmax, a.basis or "square")
+    return paper_basis(a, grid)
 
 
 # --------------------------------------------------------------------------- PSF

@@ -17,7 +17,9 @@ from ..errors import InputError
 
 from .core.shapelets import shapelet_basis
 
-__all__ = ["ShapeletBasis", "basis_indices", "n_coefficients"]
+__all__ = ["ShapeletBasis", "basis_indices", "n_coefficients", "PAPER_NMAX"]
+
+PAPER_NMAX = 21  # the paper's maximum shapelet order per axis (its square basis): --source shapelets' default
 
 BASIS_KINDS = ("square", "triangular")
 
