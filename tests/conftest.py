@@ -79,3 +79,12 @@ def compile_events():
     jax.monitoring.register_event_duration_secs_listener(listen)
     yield seen
     jax.monitoring.unregister_event_duration_listener(listen)
+
+
+def simulated_image(path, seed, theta_e=0.006, npix=21, photons=2e6):
+    """``nsmass simulate`` of the paper's galaxy (lens at (2.5, -2.5) pixels) to ``path``."""
+    from nsmass.cli import main
+
+    assert main(["simulate", "--theta-e", str(theta_e), "--seed", str(seed), "--npix", str(npix), "--photons",
+                 str(photons), "--out", str(path)]) == 0
+    return path

@@ -5,6 +5,7 @@ import json
 
 import numpy as np
 import pytest
+from conftest import simulated_image
 
 from nsmass.cli import main
 from nsmass.inference.source import NMAX_LADDER
@@ -13,10 +14,7 @@ from nsmass.inference.systematics import load_systematic
 
 @pytest.fixture(scope="module")
 def image(tmp_path_factory):
-    path = tmp_path_factory.mktemp("src") / "sim.fits"
-    assert main(["simulate", "--theta-e", "0.006", "--seed", "2", "--npix", "21", "--photons", "2e6",
-                 "--out", str(path)]) == 0
-    return path
+    return simulated_image(tmp_path_factory.mktemp("src") / "sim.fits", 2)
 
 
 SCAN = ["--lens-pix", "2.5", "-2.5", "--grid", "0.002", "0.01", "10", "--no-progress"]

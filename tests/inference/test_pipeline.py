@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pytest
+from conftest import simulated_image
 
 from nsmass.cli import main
 from nsmass.errors import InputError
@@ -14,10 +15,7 @@ from nsmass.observation.io import read_fits
 
 @pytest.fixture(scope="module")
 def image(tmp_path_factory):
-    path = tmp_path_factory.mktemp("pipe") / "sim.fits"
-    assert main(["simulate", "--theta-e", "0.006", "--seed", "4", "--npix", "21", "--photons", "2e6",
-                 "--out", str(path)]) == 0
-    return path
+    return simulated_image(tmp_path_factory.mktemp("pipe") / "sim.fits", 4)
 
 
 @pytest.mark.parametrize("flags, options", [
