@@ -3,6 +3,12 @@
 Units: arcsec (angles), pc (distances), Msun (masses), photon counts (images).
 Float64 is needed for likelihood work; call ``nsmass.enable_x64()`` (the CLI and the
 tests do) -- importing the library never changes JAX's global configuration.
+
+The public API (docs/api.md), each name imported when first used: :func:`read_fits`,
+:func:`scan` (one image, as ``nsmass scan``), :func:`scan_frames` and :class:`ScanOptions`
+(the pipeline on frames in memory), :func:`fit_pixels` (the pixelated source),
+:func:`sample_posterior` and :class:`SamplerConfig` (NUTS), :func:`load_posterior` and
+:func:`summarize` (ArviZ), :class:`PSF`, :class:`ImageData`.
 """
 
 import os
@@ -10,6 +16,33 @@ import os
 __version__ = "0.1.0"
 
 CACHE_ENV = "NSMASS_JAX_CACHE"
+
+# name -> (module, attribute): the public API, imported on first use (``import nsmass`` stays light)
+_API = {"read_fits": ("nsmass.observation.io", "read_fits"), "scan": ("nsmass.inference.pipeline", "scan"),
+        "scan_frames": ("nsmass.inference.pipeline", "scan_frames"),
+        "ScanOptions": ("nsmass.inference.pipeline", "ScanOptions"),
+        "fit_pixels": ("nsmass.inference.pixel_source", "fit_pixels"),
+        "sample_posterior": ("nsmass.inference.nuts", "sample_posterior"),
+        "SamplerConfig": ("nsmass.inference.nuts", "SamplerConfig"),
+        "load_posterior": ("nsmass.inference.posterior", "load_netcdf"),
+        "summarize": ("nsmass.inference.diagnostics", "summarize"), "PSF": ("nsmass.model.psf", "PSF"),
+        "ImageData": ("nsmass.observation.exposure", "ImageData")}
+__all__ = ["enable_x64", "enable_compilation_cache", "CACHE_ENV", "__version__", *_API]
+
+
+def __getattr__(name):
+    if name in _API:
+        import importlib
+
+        module, attr = _API[name]
+        value = getattr(importlib.import_module(module), attr)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'nsmass' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_API))
 
 
 def enable_x64():

@@ -24,7 +24,7 @@ from .pixel_source import STRENGTH_BOUNDS, STRIDE, fit_pixels
 from .source import DECAY_BOUNDS, SOURCES, choose_source, refine_choice
 from .systematics import load_systematic
 
-__all__ = ["ScanOptions", "scan_frames", "check_source_options", "paper_basis", "PAPER_NMAX"]
+__all__ = ["ScanOptions", "scan", "scan_frames", "check_source_options", "paper_basis", "PAPER_NMAX"]
 
 NEGATIVE_FLUX_SIGMA = 3.0  # a lens flux this many sigma below 0 is warned
 
@@ -67,6 +67,23 @@ def paper_basis(o, grid):
     (default square)."""
     beta = o.beta if o.beta is not None else refregier_beta(grid.pixscale, max(grid.field), sig=1)
     return ShapeletBasis(beta, PAPER_NMAX if o.nmax is None else o.nmax, o.basis or "square")
+
+
+def scan(image, lens_pix, grid, **options):
+    """theta_E of one FITS image (nsmass layout) with the lens at ``lens_pix`` [pixels from the
+    central pixel] on ``grid`` = ``(lo, hi, n)`` [arcsec]: ``nsmass scan IMAGE --lens-pix X Y
+    --grid LO HI N --json``'s dict; ``options``: :class:`ScanOptions`' fields (``source``,
+    ``lens_light``, ...)."""
+    from ..observation.epochs import FrameGeometry
+    from ..observation.io import read_fits
+
+    lo, hi, n = grid
+    if not (0 < float(lo) < float(hi)) or int(n) != n or int(n) < 2:
+        raise InputError(f"grid must be (lo, hi, n) with 0 < lo < hi arcsec and an integer n >= 2, got {grid!r}")
+    data = read_fits(image)
+    x, y = (float(v) for v in lens_pix)
+    return scan_frames([data], [FrameGeometry((x, y), data.grid.contains(x, y))], np.linspace(lo, hi, int(n)),
+                       ScanOptions(**options), names=[str(image)])
 
 
 def scan_frames(frames, geo, thetas, options=None, *, names=None, lens_attrs=None, moves_lens=False, say=None):
