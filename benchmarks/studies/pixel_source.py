@@ -81,7 +81,7 @@ def run(out_dir, n=24, seed=0, sources=("aegis",)):
         if truth["lens_flux"]:
             base += ["--lens-light", "point"]
         row = {"index": i, "seed": seed, "sources": list(sources), "truth": truth, "image": str(img),
-               "nsmass": nsmass.__version__, "fits": {}, "scan_command": {}}
+               "nsmass": nsmass.__version__, "commit": _commit(), "fits": {}, "scan_command": {}}
         for model, extra in MODELS.items():
             res, err, wall = _scan(base + extra)
             b = res["best"]
@@ -99,6 +99,13 @@ def run(out_dir, n=24, seed=0, sources=("aegis",)):
         print(f"{i:3d} {truth['galaxy'][:22]:22s} {truth['band']} te={truth['theta_e']:.5f} "
               + " | ".join(f"{m} {_pull(f[m], truth['theta_e']):+.2f} ({f[m]['wall_s']:.0f}s)" for m in MODELS),
               flush=True)
+
+
+def _commit():
+    import subprocess
+
+    return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
+                          text=True).stdout.strip() or None
 
 
 def _sigma(fit):
@@ -184,8 +191,9 @@ def markdown(res):
              "(the shapelets' `err_minus/err_plus`; the pixels' evidence-posterior 68 % interval); fits at the "
              "range's end are counted apart; 'warned' counts fits with a warning other than the pixels' standing "
              "'not calibrated'.", "",
-             f"nsmass {res['nsmass']}, commit {res['commit']}; {res['n_rows']} images "
-             f"(seeds {', '.join(str(s) for s in res['seeds'])}).", "",
+             f"nsmass {res['nsmass']}; rendered at commit {res['commit']}; rows fitted at "
+             f"{', '.join(res['fitted_at']) or 'commits before rows recorded theirs (this session, from 1fd255c)'}; "
+             f"{res['n_rows']} images (seeds {', '.join(str(s) for s in res['seeds'])}).", "",
              "| images | model | n | at range end | mean pull (se) | mean pull, lens light | rms pull | 68 % cover | "
              "95 % cover | warned | median wall s |", "|---|---|---|---|---|---|---|---|---|---|---|"]
 
@@ -213,16 +221,13 @@ def markdown(res):
 
 
 def render(out_dir):
-    import subprocess
-
     import nsmass
 
     out_dir = Path(out_dir)
     rows = [json.loads(line) for line in (out_dir / "pixel_source.jsonl").read_text().splitlines()]
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
-                            text=True).stdout.strip()
     diag = out_dir / "pixel_source_diagnose.json"
-    res = {"nsmass": nsmass.__version__, "commit": commit, "n_rows": len(rows),
+    res = {"nsmass": nsmass.__version__, "commit": _commit(), "n_rows": len(rows),
+           "fitted_at": sorted({r["commit"] for r in rows if r.get("commit")}),
            "seeds": sorted({r["seed"] for r in rows}), "grid": list(GRID), "summary": summarise(rows),
            "diagnose": json.loads(diag.read_text()) if diag.exists() else None,
            "rows": [{k: r[k] for k in ("index", "seed", "sources", "truth", "fits", "scan_command")} for r in rows]}
