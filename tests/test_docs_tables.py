@@ -167,3 +167,8 @@ def test_analytic_vs_sampled_tables(name):
 def test_pixel_source_study():
     j = _load(REPRO / "pixel_source.json")
     assert _script_at("studies/pixel_source").markdown(j) == (REPRO / "pixel_source.md").read_text()
+
+
+def test_pixels_scan_benchmark():
+    rows = _load(ROOT / "benchmarks" / "results" / "pixels_scan.json")
+    assert _script("bench_pixels_scan").markdown(rows) == (ROOT / "benchmarks" / "results" / "pixels_scan.md").read_text()
