@@ -57,7 +57,6 @@ def run_chunk(grid, point, indices):
             "pid": os.getpid()}
 
 
-@contextmanager
 def check_scheduler(address, flag="--scheduler"):
     """Refuse an address that is not a Dask scheduler's (``tcp://host:port``), before anything
     is made; returns it."""
@@ -73,6 +72,7 @@ def check_scheduler(address, flag="--scheduler"):
     return address
 
 
+@contextmanager
 def dask_client(scheduler=None, workers=None, timeout=SCHEDULER_TIMEOUT_S, quiet=False):
     """A ``distributed.Client``: to ``scheduler`` (an address; refused after ``timeout`` s if
     unreachable), or to an embedded ``LocalCluster`` of ``workers`` processes (default: one
