@@ -101,21 +101,30 @@ def markdown(rows):
     return "\n".join(lines) + "\n"
 
 
-if __name__ == "__main__":
+def measure(name, markdown, extra=(), argv=None):
+    """The command line of this benchmark and its variants: time ``run`` on each size (``--repeat``
+    times, the fastest kept with the slowest beside it) and write ``benchmarks/results/NAME.json``
+    and its table ``markdown(rows)`` (``.md``), atomically."""
     import argparse
+
+    from nsmass.observation.io import atomic_write_text
 
     ap = argparse.ArgumentParser()
     ap.add_argument("sizes", nargs="*", type=int, default=[41])
     ap.add_argument("--repeat", type=int, default=2)
-    a = ap.parse_args()
-    res_path = ROOT / "benchmarks" / "results" / "default_scan.json"
+    a = ap.parse_args(argv)
+    res_path = ROOT / "benchmarks" / "results" / f"{name}.json"
     rows = json.loads(res_path.read_text()) if res_path.exists() else {}
     for n in a.sizes:
-        runs = [run(n) for _ in range(max(1, a.repeat))]
+        runs = [run(n, extra) for _ in range(max(1, a.repeat))]
         rows[str(n)] = min(runs, key=lambda r: r["wall_s"]) | {"repeats": len(runs),
                                                               "wall_s_slowest": max(r["wall_s"] for r in runs)}
         print(rows[str(n)], flush=True)
-    res_path.write_text(json.dumps(rows, indent=1) + "\n")
+    atomic_write_text(res_path, json.dumps(rows, indent=1) + "\n")
     text = markdown(rows)
-    (ROOT / "benchmarks" / "results" / "default_scan.md").write_text(text)
+    atomic_write_text(res_path.with_suffix(".md"), text)
     print(text)
+
+
+if __name__ == "__main__":
+    measure("default_scan", markdown)

@@ -8,7 +8,6 @@ Issue 43's targets for a default: 41 x 41 <= 30 s, 71 x 71 <= 90 s, each <= 4 Gi
 ``benchmarks/results/pixels_scan.json`` and ``.md``.
 """
 
-import json
 import sys
 from pathlib import Path
 
@@ -33,21 +32,4 @@ def markdown(rows):
 
 
 if __name__ == "__main__":
-    import argparse
-
-    from nsmass.observation.io import atomic_write_text
-
-    ap = argparse.ArgumentParser()
-    ap.add_argument("sizes", nargs="*", type=int, default=[41])
-    ap.add_argument("--repeat", type=int, default=2)
-    a = ap.parse_args()
-    res_path = ROOT / "benchmarks" / "results" / "pixels_scan.json"
-    rows = json.loads(res_path.read_text()) if res_path.exists() else {}
-    for n in a.sizes:
-        runs = [base.run(n, ["--source", "pixels"]) for _ in range(max(1, a.repeat))]
-        rows[str(n)] = min(runs, key=lambda r: r["wall_s"]) | {"repeats": len(runs),
-                                                              "wall_s_slowest": max(r["wall_s"] for r in runs)}
-        print(rows[str(n)], flush=True)
-    atomic_write_text(res_path, json.dumps(rows, indent=1) + "\n")
-    atomic_write_text(res_path.with_suffix(".md"), markdown(rows))
-    print(markdown(rows))
+    base.measure("pixels_scan", markdown, ["--source", "pixels"])

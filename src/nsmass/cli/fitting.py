@@ -135,14 +135,10 @@ def cmd_scan(a):
         _print_scan(out, names)
 
 
-def _limit_text(limit):
-    if limit is None or limit.get("theta_e") is None or not np.isfinite(limit["theta_e"]):
-        return ""
-    return f"theta_E {'<' if limit['kind'] == 'upper' else '>'} {limit['theta_e']:.6f} arcsec (95 %, one-sided)"
-
-
 def _print_scan(out, names):
     """``scan``'s text output, from its JSON."""
+    from ..inference.fit import limit_text
+
     b, several = out["best"], len(names) > 1
     pixels = out["method"] == "pixels"
     print(f"{'theta_E[arcsec]':>16} {'-2lnZ' if pixels else '-2lnL':>14} {'chi2':>14} {'chi2/dof':>9}")
@@ -154,12 +150,13 @@ def _print_scan(out, names):
                   f"posterior's mode and 68 % interval; 95 % [{b['interval95'][0]:.6f}, {b['interval95'][1]:.6f}]); "
                   f"chi2 = {b['chi2']:.1f}, dof = {b['dof']:.6g}, chi2/dof = {b['reduced_chi2']:.4f}")
         else:
-            print(f"theta_E at the range's end {b['theta_e']:.6f}: no measurement; {_limit_text(b['limit95'])}")
+            lim = limit_text(b["limit95"], ".6f", " arcsec")
+            print(f"theta_E at the range's end {b['theta_e']:.6f}: no measurement; {lim}")
         if b["lens_flux"] is not None:
             print(f"lens light: {b['lens_flux']:.1f} +- {b['lens_flux_err']:.1f} photons (at the best theta_E)")
         return
     sh = (out["patch"] or {}).get("shapelets_best") or b  # (with the patch, best's theta_E is the patch's)
-    lim = _limit_text(b["limit95"])
+    lim = limit_text(b["limit95"], ".6f", " arcsec")
     print(f"best theta_E = {sh['theta_e']:.6f} -{sh['err_minus']:.6f} +{sh['err_plus']:.6f} arcsec "
           f"(curvature sigma {b['sigma_laplace']:.6f}); chi2 = {b['chi2']:.1f}, dof = {b['dof']:.6g}, "
           f"chi2/dof = {b['reduced_chi2']:.4f}" + ("  [AT THE GRID EDGE]" if b["at_grid_edge"] else "")

@@ -76,13 +76,11 @@ seed_int = _bounded(_integer, lambda v: 0 <= v <= SEED_MAX, "an integer in [0, 2
 
 
 def grid_spec(values):
-    """``--grid LO HI N`` -> (lo, hi, n) with 0 < lo < hi and an integer N >= 2."""
-    lo, hi, n = values
-    if not (0 < lo < hi):
-        raise InputError(f"--grid needs 0 < LO < HI arcsec, got {lo:g} {hi:g}")
-    if n != int(n) or n < 2:
-        raise InputError(f"--grid N must be an integer >= 2, got {n:g}")
-    return lo, hi, int(n)
+    """``--grid LO HI N`` -> (lo, hi, n) with 0 < lo < hi and an integer N >= 2
+    (:func:`nsmass.inference.pipeline.theta_grid`)."""
+    from ..inference.pipeline import theta_grid
+
+    return theta_grid(values, "--grid")
 
 
 # --------------------------------------------------------------------------- output paths

@@ -168,9 +168,7 @@ class FitResult:
 
     def limit_text(self, fmt=".6g", unit='"'):
         """``theta_E < X" (95 %, one-sided)`` (or ``>``) for a found limit, else ``""``."""
-        if self.limit95 is None or not math.isfinite(self.limit95[1]):
-            return ""
-        return f"theta_E {'<' if self.limit95[0] == 'upper' else '>'} {self.limit95[1]:{fmt}}{unit} (95 %, one-sided)"
+        return limit_text(self.limit_dict(), fmt, unit)
 
     def to_dict(self):
         return {
@@ -981,3 +979,11 @@ def chi2_problems(chi2, dof, advice):
                 "the noise, or the image is not photon counts of a galaxy (a constant, a noise-free model?); "
                 "theta_E's errors mean nothing here"]
     return []
+
+
+def limit_text(limit, fmt=".6g", unit='"'):
+    """``theta_E < X" (95 %, one-sided)`` (or ``>``) for a ``limit95`` dict ``{"kind", "theta_e"}``
+    as the JSON holds it, else ``""`` (None, or no finite value)."""
+    if limit is None or limit.get("theta_e") is None or not math.isfinite(limit["theta_e"]):
+        return ""
+    return f"theta_E {'<' if limit['kind'] == 'upper' else '>'} {limit['theta_e']:{fmt}}{unit} (95 %, one-sided)"

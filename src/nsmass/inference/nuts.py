@@ -378,13 +378,12 @@ def check_counts(spec, counts, model, what="the image", mass_matrix="laplace"):
     counts = np.asarray(counts, float)
     if counts.shape != spec.grid.shape:
         raise InputError(f"counts shape {counts.shape} of {what} does not match the grid {spec.grid.shape}")
-    laplace = model == "full" and mass_matrix == "laplace"
-    if laplace and sampler_bytes(spec, model, "diagonal") <= memory_budget() < sampler_bytes(spec, model):
-        require_memory(sampler_bytes(spec, model), f"the Laplace mass matrix (the MAP's dense Hessian of "
-                       f"{spec.basis.size} shapelets through the telescope)",
-                       "use --mass-matrix diagonal, which takes no Hessian")
-    require_memory(sampler_bytes(spec, model, mass_matrix), f"the {model} model with {spec.basis.size} shapelets on "
-                                                            f"{spec.grid.npix} pixels", "lower n_max or fit a smaller field")
+    need, budget = sampler_bytes(spec, model, mass_matrix), memory_budget()
+    if model == "full" and mass_matrix == "laplace" and sampler_bytes(spec, model, "diagonal") <= budget < need:
+        require_memory(need, f"the Laplace mass matrix (the MAP's dense Hessian of {spec.basis.size} shapelets through "
+                       "the telescope)", "use --mass-matrix diagonal, which takes no Hessian", budget)
+    require_memory(need, f"the {model} model with {spec.basis.size} shapelets on {spec.grid.npix} pixels",
+                   "lower n_max or fit a smaller field", budget)
     good = np.ones(counts.shape, bool) if spec.mask is None else ~np.asarray(spec.mask, bool)
     if not np.all(np.isfinite(counts[good])):
         raise InputError(f"{what} has non-finite unmasked pixels: mask them")

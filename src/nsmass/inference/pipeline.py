@@ -24,7 +24,7 @@ from .pixel_source import STRENGTH_BOUNDS, STRIDE, fit_pixels
 from .source import DECAY_BOUNDS, SOURCES, choose_source, refine_choice
 from .systematics import load_systematic
 
-__all__ = ["ScanOptions", "scan", "scan_frames", "check_source_options", "paper_basis", "PAPER_NMAX"]
+__all__ = ["ScanOptions", "scan", "scan_frames", "theta_grid", "check_source_options", "paper_basis", "PAPER_NMAX"]
 
 NEGATIVE_FLUX_SIGMA = 3.0  # a lens flux this many sigma below 0 is warned
 
@@ -77,13 +77,22 @@ def scan(image, lens_pix, grid, **options):
     from ..observation.epochs import FrameGeometry
     from ..observation.io import read_fits
 
-    lo, hi, n = grid
-    if not (0 < float(lo) < float(hi)) or int(n) != n or int(n) < 2:
-        raise InputError(f"grid must be (lo, hi, n) with 0 < lo < hi arcsec and an integer n >= 2, got {grid!r}")
+    lo, hi, n = theta_grid(grid, "grid")
     data = read_fits(image)
     x, y = (float(v) for v in lens_pix)
-    return scan_frames([data], [FrameGeometry((x, y), data.grid.contains(x, y))], np.linspace(lo, hi, int(n)),
+    return scan_frames([data], [FrameGeometry((x, y), data.grid.contains(x, y))], np.linspace(lo, hi, n),
                        ScanOptions(**options), names=[str(image)])
+
+
+def theta_grid(values, name="--grid"):
+    """A theta_E grid ``(lo, hi, n)`` checked: 0 < lo < hi [arcsec] and an integer n >= 2
+    (``name``: the flag or argument, in the message)."""
+    lo, hi, n = values
+    if not (0 < lo < hi):
+        raise InputError(f"{name} needs 0 < LO < HI arcsec, got {lo:g} {hi:g}")
+    if n != int(n) or n < 2:
+        raise InputError(f"{name} N must be an integer >= 2, got {n:g}")
+    return float(lo), float(hi), int(n)
 
 
 def scan_frames(frames, geo, thetas, options=None, *, names=None, lens_attrs=None, moves_lens=False, say=None):
@@ -267,8 +276,8 @@ def _scan_pixels(o, data, name, geo, lens_attrs, thetas, lens_light, psf_samplin
                    strength_bounds=tuple(o.regularisation_range or STRENGTH_BOUNDS), progress=o.progress)
     pix = f.to_dict()
     say(f"nsmass scan: source: a pixelated source plane ({f.mesh.size} mesh vertices, {f.regularisation} "
-          f"regularisation of strength {f.strength:.3g}, -2 ln Z = {f.neg2lnz:.2f}; "
-          + ", ".join(f"{k} {v:.2f}" for k, v in f.candidates.items()) + " at the range's middle)")
+        f"regularisation of strength {f.strength:.3g}, -2 ln Z = {f.neg2lnz:.2f}; "
+        + ", ".join(f"{k} {v:.2f}" for k, v in f.candidates.items()) + " at the range's middle)")
     problems = list(f.warnings)
     problems.append("the pixelated source's intervals are statistical: its systematic is not calibrated yet "
                     "(docs/source_model.md)")
@@ -302,8 +311,8 @@ def _coarsest_psfs(frames, names, say):
         infos.append(info)
         if info is not None and info["scale"] != info["given_scale"]:
             say(f"nsmass scan: {name}: PSF resampled from {1e3 * info['given_scale']:.3g} to {1e3 * info['scale']:.3g} "
-                  f"mas cells ({info['rule']}: point-source image within "
-                  f"{info['tried'][-1]['epsf_max_diff']:.1%}); --psf-sampling given keeps it")
+                f"mas cells ({info['rule']}: point-source image within "
+                f"{info['tried'][-1]['epsf_max_diff']:.1%}); --psf-sampling given keeps it")
         out.append(f.with_psf(psf))
     return out, (None if all(i is None for i in infos) else infos)
 
@@ -314,8 +323,8 @@ def _patch_fit(data, lens_pix, source, best, lo, hi, lens_light, say):
     fit.  Returns ``(the JSON's 'patch', the keys of 'best' it replaces)``."""
     f = fit_with_patch(data, lens_pix, source.basis, source.prior, best.theta_e, (lo, hi), lens_light=lens_light)
     say(f"nsmass scan: source: plus a local patch ({f.patch.n} x {f.patch.n} B-spline nodes of "
-          f"{1e3 * f.patch.h:.3g} mas about the lens, Matern-3/2 prior): sigma = {f.sigma:.3g}, ell = "
-          f"{1e3 * f.ell:.3g} mas, evidence gain {f.evidence_gain:.1f} in -2 ln Z")
+        f"{1e3 * f.patch.h:.3g} mas about the lens, Matern-3/2 prior): sigma = {f.sigma:.3g}, ell = "
+        f"{1e3 * f.ell:.3g} mas, evidence gain {f.evidence_gain:.1f} in -2 ln Z")
     d = f.to_dict()
     d["shapelets_best"] = {"theta_e": best.theta_e, "err_minus": best.err_minus, "err_plus": best.err_plus}
     keys = {"theta_e": f.theta_e, "err_minus": f.err_minus, "err_plus": f.err_plus,
@@ -371,7 +380,7 @@ def _refine_source(o, ch, frames, geo, theta_e, lens_light, say, lk=None):
                                likelihood=lk if len(frames) == 1 else None)
     if moved:
         say(f"nsmass scan: source: at the fitted theta_E = {theta_e:.5g}\" the prior is amplitude "
-              f"{new.prior.amplitude:.3g}, decay {new.prior.decay:.3g}: refitted")
+            f"{new.prior.amplitude:.3g}, decay {new.prior.decay:.3g}: refitted")
     return new, moved
 
 
@@ -380,8 +389,8 @@ def _register(o, lk, frames, moves, lo, hi, say):
     (:func:`~nsmass.inference.joint.register_frames`); the joint fit rebuilt at them."""
     sig = [o.registration_err_mas / (1e3 * f.pixscale) for f in frames[1:]]
     say(f"registration: fitting frames 2..{len(frames)}'s offsets from frame 1 (prior sd "
-          f"{o.registration_err_mas:g} mas per axis" + ("; the lens, placed from the sky, moves with its frame)"
-                                                         if moves else ")"))
+        f"{o.registration_err_mas:g} mas per axis" + ("; the lens, placed from the sky, moves with its frame)"
+                                                       if moves else ")"))
     lk, r, info = register_frames(lk, sig, lo, hi, moves_lens=moves)
     before = info["registered_fit"]
     for k, (rk, ek) in enumerate(zip(r, info["offsets_err"]), 2):
